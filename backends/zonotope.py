@@ -1,0 +1,298 @@
+"""Zonotope backend: the paper's own set representation (Section IV-C).
+
+- Minkowski difference by a box: Lemma 6, eq. (10), inner.
+- Intersection with a co-centred box: Lemma 7 and the LP of eq. (12), inner.
+- Order reduction, inner: CORA's 'sum' (what the paper used), a sign-aligned sum, and merging
+  every short generator into its most aligned kept one.
+- size~ = 1/||G^+||_inf (footnote 5): the radius of a max-norm ball about c inside Z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+from typing import Callable, Mapping
+
+import numpy as np
+
+from setreps.arrays import finite_array
+from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.boxes import Box
+from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
+from setreps.geometry import gauge, zonotope_polygon
+from setreps.lp import solve_lp
+
+#: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
+#: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
+RANK_TOL = 1e-10
+#: Generators scaled by less than this by Lemma 6 are dropped (a subset, so still inner).
+DEAD_GENERATOR = 1e-12
+#: Co-centredness required by Lemma 7 (relative); the box is shrunk by any residual offset.
+CENTER_TOL = 1e-9
+#: Largest C(p, n) for which ``volume`` evaluates the exact determinant sum.
+MAX_VOLUME_SUBSETS = 200_000
+
+
+@dataclass(frozen=True, eq=False)
+class Zonotope:
+    """Z = c + G B_p (Section II), with c (n,) and G (n, p)."""
+
+    c: np.ndarray
+    G: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = finite_array(self.c, "zonotope center", (None,))
+        G = finite_array(self.G, "zonotope generators", (c.size, None))
+        object.__setattr__(self, "c", c)
+        object.__setattr__(self, "G", G)
+
+    @property
+    def dim(self) -> int:
+        return self.c.size
+
+    @property
+    def num_generators(self) -> int:
+        return self.G.shape[1]
+
+    def affine_map(self, M: np.ndarray, t: np.ndarray) -> "Zonotope":
+        return Zonotope(M @ self.c + t, M @ self.G)
+
+    def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "Zonotope":
+        return Zonotope(self.c + center, np.hstack([self.G, generators]))
+
+    def hull_radius(self) -> np.ndarray:
+        return np.abs(self.G).sum(axis=1)
+
+    def support(self, direction: np.ndarray) -> float:
+        """h_Z(l) = l^T c + ||G^T l||_1."""
+        return float(direction @ self.c + np.abs(self.G.T @ direction).sum())
+
+    def encoding(self) -> LinearEncoding:
+        n, p = self.G.shape
+        return LinearEncoding(Ex=np.eye(n), El=-self.G, e=self.c, Px=np.zeros((2 * p, n)),
+                              Pl=np.vstack([np.eye(p), -np.eye(p)]), p0=np.zeros(2 * p),
+                              p1=np.ones(2 * p))
+
+
+def inv_pinv_norm(G: np.ndarray, Gp: np.ndarray | None = None) -> float:
+    """1/||G^+||_inf (footnote 5); 0 for a rank-deficient G."""
+    if Gp is None:
+        Gp = pseudo_inverse(G)
+        if Gp is None:
+            return 0.0
+    return 1.0 / float(np.abs(Gp).sum(axis=1).max())
+
+
+def pseudo_inverse(G: np.ndarray) -> np.ndarray | None:
+    """G^+ for full-row-rank G, else None."""
+    u, s, vt = np.linalg.svd(G, full_matrices=False)
+    if s.size == 0 or s[-1] <= RANK_TOL * s[0]:
+        return None
+    return (vt.T / s) @ u.T
+
+
+# ---------------------------------------------------------------------------------------------
+# Inner order reductions (each returns a subset of <c, G> with at most floor(o n) generators)
+# ---------------------------------------------------------------------------------------------
+
+
+def _split_longest(G: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray]:
+    order = np.argsort(-np.einsum("ij,ij->j", G, G), kind="stable")
+    return G[:, order[:keep]], G[:, order[keep:]]
+
+
+def reduce_sum(G: np.ndarray, limit: int) -> np.ndarray:
+    """CORA 'sum' (reduceUnderApprox, 2022): keep the limit-1 longest, add up the rest.
+
+    Inner: tying the dropped factors together, beta_j = beta, gives a subset."""
+    kept, rest = _split_longest(G, limit - 1)
+    return np.hstack([kept, rest.sum(axis=1, keepdims=True)])
+
+
+def reduce_signed_sum(G: np.ndarray, limit: int) -> np.ndarray:
+    """As 'sum', with the sign of each dropped generator chosen greedily (longest first) so
+    that the sum grows: any choice of signs is a subset, this one avoids cancellation."""
+    kept, rest = _split_longest(G, limit - 1)
+    total = np.zeros(G.shape[0])
+    for g in rest.T:
+        total = total + g if np.dot(total, g) >= 0 else total - g
+    return np.hstack([kept, total[:, None]])
+
+
+def reduce_merge(G: np.ndarray, limit: int) -> np.ndarray:
+    """Keep the ``limit`` longest; add each short generator, with the sign of their dot
+    product, to the kept generator it is most aligned with (largest |cosine|).
+
+    Inner: each dropped factor is tied to one kept factor (xi_j = +-xi_i), a map with one
+    +-1 per row."""
+    kept, rest = _split_longest(G, limit)
+    if rest.shape[1] == 0:
+        return kept
+    norms_k = np.linalg.norm(kept, axis=0)
+    norms_r = np.linalg.norm(rest, axis=0)
+    dots = kept.T @ rest
+    cos = dots / np.maximum(np.outer(norms_k, norms_r), 1e-300)
+    target = np.argmax(np.abs(cos), axis=0)
+    signs = np.sign(dots[target, np.arange(rest.shape[1])])
+    signs[signs == 0] = 1.0
+    merged = kept.copy()
+    np.add.at(merged.T, target, (rest * signs).T)
+    return merged
+
+
+REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
+    "sum": reduce_sum,
+    "signed_sum": reduce_signed_sum,
+    "merge": reduce_merge,
+}
+
+
+class ZonotopeBackend(SetBackend[Zonotope]):
+    """Zonotopes with the operators of Section IV-C (Lemma 6, eq. 12, inner order reduction).
+
+    Options: ``epsilon`` (eq. 12), ``order`` (o of Theorem 8), ``reduction`` (one of
+    ``REDUCTIONS``).
+    """
+
+    name = "zonotope"
+    description = "zonotopes c + G B_p: Lemma 6 difference, eq. (12) intersection LP, inner order reduction"
+    tags = {
+        "from_box": Tag.EXACT,
+        "pontryagin_difference": Tag.INNER,
+        "affine_map": Tag.EXACT,
+        "minkowski_sum": Tag.EXACT,
+        "intersect_box": Tag.INNER,
+        "reduce": Tag.INNER,
+    }
+    options = {"epsilon": 0.2, "order": 30, "reduction": "sum"}
+
+    def __init__(self, **options) -> None:
+        super().__init__(**options)
+        if self.params["reduction"] not in REDUCTIONS:
+            raise StudyFileError(f"zonotope reduction {self.params['reduction']!r}: expected one of {sorted(REDUCTIONS)}")
+        if not 0 < float(self.params["epsilon"]) <= 1:
+            raise StudyFileError(f"eq. (12) needs epsilon in (0, 1], got {self.params['epsilon']}")
+        if float(self.params["order"]) < 1:
+            raise StudyFileError(f"the order o must be >= 1, got {self.params['order']}")
+
+    # -- recursion operators -------------------------------------------------------------------
+    def from_box(self, box: Box) -> Zonotope:
+        return Zonotope(box.center, np.diag(box.radius))
+
+    def difference(self, minuend: Zonotope) -> Callable[..., Zonotope | None]:
+        """Lemma 6 with Z2 = [[-w_bar, w_bar]]: <c, G diag(1 - |G^+| w_bar)>; G^+ once per step."""
+        Gp = pseudo_inverse(minuend.G)
+        if Gp is None:
+            return lambda w_bar, final=False: None
+        abs_gp = np.abs(Gp)
+        c, G = minuend.c, minuend.G
+
+        def lemma6(w_bar: np.ndarray, final: bool = False) -> Zonotope | None:
+            scale = 1.0 - abs_gp @ w_bar
+            if scale.min() <= 0.0:
+                return None
+            alive = scale > DEAD_GENERATOR
+            return Zonotope(c, G[:, alive] * scale[alive])
+
+        return lemma6
+
+    def affine_map(self, s: Zonotope, M: np.ndarray, t: np.ndarray) -> Zonotope:
+        return s.affine_map(M, t)
+
+    def minkowski_sum(self, s: Zonotope, center: np.ndarray, generators: np.ndarray) -> Zonotope:
+        return s.minkowski_sum(center, generators)
+
+    def intersect_box(self, s: Zonotope, box: Box, *, final: bool = False) -> Zonotope | None:
+        """Lemma 7 / eq. (12): x + G diag(eta*) B_p + [[-xi*, xi*]] with (eta*, xi*) maximizing
+        sum(eta) + sum(xi) s.t. eq. (11) and eta >= alpha_min."""
+        offset = np.abs(s.c - box.center)
+        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
+            raise ContractError(f"eq. (12) needs co-centred sets; the centres differ by {offset.max():.3g}")
+        r = box.radius - offset  # Lemma 2: the box about s.c with this radius is inside `box`
+        G = s.G[:, np.abs(s.G).sum(axis=0) > 0]
+        Gp = pseudo_inverse(G)
+        if Gp is None or (r <= 0).any():
+            return None
+        n, p = G.shape
+        abs_g, abs_gp = np.abs(G), np.abs(Gp)
+        alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
+        A_ub = np.block([[np.eye(p), abs_gp], [abs_g, np.eye(n)]])
+        b_ub = np.r_[np.ones(p), r]
+        res = solve_lp(-np.ones(p + n), A_ub, b_ub, lb=np.r_[np.full(p, alpha_min), np.zeros(n)],
+                       where="intersection LP of eq. (12)")
+        if not res.optimal:
+            raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
+                              status=res.status)
+        v = np.maximum(res.x, 0.0)
+        lhs = A_ub @ v
+        theta = min(1.0, float(np.min(b_ub / np.maximum(lhs, 1e-300))))  # exact feasibility of (11)
+        eta, xi = theta * v[:p], theta * v[p:]
+        keep_xi = xi > 0
+        return Zonotope(s.c, np.hstack([G * eta, np.diag(xi)[:, keep_xi]]))
+
+    def reduce(self, s: Zonotope) -> Zonotope:
+        G = s.G[:, np.abs(s.G).sum(axis=0) > 0]
+        limit = int(np.floor(float(self.params["order"]) * s.dim))
+        if G.shape[1] <= limit:
+            return Zonotope(s.c, G)
+        return Zonotope(s.c, REDUCTIONS[self.params["reduction"]](G, limit))
+
+    def size(self, s: Zonotope) -> float:
+        return inv_pinv_norm(s.G)
+
+    # -- geometry ------------------------------------------------------------------------------
+    def contains(self, s: Zonotope, x: np.ndarray, tol: float = 1e-9) -> bool:
+        return gauge(s.encoding(), x) <= 1.0 + tol
+
+    def interval_hull(self, s: Zonotope) -> Box:
+        r = s.hull_radius()
+        return Box(s.c - r, s.c + r)
+
+    def inscribed_radius(self, s: Zonotope, x: np.ndarray) -> float:
+        """1/||G^+||_inf about the centre (footnote 5); about another point x, that radius
+        minus the gauge-scaled offset ||G^+ (x - c)||_inf / ||G^+||_inf (still certified)."""
+        Gp = pseudo_inverse(s.G)
+        if Gp is None:
+            return 0.0
+        norm = float(np.abs(Gp).sum(axis=1).max())
+        offset = float(np.abs(Gp @ (np.asarray(x, float) - s.c)).max())
+        return max(0.0, (1.0 - offset) / norm)
+
+    def complexity(self, s: Zonotope) -> dict[str, int]:
+        return {"generators": s.num_generators}
+
+    def project(self, s: Zonotope, dims: tuple[int, int]) -> np.ndarray:
+        idx = list(dims)
+        return zonotope_polygon(s.c[idx], s.G[idx])
+
+    def sample(self, s: Zonotope, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Half extreme points (lambda = sign(G^T d) for random d), half random combinations."""
+        k_ext = count // 2
+        d = rng.normal(size=(k_ext, s.dim))
+        lam = np.vstack([np.sign(d @ s.G), rng.uniform(-1, 1, size=(count - k_ext, s.num_generators))])
+        return s.c + lam @ s.G.T
+
+    def volume(self, s: Zonotope) -> float | None:
+        """2^n sum over n-subsets S of |det G_S| (exact), when C(p, n) is small."""
+        n, p = s.G.shape
+        if comb(p, n) > MAX_VOLUME_SUBSETS:
+            return None
+        from itertools import combinations
+
+        idx = np.array(list(combinations(range(p), n)))
+        return float(2**n * np.abs(np.linalg.det(s.G.T[idx])).sum())
+
+    def center(self, s: Zonotope) -> np.ndarray:
+        return s.c
+
+    def to_arrays(self, s: Zonotope) -> dict[str, np.ndarray]:
+        return {"c": s.c, "G": s.G}
+
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> Zonotope:
+        try:
+            return Zonotope(arrays["c"], arrays["G"])
+        except KeyError as exc:
+            raise ShapeError(f"zonotope arrays need 'c' and 'G', missing {exc}") from None
+
+    def linear_encoding(self, s: Zonotope) -> LinearEncoding:
+        return s.encoding()

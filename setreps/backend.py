@@ -1,0 +1,241 @@
+"""The backend contract: what a set representation must provide to run Theorem 8.
+
+The backward recursion (``setreps.recursion``) talks to a set class only through a
+``SetBackend``. One step of eq. (13),
+
+    R_k(T_x, T_u, S) = (A_k^{-1} (S minus W(T_x, T_u) + (-(c_k + B_k T_u)))) intersect T_x,
+
+is assembled from the operators below. Each operator declares a ``Tag``; the recursion
+accepts only the tags in ``ALLOWED_TAGS`` (exact, or inner = a SUBSET of the exact result).
+That is the invariant behind Theorem 8's guarantee, and ``check_contract`` refuses a backend
+that declares anything else (an outer approximation, or no tag at all).
+
+Sets are immutable values; a backend is the policy object that owns the approximation
+parameters (epsilon of eq. 12, the order o, the size function, ...).
+"""
+
+from __future__ import annotations
+
+import abc
+import enum
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Generic, Mapping, Protocol, TypeVar
+
+import numpy as np
+
+from .boxes import Box
+from .errors import ContractError, StudyFileError
+
+
+class Tag(str, enum.Enum):
+    """How an operator's result relates to the exact result."""
+
+    EXACT = "exact"
+    INNER = "inner"  # a subset of the exact result
+    OUTER = "outer"  # a superset: never allowed in the recursion
+
+
+#: The operators of the recursion and the tags each may carry (DESIGN.md table).
+ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
+    "from_box": frozenset({Tag.EXACT}),
+    "pontryagin_difference": frozenset({Tag.EXACT, Tag.INNER}),
+    "affine_map": frozenset({Tag.EXACT}),
+    "minkowski_sum": frozenset({Tag.EXACT, Tag.INNER}),
+    "intersect_box": frozenset({Tag.EXACT, Tag.INNER}),
+    "reduce": frozenset({Tag.EXACT, Tag.INNER}),
+}
+
+S = TypeVar("S")
+
+
+@dataclass(frozen=True)
+class LinearEncoding:
+    """A polyhedral set as the projection of linear constraints (for the controller LP):
+
+        S = {x : exists lam in R^q with  Ex x + El lam = e,
+                                         Px x + Pl lam <= p0 + s p1  for some s <= 1}.
+
+    s is the gauge: s = 0 at the set's centre, s = 1 on its boundary. The controller's
+    "interior" objective minimises it. Zonotope <c, G>: Ex = I, El = -G, e = c, Px = 0,
+    Pl = [I; -I], p0 = 0, p1 = 1. H-polytope {H x <= h} about an interior c0: Px = H, Pl empty,
+    p0 = H c0, p1 = h - H c0.
+    """
+
+    Ex: np.ndarray
+    El: np.ndarray
+    e: np.ndarray
+    Px: np.ndarray
+    Pl: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.Ex.shape[1] if self.Ex.size else self.Px.shape[1]
+
+    @property
+    def q(self) -> int:
+        return self.El.shape[1] if self.El.size else self.Pl.shape[1]
+
+
+@dataclass(frozen=True)
+class StepSolution:
+    """A control u and the gauge of its next state in the target (<= 1 means inside)."""
+
+    u: np.ndarray
+    gauge: float
+
+
+class StepSolver(Protocol):
+    """Solves, for one k, min objective over u in the input box s.t. y + M u in target.
+
+    ``solve`` returns None when no such u exists (the caller decides what that means).
+    ``gauge`` returns the smallest scaling of the target about its centre that admits some u;
+    ``solve_scaled`` solves with the target scaled by ``s_max`` about its centre.
+    """
+
+    def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None: ...
+
+    def gauge(self, y: np.ndarray, M: np.ndarray) -> float: ...
+
+    def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None: ...
+
+
+class SetBackend(abc.ABC, Generic[S]):
+    """Base class of set backends. Subclasses set ``name``, ``tags`` and ``options`` and
+    implement the abstract methods; ``setreps.testing.check_backend`` is their conformance kit.
+
+    ``options`` maps each option name to its default; the constructor accepts exactly those.
+    Options named in ``SHARED_OPTIONS`` (epsilon of eq. 12, the order o) may come from a study
+    file's ``[backward]`` table and are passed only to backends that declare them.
+    """
+
+    name: ClassVar[str]
+    description: ClassVar[str] = ""
+    tags: ClassVar[Mapping[str, Tag]]
+    options: ClassVar[Mapping[str, Any]] = {}
+    #: If True, the recursion re-evaluates the candidate chosen by Algorithm 1 with
+    #: ``final=True`` (the backend may then spend more effort, e.g. an SDP).
+    refines_final: ClassVar[bool] = False
+    SHARED_OPTIONS: ClassVar[tuple[str, ...]] = ("epsilon", "order")
+
+    def __init__(self, **options: Any) -> None:
+        unknown = set(options) - set(self.options)
+        if unknown:
+            raise StudyFileError(
+                f"backend {self.name!r}: unknown option(s) {sorted(unknown)}; "
+                f"known: {sorted(self.options)}")
+        self.params: dict[str, Any] = {**self.options, **options}
+
+    # -- the operators of the recursion (eq. 13) -------------------------------------------------
+    @abc.abstractmethod
+    def from_box(self, box: Box) -> S:
+        """Lambda_N = T_x,N (exact)."""
+
+    @abc.abstractmethod
+    def difference(self, minuend: S) -> Callable[..., S | None]:
+        """The map ``w_bar -> minuend minus [[-w_bar, w_bar]]`` ("pontryagin_difference").
+
+        Called once per step on Lambda_{k+1}; everything that depends only on it (e.g. a
+        pseudo-inverse) is computed here, not per candidate. The returned callable takes
+        ``w_bar`` (n,) and a keyword ``final`` and returns the set, or None if it is empty.
+        """
+
+    @abc.abstractmethod
+    def affine_map(self, s: S, M: np.ndarray, t: np.ndarray) -> S:
+        """{M x + t : x in s} for invertible M (exact)."""
+
+    @abc.abstractmethod
+    def minkowski_sum(self, s: S, center: np.ndarray, generators: np.ndarray) -> S:
+        """s + <center, generators> (a zonotope; here the input term of eq. 13)."""
+
+    @abc.abstractmethod
+    def intersect_box(self, s: S, box: Box, *, final: bool = False) -> S | None:
+        """s intersected with a box centred at s's centre (eq. 12 for zonotopes); None if empty."""
+
+    @abc.abstractmethod
+    def reduce(self, s: S) -> S:
+        """OrderReduction of Theorem 8: a subset of s of bounded complexity."""
+
+    @abc.abstractmethod
+    def size(self, s: S) -> float:
+        """size~ of Algorithm 1 (larger is bigger)."""
+
+    # -- geometry and reporting -----------------------------------------------------------------
+    @abc.abstractmethod
+    def contains(self, s: S, x: np.ndarray, tol: float = 1e-9) -> bool:
+        """Exact point membership (up to ``tol``)."""
+
+    @abc.abstractmethod
+    def interval_hull(self, s: S) -> Box:
+        """The smallest box containing s."""
+
+    @abc.abstractmethod
+    def inscribed_radius(self, s: S, x: np.ndarray) -> float:
+        """A certified radius rho with x + rho B_n inside s (the cross-backend common size)."""
+
+    @abc.abstractmethod
+    def complexity(self, s: S) -> dict[str, int]:
+        """Representation size, e.g. {"generators": 90} or {"facets": 40, "vertices": 70}."""
+
+    @abc.abstractmethod
+    def project(self, s: S, dims: tuple[int, int]) -> np.ndarray:
+        """Vertices (k, 2), in order, of the polygon that is the projection of s on ``dims``."""
+
+    @abc.abstractmethod
+    def sample(self, s: S, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` points of s (not necessarily uniform), shape (count, n)."""
+
+    @abc.abstractmethod
+    def to_arrays(self, s: S) -> dict[str, np.ndarray]:
+        """Serialize a set to named arrays (inverse: ``from_arrays``)."""
+
+    @abc.abstractmethod
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> S:
+        """Rebuild a set from ``to_arrays`` output."""
+
+    def volume(self, s: S) -> float | None:
+        """Exact volume where cheap, else None."""
+        return None
+
+    def center(self, s: S) -> np.ndarray:
+        """A point of s about which it is symmetric (the nominal state in the recursion)."""
+        return self.interval_hull(s).center
+
+    # -- the controller (eq. 15) --------------------------------------------------------------
+    def linear_encoding(self, s: S) -> LinearEncoding:
+        """Linear constraints for the controller LP (polyhedral backends)."""
+        raise ContractError(f"backend {self.name!r} has no linear encoding; override step_solver")
+
+    def step_solver(self, target: S, input_box: Box, objective: str,
+                    u_nominal: np.ndarray) -> StepSolver:
+        """A solver of the controller problem for one k. The default builds the HiGHS LP of
+        ``setreps.tracking_lp`` from ``linear_encoding``; non-polyhedral backends override."""
+        from .tracking_lp import LinearStepSolver
+
+        return LinearStepSolver(self.linear_encoding(target), input_box, objective, u_nominal)
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "description": self.description,
+                "tags": {op: Tag(t).value for op, t in self.tags.items()}, "params": self.params}
+
+
+def check_contract(backend: object) -> SetBackend:
+    """Refuse a backend whose declared tags are missing or not allowed (exact or inner)."""
+    if not isinstance(backend, SetBackend):
+        raise ContractError(f"{backend!r} is not a setreps.backend.SetBackend")
+    tags = getattr(backend, "tags", None)
+    if not isinstance(tags, Mapping):
+        raise ContractError(f"backend {getattr(backend, 'name', backend)!r} declares no operator tags")
+    for op, allowed in ALLOWED_TAGS.items():
+        if op not in tags:
+            raise ContractError(f"backend {backend.name!r} declares no tag for {op!r}")
+        try:
+            tag = Tag(tags[op])
+        except ValueError:
+            raise ContractError(f"backend {backend.name!r}: tag {tags[op]!r} of {op!r} is not a Tag") from None
+        if tag not in allowed:
+            raise ContractError(
+                f"backend {backend.name!r}: {op!r} is declared {tag.value}; the recursion accepts "
+                f"only {sorted(t.value for t in allowed)} (an outer step voids Theorem 8)")
+    return backend

@@ -1,0 +1,149 @@
+"""The tracking controller of eq. (15) and the two relaxations written under it.
+
+For x in Lambda_k, mu(x, k) is a minimiser over u in T_u,k of the chosen objective s.t.
+
+- ``"eq15"``:   A_k x + B_k u + c_k in Lambda_{k+1} minus W(T_x,k, T_u,k)            (eq. 15)
+- ``"hull"``:   A_k x + B_k u + c_k in Lambda_{k+1} minus W(IH(Lambda_k), T_u,k)
+- ``"affine"``: f0(x) + f1(x) u in Lambda_{k+1} minus W     (f affine in control)
+
+Objectives: ``"inf"`` min ||u||_inf (the paper's), ``"tracking"`` min ||u - u~_k||_inf,
+``"interior"`` min the gauge of the next state in the target (keeps it away from the
+boundary). Input set: T_u,k (``"tube"``) or, for the affine relaxation only, all of U.
+
+Feasibility of eq. (15) for every x in Lambda_k follows from the construction (Lemma 1,
+Lemma 5); the relaxations enlarge the feasible set for the backends whose difference is
+monotone in W. If the chosen relaxation is nevertheless infeasible, the controller falls back
+to eq. (15) (which the construction guarantees) and counts it. A state whose target gauge is
+at most 1 + GAUGE_TOL is treated as inside (solver precision). Otherwise the controller
+raises: ``StateOutsideSetError`` if x is not in Lambda_k, ``ControllerInfeasibleError`` if it
+is. It never returns an input it could not certify.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backend import StepSolver
+from .boxes import Box
+from .errors import ControllerInfeasibleError, NotAffineInControlError, StateOutsideSetError, StudyFileError
+from .recursion import BackwardResult
+from .tracking_lp import OBJECTIVES
+
+RELAXATIONS = ("eq15", "hull", "affine")
+INPUT_SETS = ("tube", "U")
+#: A next state whose gauge in the target is at most 1 + GAUGE_TOL counts as inside: the
+#: LP's feasibility tolerance is 1e-7 (HiGHS default), so this is "inside up to precision".
+GAUGE_TOL = 1e-7
+
+
+@dataclass(frozen=True)
+class ControlOutcome:
+    """The input, the gauge of the next state in the target, and how it was obtained."""
+
+    u: np.ndarray
+    gauge: float
+    fallback: bool = False
+    within_tolerance: bool = False
+
+
+class TrackingController:
+    """mu(x, k) of eq. (15) for a computed chain Lambda_0..Lambda_N (see module docstring)."""
+
+    def __init__(self, result: BackwardResult, relaxation: str = "affine", objective: str = "inf",
+                 input_set: str = "tube") -> None:
+        if relaxation not in RELAXATIONS:
+            raise StudyFileError(f"controller relaxation {relaxation!r}: expected one of {RELAXATIONS}")
+        if objective not in OBJECTIVES:
+            raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
+        if input_set not in INPUT_SETS:
+            raise StudyFileError(f"controller input_set {input_set!r}: expected one of {INPUT_SETS}")
+        problem = result.problem
+        if relaxation == "affine" and not problem.system.is_affine_in_control:
+            raise NotAffineInControlError(
+                f"the affine-in-control relaxation of eq. (15) needs f = f0(x) + f1(x) u; "
+                f"{problem.system.name} is not")
+        if input_set == "U" and relaxation != "affine":
+            raise StudyFileError("input_set 'U' is valid only with the affine relaxation: Lemma 5 "
+                                 "bounds the linearization error on T_u,k only")
+        self.result = result
+        self.relaxation = relaxation
+        self.objective = objective
+        self.input_set = input_set
+        self.backend = result.backend
+        self.problem = problem
+        N = result.N
+        self._primary: list[StepSolver] = []
+        self._fallback: list[StepSolver | None] = []
+        for k in range(N):
+            u_box = result.input_box(k)
+            u_nom = problem.traj.u[k]
+            fallback = self.backend.step_solver(result.phi[k], u_box, objective, u_nom)
+            if relaxation == "eq15":
+                self._primary.append(fallback)
+                self._fallback.append(None)
+                continue
+            target = self.backend.difference(result.sets[k + 1])(self._w_bar(k), final=True)
+            box = problem.spec.inputs if input_set == "U" else u_box
+            primary = (self.backend.step_solver(target, box, objective, u_nom)
+                       if target is not None else fallback)
+            self._primary.append(primary)
+            self._fallback.append(fallback if target is not None else None)
+
+    def _w_bar(self, k: int) -> np.ndarray:
+        """Radius of the subtracted box of the relaxation at step k."""
+        lin = self.problem.lin
+        if self.relaxation == "affine":
+            return np.asarray(lin.w, float)
+        hull = self.backend.interval_hull(self.result.sets[k])
+        x = self.problem.traj.x[k]
+        r = np.maximum(hull.hi - x, x - hull.lo)
+        r = np.minimum(r, self.result.steps[k].rx)  # Lambda_k lies in T_x,k
+        return lin.disturbance_radius(k, r[None, :], self.result.steps[k].ru[None, :])[0]
+
+    def _dynamics(self, x: np.ndarray, k: int, linearized: bool) -> tuple[np.ndarray, np.ndarray]:
+        if linearized:
+            lin = self.problem.lin
+            return lin.A[k] @ x + lin.c[k], lin.B[k]
+        return self.problem.system.f0_f1_point(x)
+
+    def _attempt(self, solver: StepSolver, x: np.ndarray, k: int, linearized: bool,
+                 fallback: bool) -> ControlOutcome | float:
+        y, M = self._dynamics(x, k, linearized)
+        sol = solver.solve(y, M)
+        if sol is not None:
+            return ControlOutcome(sol.u, sol.gauge, fallback=fallback)
+        g = solver.gauge(y, M)
+        if g <= 1.0 + GAUGE_TOL:
+            sol = solver.solve_scaled(y, M, max(g, 1.0) * (1.0 + 1e-12))
+            if sol is not None:
+                return ControlOutcome(sol.u, sol.gauge, fallback=fallback, within_tolerance=True)
+        return g
+
+    def solve(self, x: np.ndarray, k: int) -> ControlOutcome:
+        """mu(x, k) with how it was obtained; raises a ``ControllerError`` if there is none."""
+        x = np.asarray(x, dtype=float)
+        if not 0 <= k < self.result.N:
+            raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
+        out = self._attempt(self._primary[k], x, k, self.relaxation != "affine", False)
+        if isinstance(out, ControlOutcome):
+            return out
+        gauge = out
+        if self._fallback[k] is not None:
+            out = self._attempt(self._fallback[k], x, k, True, True)
+            if isinstance(out, ControlOutcome):
+                return out
+            gauge = min(gauge, out)
+        if not self.backend.contains(self.result.sets[k], x, tol=GAUGE_TOL):
+            raise StateOutsideSetError(
+                f"controller at k={k}: the state {x.tolist()} is not in Lambda_{k}", step=k, gauge=gauge)
+        raise ControllerInfeasibleError(
+            f"controller LP at k={k} is infeasible for a state in Lambda_{k} (target gauge "
+            f"{gauge:.6g} > 1): the chain violates its own guarantee", step=k, gauge=gauge)
+
+    def __call__(self, x: np.ndarray, k: int) -> np.ndarray:
+        return self.solve(x, k).u
+
+    def input_box(self, k: int) -> Box:
+        return self.problem.spec.inputs if self.input_set == "U" else self.result.input_box(k)

@@ -1,0 +1,123 @@
+"""Whitelist parser: expression strings from study files to sympy expressions.
+
+Strings are parsed with Python's ``ast`` in ``eval`` mode and translated node by node. Only
+numbers, the declared names, the constants ``pi`` and ``e``, the operators ``+ - * / **`` and
+calls of the functions in ``FUNCTIONS`` by bare name are accepted. Nothing is evaluated by
+``eval`` or ``sympify``, so a study file cannot run code: ``__import__('os')``, attribute
+access, subscripts, keywords and lambdas are all an ``ExpressionError``.
+"""
+
+from __future__ import annotations
+
+import ast
+from typing import Mapping
+
+import sympy as sp
+
+from .errors import ExpressionError
+
+#: The elementary functions an expression may call (each has an interval version in
+#: ``setreps.interval.FUNCTIONS``).
+FUNCTIONS: dict[str, sp.Function] = {
+    "sin": sp.sin,
+    "cos": sp.cos,
+    "tan": sp.tan,
+    "exp": sp.exp,
+    "log": sp.log,
+    "sqrt": sp.sqrt,
+    "abs": sp.Abs,
+    "atan": sp.atan,
+    "tanh": sp.tanh,
+    "sinh": sp.sinh,
+    "cosh": sp.cosh,
+}
+CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "e": sp.E}
+MAX_LENGTH = 10_000
+MAX_DEPTH = 100
+
+
+def number_to_sympy(value: float | int) -> sp.Expr:
+    """A number from a TOML file as the exact decimal it was written as (0.01 -> 1/100)."""
+    if isinstance(value, bool):
+        raise ExpressionError(f"expected a number, got the boolean {value}")
+    if isinstance(value, int):
+        return sp.Integer(value)
+    return sp.Rational(repr(float(value)))
+
+
+def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "expression") -> sp.Expr:
+    """Parse ``text`` into a sympy expression over ``names`` (symbols or numbers).
+
+    ``where`` names the place in the study file for the error message.
+    """
+    if isinstance(text, bool) or not isinstance(text, (str, int, float)):
+        raise ExpressionError(f"{where}: expected an expression string or a number, got {type(text).__name__}")
+    if not isinstance(text, str):
+        return number_to_sympy(text)
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"{where}: expression longer than {MAX_LENGTH} characters")
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as exc:
+        raise ExpressionError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
+    clash = set(names) & (set(FUNCTIONS) | set(CONSTANTS))
+    if clash:
+        raise ExpressionError(f"{where}: the names {sorted(clash)} are reserved")
+    return _Translator(names, where, text).visit(tree.body, 0)
+
+
+class _Translator:
+    _BINOPS = {
+        ast.Add: lambda a, b: a + b,
+        ast.Sub: lambda a, b: a - b,
+        ast.Mult: lambda a, b: a * b,
+        ast.Div: lambda a, b: a / b,
+        ast.Pow: lambda a, b: a**b,
+    }
+
+    def __init__(self, names: Mapping[str, sp.Expr], where: str, text: str) -> None:
+        self.names = names
+        self.where = where
+        self.text = text
+
+    def fail(self, node: ast.AST, what: str) -> ExpressionError:
+        col = getattr(node, "col_offset", 0)
+        return ExpressionError(f"{self.where}: {what} at column {col + 1} of {self.text!r}")
+
+    def visit(self, node: ast.AST, depth: int) -> sp.Expr:
+        if depth > MAX_DEPTH:
+            raise self.fail(node, "expression nested too deeply")
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                raise self.fail(node, f"literal {node.value!r} is not a number")
+            return number_to_sympy(node.value)
+        if isinstance(node, ast.Name):
+            if node.id in self.names:
+                return self.names[node.id]
+            if node.id in CONSTANTS:
+                return CONSTANTS[node.id]
+            raise self.fail(node, f"unknown name {node.id!r}")
+        if isinstance(node, ast.BinOp):
+            op = self._BINOPS.get(type(node.op))
+            if op is None:
+                raise self.fail(node, f"operator {type(node.op).__name__} is not allowed")
+            left = self.visit(node.left, depth + 1)
+            right = self.visit(node.right, depth + 1)
+            if isinstance(node.op, ast.Div) and right == 0:
+                raise self.fail(node, "division by zero")
+            return op(left, right)
+        if isinstance(node, ast.UnaryOp):
+            operand = self.visit(node.operand, depth + 1)
+            if isinstance(node.op, ast.USub):
+                return -operand
+            if isinstance(node.op, ast.UAdd):
+                return operand
+            raise self.fail(node, f"operator {type(node.op).__name__} is not allowed")
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
+                name = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
+                raise self.fail(node, f"call of {name!r} is not allowed (allowed: {sorted(FUNCTIONS)})")
+            if node.keywords or len(node.args) != 1:
+                raise self.fail(node, f"{node.func.id} takes exactly one positional argument")
+            return FUNCTIONS[node.func.id](self.visit(node.args[0], depth + 1))
+        raise self.fail(node, f"{type(node).__name__} is not allowed")

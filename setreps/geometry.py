@@ -1,0 +1,141 @@
+"""Backend-neutral geometry on ``LinearEncoding`` sets (LPs) and on planar polygons.
+
+Any polyhedral backend gets exact membership, support points, interval hulls and the exact
+largest inscribed box from its ``linear_encoding``; the functions here are the one place
+those LPs are written.
+"""
+
+from __future__ import annotations
+
+from itertools import product
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from .backend import LinearEncoding
+from .errors import SolverError
+from .lp import solve_lp
+
+
+def _blocks(enc: LinearEncoding):
+    n, q = enc.n, enc.q
+    Ex = enc.Ex.reshape(-1, n)
+    El = enc.El.reshape(-1, q)
+    Px = enc.Px.reshape(-1, n)
+    Pl = enc.Pl.reshape(-1, q)
+    return n, q, Ex, El, Px, Pl
+
+
+def gauge(enc: LinearEncoding, x: np.ndarray) -> float:
+    """min s such that x lies in the set scaled by s about its centre (inf if impossible).
+
+    x is in the set iff gauge <= 1 (up to solver tolerance).
+    """
+    n, q, Ex, El, Px, Pl = _blocks(enc)
+    x = np.asarray(x, float)
+    cost = np.r_[np.zeros(q), 1.0]
+    A_eq = np.hstack([El, np.zeros((El.shape[0], 1))])
+    b_eq = enc.e - Ex @ x
+    A_ub = np.hstack([Pl, -enc.p1[:, None]])
+    b_ub = enc.p0 - Px @ x
+    res = solve_lp(cost, A_ub, b_ub, A_eq if b_eq.size else None, b_eq if b_eq.size else None,
+                   lb=np.r_[np.full(q, -np.inf), 0.0], ub=np.inf, where="membership gauge LP")
+    if res.status == "infeasible":
+        return np.inf
+    if not res.optimal:
+        raise SolverError(f"membership gauge LP: {res.status}", status=res.status)
+    return float(res.x[-1])
+
+
+def support_point(enc: LinearEncoding, direction: np.ndarray) -> np.ndarray:
+    """argmax over the set of direction^T x (a boundary point; a vertex for a simplex basis)."""
+    n, q, Ex, El, Px, Pl = _blocks(enc)
+    d = np.asarray(direction, float)
+    cost = np.r_[-d, np.zeros(q)]
+    A_eq = np.hstack([Ex, El])
+    A_ub = np.hstack([Px, Pl])
+    res = solve_lp(cost, A_ub, enc.p0 + enc.p1, A_eq if enc.e.size else None,
+                   enc.e if enc.e.size else None, lb=-np.inf, ub=np.inf, where="support LP")
+    if not res.optimal:
+        raise SolverError(f"support LP: {res.status} (empty or unbounded set?)", status=res.status)
+    return res.x[:n]
+
+
+def interval_hull(enc: LinearEncoding) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the set by 2n support LPs."""
+    n = enc.n
+    eye = np.eye(n)
+    hi = np.array([support_point(enc, eye[i])[i] for i in range(n)])
+    lo = np.array([support_point(enc, -eye[i])[i] for i in range(n)])
+    return lo, hi
+
+
+def exact_inscribed_radius(enc: LinearEncoding, x: np.ndarray, *, symmetric: bool = True) -> float:
+    """The largest rho with x + rho [-1, 1]^n inside the set: one LP asking every vertex of the
+    box to be a point of the set (2^(n-1) vertices suffice if the set is symmetric about x)."""
+    n, q, Ex, El, Px, Pl = _blocks(enc)
+    x = np.asarray(x, float)
+    signs = np.array(list(product((-1.0, 1.0), repeat=n)))
+    if symmetric:
+        signs = signs[signs[:, 0] > 0]
+    V = len(signs)
+    nv = 1 + V * q
+    eq_rows, eq_rhs, ub_rows, ub_rhs = [], [], [], []
+    for j, sigma in enumerate(signs):
+        block = slice(1 + j * q, 1 + (j + 1) * q)
+        if enc.e.size:
+            row = np.zeros((Ex.shape[0], nv))
+            row[:, 0] = Ex @ sigma
+            row[:, block] = El
+            eq_rows.append(row)
+            eq_rhs.append(enc.e - Ex @ x)
+        if enc.p0.size:
+            row = np.zeros((Px.shape[0], nv))
+            row[:, 0] = Px @ sigma
+            row[:, block] = Pl
+            ub_rows.append(row)
+            ub_rhs.append(enc.p0 + enc.p1 - Px @ x)
+    cost = np.zeros(nv)
+    cost[0] = -1.0
+    res = solve_lp(cost,
+                   np.vstack(ub_rows) if ub_rows else None, np.concatenate(ub_rhs) if ub_rhs else None,
+                   np.vstack(eq_rows) if eq_rows else None, np.concatenate(eq_rhs) if eq_rhs else None,
+                   lb=np.r_[0.0, np.full(V * q, -np.inf)], ub=np.inf, where="inscribed box LP")
+    if res.status == "infeasible":
+        return 0.0
+    if not res.optimal:
+        raise SolverError(f"inscribed box LP: {res.status}", status=res.status)
+    return float(res.x[0])
+
+
+def zonotope_polygon(center: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Vertices, counter-clockwise, of the planar zonotope center + G [-1, 1]^p (G: 2 x p)."""
+    G = np.asarray(G, float)
+    G = G[:, np.abs(G).sum(axis=0) > 0]
+    if G.shape[1] == 0:
+        return np.asarray(center, float)[None, :]
+    flip = (G[1] < 0) | ((G[1] == 0) & (G[0] < 0))
+    G = np.where(flip, -G, G)
+    G = G[:, np.argsort(np.arctan2(G[1], G[0]))]
+    start = np.asarray(center, float) - G.sum(axis=1)
+    steps = np.concatenate([2 * G, -2 * G], axis=1).T
+    return start + np.vstack([np.zeros(2), np.cumsum(steps, axis=0)[:-1]])
+
+
+def polygon_of_points(points: np.ndarray) -> np.ndarray:
+    """Convex hull of planar points, counter-clockwise (degenerate inputs are returned as is)."""
+    pts = np.asarray(points, float)
+    try:
+        hull = ConvexHull(pts)
+    except (QhullError, ValueError):
+        return pts
+    return pts[hull.vertices]
+
+
+def polygon_area(vertices: np.ndarray) -> float:
+    """Shoelace area of a simple polygon given by its vertices in order."""
+    v = np.asarray(vertices, float)
+    if len(v) < 3:
+        return 0.0
+    x, y = v[:, 0], v[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))

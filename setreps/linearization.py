@@ -1,0 +1,73 @@
+"""Linearization along the nominal trajectory (eq. 7) and its error box (eq. 8, Lemma 5).
+
+A_k = D_x f(x~_k, u~_k), B_k = D_u f(x~_k, u~_k), c_k = f(x~_k, u~_k) - A_k x~_k - B_k u~_k.
+For boxes T_x = x~_k + [[-r_x, r_x]], T_u = u~_k + [[-r_u, r_u]],
+W(T_x, T_u) = W + [[-e, e]] with e_i = 1/2 [r_x; r_u]^T H_bar_i [r_x; r_u] (Lemma 5), where
+H_bar_i bounds |Hess[F_i]| entrywise over T_x x T_u by interval arithmetic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SingularJacobianError
+from .spec import ReachAvoidSpec
+from .system import System
+from .trajectory import NominalTrajectory
+
+#: A_k with a condition number above this is treated as singular (Assumption 1).
+MAX_CONDITION = 1e12
+_EPS = np.finfo(float).eps
+
+
+@dataclass(frozen=True, eq=False)
+class Linearization:
+    """A_k, B_k, c_k (eq. 7) for k = 0..N-1, with A_k^{-1}, and the error box of Lemma 5."""
+
+    system: System
+    traj: NominalTrajectory
+    w: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    A_inv: np.ndarray
+
+    def error_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
+        """e(T_x, T_u) of eq. (8), batched over K candidate boxes: rx (K, n), ru (K, m) -> (K, n).
+
+        All candidates of Algorithm 1 go through one interval evaluation. The quadratic form
+        is rounded upward (a sum of non-negative terms, inflated by its error bound).
+        """
+        rx = np.atleast_2d(rx)
+        ru = np.atleast_2d(ru)
+        z = np.concatenate([np.broadcast_to(self.traj.x[k], rx.shape),
+                            np.broadcast_to(self.traj.u[k], ru.shape)], axis=1)
+        r = np.concatenate([rx, ru], axis=1)
+        hbar = self.system.hessian_bounds(z - r, z + r)
+        e = 0.5 * np.einsum("kp,kipq,kq->ki", r, hbar, r)
+        d = r.shape[1]
+        return np.nextafter(e * (1.0 + 2.0 * (d * d + 2) * _EPS), np.inf)
+
+    def disturbance_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
+        """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. 8), batched like ``error_radius``."""
+        return np.nextafter(self.w + self.error_radius(k, rx, ru), np.inf)
+
+
+def linearize(system: System, traj: NominalTrajectory, spec: ReachAvoidSpec) -> Linearization:
+    """Eq. (7) along the whole trajectory; Assumption 1 is checked at every nominal point."""
+    x, u = traj.x[:-1], traj.u
+    A, B = system.jacobians(x, u)
+    c = system.f(x, u) - np.einsum("kij,kj->ki", A, x) - np.einsum("kij,kj->ki", B, u)
+    cond = np.linalg.cond(A)
+    bad = np.flatnonzero(~np.isfinite(cond) | (cond > MAX_CONDITION))
+    if bad.size:
+        k = int(bad[0])
+        raise SingularJacobianError(
+            f"Assumption 1: A_{k} = D_x f(x~_{k}, u~_{k}) is singular (condition number {cond[k]:.3g})",
+            step=k)
+    A_inv = np.linalg.inv(A)
+    for arr in (A, B, c, A_inv):
+        arr.setflags(write=False)
+    return Linearization(system, traj, np.asarray(spec.w, float), A, B, c, A_inv)

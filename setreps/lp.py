@@ -1,0 +1,259 @@
+"""Linear programs through HiGHS.
+
+Two ways in:
+- ``solve_lp``: a one-shot LP (the intersection LP of eq. 12, membership tests, interval
+  hulls). It goes to a reused ``highspy.Highs`` object (presolve off: these LPs are small and
+  dense), or, under ``lp_engine("linprog")``, to ``scipy.optimize.linprog`` (the baseline the
+  benchmarks compare against).
+- ``HighsModel``: a persistent model whose coefficients and bounds are changed in place and
+  re-solved from the previous basis (the online controller).
+
+Every result is checked: a status other than optimal/infeasible/unbounded, or a returned point
+that violates its constraints by more than ``FEASIBILITY_TOL``, raises ``SolverError``. An LP
+result is never turned into a set without that check.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+from dataclasses import dataclass
+from typing import Iterator
+
+import highspy
+import numpy as np
+
+from .errors import SolverError
+
+#: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
+FEASIBILITY_TOL = 1e-7
+INF = highspy.kHighsInf
+
+_state = threading.local()
+_ENGINES = ("highspy", "linprog")
+
+
+@contextlib.contextmanager
+def lp_engine(name: str) -> Iterator[None]:
+    """Route ``solve_lp`` to ``"highspy"`` (default) or ``"linprog"`` within the block."""
+    if name not in _ENGINES:
+        raise ValueError(f"unknown LP engine {name!r}; expected one of {_ENGINES}")
+    previous = getattr(_state, "engine", "highspy")
+    _state.engine = name
+    try:
+        yield
+    finally:
+        _state.engine = previous
+
+
+def current_engine() -> str:
+    return getattr(_state, "engine", "highspy")
+
+
+def new_highs() -> highspy.Highs:
+    """A silent HiGHS instance (the one-time banner of the library goes to /dev/null)."""
+    if not getattr(new_highs, "_bannered", False):
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 1)
+                h = highspy.Highs()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+        new_highs._bannered = True  # type: ignore[attr-defined]
+    else:
+        h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("presolve", "off")
+    return h
+
+
+def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Column-wise (start, index, value) of a dense matrix, zeros dropped."""
+    Mt = np.asarray(M, dtype=float).T
+    mask = Mt != 0.0
+    start = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).astype(np.int32)
+    index = np.nonzero(mask)[1].astype(np.int32)
+    return start, index, Mt[mask]
+
+
+@dataclass(frozen=True)
+class LPResult:
+    """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
+    only when optimal."""
+
+    status: str
+    x: np.ndarray | None = None
+    objective: float | None = None
+
+    @property
+    def optimal(self) -> bool:
+        return self.status == "optimal"
+
+
+def _stack(cost: np.ndarray, A_ub, b_ub, A_eq, b_eq):
+    nv = cost.size
+    A_ub = np.zeros((0, nv)) if A_ub is None else np.asarray(A_ub, float)
+    b_ub = np.zeros(0) if b_ub is None else np.asarray(b_ub, float)
+    A_eq = np.zeros((0, nv)) if A_eq is None else np.asarray(A_eq, float)
+    b_eq = np.zeros(0) if b_eq is None else np.asarray(b_eq, float)
+    return A_ub, b_ub, A_eq, b_eq
+
+
+def _check_point(x, A_ub, b_ub, A_eq, b_eq, lb, ub, where: str) -> None:
+    viol = 0.0
+    if b_ub.size:
+        viol = max(viol, float(np.max((A_ub @ x - b_ub) / (1.0 + np.abs(b_ub)))))
+    if b_eq.size:
+        viol = max(viol, float(np.max(np.abs(A_eq @ x - b_eq) / (1.0 + np.abs(b_eq)))))
+    with np.errstate(invalid="ignore"):
+        viol = max(viol, float(np.nanmax(np.r_[lb - x, x - ub, 0.0])))
+    if viol > FEASIBILITY_TOL:
+        raise SolverError(f"{where}: the solver's point violates its constraints by {viol:.3g}",
+                          status="residual")
+
+
+def solve_lp(
+    cost: np.ndarray,
+    A_ub: np.ndarray | None = None,
+    b_ub: np.ndarray | None = None,
+    A_eq: np.ndarray | None = None,
+    b_eq: np.ndarray | None = None,
+    lb: np.ndarray | float = 0.0,
+    ub: np.ndarray | float = np.inf,
+    *,
+    where: str = "LP",
+) -> LPResult:
+    """min cost^T x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub (dense data)."""
+    cost = np.asarray(cost, dtype=float)
+    nv = cost.size
+    A_ub, b_ub, A_eq, b_eq = _stack(cost, A_ub, b_ub, A_eq, b_eq)
+    lb = np.broadcast_to(np.asarray(lb, float), (nv,))
+    ub = np.broadcast_to(np.asarray(ub, float), (nv,))
+    if current_engine() == "linprog":
+        result = _solve_linprog(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
+    else:
+        result = _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
+    if result.optimal:
+        _check_point(result.x, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
+    return result
+
+
+def _solve_linprog(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
+    from scipy.optimize import linprog
+
+    res = linprog(cost, A_ub=A_ub if b_ub.size else None, b_ub=b_ub if b_ub.size else None,
+                  A_eq=A_eq if b_eq.size else None, b_eq=b_eq if b_eq.size else None,
+                  bounds=np.column_stack([np.where(np.isinf(lb), None, lb),
+                                          np.where(np.isinf(ub), None, ub)]),
+                  method="highs-ds")
+    if res.status == 0:
+        return LPResult("optimal", np.asarray(res.x), float(res.fun))
+    if res.status == 2:
+        return LPResult("infeasible")
+    if res.status == 3:
+        return LPResult("unbounded")
+    raise SolverError(f"{where}: linprog failed: {res.message}", status=str(res.status))
+
+
+def _one_shot_highs() -> highspy.Highs:
+    h = getattr(_state, "highs", None)
+    if h is None:
+        h = _state.highs = new_highs()
+    return h
+
+
+def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
+    h = _one_shot_highs()
+    A = np.vstack([A_ub, A_eq])
+    rl = np.r_[np.full(b_ub.size, -INF), b_eq]
+    ru = np.r_[b_ub, b_eq]
+    lp = highspy.HighsLp()
+    lp.num_col_ = cost.size
+    lp.num_row_ = A.shape[0]
+    lp.col_cost_ = cost
+    lp.col_lower_ = np.where(np.isinf(lb), -INF, lb)
+    lp.col_upper_ = np.where(np.isinf(ub), INF, ub)
+    lp.row_lower_ = rl
+    lp.row_upper_ = ru
+    start, index, value = dense_to_csc(A)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = start
+    lp.a_matrix_.index_ = index
+    lp.a_matrix_.value_ = value
+    lp.a_matrix_.num_col_ = cost.size
+    lp.a_matrix_.num_row_ = A.shape[0]
+    h.passModel(lp)
+    return _run(h, where, cost.size)
+
+
+_STATUS = {
+    highspy.HighsModelStatus.kOptimal: "optimal",
+    highspy.HighsModelStatus.kInfeasible: "infeasible",
+    highspy.HighsModelStatus.kUnbounded: "unbounded",
+}
+
+
+def _run(h: highspy.Highs, where: str, ncols: int) -> LPResult:
+    h.run()
+    model_status = h.getModelStatus()
+    status = _STATUS.get(model_status)
+    if status is None and model_status == highspy.HighsModelStatus.kUnboundedOrInfeasible:
+        status = "infeasible"
+    if status is None:
+        raise SolverError(f"{where}: HiGHS returned {h.modelStatusToString(model_status)}",
+                          status=h.modelStatusToString(model_status))
+    if status != "optimal":
+        return LPResult(status)
+    x = np.asarray(h.getSolution().col_value[:ncols], dtype=float)
+    return LPResult("optimal", x, float(h.getInfo().objective_function_value))
+
+
+class HighsModel:
+    """A persistent HiGHS LP (rows l <= A x <= u, bounds lb <= x <= ub) for repeated solves with
+    changed coefficients and bounds; each solve starts from the previous basis."""
+
+    def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP") -> None:
+        self.where = where
+        self.h = new_highs()
+        cost = np.asarray(cost, float)
+        A = np.asarray(A, float)
+        self.ncols = cost.size
+        lp = highspy.HighsLp()
+        lp.num_col_ = cost.size
+        lp.num_row_ = A.shape[0]
+        lp.col_cost_ = cost
+        lp.col_lower_ = np.where(np.isinf(lb), -INF, lb)
+        lp.col_upper_ = np.where(np.isinf(ub), INF, ub)
+        lp.row_lower_ = np.where(np.isinf(row_lower), -INF, row_lower)
+        lp.row_upper_ = np.where(np.isinf(row_upper), INF, row_upper)
+        start, index, value = dense_to_csc(A)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = start
+        lp.a_matrix_.index_ = index
+        lp.a_matrix_.value_ = value
+        lp.a_matrix_.num_col_ = cost.size
+        lp.a_matrix_.num_row_ = A.shape[0]
+        self.h.passModel(lp)
+
+    def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
+        for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
+            self.h.changeCoeff(r, c, v)
+
+    def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        self.h.changeRowsBounds(rows.size, rows.astype(np.int32),
+                                np.where(np.isinf(lower), -INF, lower),
+                                np.where(np.isinf(upper), INF, upper))
+
+    def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        self.h.changeColsBounds(cols.size, cols.astype(np.int32),
+                                np.where(np.isinf(lower), -INF, lower),
+                                np.where(np.isinf(upper), INF, upper))
+
+    def set_cost(self, cost: np.ndarray) -> None:
+        self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), np.asarray(cost, float))
+
+    def solve(self) -> LPResult:
+        return _run(self.h, self.where, self.ncols)
