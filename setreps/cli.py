@@ -1,0 +1,94 @@
+"""The ``setreps`` command line: a thin layer over the Python API.
+
+Exit codes: 0 success, 1 the computation ran but failed its goal (an empty backward set, an
+unsafe rollout, a controller failure), 2 bad input (study file, options, data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .errors import InputError, SetrepsError
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .run import run_study
+
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
+    run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
+                    on_error="record")
+    s = run.summary
+    keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
+            "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
+            "inscribed_radius_lambda0", "error"]
+    for key in keys:
+        if key in s:
+            value = s[key]
+            print(f"{key:>26}: {value:.6g}" if isinstance(value, float) else f"{key:>26}: {value}")
+    print(f"{'outputs':>26}: {out}")
+    return 0 if s["ok"] else 1
+
+
+def _cmd_backends(args: argparse.Namespace) -> int:
+    from .registry import describe_all
+
+    entries = describe_all()
+    if args.json:
+        print(json.dumps(entries, indent=2, default=str))
+        return 0
+    for e in entries:
+        print(f"{e['name']}  ({e['target']})")
+        if "error" in e:
+            print(f"    unavailable: {e['error']}")
+            continue
+        if e.get("description"):
+            print(f"    {e['description']}")
+        for op, tag in e["tags"].items():
+            print(f"    {op:<24} {tag}")
+        if e.get("options"):
+            print(f"    options: {e['options']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="setreps", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run one study on one backend: summary.json, steps.csv, figure.png")
+    r.add_argument("study", help="a study file or the name of a built-in study (e.g. dubins)")
+    r.add_argument("--backend", default="zonotope", help="a registered backend (see `setreps backends`)")
+    r.add_argument("--out", help="output folder (default runs/STUDY_BACKEND)")
+    r.add_argument("--rollouts", type=int, help="closed-loop rollouts (default: the study's)")
+    r.add_argument("--seed", type=int, help="seed of the rollouts (default: the study's)")
+    r.set_defaults(func=_cmd_run)
+
+    b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=_cmd_backends)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except InputError as exc:
+        _report(exc)
+        return 2
+    except SetrepsError as exc:
+        _report(exc)
+        return 1
+
+
+def _report(exc: BaseException) -> None:
+    print(f"setreps: {type(exc).__name__}: {exc}", file=sys.stderr)
+    for note in getattr(exc, "__notes__", []):
+        print(f"  ({note})", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""One study on one backend, end to end: nominal -> tubes -> Theorem 8 -> controller ->
+rollouts, with its outputs (``summary.json``, ``steps.csv``, ``figure.png``, ``sets.npz``).
+
+``run_study`` is what ``setreps run`` calls; everything it writes is also in the returned
+``RunResult``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .backend import SetBackend
+from .controller import TrackingController
+from .errors import ComputationError, StudyFileError
+from .problem import TrackingProblem, prepare_problem
+from .recursion import BackwardOptions, BackwardResult, backward_recursion
+from .registry import accepted_options, get_backend, load_class
+from .simulate import RolloutReport, rollouts
+from .studyfile import Study, load_study
+from .trajectory import NominalTrajectory
+
+
+@dataclass
+class RunResult:
+    """Everything one run produced; ``error`` is set (and later stages missing) if a stage
+    failed with a ``ComputationError``."""
+
+    study: Study
+    backend: SetBackend
+    problem: TrackingProblem
+    result: BackwardResult | None
+    controller: TrackingController | None
+    report: RolloutReport | None
+    summary: dict[str, Any]
+    steps: pd.DataFrame
+    error: ComputationError | None = None
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def load_nominal(study: Study, seed: int | None = None) -> NominalTrajectory:
+    """The study's nominal trajectory: its file, or the planner with its seed."""
+    nominal = study.nominal
+    if "file" in nominal:
+        return NominalTrajectory.load(nominal["file"])
+    from .planning import plan_nominal
+
+    return plan_nominal(study.system, study.spec, nominal["planner"],
+                        seed=nominal.get("seed", 0) if seed is None else seed,
+                        **nominal.get("planner_options", {}))
+
+
+def build_problem(study: Study) -> TrackingProblem:
+    """Validate the nominal trajectory against eq. (2), then tubes and linearization."""
+    return prepare_problem(study.system, study.spec, load_nominal(study), float(study.backward["alpha"]))
+
+
+def make_backend(study: Study, backend: str | SetBackend | type[SetBackend] | None = None,
+                 **overrides: Any) -> SetBackend:
+    """The backend with the study's options: shared ones from [backward] (epsilon, order)
+    and its own [backends.NAME] table, then ``overrides``."""
+    if isinstance(backend, SetBackend):
+        return get_backend(backend)
+    name = "zonotope" if backend is None else backend
+    cls = load_class(name) if isinstance(name, str) else name
+    opts = accepted_options(cls, study.backward, study.backend_options(cls.name))
+    return get_backend(cls, **{**opts, **overrides})
+
+
+def backward_options(study: Study, progress: bool | None = None) -> BackwardOptions:
+    b = study.backward
+    return BackwardOptions(nsc_max=int(b["nsc_max"]), delta_sc=b.get("delta_sc"), progress=progress)
+
+
+def steps_table(result: BackwardResult) -> pd.DataFrame:
+    """One row per k = 0..N: Algorithm 1's choice, sizes, complexity, seconds."""
+    backend, problem = result.backend, result.problem
+    n, m = problem.system.n, problem.system.m
+    rows = []
+    for k, s in enumerate(result.sets):
+        row: dict[str, Any] = {"k": k}
+        rec = result.steps[k] if k < result.N else None
+        x = problem.traj.x[k]
+        hull = backend.interval_hull(s)
+        row["size"] = rec.size if rec else backend.size(s)
+        row["size_reduced"] = rec.size_reduced if rec else backend.size(s)
+        row["inscribed_radius"] = backend.inscribed_radius(s, x)
+        for i in range(n):
+            row[f"hull_radius_{i + 1}"] = float(max(hull.hi[i] - x[i], x[i] - hull.lo[i]))
+        for key, value in backend.complexity(s).items():
+            row[key] = value
+        if rec:
+            for key, value in rec.complexity_unreduced.items():
+                row[f"{key}_unreduced"] = value
+            row["candidate"] = rec.candidate
+            row["candidates_evaluated"] = rec.candidates_evaluated
+            row["seconds"] = rec.seconds
+        rx = rec.rx if rec else problem.tubes.x_radius[k]
+        for i in range(n):
+            row[f"rx_{i + 1}"] = rx[i]
+        for j in range(m):
+            row[f"ru_{j + 1}"] = rec.ru[j] if rec else np.nan
+        for i in range(n):
+            row[f"w_bar_{i + 1}"] = rec.w_bar[i] if rec else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("setreps", "numpy", "scipy", "sympy", "highspy", "cvxpy", "pandas"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "missing"
+    return out
+
+
+def run_study(study: Study | str | Path, backend: str | SetBackend | None = None, *,
+              rollouts_count: int | None = None, seed: int | None = None,
+              out: str | Path | None = None, progress: bool | None = None,
+              on_error: str = "raise", figure: bool = True,
+              backend_options: dict[str, Any] | None = None) -> RunResult:
+    """Run a study on one backend; write the outputs to ``out`` if given.
+
+    ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
+    failure) into ``RunResult.error`` with the outputs written so far; ``"raise"`` re-raises.
+    """
+    if on_error not in ("raise", "record"):
+        raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")
+    study = study if isinstance(study, Study) else load_study(study)
+    be = make_backend(study, backend, **(backend_options or {}))
+    problem = build_problem(study)
+    sim = study.simulation
+    count = int(sim["rollouts"] if rollouts_count is None else rollouts_count)
+    seed = int(sim["seed"] if seed is None else seed)
+    summary: dict[str, Any] = {
+        "study": study.name, "backend": be.name, "backend_params": be.params, "N": problem.N,
+        "n": problem.system.n, "m": problem.system.m, "tubes_seconds": problem.tubes_seconds,
+        "controller": dict(study.controller), "seed": seed, "versions": versions(),
+        "machine": f"{platform.machine()} {platform.system()} ({platform.node()})",
+    }
+    result = controller = report = None
+    steps = pd.DataFrame()
+    error: ComputationError | None = None
+    try:
+        t0 = time.perf_counter()
+        result = backward_recursion(problem, be, backward_options(study, progress))
+        summary["brs_seconds"] = time.perf_counter() - t0
+        x0 = problem.traj.x[0]
+        summary["lambda0_contains_x0"] = bool(be.contains(result.sets[0], x0))
+        summary["size_lambda0"] = float(be.size(result.sets[0]))
+        summary["inscribed_radius_lambda0"] = float(be.inscribed_radius(result.sets[0], x0))
+        steps = steps_table(result)
+        ctl = study.controller
+        controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
+        report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),
+                          initial=sim["initial"])
+        summary.update(report.summary())
+    except ComputationError as exc:
+        if on_error == "raise":
+            raise
+        error = exc
+        summary["error"] = f"{type(exc).__name__}: {exc}"
+        summary.setdefault("lambda0_contains_x0", False)
+    summary["ok"] = bool(error is None and summary.get("lambda0_contains_x0") and report is not None
+                         and summary["unsafe"] == 0 and summary["missed_target"] == 0
+                         and summary["infeasible"] == 0)
+    run = RunResult(study, be, problem, result, controller, report, summary, steps, error)
+    if out is not None:
+        write_outputs(run, Path(out), figure=figure)
+    return run
+
+
+def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
+    """summary.json, steps.csv, sets.npz (every Lambda_k, serialized) and figure.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    run.files["summary"] = out / "summary.json"
+    run.files["summary"].write_text(json.dumps(run.summary, indent=2, default=_json_default) + "\n")
+    run.files["steps"] = out / "steps.csv"
+    run.steps.to_csv(run.files["steps"], index=False)
+    if run.result is not None:
+        run.files["sets"] = out / "sets.npz"
+        save_sets(run.result, run.files["sets"])
+    if figure:
+        from .plotting import figure_run
+
+        run.files["figure"] = out / "figure.png"
+        figure_run(run, run.files["figure"])
+
+
+def save_sets(result: BackwardResult, path: Path) -> None:
+    """Every Lambda_k as the backend's arrays, keyed ``k{k}_{name}``, plus the chosen boxes."""
+    arrays: dict[str, np.ndarray] = {}
+    for k, s in enumerate(result.sets):
+        for key, value in result.backend.to_arrays(s).items():
+            arrays[f"k{k}_{key}"] = np.asarray(value)
+    arrays["rx"] = result.rx()
+    arrays["ru"] = result.ru()
+    arrays["w_bar"] = result.w_bar()
+    arrays["x_nominal"] = result.problem.traj.x
+    arrays["u_nominal"] = result.problem.traj.u
+    np.savez_compressed(path, backend=np.array(result.backend.name), N=np.array(result.N), **arrays)
+
+
+def load_sets(backend: SetBackend, path: Path) -> list[Any]:
+    """Inverse of ``save_sets``: the list Lambda_0..Lambda_N."""
+    with np.load(path, allow_pickle=False) as data:
+        N = int(data["N"])
+        out = []
+        for k in range(N + 1):
+            prefix = f"k{k}_"
+            out.append(backend.from_arrays({key[len(prefix):]: data[key] for key in data.files
+                                            if key.startswith(prefix)}))
+        return out
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
