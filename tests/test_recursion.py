@@ -1,0 +1,106 @@
+"""Theorem 8 / Algorithm 1 on the backend contract (zonotope backend, external Dubins data)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backends.zonotope import ZonotopeBackend
+from setreps.backend import Tag
+from setreps.controller import TrackingController
+from setreps.errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError
+from setreps.geometry import gauge
+from setreps.recursion import BackwardOptions, backward_recursion, optimized_boxes
+from tests.oracles import box_vertices
+
+OPTS = BackwardOptions(1000, [1, 1, 0.4, 0.4, 1], progress=False)
+
+
+@pytest.fixture(scope="module")
+def ext_result(ext_problem):
+    return backward_recursion(ext_problem, ZonotopeBackend(epsilon=0.1, order=30), OPTS)
+
+
+def test_chain_reaches_k0_and_contains_x0(ext_result, ext_problem):
+    be = ext_result.backend
+    assert ext_result.N == ext_problem.N == 61
+    assert be.contains(ext_result.sets[0], ext_problem.traj.x[0])
+    for k, s in enumerate(ext_result.sets):
+        # every Lambda_k is centred at x~_k and lies in T_x,k (inside Xo \ Xu)
+        np.testing.assert_allclose(s.c, ext_problem.traj.x[k], atol=1e-12)
+        assert ext_result.state_box(k).contains_box(be.interval_hull(s), tol=1e-9)
+        assert s.num_generators <= 90
+    for rec in ext_result.steps:
+        assert rec.size > 0 and rec.seconds > 0 and rec.candidates_evaluated >= rec.candidate + 1
+        np.testing.assert_array_less(0, rec.rx)
+
+
+def test_one_step_guarantee_holds_for_the_nonlinear_system(ext_result, ext_problem, rng):
+    """Lemma 1 + Lemma 5 in action: from points of Lambda_k (extreme points included) the
+    eq. (15) controller's input takes f(x, u) + w into Lambda_{k+1} for every vertex w of W."""
+    ctl = TrackingController(ext_result, "eq15", "inf")
+    system, w = ext_problem.system, ext_problem.spec.w
+    for k in range(0, ext_problem.N, 6):
+        nxt = ext_result.sets[k + 1].encoding()
+        for x in ext_result.backend.sample(ext_result.sets[k], rng, 12):
+            u = ctl(x, k)
+            assert ext_result.input_box(k).contains(u, tol=1e-9)
+            for v in box_vertices(w):
+                assert gauge(nxt, system.f(x, u) + v) <= 1 + 1e-7
+
+
+def test_algorithm1_keeps_a_running_maximum(ext_problem):
+    """Sizes 0, 0, 1, 3, 2, 5: the printed Algorithm 1 (m never updated) would accept 2 since
+    2 >= 0; with the running maximum it stops at the first decrease and returns candidate 3."""
+    script = [0.0, 0.0, 1.0, 3.0, 2.0, 5.0]
+
+    class Scripted(ZonotopeBackend):
+        calls = 0
+
+        def difference(self, minuend):  # never empty, so every candidate reaches size()
+            return lambda w_bar, final=False: minuend
+
+        def size(self, s):
+            out = script[min(Scripted.calls, len(script) - 1)]
+            Scripted.calls += 1
+            return out
+
+    be = Scripted(epsilon=0.1)
+    factors = OPTS.factors(5)
+    lam = be.from_box(ext_problem.tubes.state_box(ext_problem.N))
+    i, *_rest, evaluated, size = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
+    assert (i, evaluated, size) == (3, 5, 3.0)
+
+
+def test_empty_step_is_a_typed_error_naming_k(ext_problem):
+    from setreps.problem import prepare_problem
+
+    spec = ext_problem.spec.with_disturbance(np.array([0.5, 0.5, 0.5]))
+    problem = prepare_problem(ext_problem.system, spec, ext_problem.traj, 0.99)
+    with pytest.raises(EmptyBackwardSetError, match=f"k={problem.N - 1}") as err:
+        backward_recursion(problem, ZonotopeBackend(), BackwardOptions(20, [1, 1, .4, .4, 1], progress=False))
+    assert err.value.step == problem.N - 1
+
+
+def test_the_recursion_refuses_outer_operators(ext_problem):
+    class Outer(ZonotopeBackend):
+        name = "outer_zonotope"
+        tags = {**ZonotopeBackend.tags, "reduce": Tag.OUTER}
+
+    with pytest.raises(ContractError, match="outer"):
+        backward_recursion(ext_problem, Outer(), OPTS)
+
+    class Untagged(ZonotopeBackend):
+        tags = {k: v for k, v in ZonotopeBackend.tags.items() if k != "intersect_box"}
+
+    with pytest.raises(ContractError, match="intersect_box"):
+        backward_recursion(ext_problem, Untagged(), OPTS)
+
+
+def test_options_are_checked():
+    with pytest.raises(ShapeError, match="delta_sc"):
+        BackwardOptions(10, [1, 1]).factors(5)
+    with pytest.raises(StudyFileError, match="delta_sc"):
+        BackwardOptions(10, [1, 1, 2, 1, 1]).factors(5)
+    f = BackwardOptions(3, [1, 0.5]).factors(2)
+    np.testing.assert_allclose(f, [[1, 1], [1, 0.5], [1, 0.25], [1, 0.125]])
