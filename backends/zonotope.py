@@ -20,7 +20,7 @@ from setreps.backend import LinearEncoding, SetBackend, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge, zonotope_polygon
-from setreps.lp import solve_lp
+from setreps.lp import WarmStartLP, dense_to_csc
 
 #: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
 #: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
@@ -46,6 +46,15 @@ class Zonotope:
         object.__setattr__(self, "c", c)
         object.__setattr__(self, "G", G)
 
+    @classmethod
+    def _computed(cls, c: np.ndarray, G: np.ndarray) -> "Zonotope":
+        """Wrap arrays computed by the operators below without re-validating them (the hot
+        path of Algorithm 1); ``ZonotopeBackend.reduce`` validates each Lambda_k once."""
+        z = object.__new__(cls)
+        object.__setattr__(z, "c", c)
+        object.__setattr__(z, "G", G)
+        return z
+
     @property
     def dim(self) -> int:
         return self.c.size
@@ -55,10 +64,10 @@ class Zonotope:
         return self.G.shape[1]
 
     def affine_map(self, M: np.ndarray, t: np.ndarray) -> "Zonotope":
-        return Zonotope(M @ self.c + t, M @ self.G)
+        return Zonotope._computed(M @ self.c + t, M @ self.G)
 
     def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "Zonotope":
-        return Zonotope(self.c + center, np.hstack([self.G, generators]))
+        return Zonotope._computed(self.c + center, np.hstack([self.G, generators]))
 
     def hull_radius(self) -> np.ndarray:
         return np.abs(self.G).sum(axis=1)
@@ -174,6 +183,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             raise StudyFileError(f"eq. (12) needs epsilon in (0, 1], got {self.params['epsilon']}")
         if float(self.params["order"]) < 1:
             raise StudyFileError(f"the order o must be >= 1, got {self.params['order']}")
+        self._lp = WarmStartLP("intersection LP of eq. (12)")
 
     # -- recursion operators -------------------------------------------------------------------
     def from_box(self, box: Box) -> Zonotope:
@@ -192,7 +202,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             if scale.min() <= 0.0:
                 return None
             alive = scale > DEAD_GENERATOR
-            return Zonotope(c, G[:, alive] * scale[alive])
+            return Zonotope._computed(c, G[:, alive] * scale[alive])
 
         return lemma6
 
@@ -216,10 +226,13 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         n, p = G.shape
         abs_g, abs_gp = np.abs(G), np.abs(Gp)
         alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
-        A_ub = np.block([[np.eye(p), abs_gp], [abs_g, np.eye(n)]])
+        A_ub = np.zeros((p + n, p + n))
+        A_ub[:p, p:] = abs_gp
+        A_ub[p:, :p] = abs_g
+        A_ub[np.diag_indices(p + n)] = 1.0
         b_ub = np.r_[np.ones(p), r]
-        res = solve_lp(-np.ones(p + n), A_ub, b_ub, lb=np.r_[np.full(p, alpha_min), np.zeros(n)],
-                       where="intersection LP of eq. (12)")
+        res = self._lp.solve(-np.ones(p + n), np.r_[np.full(p, alpha_min), np.zeros(n)],
+                             np.full(p + n, np.inf), np.full(p + n, -np.inf), b_ub, *dense_to_csc(A_ub))
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
@@ -228,7 +241,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         theta = min(1.0, float(np.min(b_ub / np.maximum(lhs, 1e-300))))  # exact feasibility of (11)
         eta, xi = theta * v[:p], theta * v[p:]
         keep_xi = xi > 0
-        return Zonotope(s.c, np.hstack([G * eta, np.diag(xi)[:, keep_xi]]))
+        return Zonotope._computed(s.c, np.hstack([G * eta, np.diag(xi)[:, keep_xi]]))
 
     def reduce(self, s: Zonotope) -> Zonotope:
         G = s.G[:, np.abs(s.G).sum(axis=0) > 0]

@@ -165,27 +165,31 @@ def _one_shot_highs() -> highspy.Highs:
     return h
 
 
-def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
-    h = _one_shot_highs()
-    A = np.vstack([A_ub, A_eq])
-    rl = np.r_[np.full(b_ub.size, -INF), b_eq]
-    ru = np.r_[b_ub, b_eq]
+def _make_lp(cost, lb, ub, row_lower, row_upper, start, index, value) -> highspy.HighsLp:
+    """A HighsLp from column-wise data (infinite bounds mapped to HiGHS's infinity)."""
     lp = highspy.HighsLp()
     lp.num_col_ = cost.size
-    lp.num_row_ = A.shape[0]
+    lp.num_row_ = row_lower.size
     lp.col_cost_ = cost
     lp.col_lower_ = np.where(np.isinf(lb), -INF, lb)
     lp.col_upper_ = np.where(np.isinf(ub), INF, ub)
-    lp.row_lower_ = rl
-    lp.row_upper_ = ru
-    start, index, value = dense_to_csc(A)
+    lp.row_lower_ = np.where(np.isinf(row_lower), -INF, row_lower)
+    lp.row_upper_ = np.where(np.isinf(row_upper), INF, row_upper)
     lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
     lp.a_matrix_.start_ = start
     lp.a_matrix_.index_ = index
     lp.a_matrix_.value_ = value
     lp.a_matrix_.num_col_ = cost.size
-    lp.a_matrix_.num_row_ = A.shape[0]
-    h.passModel(lp)
+    lp.a_matrix_.num_row_ = row_lower.size
+    return lp
+
+
+def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
+    h = _one_shot_highs()
+    A = np.vstack([A_ub, A_eq])
+    rl = np.r_[np.full(b_ub.size, -INF), b_eq]
+    ru = np.r_[b_ub, b_eq]
+    h.passModel(_make_lp(cost, lb, ub, rl, ru, *dense_to_csc(A)))
     return _run(h, where, cost.size)
 
 
@@ -219,24 +223,10 @@ class HighsModel:
         self.where = where
         self.h = new_highs()
         cost = np.asarray(cost, float)
-        A = np.asarray(A, float)
         self.ncols = cost.size
-        lp = highspy.HighsLp()
-        lp.num_col_ = cost.size
-        lp.num_row_ = A.shape[0]
-        lp.col_cost_ = cost
-        lp.col_lower_ = np.where(np.isinf(lb), -INF, lb)
-        lp.col_upper_ = np.where(np.isinf(ub), INF, ub)
-        lp.row_lower_ = np.where(np.isinf(row_lower), -INF, row_lower)
-        lp.row_upper_ = np.where(np.isinf(row_upper), INF, row_upper)
-        start, index, value = dense_to_csc(A)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = start
-        lp.a_matrix_.index_ = index
-        lp.a_matrix_.value_ = value
-        lp.a_matrix_.num_col_ = cost.size
-        lp.a_matrix_.num_row_ = A.shape[0]
-        self.h.passModel(lp)
+        self.h.passModel(_make_lp(cost, np.asarray(lb, float), np.asarray(ub, float),
+                                  np.asarray(row_lower, float), np.asarray(row_upper, float),
+                                  *dense_to_csc(A)))
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
         for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
@@ -257,3 +247,41 @@ class HighsModel:
 
     def solve(self) -> LPResult:
         return _run(self.h, self.where, self.ncols)
+
+
+class WarmStartLP:
+    """A sequence of LPs of the same shape (given column-wise), each solved from the previous
+    optimal basis: the candidates of Algorithm 1 and consecutive steps give similar LPs.
+
+    Under ``lp_engine("linprog")`` every LP goes to ``scipy.optimize.linprog`` instead (the
+    benchmark baseline)."""
+
+    def __init__(self, where: str = "LP") -> None:
+        self.where = where
+        self.h: highspy.Highs | None = None
+        self._basis = None
+        self._shape: tuple[int, int] | None = None
+
+    def solve(self, cost, lb, ub, row_lower, row_upper, start, index, value) -> LPResult:
+        """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise).
+
+        The caller checks feasibility of the returned point for its own purposes."""
+        cost = np.asarray(cost, float)
+        if current_engine() == "linprog":
+            A = np.zeros((row_lower.size, cost.size))
+            cols = np.repeat(np.arange(cost.size), np.diff(start))
+            A[index, cols] = value
+            ub_rows = np.isfinite(row_upper)
+            lo_rows = np.isfinite(row_lower)
+            return solve_lp(cost, np.vstack([A[ub_rows], -A[lo_rows]]),
+                            np.r_[row_upper[ub_rows], -row_lower[lo_rows]], lb=lb, ub=ub, where=self.where)
+        if self.h is None:
+            self.h = new_highs()
+        shape = (cost.size, row_lower.size)
+        self.h.passModel(_make_lp(cost, lb, ub, row_lower, row_upper, start, index, value))
+        if self._basis is not None and shape == self._shape:
+            self.h.setBasis(self._basis)
+        result = _run(self.h, self.where, cost.size)
+        if result.optimal:
+            self._basis, self._shape = self.h.getBasis(), shape
+        return result
