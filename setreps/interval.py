@@ -15,6 +15,7 @@ real value of the expression lies in the output interval.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Callable
 
 import numpy as np
@@ -71,8 +72,8 @@ class Interval:
     @staticmethod
     def rational(p: int, q: int) -> "Interval":
         """Enclosure of p/q."""
-        v = np.float64(p) / np.float64(q)
-        if v * q == p and abs(p) < 2**53 and abs(q) < 2**53:
+        v = np.float64(int(p) / int(q))  # Python's int / int is correctly rounded
+        if Fraction(float(v)) == Fraction(int(p), int(q)):  # exact test: fl(1/3) * 3 == 1
             return Interval(v)
         return Interval(_down(v), _up(v))
 
