@@ -202,7 +202,7 @@ def ilog(x: Interval) -> Interval:
     if np.any(x.hi <= 0):
         raise ValueError("log of an interval that is entirely non-positive")
     with np.errstate(divide="ignore"):
-        lo = np.where(x.lo > 0, _down(np.log(np.maximum(x.lo, 1e-320)), LIBM_ULPS), _NEG)
+        lo = np.where(x.lo > 0, _down(np.log(np.where(x.lo > 0, x.lo, 1.0)), LIBM_ULPS), _NEG)
     return Interval(lo, _up(np.log(x.hi), LIBM_ULPS))
 
 
