@@ -164,6 +164,8 @@ def _pow_nonneg(a: np.ndarray, k: int, upward: bool) -> np.ndarray:
 def ipow(x: Interval, k: int) -> Interval:
     """Integer power x**k (k may be negative; an even power of an interval containing 0 has
     lower end 0)."""
+    if int(k) != k:
+        raise TypeError(f"ipow needs an integer exponent, got {k!r}")
     k = int(k)
     if k == 0:
         return Interval(np.ones_like(x.lo))
