@@ -114,7 +114,7 @@ class Interval:
     def reciprocal(self) -> "Interval":
         """1 / [lo, hi]; the whole real line if the interval contains 0."""
         contains_zero = (self.lo <= 0.0) & (self.hi >= 0.0)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):  # 1 / subnormal overflows to inf
             lo = np.where(contains_zero, _NEG, _down(1.0 / self.hi))
             hi = np.where(contains_zero, _POS, _up(1.0 / self.lo))
         return Interval(lo, hi)
@@ -244,7 +244,8 @@ def _hits(lo: np.ndarray, hi: np.ndarray, phase: float, period: float) -> np.nda
 def _periodic(x: Interval, fn: Callable[[np.ndarray], np.ndarray], max_phase: float, min_phase: float) -> Interval:
     """sin/cos: values at the endpoints, plus +-1 where the interval contains an extremum."""
     two_pi = 2.0 * math.pi
-    a, b = fn(x.lo), fn(x.hi)
+    with np.errstate(invalid="ignore"):  # sin(+-inf) is NaN; such an interval is `wide`
+        a, b = fn(x.lo), fn(x.hi)
     lo = _down(np.minimum(a, b), LIBM_ULPS)
     hi = _up(np.maximum(a, b), LIBM_ULPS)
     wide = (x.hi - x.lo) >= two_pi
@@ -264,7 +265,7 @@ def isin(x: Interval) -> Interval:
 def itan(x: Interval) -> Interval:
     """tan is increasing between its poles; an interval containing a pole gives the line."""
     pole = _hits(x.lo, x.hi, math.pi / 2, math.pi) | ((x.hi - x.lo) >= math.pi)
-    with np.errstate(over="ignore"):
+    with np.errstate(over="ignore", invalid="ignore"):  # tan(+-inf): such an interval has a pole
         lo = np.where(pole, _NEG, _down(np.tan(x.lo), LIBM_ULPS))
         hi = np.where(pole, _POS, _up(np.tan(x.hi), LIBM_ULPS))
     return Interval(lo, hi)
