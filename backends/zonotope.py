@@ -20,7 +20,7 @@ from setreps.backend import LinearEncoding, SetBackend, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge, zonotope_polygon
-from setreps.lp import WarmStartLP, dense_to_csc
+from setreps.lp import WarmStartLP
 
 #: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
 #: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
@@ -149,6 +149,19 @@ def reduce_merge(G: np.ndarray, limit: int) -> np.ndarray:
     return merged
 
 
+def _eq11_columns(abs_g: np.ndarray, abs_gp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Column-wise matrix of eq. (11) in the variables (eta, xi):
+    rows [I_p, |G^+|] (eta + |G^+| xi <= 1) and [|G|, I_n] (|G| eta + xi <= r)."""
+    n, p = abs_g.shape
+    eta_index = np.hstack([np.arange(p)[:, None], np.broadcast_to(p + np.arange(n), (p, n))])
+    eta_value = np.hstack([np.ones((p, 1)), abs_g.T])
+    xi_index = np.hstack([np.broadcast_to(np.arange(p), (n, p)), (p + np.arange(n))[:, None]])
+    xi_value = np.hstack([abs_gp.T, np.ones((n, 1))])
+    start = np.r_[np.arange(p + 1) * (n + 1), p * (n + 1) + np.arange(1, n + 1) * (p + 1)]
+    return (start.astype(np.int32), np.r_[eta_index.ravel(), xi_index.ravel()].astype(np.int32),
+            np.r_[eta_value.ravel(), xi_value.ravel()])
+
+
 REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "sum": reduce_sum,
     "signed_sum": reduce_signed_sum,
@@ -226,18 +239,15 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         n, p = G.shape
         abs_g, abs_gp = np.abs(G), np.abs(Gp)
         alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
-        A_ub = np.zeros((p + n, p + n))
-        A_ub[:p, p:] = abs_gp
-        A_ub[p:, :p] = abs_g
-        A_ub[np.diag_indices(p + n)] = 1.0
         b_ub = np.r_[np.ones(p), r]
         res = self._lp.solve(-np.ones(p + n), np.r_[np.full(p, alpha_min), np.zeros(n)],
-                             np.full(p + n, np.inf), np.full(p + n, -np.inf), b_ub, *dense_to_csc(A_ub))
+                             np.full(p + n, np.inf), np.full(p + n, -np.inf), b_ub,
+                             *_eq11_columns(abs_g, abs_gp))
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         v = np.maximum(res.x, 0.0)
-        lhs = A_ub @ v
+        lhs = np.r_[v[:p] + abs_gp @ v[p:], abs_g @ v[:p] + v[p:]]
         theta = min(1.0, float(np.min(b_ub / np.maximum(lhs, 1e-300))))  # exact feasibility of (11)
         eta, xi = theta * v[:p], theta * v[p:]
         keep_xi = xi > 0

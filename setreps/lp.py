@@ -165,23 +165,18 @@ def _one_shot_highs() -> highspy.Highs:
     return h
 
 
-def _make_lp(cost, lb, ub, row_lower, row_upper, start, index, value) -> highspy.HighsLp:
-    """A HighsLp from column-wise data (infinite bounds mapped to HiGHS's infinity)."""
-    lp = highspy.HighsLp()
-    lp.num_col_ = cost.size
-    lp.num_row_ = row_lower.size
-    lp.col_cost_ = cost
-    lp.col_lower_ = np.where(np.isinf(lb), -INF, lb)
-    lp.col_upper_ = np.where(np.isinf(ub), INF, ub)
-    lp.row_lower_ = np.where(np.isinf(row_lower), -INF, row_lower)
-    lp.row_upper_ = np.where(np.isinf(row_upper), INF, row_upper)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_ = start
-    lp.a_matrix_.index_ = index
-    lp.a_matrix_.value_ = value
-    lp.a_matrix_.num_col_ = cost.size
-    lp.a_matrix_.num_row_ = row_lower.size
-    return lp
+def _pass(h: highspy.Highs, cost, lb, ub, row_lower, row_upper, start, index, value) -> None:
+    """Load a column-wise LP into ``h`` (the array form of passModel: no HighsLp object)."""
+    cost = np.asarray(cost, float)
+    status = h.passModel(
+        cost.size, len(row_lower), len(value), 1, 1, 0.0, cost,
+        np.where(np.isinf(lb), -INF, lb).astype(float), np.where(np.isinf(ub), INF, ub).astype(float),
+        np.where(np.isinf(row_lower), -INF, row_lower).astype(float),
+        np.where(np.isinf(row_upper), INF, row_upper).astype(float),
+        np.asarray(start, np.int32), np.asarray(index, np.int32), np.asarray(value, float),
+        np.zeros(cost.size, np.int32))
+    if status == highspy.HighsStatus.kError:  # kWarning: e.g. tiny entries dropped
+        raise SolverError(f"HiGHS refused the model ({status})", status=str(status))
 
 
 def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
@@ -189,7 +184,7 @@ def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
     A = np.vstack([A_ub, A_eq])
     rl = np.r_[np.full(b_ub.size, -INF), b_eq]
     ru = np.r_[b_ub, b_eq]
-    h.passModel(_make_lp(cost, lb, ub, rl, ru, *dense_to_csc(A)))
+    _pass(h, cost, lb, ub, rl, ru, *dense_to_csc(A))
     return _run(h, where, cost.size)
 
 
@@ -224,9 +219,8 @@ class HighsModel:
         self.h = new_highs()
         cost = np.asarray(cost, float)
         self.ncols = cost.size
-        self.h.passModel(_make_lp(cost, np.asarray(lb, float), np.asarray(ub, float),
-                                  np.asarray(row_lower, float), np.asarray(row_upper, float),
-                                  *dense_to_csc(A)))
+        _pass(self.h, cost, np.asarray(lb, float), np.asarray(ub, float),
+              np.asarray(row_lower, float), np.asarray(row_upper, float), *dense_to_csc(A))
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
         for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
@@ -278,7 +272,7 @@ class WarmStartLP:
         if self.h is None:
             self.h = new_highs()
         shape = (cost.size, row_lower.size)
-        self.h.passModel(_make_lp(cost, lb, ub, row_lower, row_upper, start, index, value))
+        _pass(self.h, cost, lb, ub, row_lower, row_upper, start, index, value)
         if self._basis is not None and shape == self._shape:
             self.h.setBasis(self._basis)
         result = _run(self.h, self.where, cost.size)
