@@ -112,11 +112,12 @@ class Interval:
     __rmul__ = __mul__
 
     def reciprocal(self) -> "Interval":
-        """1 / [lo, hi]; the whole real line if the interval contains 0."""
-        contains_zero = (self.lo <= 0.0) & (self.hi >= 0.0)
+        """1 / [lo, hi]; the whole real line if 0 is inside, [1/hi, inf] for [0, hi] and
+        [-inf, 1/lo] for [lo, 0] (1/x on the part where it is defined)."""
+        line = ((self.lo < 0.0) & (self.hi > 0.0)) | ((self.lo == 0.0) & (self.hi == 0.0))
         with np.errstate(divide="ignore", over="ignore"):  # 1 / subnormal overflows to inf
-            lo = np.where(contains_zero, _NEG, _down(1.0 / self.hi))
-            hi = np.where(contains_zero, _POS, _up(1.0 / self.lo))
+            lo = np.where(line | (self.hi == 0.0), _NEG, _down(1.0 / self.hi))
+            hi = np.where(line | (self.lo == 0.0), _POS, _up(1.0 / self.lo))
         return Interval(lo, hi)
 
     def __truediv__(self, other: object) -> "Interval":
