@@ -121,7 +121,11 @@ def compile_interval(
 
     def fn(intervals: Sequence[iv.Interval]) -> list[iv.Interval]:
         shape = np.broadcast_shapes(*(np.shape(x.lo) for x in intervals))
-        return [r if isinstance(r, iv.Interval) else iv.Interval(np.broadcast_to(r, shape))
-                for r in raw(*intervals)]
+        out = []
+        for r in raw(*intervals):
+            r = r if isinstance(r, iv.Interval) else iv.Interval(r)
+            # constant entries (_K[i], shape ()) get the shape of the batch too
+            out.append(iv.Interval(np.broadcast_to(r.lo, shape), np.broadcast_to(r.hi, shape)))
+        return out
 
     return fn
