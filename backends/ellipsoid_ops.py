@@ -1,0 +1,461 @@
+"""Numerical kernels of the ellipsoid backend (notes/algorithms.md §4 and §8).
+
+Ellipsoids are E(q, Q) = q + L B2 with Q = L L^T. Every inner operator below is either a
+closed form with a proof in its docstring, or a semidefinite program whose answer is
+re-checked (and shrunk until the check passes) before it becomes a set:
+
+- ``ball_image_radius``: a certified upper bound on max_{||u|| <= 1} ||a + K u|| (the
+  Lagrange dual of the trust-region problem; lossless by the S-lemma), the containment check
+  "a + K B2 inside B2" used to verify SDP answers.
+- Minkowski difference E minus a box: homothetic shrink (notes §4.3 item 2) and the exact
+  maximum-volume inscribed ellipsoid of E minus the box (``DifferenceSDP``, notes §4.3 item 3).
+- Minkowski sum E plus a zonotope: the closed-form best inner ellipsoid of a sum of two
+  ellipsoids, vol factor prod(1 + sigma_i) (notes §4.2).
+- E intersected with a co-centred box: closed-form shrinks (notes §4.4 (a), (b) and a
+  per-axis variant) and the maximum-volume inscribed ellipsoid (``IntersectionSDP``, Boyd and
+  Vandenberghe 2004, §8.4.2).
+- The controller problem of eq. (15) for an ellipsoidal target (an SOCP in u), solved exactly
+  for m = 2 by bisection on ||u||_inf with an exact 2-D box-constrained least-squares test
+  (``EllipsoidStepSolver``, notes §8).
+
+All SDPs are posed in coordinates normalized by the minuend (its ellipsoid becomes the unit
+ball), so their data is O(1) however thin the ellipsoid is.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import lru_cache
+from itertools import product
+
+import cvxpy as cp
+import numpy as np
+from scipy.linalg.lapack import dtrtri
+from scipy.optimize import lsq_linear
+
+from setreps.backend import StepSolution
+from setreps.errors import SolverError, StudyFileError
+from setreps.tracking_lp import OBJECTIVES
+
+#: Every closed-form inner result is scaled about its centre by (1 - ROUNDING_SHRINK): the
+#: proofs are in exact arithmetic, the floating-point construction errs by ~n eps relative.
+ROUNDING_SHRINK = 1e-12
+#: An SDP answer is kept only if it passes its containment check with this relative slack
+#: (in the normalized coordinates, where the containing set is the unit ball or unit box).
+CONTAINMENT_MARGIN = 1e-9
+#: A factor whose smallest |R_ii| in a QR factorization is below this times the largest is
+#: treated as rank deficient (the set is not full-dimensional).
+DEGENERATE_TOL = 1e-12
+#: Bisection steps of the scalar dual in ``ball_image_radius`` (the bound is valid at every
+#: step; 40 make its relative excess ~4^-40, far below CONTAINMENT_MARGIN).
+DUAL_BISECTIONS = 40
+#: The controller's bisection on t = ||u - u_ref||_inf stops when the bracket is below this
+#: times (1 + t): u is then optimal to that relative accuracy (its feasibility is exact).
+T_TOL = 1e-10
+#: A returned control must put the next state at gauge <= s (1 + VERIFY_TOL) in the target
+#: (s = 1, or the scaling asked for); otherwise the solver raises ``SolverError``.
+VERIFY_TOL = 1e-9
+#: SDP statuses whose answer is worth checking (the check decides, not the status).
+SDP_USABLE = ("optimal", "optimal_inaccurate")
+
+
+@lru_cache(maxsize=None)
+def orthant_signs(n: int, half: bool = True) -> np.ndarray:
+    """Sign patterns sigma in {-1, 1}^n (rows); with ``half`` only those with sigma_1 = 1,
+    one of each +-pair (enough for a set symmetric about the point in question)."""
+    signs = np.array(list(product((-1.0, 1.0), repeat=n)))
+    if half:
+        signs = signs[signs[:, 0] > 0]
+    signs.setflags(write=False)
+    return signs
+
+
+def lower_factor(G: np.ndarray) -> np.ndarray | None:
+    """The Cholesky factor L (lower triangular, positive diagonal) of G G^T, computed from G
+    by a QR factorization of G^T (G^T = Q R gives G G^T = R^T R) so that the condition number
+    is not squared. None if G is rank deficient (relative to DEGENERATE_TOL)."""
+    R = np.linalg.qr(np.asarray(G, float).T, mode="r")
+    d = np.diag(R)
+    scale = np.abs(d).max(initial=0.0)
+    if scale == 0.0 or np.abs(d).min() <= DEGENERATE_TOL * scale or not np.all(np.isfinite(R)):
+        return None
+    return (R * np.sign(d)[:, None]).T
+
+
+def log_abs_det_lower(L: np.ndarray) -> float:
+    return float(np.log(np.abs(np.diag(L))).sum())
+
+
+# ---------------------------------------------------------------------------------------------
+# Containment certificate
+# ---------------------------------------------------------------------------------------------
+
+
+def ball_image_radius(A: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Upper bounds on max_{||u||_2 <= 1} ||a + K u||_2 for every column a of A (n, V).
+
+    With K = U diag(sigma) W^T and b = U^T a, weak Lagrange duality gives, for every
+    mu > sigma_max^2,
+
+        max ||a + K u||^2 <= D(mu) = mu + ||a||^2 + sum_i sigma_i^2 b_i^2 / (mu - sigma_i^2),
+
+    and the S-lemma makes min_mu D(mu) equal to the maximum (the trust-region problem has no
+    duality gap). D is convex; its minimiser lies in [sigma_max^2, sigma_max^2 + sqrt(S)],
+    S = sum sigma_i^2 b_i^2 (there D' >= 0); bisection on D' converges to it, and D is
+    evaluated at the upper end of the bracket, a point where it is a valid bound (D is flat
+    at its minimum, so DUAL_BISECTIONS halvings leave a relative excess of about 4^-steps).
+    So ``a + K B2`` lies in the unit ball iff the returned value is <= 1 (up to rounding).
+    """
+    A = np.asarray(A, float)
+    U, sig, _ = np.linalg.svd(np.asarray(K, float))
+    s2 = (sig**2)[:, None]
+    w = s2 * (U.T @ A) ** 2
+    a2 = (A**2).sum(axis=0)
+    smax = float(s2[0, 0]) if s2.size else 0.0
+    S = w.sum(axis=0)
+    live = S > 0
+    lo = np.full(A.shape[1], smax)
+    hi = smax + np.where(live, np.sqrt(S), 1.0)  # columns with S = 0 need no search
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(DUAL_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            up = (w / (mid - s2) ** 2).sum(axis=0) <= 1.0
+            hi = np.where(up, mid, hi)
+            lo = np.where(up, lo, mid)
+        terms = (w / (hi - s2)).sum(axis=0)
+    return np.sqrt(np.where(live, hi + a2 + terms, smax + a2))
+
+
+def fit_scale(A: np.ndarray, K: np.ndarray, limit: float) -> float:
+    """A t in [0, 1] with max_v max_{||u|| <= 1} ||a_v + t K u|| <= limit, as large as one
+    secant step allows (1 if t = 1 passes, 0 if none is found).
+
+    f(t) = max_v max_u ||a_v + t K u|| is convex in t, so f(t) <= (1 - t) f(0) + t f(1) and the
+    t at which this chord reaches ``limit`` is feasible; it is re-checked anyway."""
+    f1 = float(ball_image_radius(A, K).max())
+    if f1 <= limit:
+        return 1.0
+    f0 = float(np.sqrt((A**2).sum(axis=0)).max())
+    if f0 >= limit:
+        return 0.0
+    t = (limit - f0) / (f1 - f0)
+    return t if float(ball_image_radius(A, t * K).max()) <= limit else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Minkowski difference E(q, L L^T) minus the box [-w_bar, w_bar]
+# ---------------------------------------------------------------------------------------------
+
+
+def homothetic_scale(vertex_images: np.ndarray) -> float:
+    """s = 1 - max_v ||L^{-1} v|| (notes §4.3 item 2): E(q, s^2 Q) + box inside E(q, Q).
+
+    Proof: for z = q + s L u (||u|| <= 1) and a box vertex v, ||L^{-1}(z + v - q)|| <=
+    s + ||L^{-1} v|| <= 1; the box is the convex hull of its vertices and E is convex. The
+    maximum of the convex ||L^{-1} w|| over the box is at a vertex, and by symmetry one of
+    each +-pair suffices, so ``vertex_images`` holds the 2^(n-1) columns L^{-1} diag(w) sigma.
+    The shrink is exact within the homothets of E."""
+    return 1.0 - float(np.sqrt((vertex_images**2).sum(axis=0)).max())
+
+
+class DifferenceSDP:
+    """Maximum-volume ellipsoid C B2 (C symmetric PSD) with a_v + C B2 inside B2 for every
+    column a_v of a parameter matrix (n, 2^(n-1)) (notes §4.3 item 3).
+
+    In the coordinates x = q + L z of the minuend E(q, L L^T), "E' + box inside E" for a
+    co-centred E' = q + L C B2 is "a_v + C B2 inside B2 for every box vertex image
+    a_v = L^{-1} v" (the vertices suffice by convexity, one of each +-pair by symmetry). Each
+    such containment is, by the S-procedure (lossless for one quadratic constraint), the LMI
+
+        [[I, a_v, C], [a_v^T, 1 - lambda_v, 0], [C, 0, lambda_v I]] >= 0,  lambda_v >= 0,
+
+    and log det C is maximised. The MVIE of the (centrally symmetric) difference is centred
+    at q, so this is the exact maximum-volume inscribed ellipsoid of E minus the box. Built
+    once per dimension with a cvxpy Parameter (DPP), re-solved per call.
+    """
+
+    def __init__(self, n: int, solver: str) -> None:
+        V = 2 ** (n - 1)
+        self.solver = solver
+        self.vertices = cp.Parameter((n, V))
+        self.C = cp.Variable((n, n), symmetric=True)
+        lam = cp.Variable(V, nonneg=True)
+        eye = np.eye(n)
+        zero_col, zero_row = np.zeros((n, 1)), np.zeros((1, n))
+        constraints = []
+        for v in range(V):
+            a = cp.reshape(self.vertices[:, v], (n, 1), order="F")
+            one_minus = cp.reshape(1 - lam[v], (1, 1), order="F")
+            lmi = cp.bmat([[eye, a, self.C], [a.T, one_minus, zero_row],
+                           [self.C, zero_col, lam[v] * eye]])
+            constraints.append(lmi >> 0)
+        self.problem = cp.Problem(cp.Maximize(cp.log_det(self.C)), constraints)
+
+    def solve(self, vertex_images: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """(C symmetric PSD, or None if the solver gave no usable answer; the status)."""
+        self.vertices.value = vertex_images
+        return _solve_symmetric(self.problem, self.C, self.solver)
+
+
+class IntersectionSDP:
+    """Maximum-volume ellipsoid C B2 (C symmetric PSD) inside B2 and inside the slabs
+    |p_i^T z| <= 1, with P = (p_i^T) a parameter (Boyd and Vandenberghe 2004, §8.4.2).
+
+    With x = x~ + L z, E(x~, L L^T) is the unit ball and the co-centred box x~ + [-r, r] is
+    {z : |p_i^T z| <= 1}, P = diag(r)^{-1} L. The MVIE of a symmetric set is co-centred; an
+    ellipsoid C B2 lies in B2 iff C <= I (C symmetric PSD) and in the slab i iff
+    ||C p_i|| <= 1 (its support function). Built once per dimension (DPP), re-solved per call.
+    """
+
+    def __init__(self, n: int, solver: str) -> None:
+        self.solver = solver
+        self.P = cp.Parameter((n, n))
+        self.C = cp.Variable((n, n), symmetric=True)
+        constraints = [np.eye(n) - self.C >> 0, cp.norm(self.P @ self.C, 2, axis=1) <= 1]
+        self.problem = cp.Problem(cp.Maximize(cp.log_det(self.C)), constraints)
+
+    def solve(self, P: np.ndarray) -> tuple[np.ndarray | None, str]:
+        self.P.value = P
+        return _solve_symmetric(self.problem, self.C, self.solver)
+
+
+def _solve_symmetric(problem: cp.Problem, C: cp.Variable, solver: str) -> tuple[np.ndarray | None, str]:
+    """Solve; return (the symmetric PSD factor with the same image of B2 (|eigenvalues|), the
+    status), the factor None if the solver failed. The caller verifies containment."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": we verify
+            problem.solve(solver=solver)
+    except cp.error.SolverError:
+        return None, "solver_error"
+    if problem.status not in SDP_USABLE or C.value is None or not np.all(np.isfinite(C.value)):
+        return None, str(problem.status)
+    vals, vecs = np.linalg.eigh(0.5 * (C.value + C.value.T))
+    return (vecs * np.abs(vals)) @ vecs.T, str(problem.status)
+
+
+# ---------------------------------------------------------------------------------------------
+# Minkowski sum with a zonotope, intersection with a box: closed forms
+# ---------------------------------------------------------------------------------------------
+
+
+def inner_sum_factor(G1: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, float]:
+    """The best inner ellipsoid of (G1 B2) + (G2 B2) among {(G1 + G2 S) B2 : ||S|| <= 1}
+    (notes §4.2): with the thin SVD G1^{-1} G2 = U Sigma V^T and S = V U^T,
+
+        F = G1 + G2 V U^T = G1 (I + U Sigma U^T),   log|det F| = log|det G1| + sum log(1 + sigma_i).
+
+    Inner: F u = G1 u + G2 (S u) with ||S u|| <= ||u||. G1 (n, n) invertible, G2 (n, m).
+    Returns (F, log|det F| - log|det G1|)."""
+    M = np.linalg.solve(G1, G2)
+    U, sig, Vt = np.linalg.svd(M, full_matrices=False)
+    return G1 + G2 @ (Vt.T @ U.T), float(np.log1p(sig).sum())
+
+
+def inner_zonotope_sum(G1: np.ndarray, Gz: np.ndarray) -> np.ndarray:
+    """A factor F with F B2 inside (G1 B2) + (Gz B_inf^p) (an ellipsoid plus a zonotope).
+
+    Candidates (the largest volume wins): (i) the zonotope replaced by its inscribed
+    ellipsoid Gz B2 (inside Gz B_inf, since B2 inside B_inf; for p = 2 generators this is the
+    maximum-volume ellipsoid of the parallelogram) and ``inner_sum_factor``; (ii) the
+    generators added one segment at a time (a segment g [-1, 1] = g B2^1 exactly), in the
+    given and in the reversed order. Each candidate is inner by the same argument."""
+    Gz = Gz[:, np.abs(Gz).sum(axis=0) > 0]
+    if Gz.shape[1] == 0:
+        return G1
+    best, best_gain = inner_sum_factor(G1, Gz)
+    if Gz.shape[1] > 1:
+        for order in (range(Gz.shape[1]), range(Gz.shape[1] - 1, -1, -1)):
+            F, gain = G1, 0.0
+            for j in order:
+                F, g = inner_sum_factor(F, Gz[:, j:j + 1])
+                gain += g
+            if gain > best_gain:
+                best, best_gain = F, gain
+    return best
+
+
+def intersection_closed_forms(L: np.ndarray, Linv: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The largest-volume of three closed-form inner ellipsoids of E(x~, L L^T) intersected
+    with x~ + [-r, r] (notes §4.4), as a factor F (the set is x~ + F B2):
+
+    (a) s L, s = min(1, min_i r_i / ||L_i||) (||L_i|| = sqrt(Q_ii) = half-width of E along e_i);
+    (b) t diag(r), t = min(1, 1 / ||L^{-1} diag(r)||_2) (the box's MVIE, shrunk into E);
+    (c) tau diag(d) L, d_i = min(1, r_i / ||L_i||), tau = min(1, 1 / ||L^{-1} diag(d) L||_2)
+        (each axis cut to the box, then shrunk back into E).
+
+    Inner: F B2 lies in the box iff ||F_i|| <= r_i for every row i (support along +-e_i), and
+    in E iff ||L^{-1} F||_2 <= 1; each candidate is scaled to meet both."""
+    half = np.sqrt((L**2).sum(axis=1))
+    d = np.minimum(1.0, r / half)
+    cand = [d.min() * L]
+    cand.append(min(1.0, 1.0 / np.linalg.norm(Linv * r, 2)) * np.diag(r))
+    Fd = d[:, None] * L
+    cand.append(min(1.0, 1.0 / np.linalg.norm(Linv @ Fd, 2)) * Fd)
+    logdets = [np.linalg.slogdet(F)[1] for F in cand]
+    return cand[int(np.argmax(logdets))]
+
+
+# ---------------------------------------------------------------------------------------------
+# The controller problem (eq. 15) for an ellipsoidal target
+# ---------------------------------------------------------------------------------------------
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def box_least_squares_2d(H: tuple[float, float, float], g: tuple[float, float], c: float,
+                         lo: tuple[float, float], hi: tuple[float, float]) -> tuple[float, float, float]:
+    """min over lo <= u <= hi of q(u) = u^T H u + 2 g^T u + c (H = K^T K, g = K^T a,
+    c = ||a||^2, so q = ||a + K u||^2), exactly, for u in R^2. Returns (u1, u2, q).
+
+    A convex quadratic on a box attains its minimum at the unconstrained minimiser if that lies
+    in the box, otherwise on an edge (if the minimiser set is a line through the box, it also
+    meets the boundary); on each edge the 1-D minimum is the clamped stationary point. All
+    five candidates are evaluated and the smallest value wins."""
+    h11, h12, h22 = H
+    g1, g2 = g
+
+    def q(u1: float, u2: float) -> float:
+        return c + 2.0 * (g1 * u1 + g2 * u2) + h11 * u1 * u1 + 2.0 * h12 * u1 * u2 + h22 * u2 * u2
+
+    cands = []
+    det = h11 * h22 - h12 * h12
+    if det > 0.0:
+        u1, u2 = (h12 * g2 - h22 * g1) / det, (h12 * g1 - h11 * g2) / det
+        if lo[0] <= u1 <= hi[0] and lo[1] <= u2 <= hi[1]:
+            cands.append((u1, u2))
+    for u1 in (lo[0], hi[0]):
+        u2 = -(g2 + h12 * u1) / h22 if h22 > 0.0 else 0.0
+        cands.append((u1, _clamp(u2, lo[1], hi[1])))
+    for u2 in (lo[1], hi[1]):
+        u1 = -(g1 + h12 * u2) / h11 if h11 > 0.0 else 0.0
+        cands.append((_clamp(u1, lo[0], hi[0]), u2))
+    best = min(cands, key=lambda u: q(*u))
+    return best[0], best[1], max(q(*best), 0.0)
+
+
+def box_least_squares(K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+    """min over lo <= u <= hi of ||a + K u||^2 for any m (bounded-variable least squares,
+    Stark and Parker 1995, an exact active-set method; fixed coordinates are eliminated)."""
+    free = hi > lo
+    u = lo.astype(float).copy()
+    if free.any():
+        rhs = -(a + K[:, ~free] @ lo[~free])
+        sol = lsq_linear(K[:, free], rhs, bounds=(lo[free], hi[free]), method="bvls")
+        if not sol.success:
+            raise SolverError(f"controller box least squares: {sol.message}", status=str(sol.status))
+        u[free] = np.clip(sol.x, lo[free], hi[free])
+    res = a + K @ u
+    return u, float(res @ res)
+
+
+class EllipsoidStepSolver:
+    """``StepSolver`` (setreps.backend) for the target E(q, L L^T), notes §8:
+
+        min objective over u in [lo, hi]  s.t.  ||L^{-1}(y + M u - q)||_2 <= s     (an SOCP)
+
+    With a = L^{-1}(y - q), K = L^{-1} M the constraint is ||a + K u|| <= s. Objectives as in
+    setreps.tracking_lp: "inf" min ||u||_inf, "tracking" min ||u - u~||_inf, "interior" min
+    the gauge ||a + K u||. The gauge problem is a box-constrained least squares, solved
+    exactly (closed form for m = 2, BVLS otherwise). For the two max-norm objectives, with
+    u = u_ref + v, the smallest t for which the box [lo, hi] - u_ref intersected with
+    [-t, t]^m contains a feasible v is found by bisection, each test being that exact least
+    squares; the returned u is the feasible end of the final bracket (optimal to T_TOL).
+    Every returned u is re-checked: u in the box, gauge <= s (1 + VERIFY_TOL).
+    """
+
+    def __init__(self, q: np.ndarray, Linv: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 objective: str, u_nominal: np.ndarray) -> None:
+        if objective not in OBJECTIVES:
+            raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
+        self.q, self.Linv = q, Linv
+        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+        self.objective = objective
+        m = self.lo.size
+        self.ref = np.asarray(u_nominal, float) if objective == "tracking" else np.zeros(m)
+        self.m = m
+
+    def _reduce(self, y: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.Linv @ (np.asarray(y, float) - self.q), self.Linv @ np.asarray(M, float)
+
+    def _box_ls(self, K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                quad) -> tuple[np.ndarray, float]:
+        """min over [lo, hi] of ||a + K u||^2: the closed form for m = 2 (``quad`` = its
+        precomputed H, g, c), BVLS otherwise (``quad`` None)."""
+        if quad is None:
+            return box_least_squares(K, a, lo, hi)
+        H, g, c = quad
+        u1, u2, val = box_least_squares_2d(H, g, c, (lo[0], lo[1]), (hi[0], hi[1]))
+        return np.array([u1, u2]), val
+
+    def _quad(self, K: np.ndarray, a: np.ndarray):
+        if self.m != 2:
+            return None
+        H = K.T @ K
+        g = K.T @ a
+        return ((float(H[0, 0]), float(H[0, 1]), float(H[1, 1])), (float(g[0]), float(g[1])),
+                float(a @ a))
+
+    def _min_norm(self, a: np.ndarray, K: np.ndarray, s: float) -> np.ndarray | None:
+        """argmin ||u - ref||_inf over u in [lo, hi] with ||a + K u|| <= s (None if empty)."""
+        a = a + K @ self.ref
+        lo, hi = self.lo - self.ref, self.hi - self.ref
+        quad = self._quad(K, a)
+        s2 = s * s
+        v, val = self._box_ls(K, a, lo, hi, quad)
+        if val > s2:
+            return None
+        t_lo = max(0.0, float(np.max(lo)), float(np.max(-hi)))
+        t_hi = max(float(np.max(-lo)), float(np.max(hi)), t_lo)
+        best = v
+        v, val = self._box_ls(K, a, np.maximum(lo, -t_lo), np.minimum(hi, t_lo), quad)
+        if val <= s2:
+            return v + self.ref
+        while t_hi - t_lo > T_TOL * (1.0 + t_hi):
+            t = 0.5 * (t_lo + t_hi)
+            v, val = self._box_ls(K, a, np.maximum(lo, -t), np.minimum(hi, t), quad)
+            if val <= s2:
+                t_hi, best = t, v
+            else:
+                t_lo = t
+        return best + self.ref
+
+    def _verified(self, u: np.ndarray, y: np.ndarray, M: np.ndarray, s: float) -> StepSolution:
+        u = np.clip(u, self.lo, self.hi)
+        gauge = float(np.linalg.norm(self.Linv @ (np.asarray(y, float) + np.asarray(M, float) @ u - self.q)))
+        if gauge > s * (1.0 + VERIFY_TOL):
+            raise SolverError(f"ellipsoid controller: the returned input puts the next state at gauge "
+                              f"{gauge:.12g} > {s:.12g}", status="residual")
+        return StepSolution(u, gauge)
+
+    def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
+        a, K = self._reduce(y, M)
+        if self.objective == "interior":
+            u, val = self._box_ls(K, a, self.lo, self.hi, self._quad(K, a))
+            if val > s_max * s_max:
+                return None
+        else:
+            u = self._min_norm(a, K, s_max)
+            if u is None:
+                return None
+        return self._verified(u, y, M, s_max)
+
+    def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
+        return self.solve_scaled(y, M, 1.0)
+
+    def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
+        """min over u in the box of ||L^{-1}(y + M u - q)|| (the target's gauge)."""
+        a, K = self._reduce(y, M)
+        _, val = self._box_ls(K, a, self.lo, self.hi, self._quad(K, a))
+        return float(np.sqrt(val))
+
+
+def triangular_inverse(L: np.ndarray) -> np.ndarray:
+    """L^{-1} for lower-triangular L (LAPACK dtrtri; called directly because
+    scipy.linalg.solve_triangular costs milliseconds per 3x3 call under a threaded OpenBLAS)."""
+    inv, info = dtrtri(np.asarray(L, float), lower=1)
+    if info != 0:
+        raise SolverError(f"triangular inverse: LAPACK dtrtri info={info}", status=str(info))
+    return inv
