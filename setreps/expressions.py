@@ -10,6 +10,7 @@ access, subscripts, keywords and lambdas are all an ``ExpressionError``.
 from __future__ import annotations
 
 import ast
+import math
 from typing import Mapping
 
 import sympy as sp
@@ -42,6 +43,8 @@ def number_to_sympy(value: float | int) -> sp.Expr:
         raise ExpressionError(f"expected a number, got the boolean {value}")
     if isinstance(value, int):
         return sp.Integer(value)
+    if not math.isfinite(value):
+        raise ExpressionError(f"expected a finite number, got {value}")
     return sp.Rational(repr(float(value)))
 
 
