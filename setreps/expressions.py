@@ -63,6 +63,8 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "e
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError):  # e.g. 9000 unary minus signs overflow the parser
+        raise ExpressionError(f"{where}: expression nested too deeply ({len(text)} characters)") from None
     clash = set(names) & (set(FUNCTIONS) | set(CONSTANTS))
     if clash:
         raise ExpressionError(f"{where}: the names {sorted(clash)} are reserved")
