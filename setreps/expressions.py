@@ -71,6 +71,14 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "e
     return _Translator(names, where, text).visit(tree.body, 0)
 
 
+def _short(value: sp.Expr) -> str:
+    try:
+        text = str(value)
+    except ValueError:  # an integer beyond Python's str() digit limit
+        return "(a huge number)"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 class _Translator:
     _BINOPS = {
         ast.Add: lambda a, b: a + b,
@@ -90,6 +98,14 @@ class _Translator:
         return ExpressionError(f"{self.where}: {what} at column {col + 1} of {self.text!r}")
 
     def visit(self, node: ast.AST, depth: int) -> sp.Expr:
+        value = self._visit(node, depth)
+        # sympy folds constants: log(0) = zoo, 0**-1 = zoo, sqrt(-1) = I, (-1)**(1/3) complex
+        if value.has(sp.zoo, sp.nan, sp.oo, sp.S.NegativeInfinity) or (
+                value.is_number and value.is_extended_real is False):
+            raise self.fail(node, f"the value {_short(value)} is not a finite real number")
+        return value
+
+    def _visit(self, node: ast.AST, depth: int) -> sp.Expr:
         if depth > MAX_DEPTH:
             raise self.fail(node, "expression nested too deeply")
         if isinstance(node, ast.Constant):
