@@ -35,6 +35,10 @@ FUNCTIONS: dict[str, sp.Function] = {
 CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "e": sp.E}
 MAX_LENGTH = 10_000
 MAX_DEPTH = 100
+#: Largest |exponent| of a power of a number (sympy evaluates 9**9**9 exactly: it would hang).
+MAX_EXPONENT = 1024
+#: Largest size in bits of an exact rational a power of numbers may produce.
+MAX_POWER_BITS = 100_000
 
 
 def number_to_sympy(value: float | int) -> sp.Expr:
@@ -105,6 +109,17 @@ class _Translator:
             raise self.fail(node, f"the value {_short(value)} is not a finite real number")
         return value
 
+    def _check_power(self, node: ast.AST, base: sp.Expr, expo: sp.Expr) -> None:
+        """Refuse powers of numbers that sympy would evaluate into giant exact numbers."""
+        if not (base.is_number and expo.is_number):
+            return
+        if abs(expo) > MAX_EXPONENT:
+            raise self.fail(node, f"exponent {expo} of a number exceeds {MAX_EXPONENT} in magnitude")
+        if base.is_Rational and expo.is_Rational and base != 0:
+            bits = abs(expo) * max(abs(base.p).bit_length(), abs(base.q).bit_length())
+            if bits > MAX_POWER_BITS:
+                raise self.fail(node, f"a power of a number with about {int(bits)} bits is too large to evaluate")
+
     def _visit(self, node: ast.AST, depth: int) -> sp.Expr:
         if depth > MAX_DEPTH:
             raise self.fail(node, "expression nested too deeply")
@@ -126,6 +141,8 @@ class _Translator:
             right = self.visit(node.right, depth + 1)
             if isinstance(node.op, ast.Div) and right == 0:
                 raise self.fail(node, "division by zero")
+            if isinstance(node.op, ast.Pow):
+                self._check_power(node, left, right)
             return op(left, right)
         if isinstance(node, ast.UnaryOp):
             operand = self.visit(node.operand, depth + 1)
