@@ -1,0 +1,778 @@
+"""Constrained-zonotope backend: the CZ variant of Section V-A, made a first-class backend.
+
+A constrained zonotope (Scott, Raimondo, Marseglia, Braatz, Automatica 2016) is
+
+    <c, G, A, b> = {c + G xi : A xi = b, ||xi||_inf <= 1}.
+
+Operators of the recursion (eq. 13) and how they relate to the exact result:
+
+- ``difference``: S minus [[-w_bar, w_bar]] by the closed form of Yang, Zhang, Jeannin, Ozay
+  (IEEE TCAD 2022, ref. [24]) / Vinod et al.: Gamma0 = [G; A]^+ [I_n; 0] once per step, then
+  <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar). Inner; the CZ analogue of Lemma 6.
+- ``affine_map``, ``minkowski_sum``: exact (Scott et al. 2016, eqs. 11-12).
+- ``intersect_box``: the generalized intersection (Scott et al. 2016, eq. 13) with the box,
+  restricted to the coordinates whose faces the set reaches (the others are redundant). The box
+  is first shrunk by the centre offset left by A_k^{-1} (Lemma 2; ~1e-16), so the box is centred
+  exactly at c and b stays 0; hence the tag is "inner" (it is exact when the centres agree).
+- ``reduce``: exact redundancy removal, then the inner reductions of ``backends.cz_reduction``
+  within the budgets ``max_generators`` / ``max_constraints`` (None, None = the paper's variant:
+  no reduction).
+- ``size``: "hull_product" (the paper's heuristic of Section V-A: the product of interval-hull
+  widths plus offsets, e.g. +3 on x3 for Dubins) or "inscribed" (the certified inscribed-box
+  radius 1/||[G; A]^+ [I_n; 0]||_inf, the CZ analogue of footnote 5).
+
+Every set of the recursion is kept centred at the nominal state with b = 0 (notes §0.3, §2.2):
+it is then symmetric about c, the interval hull needs n LPs instead of 2n, and xi = 0 is
+always feasible (the Vinod difference cannot turn the set empty through its constraints).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import scipy.linalg
+
+from setreps.arrays import finite_array
+from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.boxes import Box
+from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
+from setreps.geometry import polygon_of_points
+from setreps.lp import HighsModel, LPResult
+
+#: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
+#: [G; A] is then not of full row rank and the closed-form difference does not apply.
+RANK_TOL = 1e-10
+#: The Cholesky route to [G; A]^+ is used when the Gram factor's diagonal spans less than
+#: 1/GRAM_TOL (condition of [G; A] below ~1e7) ...
+GRAM_TOL = 1e-7
+#: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this (max-norm); else the QR route.
+PINV_RESIDUAL = 1e-12
+#: Factors scaled by less than this by the difference are dropped (fixing xi_j = 0: a subset).
+DEAD_GENERATOR = 1e-12
+#: Co-centredness required by ``intersect_box`` (relative); the residual offset shrinks the box.
+CENTER_TOL = 1e-9
+#: A box face counts as reached (and is intersected with) when the hull radius of the
+#: intersected set is within this relative distance of it. A face that the set stays away from
+#: by more is redundant (the centre lies in the set, so by convexity the set would reach the
+#: face if it crossed it), and dropping it is exact.
+ACTIVE_TOL = 1e-7
+#: Relative tolerance of the exact 2-D projection: an edge is final when no support point lies
+#: beyond it by more than this (times the polygon's scale).
+PROJECTION_TOL = 1e-9
+#: Largest number of support LPs spent on one 2-D projection.
+MAX_PROJECTION_LPS = 4000
+#: Relative slack added to the certified upper bounds of the interval hull (rounding of the
+#: dual certificate's arithmetic).
+HULL_SLACK = 1e-12
+#: HiGHS drops matrix entries below its ``small_matrix_value`` (1e-9) with a warning; the
+#: matrices handed to it are cleaned the same way beforehand. Every decision that matters
+#: (hull bounds, which box faces are redundant) is certified by LP duality with the exact
+#: arrays, so the dropped entries cannot make a result wrong.
+HIGHS_SMALL = 1e-9
+
+
+def _for_highs(M: np.ndarray) -> np.ndarray:
+    """M with the entries HiGHS would drop (|m| < HIGHS_SMALL) set to zero."""
+    M = np.asarray(M, float)
+    small = np.abs(M) < HIGHS_SMALL
+    return np.where(small, 0.0, M) if small.any() else M
+
+
+class ConstrainedZonotope:
+    """<c, G, A, b> = {c + G xi : A xi = b, ||xi||_inf <= 1} (Scott et al. 2016, Def. 1).
+
+    An immutable value: c (n,), G (n, p), A (nc, p), b (nc,). ``A`` and ``b`` may be empty
+    (nc = 0: a zonotope). The constructor validates every array with ``finite_array``.
+    """
+
+    __slots__ = ("c", "G", "A", "b", "_cache")
+
+    def __init__(self, c: object, G: object, A: object | None = None, b: object | None = None) -> None:
+        c = finite_array(c, "constrained zonotope center", (None,))
+        G = finite_array(G, "constrained zonotope generators G", (c.size, None))
+        p = G.shape[1]
+        A = finite_array(np.zeros((0, p)) if A is None else A, "constrained zonotope constraints A", (None, p))
+        b = finite_array(np.zeros(A.shape[0]) if b is None else b, "constrained zonotope right-hand side b",
+                         (A.shape[0],))
+        self._set(c, G, A, b)
+
+    def _set(self, c: np.ndarray, G: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
+        object.__setattr__(self, "c", c)
+        object.__setattr__(self, "G", G)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "b", b)
+        object.__setattr__(self, "_cache", {})
+
+    @classmethod
+    def _trusted(cls, c: np.ndarray, G: np.ndarray, A: np.ndarray, b: np.ndarray) -> "ConstrainedZonotope":
+        """Construction from arrays computed by this module out of validated ones (finite
+        arithmetic on finite data, shapes by construction): no copy, only made read-only."""
+        out = cls.__new__(cls)
+        for arr in (c, G, A, b):
+            if arr.flags.writeable:
+                arr.setflags(write=False)
+        out._set(c, G, A, b)
+        return out
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("ConstrainedZonotope is immutable")
+
+    def __repr__(self) -> str:
+        return (f"ConstrainedZonotope(n={self.dim}, generators={self.num_generators}, "
+                f"constraints={self.num_constraints})")
+
+    # -- sizes -----------------------------------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        return self.c.size
+
+    @property
+    def num_generators(self) -> int:
+        return self.G.shape[1]
+
+    @property
+    def num_constraints(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def is_centered(self) -> bool:
+        """b = 0: the set is symmetric about c and contains it (xi = 0 is feasible)."""
+        return not self.b.any()
+
+    # -- exact operations (Scott et al. 2016) -------------------------------------------------------
+    def affine_map(self, M: np.ndarray, t: np.ndarray) -> "ConstrainedZonotope":
+        """M <c, G, A, b> + t = <M c + t, M G, A, b> (eq. 11)."""
+        M = finite_array(M, "affine map matrix", (None, self.dim))
+        t = finite_array(t, "affine map offset", (M.shape[0],))
+        return ConstrainedZonotope._trusted(M @ self.c + t, M @ self.G, self.A, self.b)
+
+    def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "ConstrainedZonotope":
+        """<c, G, A, b> + <c_z, G_z> = <c + c_z, [G, G_z], [A, 0], b> (eq. 12 with a zonotope)."""
+        cz = finite_array(center, "zonotope center", (self.dim,))
+        Gz = finite_array(generators, "zonotope generators", (self.dim, None))
+        A = np.hstack([self.A, np.zeros((self.num_constraints, Gz.shape[1]))])
+        return ConstrainedZonotope._trusted(self.c + cz, np.hstack([self.G, Gz]), A, self.b)
+
+    def minkowski_sum_cz(self, other: "ConstrainedZonotope") -> "ConstrainedZonotope":
+        """<c1 + c2, [G1, G2], blkdiag(A1, A2), [b1; b2]> (eq. 12)."""
+        A = scipy.linalg.block_diag(self.A, other.A) if (self.A.size or other.A.size) else \
+            np.zeros((0, self.num_generators + other.num_generators))
+        return ConstrainedZonotope._trusted(self.c + other.c, np.hstack([self.G, other.G]), A,
+                                            np.r_[self.b, other.b])
+
+    def intersection(self, other: "ConstrainedZonotope", R: np.ndarray | None = None) -> "ConstrainedZonotope":
+        """Generalized intersection {z in self : R z in other} (eq. 13):
+
+            <c1, [G1, 0], [[A1, 0], [0, A2], [R G1, -G2]], [b1; b2; c2 - R c1]>.
+        """
+        R = np.eye(self.dim) if R is None else finite_array(R, "intersection map R", (other.dim, self.dim))
+        p1, p2 = self.num_generators, other.num_generators
+        A = np.block([[self.A, np.zeros((self.num_constraints, p2))],
+                      [np.zeros((other.num_constraints, p1)), other.A],
+                      [R @ self.G, -other.G]])
+        b = np.r_[self.b, other.b, other.c - R @ self.c]
+        return ConstrainedZonotope._trusted(self.c, np.hstack([self.G, np.zeros((self.dim, p2))]), A, b)
+
+    def intersect_coordinates(self, rows: np.ndarray, radius: np.ndarray) -> "ConstrainedZonotope":
+        """Exact intersection with the slab |x_i - c_i| <= radius_i for i in ``rows``: eq. 13
+        with R = the selected rows of I and Y = <c_rows, diag(radius)> (one factor and one
+        equality per row; b gains zeros because the box is centred at c)."""
+        rows = np.asarray(rows, dtype=int)
+        k = rows.size
+        if k == 0:
+            return self
+        n, p, nc = self.dim, self.num_generators, self.num_constraints
+        A = np.zeros((nc + k, p + k))
+        A[:nc, :p] = self.A
+        A[nc:, :p] = self.G[rows]
+        A[nc:, p:] = -np.diag(radius)
+        G = np.hstack([self.G, np.zeros((n, k))])
+        return ConstrainedZonotope._trusted(self.c, G, A, np.r_[self.b, np.zeros(k)])
+
+    def intersect_box(self, box: Box) -> "ConstrainedZonotope":
+        """Exact intersection with any box (eq. 13 with Y = <center(box), diag(radius(box))>),
+        in the coordinates where the cheap outer bound c +- |G| 1 leaves the box."""
+        if box.dim != self.dim:
+            raise ShapeError(f"box of dimension {box.dim} for a constrained zonotope in R^{self.dim}")
+        reach = np.abs(self.G).sum(axis=1)
+        rows = np.flatnonzero((self.c + reach > box.hi) | (self.c - reach < box.lo))
+        if rows.size == 0:
+            return self
+        Y = ConstrainedZonotope._trusted(box.center[rows], np.diag(box.radius[rows]), np.zeros((0, rows.size)),
+                                         np.zeros(0))
+        return self.intersection(Y, np.eye(self.dim)[rows])
+
+    # -- LP geometry --------------------------------------------------------------------------
+    def factor_lp(self) -> "FactorLP":
+        """The persistent LP over the factors (A xi = b, -1 <= xi <= 1), built once per set."""
+        lp = self._cache.get("factor_lp")
+        if lp is None:
+            lp = self._cache["factor_lp"] = FactorLP(self)
+        return lp
+
+    def support(self, direction: np.ndarray) -> float:
+        """h(l) = l^T c + max{l^T G xi : A xi = b, ||xi||_inf <= 1} (one LP; closed form
+        l^T c + ||G^T l||_1 when nc = 0)."""
+        d = finite_array(direction, "support direction", (self.dim,))
+        if self.num_constraints == 0:
+            return float(d @ self.c + np.abs(self.G.T @ d).sum())
+        xi = self.factor_lp().maximize(self.G.T @ d)
+        return float(d @ (self.c + self.G @ xi))
+
+    def support_point(self, direction: np.ndarray) -> np.ndarray:
+        """A maximiser of l^T x over the set."""
+        d = np.asarray(direction, float)
+        if self.num_constraints == 0:
+            return self.c + self.G @ np.sign(self.G.T @ d)
+        return self.c + self.G @ self.factor_lp().maximize(self.G.T @ d)
+
+    def is_empty(self) -> bool:
+        """Emptiness: the LP A xi = b, -1 <= xi <= 1 is infeasible."""
+        if self.num_constraints == 0 or self.is_centered:
+            return False
+        return self.factor_lp().maximize(np.zeros(self.num_generators), allow_infeasible=True) is None
+
+    def contains(self, x: np.ndarray, tol: float = 1e-9) -> bool:
+        """x in the set, up to tol: some xi with G xi = x - c, A xi = b, |xi| <= 1 + tol (an LP
+        feasibility problem; for b = 0 this is x in c + (1 + tol)(S - c))."""
+        x = finite_array(x, "point", (self.dim,))
+        model = HighsModel(np.zeros(self.num_generators), _for_highs(np.vstack([self.G, self.A])),
+                           np.r_[x - self.c, self.b], np.r_[x - self.c, self.b],
+                           np.full(self.num_generators, -1.0 - tol), np.full(self.num_generators, 1.0 + tol),
+                           where="constrained zonotope membership LP")
+        res = model.solve()
+        if res.status == "infeasible":
+            return False
+        if not res.optimal:
+            raise SolverError(f"constrained zonotope membership LP: {res.status}", status=res.status)
+        return True
+
+    def interval_hull(self) -> Box:
+        """The tight interval hull by support LPs on one model (only the cost changes): n LPs
+        when b = 0 (symmetry about c), else 2n. Every upper bound is certified by LP duality
+        (h(l) <= l^T c + ||z||_1 - y^T b for the solver's row duals y), so the box contains the
+        set exactly, not merely up to the solver's tolerance."""
+        cached = self._cache.get("hull")
+        if cached is not None:
+            return cached
+        n = self.dim
+        if self.num_constraints == 0:
+            r = np.abs(self.G).sum(axis=1)
+            hull = Box(self.c - r, self.c + r)
+        else:
+            lp = self.factor_lp()
+            hi = np.array([lp.certified_max(self.G[i]) for i in range(n)])
+            if self.is_centered:
+                lo = -hi
+            else:
+                lo = -np.array([lp.certified_max(-self.G[i]) for i in range(n)])
+            hull = Box(self.c + lo, self.c + hi)
+        self._cache["hull"] = hull
+        return hull
+
+    def lifted_pinv_rows(self) -> np.ndarray | None:
+        """Gamma0 = [G; A]^+ [I_n; 0] (p x n), or None if [G; A] is not of full row rank.
+
+        Fast path: M^+ E = M^T (M M^T)^{-1} E by a Cholesky factor of the Gram matrix, with one
+        step of iterative refinement; accepted only if M Gamma0 = E holds to PINV_RESIDUAL (the
+        difference's proof needs G Gamma0 = I and A Gamma0 = 0). Otherwise the pivoted QR
+        M^T P = Q R gives M^+ = Q R^{-T} P^T (backward stable, reveals the rank). Cached."""
+        if "gamma0" in self._cache:
+            return self._cache["gamma0"]
+        n, p, nc = self.dim, self.num_generators, self.num_constraints
+        gamma0 = None
+        if p >= n + nc:
+            M = np.vstack([self.G, self.A])
+            E = np.zeros((n + nc, n))
+            E[np.arange(n), np.arange(n)] = 1.0
+            gamma0 = _pinv_cholesky(M, E)
+            if gamma0 is None:
+                gamma0 = _pinv_qr(M, E)
+        self._cache["gamma0"] = gamma0
+        return gamma0
+
+    def inscribed_radius(self, x: np.ndarray | None = None) -> float:
+        """A certified rho with x + rho B_n inside the set (notes §2.4, after Vinod et al.):
+
+        with Gamma0 = [G; A]^+ [I_n; 0] and xi0 = [G; A]^+ [x - c; b] (so G xi0 = x - c and
+        A xi0 = b), any y with ||y||_inf <= rho gives xi = xi0 + Gamma0 y with G xi = x + y - c,
+        A xi = b and |xi_i| <= |xi0_i| + rho ||row_i(Gamma0)||_1 <= 1 when
+        rho = min_i (1 - |xi0_i|) / ||row_i(Gamma0)||_1. At x = c with b = 0 this is the
+        closed form 1/||Gamma0||_inf. 0 if [G; A] is rank deficient or x is too far out."""
+        gamma0 = self.lifted_pinv_rows()
+        if gamma0 is None:
+            return 0.0
+        x = self.c if x is None else np.asarray(x, float)
+        rows = np.abs(gamma0).sum(axis=1)
+        if not np.any(x != self.c) and self.is_centered:
+            return float(1.0 / rows.max())
+        M = np.vstack([self.G, self.A])
+        xi0 = np.linalg.lstsq(M, np.r_[x - self.c, self.b], rcond=None)[0]
+        slack = 1.0 - np.abs(xi0)
+        if slack.min() <= 0:
+            return 0.0
+        with np.errstate(divide="ignore"):
+            return float(np.min(np.where(rows > 0, slack / rows, np.inf)))
+
+    def encoding(self) -> LinearEncoding:
+        """Ex = [I; 0], El = [-G; A], e = [c; b], and the factor bounds |lam| <= s (gauge s)."""
+        n, p, nc = self.dim, self.num_generators, self.num_constraints
+        return LinearEncoding(Ex=np.vstack([np.eye(n), np.zeros((nc, n))]), El=np.vstack([-self.G, self.A]),
+                              e=np.r_[self.c, self.b], Px=np.zeros((2 * p, n)),
+                              Pl=np.vstack([np.eye(p), -np.eye(p)]), p0=np.zeros(2 * p), p1=np.ones(2 * p))
+
+
+def _pinv_cholesky(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
+    """M^+ E for full-row-rank M by the normal equations (see ``lifted_pinv_rows``)."""
+    try:
+        factor = scipy.linalg.cho_factor(M @ M.T, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    d = np.abs(np.diag(factor[0]))
+    if d.min() <= GRAM_TOL * d.max():
+        return None
+    X = M.T @ scipy.linalg.cho_solve(factor, E, check_finite=False)
+    X += M.T @ scipy.linalg.cho_solve(factor, E - M @ X, check_finite=False)
+    if np.abs(M @ X - E).max() > PINV_RESIDUAL:
+        return None
+    return X
+
+
+def _pinv_qr(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
+    """M^+ E by the pivoted QR of M^T; None if M is rank deficient (RANK_TOL)."""
+    Q, R, perm = scipy.linalg.qr(M.T, mode="economic", pivoting=True, check_finite=False)
+    diag = np.abs(np.diag(R))
+    if not diag.size or diag[-1] <= RANK_TOL * diag[0]:
+        return None
+    return Q @ scipy.linalg.solve_triangular(R, E[perm], trans="T", check_finite=False)
+
+
+class FactorLP:
+    """max g^T xi s.t. A xi = b, -1 <= xi <= 1 on one persistent HiGHS model: only the cost
+    changes between calls, so every solve starts from the previous optimal basis."""
+
+    def __init__(self, cz: ConstrainedZonotope) -> None:
+        p = cz.num_generators
+        self.A, self.b = cz.A, cz.b
+        self.model = HighsModel(np.zeros(p), _for_highs(cz.A), cz.b, cz.b, -np.ones(p), np.ones(p),
+                                where="constrained zonotope support LP")
+
+    def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> LPResult | None:
+        self.model.set_cost(-np.asarray(g, float))
+        res = self.model.solve()
+        if res.status == "infeasible" and allow_infeasible:
+            return None
+        if not res.optimal:
+            raise SolverError(f"constrained zonotope support LP: {res.status} (empty set?)", status=res.status)
+        return res
+
+    def maximize(self, g: np.ndarray, allow_infeasible: bool = False) -> np.ndarray | None:
+        """The optimal factors xi (a vertex of the factor polytope)."""
+        res = self._solve(g, allow_infeasible)
+        return None if res is None else np.clip(res.x, -1.0, 1.0)
+
+    def certified_max(self, g: np.ndarray) -> float:
+        """An upper bound on max g^T xi that holds exactly: with the row duals y of the solve,
+        g^T xi = (g - A^T y)^T xi + y^T b <= ||g - A^T y||_1 + y^T b for every feasible xi."""
+        res = self._solve(g)
+        y = -np.asarray(self.model.h.getSolution().row_dual, float)
+        bound = float(np.abs(g - self.A.T @ y).sum() + y @ self.b)
+        primal = float(g @ res.x)
+        # HiGHS' sign convention gives the tight certificate; any y gives a valid bound
+        best = max(bound, primal)
+        return best + HULL_SLACK * (abs(best) + float(np.abs(g).sum()))
+
+
+# ---------------------------------------------------------------------------------------------
+# The per-step machinery of Algorithm 1 (what depends only on Lambda_{k+1} is built once)
+# ---------------------------------------------------------------------------------------------
+
+
+class _StepContext:
+    """Everything ``difference(Lambda_{k+1})`` computes once: Gamma0, and (lazily) the hull LPs
+    of the candidate sets, which differ between candidates only in bounds.
+
+    A candidate of eq. (13) is pre = c' + [M G D, G_u] [xi; v] with A D xi = b, then intersected
+    with c' + [[-r, r]]. With xi' = D xi it is {c' + M G xi' + G_u v : A xi' = b, |xi'| <= d,
+    |v| <= 1}: the constraint matrix is the same for every candidate, and only the column bounds
+    d, the scale of the input generators and the box radii r change. One persistent HiGHS model
+    per hull coordinate sees nothing but bound changes from one candidate to the next, so the
+    dual simplex re-solves from the previous optimal basis in a few iterations.
+    """
+
+    def __init__(self, base: ConstrainedZonotope, gamma0: np.ndarray) -> None:
+        self.base = base
+        self.abs_gamma0 = np.abs(gamma0)
+        self._hull: _HullModels | None = None
+        self._key: tuple | None = None
+
+    def hull_models(self, M: np.ndarray, Gz: np.ndarray) -> "_HullModels | None":
+        """The hull models for pre-sets mapped by M with input generators parallel to Gz's."""
+        if self._hull is not None:
+            M0, Gz0 = self._key
+            if M0.shape == M.shape and np.array_equal(M0, M) and Gz0.shape == Gz.shape:
+                return self._hull
+            return None
+        self._key = (np.array(M), np.array(Gz))
+        base = self.base
+        coeffs = np.hstack([M @ base.G, Gz])
+        A_eq = np.hstack([base.A, np.zeros((base.num_constraints, Gz.shape[1]))])
+        self._hull = _HullModels(coeffs, A_eq, base.b, symmetric=base.is_centered)
+        return self._hull
+
+
+class _HullModels:
+    """max/min e_i^T (C y) s.t. A_eq y = b, -r <= C y <= r, -ub <= y <= ub, one HiGHS model per
+    objective (n when symmetric, else 2n); the callers change only ``ub`` and ``r``."""
+
+    def __init__(self, C: np.ndarray, A_eq: np.ndarray, b: np.ndarray, symmetric: bool) -> None:
+        n, q = C.shape
+        self.C, self.A_eq, self.b = C, A_eq, b
+        self.n, self.q, self.nc = n, q, A_eq.shape[0]
+        self.rows_exact = np.vstack([A_eq, C])
+        A = _for_highs(self.rows_exact)
+        rl = np.r_[b, np.full(n, -np.inf)]
+        ru = np.r_[b, np.full(n, np.inf)]
+        self.signs = (1.0,) if symmetric else (1.0, -1.0)
+        self.models = [[HighsModel(-s * C[i], A, rl, ru, -np.ones(q), np.ones(q),
+                                   where="constrained zonotope hull LP") for s in self.signs] for i in range(n)]
+        self.symmetric = symmetric
+        self._rows = self.nc + np.arange(n)
+        self._cols = np.arange(q)
+
+    def radii(self, ub: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """For S = {C y : A_eq y = b, |C y| <= r, |y| <= ub}: (lo, hi, reach), where lo, hi are
+        the LP values of min/max of each coordinate (the hull, for ``size``) and reach_i is a
+        certified upper bound of max |x_i| over S (LP duality with the exact arrays), computed
+        only where the LP value stays below r_i (elsewhere reach_i = r_i). None if S is empty."""
+        lo, hi, reach = np.empty(self.n), np.empty(self.n), r.astype(float).copy()
+        for i, models in enumerate(self.models):
+            vals, bounds = [], []
+            for sign, model in zip(self.signs, models):
+                model.set_col_bounds(self._cols, -ub, ub)
+                model.set_row_bounds(self._rows, -r, r)
+                res = model.solve()
+                if res.status == "infeasible":
+                    return None
+                if not res.optimal:
+                    raise SolverError(f"constrained zonotope hull LP: {res.status}", status=res.status)
+                val = -res.objective
+                vals.append(val)
+                if val < r[i] * (1.0 - ACTIVE_TOL):
+                    bounds.append(self._certificate(model, sign * self.C[i], ub, r))
+                else:
+                    bounds.append(np.inf)
+            hi[i] = vals[0]
+            lo[i] = -vals[0] if self.symmetric else -vals[1]
+            reach[i] = min(r[i], max(bounds))
+        return lo, hi, reach
+
+    def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray) -> float:
+        """max g^T y over S <= sum_j ub_j |g_j - (R^T y)_j| + y_eq^T b + sum_i |y_box,i| r_i for
+        any multipliers y of the rows R = [A_eq; C] (the solver's row duals, sign-flipped)."""
+        y = -np.asarray(model.h.getSolution().row_dual, float)
+        z = g - self.rows_exact.T @ y
+        bound = float(ub @ np.abs(z) + y[:self.nc] @ self.b + np.abs(y[self.nc:]) @ r)
+        return bound + HULL_SLACK * (abs(bound) + float(np.abs(g) @ ub))
+
+
+def _trace(s: ConstrainedZonotope) -> tuple | None:
+    return s._cache.get("trace")
+
+
+# ---------------------------------------------------------------------------------------------
+# The backend
+# ---------------------------------------------------------------------------------------------
+
+SIZES = ("hull_product", "inscribed")
+
+
+class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
+    """Constrained zonotopes: closed-form inner difference, exact intersection, inner reduction.
+
+    Options:
+    - ``size``: "hull_product" ([P] Section V-A) or "inscribed" (1/||[G; A]^+ [I; 0]||_inf).
+    - ``size_offsets``: per-coordinate offsets added to the hull widths ("hull_product"),
+      e.g. [0, 0, 3] for Dubins; None = zeros.
+    - ``max_generators``, ``max_constraints``: reduction budgets; None = no reduction (the
+      paper's variant).
+    - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
+      ``backends.cz_reduction.METHODS``).
+    - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
+    """
+
+    name = "constrained_zonotope"
+    description = ("constrained zonotopes <c, G, A, b>: closed-form inner difference (Yang et al. 2022), "
+                   "exact box intersection, inner reduction")
+    tags = {
+        "from_box": Tag.EXACT,
+        "pontryagin_difference": Tag.INNER,
+        "affine_map": Tag.EXACT,
+        "minkowski_sum": Tag.EXACT,
+        # exact generalized intersection with the box shrunk by the centre offset (Lemma 2)
+        "intersect_box": Tag.INNER,
+        "reduce": Tag.INNER,
+    }
+    options = {"size": "hull_product", "size_offsets": None, "max_generators": None,
+               "max_constraints": None, "reduction": "eliminate+merge", "remove_redundant": True}
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        from .cz_reduction import parse_methods
+
+        p = self.params
+        if p["size"] not in SIZES:
+            raise StudyFileError(f"constrained_zonotope size {p['size']!r}: expected one of {SIZES}")
+        if p["size_offsets"] is not None:
+            off = np.asarray(p["size_offsets"], dtype=float)
+            if off.ndim != 1 or not np.all(np.isfinite(off)) or np.any(off < 0):
+                raise StudyFileError(f"constrained_zonotope size_offsets must be non-negative numbers, "
+                                     f"got {p['size_offsets']!r}")
+        for key in ("max_generators", "max_constraints"):
+            v = p[key]
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
+                raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer or None, got {v!r}")
+        self.methods = parse_methods(p["reduction"])
+
+    # -- recursion operators -------------------------------------------------------------------
+    def from_box(self, box: Box) -> ConstrainedZonotope:
+        return ConstrainedZonotope(box.center, np.diag(box.radius))
+
+    def difference(self, minuend: ConstrainedZonotope) -> Callable[..., ConstrainedZonotope | None]:
+        """S minus [[-w_bar, w_bar]] (Yang et al. 2022 / Vinod et al.; notes §2.2): with
+        Gamma0 = [G; A]^+ [I_n; 0], Gamma = Gamma0 diag(w_bar) satisfies G Gamma = diag(w_bar) and
+        A Gamma = 0, so <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar) is inside the exact
+        difference (z + w = c + G (D xi + Gamma eta), every entry of D xi + Gamma eta at most
+        d_i + (|Gamma0| w_bar)_i = 1 in modulus). Gamma0 is computed once here; a candidate costs
+        a column scaling. None when some d_i <= 0 (or [G; A] is rank deficient)."""
+        gamma0 = minuend.lifted_pinv_rows()
+        if gamma0 is None:
+            return lambda w_bar, final=False: None
+        ctx = _StepContext(minuend, gamma0)
+        c, G, A, b = minuend.c, minuend.G, minuend.A, minuend.b
+
+        def vinod(w_bar: np.ndarray, final: bool = False) -> ConstrainedZonotope | None:
+            d = 1.0 - ctx.abs_gamma0 @ np.asarray(w_bar, float)
+            if d.min() <= 0.0:
+                return None
+            alive = d > DEAD_GENERATOR
+            if alive.all():
+                out = ConstrainedZonotope._trusted(c, G * d, A * d, b)
+            else:
+                out = _drop_zero_rows(ConstrainedZonotope._trusted(c, G[:, alive] * d[alive], A[:, alive] * d[alive], b))
+                if out is None:
+                    return None
+            out._cache["trace"] = ("difference", ctx, np.where(alive, d, 0.0))
+            return out
+
+        return vinod
+
+    def affine_map(self, s: ConstrainedZonotope, M: np.ndarray, t: np.ndarray) -> ConstrainedZonotope:
+        out = s.affine_map(M, t)
+        tr = _trace(s)
+        if tr is not None and tr[0] == "difference":
+            out._cache["trace"] = ("affine", tr[1], tr[2], out.G.shape[1], np.asarray(M, float))
+        return out
+
+    def minkowski_sum(self, s: ConstrainedZonotope, center: np.ndarray, generators: np.ndarray) -> ConstrainedZonotope:
+        out = s.minkowski_sum(center, generators)
+        tr = _trace(s)
+        if tr is not None and tr[0] == "affine":
+            out._cache["trace"] = ("sum", tr[1], tr[2], tr[3], tr[4], np.asarray(generators, float))
+        return out
+
+    def intersect_box(self, s: ConstrainedZonotope, box: Box, *, final: bool = False) -> ConstrainedZonotope | None:
+        """s intersected with the box, exactly, after shrinking the box to be centred at s.c.
+
+        The offset o = |s.c - center(box)| left by A_k^{-1} (about 1e-16) is removed by Lemma 2:
+        s.c + [[-(r - o), r - o]] is inside the box. The hull of the result is computed by LPs
+        (n by symmetry) with every face present; the faces it stays away from are redundant and
+        are left out of the representation (exact). The faces it reaches are added by eq. 13
+        (one factor and one equality each, right-hand side 0). The hull is kept for ``size``."""
+        offset = np.abs(s.c - box.center)
+        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
+            raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by {offset.max():.3g}")
+        r = box.radius - offset
+        if (r <= 0).any():
+            return None
+        hull = self._candidate_hull(s, r)
+        if hull is None:
+            return None
+        lo, hi, reach = hull
+        rows = np.flatnonzero(reach >= r)
+        out = s.intersect_coordinates(rows, r[rows])
+        out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        return out
+
+    def _candidate_hull(self, s: ConstrainedZonotope, r: np.ndarray):
+        """Hull offsets of s intersected with s.c + [[-r, r]], by the step's persistent models
+        when s comes from this step's difference, else by a one-off model."""
+        tr = _trace(s)
+        if tr is not None and tr[0] == "sum":
+            _, ctx, d, p_phi, M, Gz = tr
+            models = ctx.hull_models(M, Gz)
+            if models is not None:
+                scale = _parallel_scale(Gz, ctx._key[1])
+                if scale is not None:
+                    return models.radii(np.r_[d, scale], r)
+        models = _HullModels(s.G, s.A, s.b, symmetric=s.is_centered)
+        return models.radii(np.ones(s.num_generators), r)
+
+    def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
+        from .cz_reduction import reduce_cz
+
+        return reduce_cz(s, self.methods, self.params["max_generators"], self.params["max_constraints"],
+                         remove_redundant=bool(self.params["remove_redundant"]))
+
+    def size(self, s: ConstrainedZonotope) -> float:
+        if self.params["size"] == "inscribed":
+            return s.inscribed_radius()
+        est = s._cache.get("hull_estimate")
+        if est is None:
+            hull = s.interval_hull()
+            lo, hi = hull.lo - s.c, hull.hi - s.c
+        else:
+            lo, hi = est
+        widths = hi - lo
+        off = self.params["size_offsets"]
+        if off is not None:
+            off = np.asarray(off, float)
+            if off.shape != widths.shape:
+                raise ShapeError(f"size_offsets has {off.size} entries for a set in R^{widths.size}")
+            widths = widths + off
+        return float(np.prod(widths))
+
+    # -- geometry ------------------------------------------------------------------------------
+    def contains(self, s: ConstrainedZonotope, x: np.ndarray, tol: float = 1e-9) -> bool:
+        return s.contains(x, tol)
+
+    def interval_hull(self, s: ConstrainedZonotope) -> Box:
+        return s.interval_hull()
+
+    def inscribed_radius(self, s: ConstrainedZonotope, x: np.ndarray) -> float:
+        return s.inscribed_radius(x)
+
+    def complexity(self, s: ConstrainedZonotope) -> dict[str, int]:
+        return {"generators": s.num_generators, "constraints": s.num_constraints}
+
+    def project(self, s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
+        return project(s, dims)
+
+    def sample(self, s: ConstrainedZonotope, rng: np.random.Generator, count: int) -> np.ndarray:
+        return sample(s, rng, count)
+
+    def center(self, s: ConstrainedZonotope) -> np.ndarray:
+        return s.c
+
+    def to_arrays(self, s: ConstrainedZonotope) -> dict[str, np.ndarray]:
+        return {"c": s.c, "G": s.G, "A": s.A, "b": s.b}
+
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> ConstrainedZonotope:
+        try:
+            return ConstrainedZonotope(arrays["c"], arrays["G"], arrays["A"], arrays["b"])
+        except KeyError as exc:
+            raise ShapeError(f"constrained zonotope arrays need 'c', 'G', 'A' and 'b', missing {exc}") from None
+
+    def linear_encoding(self, s: ConstrainedZonotope) -> LinearEncoding:
+        return s.encoding()
+
+
+def _parallel_scale(Gz: np.ndarray, Gz0: np.ndarray) -> np.ndarray | None:
+    """s with Gz = Gz0 diag(s) exactly up to rounding (the input generators A^{-1} B diag(r_u)
+    of two candidates differ only in r_u), else None."""
+    if Gz.shape != Gz0.shape:
+        return None
+    norms = np.einsum("ij,ij->j", Gz0, Gz0)
+    if np.any(norms == 0):
+        return None
+    s = np.einsum("ij,ij->j", Gz, Gz0) / norms
+    if not np.allclose(Gz, Gz0 * s, rtol=1e-13, atol=0.0) or np.any(s < 0):
+        return None
+    return s
+
+
+def _drop_zero_rows(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
+    """Remove the constraint rows that became all zero; None if such a row has b_i != 0."""
+    zero = ~s.A.any(axis=1)
+    if not zero.any():
+        return s
+    if s.b[zero].any():
+        return None
+    keep = ~zero
+    return ConstrainedZonotope._trusted(s.c, s.G, s.A[keep], s.b[keep])
+
+
+# ---------------------------------------------------------------------------------------------
+# Projection and sampling (support LPs on one persistent model)
+# ---------------------------------------------------------------------------------------------
+
+
+def project(s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
+    """Exact vertex enumeration of the projection on ``dims`` (counter-clockwise).
+
+    Start from support points in 8 directions; for each edge of their hull, ask for the support
+    point along its outward normal: if nothing lies beyond the edge (up to PROJECTION_TOL), the
+    edge is an edge of the projection, else the new point splits it. Every vertex returned is
+    the projection of a point of the set, so the polygon is inside the true projection, and
+    equal to it (up to tolerance) when the refinement finishes within MAX_PROJECTION_LPS."""
+    idx = list(dims)
+    P = np.zeros((2, s.dim))
+    P[0, idx[0]] = P[1, idx[1]] = 1.0
+    Gp, cp = s.G[idx], s.c[idx]
+
+    def point(l2: np.ndarray) -> np.ndarray:
+        if s.num_constraints == 0:
+            return cp + Gp @ np.sign(Gp.T @ l2)
+        return cp + Gp @ s.factor_lp().maximize(Gp.T @ l2)
+
+    angles = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    pts = [point(np.array([np.cos(a), np.sin(a)])) for a in angles]
+    scale = max(1e-300, float(np.abs(np.array(pts) - cp).max()))
+    done: set[tuple] = set()
+    lps = len(pts)
+    while True:
+        poly = polygon_of_points(np.array(pts))
+        if len(poly) < 3:
+            return poly
+        new = False
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            key = (tuple(np.round(a / scale, 12)), tuple(np.round(b / scale, 12)))
+            if key in done:
+                continue
+            e = b - a
+            nrm = np.array([e[1], -e[0]])  # outward for a counter-clockwise polygon
+            if not np.any(nrm):
+                continue
+            nrm = nrm / np.linalg.norm(nrm)
+            q = point(nrm)
+            lps += 1
+            if nrm @ (q - a) > PROJECTION_TOL * scale:
+                pts.append(q)
+                new = True
+            else:
+                done.add(key)
+            if lps >= MAX_PROJECTION_LPS:
+                return polygon_of_points(np.array(pts))
+        if not new:
+            return poly
+
+
+def sample(s: ConstrainedZonotope, rng: np.random.Generator, count: int) -> np.ndarray:
+    """``count`` points of the set: half support points in random directions (extreme points),
+    half random convex combinations of those and the centre (in the set by convexity)."""
+    if count <= 0:
+        return np.zeros((0, s.dim))
+    k_ext = max(1, count // 2)
+    dirs = rng.normal(size=(k_ext, s.dim))
+    if s.num_constraints == 0:
+        xi = np.sign(dirs @ s.G)
+    else:
+        lp = s.factor_lp()
+        xi = np.array([lp.maximize(s.G.T @ d) for d in dirs])
+    if s.is_centered:
+        xi = np.vstack([xi, np.zeros(s.num_generators)])  # the centre (xi = 0)
+    k_mix = count - k_ext
+    weights = rng.dirichlet(np.full(len(xi), 0.5), size=k_mix) if k_mix else np.zeros((0, len(xi)))
+    lam = np.vstack([xi[:k_ext], weights @ xi])
+    return s.c + lam @ s.G.T
