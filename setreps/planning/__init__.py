@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from .rrt import PlanningRegion, RRTOptions, kinodynamic_rrt
 from .steering import STEERING_LAWS, SteeringLaw
 
 __all__ = ["PLANNERS", "PlanningRegion", "RRTOptions", "STEERING_LAWS", "SteeringLaw",
-           "plan_nominal", "planner_defaults"]
+           "plan_nominal", "planner_defaults", "seed_search"]
 
 #: planner name -> (default steering law, default RRT options for that planner)
 PLANNERS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -136,3 +136,26 @@ def plan_nominal(system: System, spec: ReachAvoidSpec, planner: str, seed: int,
     except NominalTrajectoryError as exc:
         raise PlanningError(f"{planner}: the planned trajectory fails eq. (2): {exc}") from exc
     return traj
+
+
+def seed_search(system: System, spec: ReachAvoidSpec, planner: str, seeds: Iterable[int],
+                target_steps: int, **options: Any) -> tuple[int, NominalTrajectory]:
+    """Plan with each seed in turn and return (seed, trajectory) whose N is closest to
+    ``target_steps`` (the earlier seed on ties); seeds whose search fails are skipped.
+
+    This is how the committed trajectories were chosen: the paper reports N = 260 (Dubins) and
+    N = 1190 (quadrotor) for its planner. Raises ``PlanningError`` if every seed fails.
+    """
+    best: tuple[int, NominalTrajectory] | None = None
+    tried = []
+    for seed in seeds:
+        tried.append(int(seed))
+        try:
+            traj = plan_nominal(system, spec, planner, seed, **options)
+        except PlanningError:
+            continue
+        if best is None or abs(traj.N - target_steps) < abs(best[1].N - target_steps):
+            best = (int(seed), traj)
+    if best is None:
+        raise PlanningError(f"seed_search: {planner} found no trajectory for any of the seeds {tried}")
+    return best

@@ -121,20 +121,38 @@ class PlanningRegion:
 
 
 # ---------------------------------------------------------------------------------------------
-# The tree
+# Extensions and the tree
 # ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Extension:
+    """What a steering law proposes: from node ``parent``, states x (L, n) reached by inputs
+    u (L, m) (x[j] = f(x[j-1], u[j]), x[-1] being the parent's state), and optional per-state
+    data ``aux`` (L, d_aux) of the law, stored with the nodes."""
+
+    parent: int
+    x: np.ndarray
+    u: np.ndarray
+    aux: np.ndarray | None = None
+
+    def aux_or_empty(self) -> np.ndarray:
+        return np.empty((self.x.shape[0], 0)) if self.aux is None else self.aux
 
 
 class Tree:
     """Nodes in preallocated arrays: states ``x``, the input ``u`` that led to each node from its
-    ``parent`` (the root has parent -1 and input NaN)."""
+    ``parent`` (the root has parent -1 and input NaN), and ``aux``, per-node data of the steering
+    law (e.g. the state of its reference; zero columns if it keeps none)."""
 
-    def __init__(self, root: np.ndarray, m: int, capacity: int) -> None:
+    def __init__(self, root: np.ndarray, m: int, capacity: int, root_aux: np.ndarray) -> None:
         n = root.size
         self._x = np.empty((capacity, n))
         self._u = np.full((capacity, m), np.nan)
+        self._aux = np.empty((capacity, root_aux.size))
         self._parent = np.full(capacity, -1, dtype=np.int64)
         self._x[0] = root
+        self._aux[0] = root_aux
         self.count = 1
 
     @property
@@ -147,14 +165,21 @@ class Tree:
         """Incoming inputs of the nodes so far, (count, m); row 0 (the root) is NaN."""
         return self._u[: self.count]
 
-    def add_chain(self, parent: int, xs: np.ndarray, us: np.ndarray) -> None:
-        """Append states xs (L, n) reached from node ``parent`` by inputs us (L, m)."""
+    @property
+    def aux(self) -> np.ndarray:
+        """Steering-law data of the nodes so far, (count, d_aux)."""
+        return self._aux[: self.count]
+
+    def add_chain(self, parent: int, xs: np.ndarray, us: np.ndarray, aux: np.ndarray) -> None:
+        """Append states xs (L, n) reached from node ``parent`` by inputs us (L, m), with the
+        steering law's data aux (L, d_aux)."""
         length = xs.shape[0]
         if self.count + length > self._x.shape[0]:
             raise ValueError("tree capacity exceeded")  # guarded by the caller's budget
         idx = np.arange(self.count, self.count + length)
         self._x[idx] = xs
         self._u[idx] = us
+        self._aux[idx] = aux
         self._parent[idx] = np.concatenate(([parent], idx[:-1]))
         self.count += length
 
@@ -252,7 +277,7 @@ def kinodynamic_rrt(system: System, spec: ReachAvoidSpec, steering: "SteeringLaw
     """
     root = spec.initial.center
     capacity = options.max_nodes + options.extend_steps + 1
-    tree = Tree(root, system.m, capacity)
+    tree = Tree(root, system.m, capacity, steering.root_aux(root))
     dims = np.arange(system.n) if steering.sample_dims is None else np.asarray(steering.sample_dims)
     space = Box(spec.operating.lo[dims], spec.operating.hi[dims])
     goal = Box(region.target.lo[dims], region.target.hi[dims])
@@ -268,7 +293,7 @@ def kinodynamic_rrt(system: System, spec: ReachAvoidSpec, steering: "SteeringLaw
             ext = steering.extend(tree, sample, options.extend_steps, rng)
             if ext is None:
                 continue
-            parent, xs, us = ext
+            parent, xs, us, aux = ext.parent, ext.x, ext.u, ext.aux_or_empty()
             free = region.is_free(xs)
             keep = xs.shape[0] if free.all() else int(np.argmin(free))
             hit = region.in_target(xs[:keep])
@@ -277,7 +302,7 @@ def kinodynamic_rrt(system: System, spec: ReachAvoidSpec, steering: "SteeringLaw
             keep = min(keep, options.max_nodes - tree.count)
             if keep == 0:
                 continue
-            tree.add_chain(parent, xs[:keep], us[:keep])
+            tree.add_chain(parent, xs[:keep], us[:keep], aux[:keep])
             bar.update(keep)
             if hit[:keep].any():
                 goal_node = tree.count - 1

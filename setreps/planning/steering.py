@@ -33,10 +33,7 @@ import numpy as np
 from ..errors import ModelError, StudyFileError
 from ..spec import ReachAvoidSpec
 from ..system import System
-from .rrt import PlanningRegion, Tree
-
-#: An extension: the parent node, states (L, n) and inputs (L, m).
-Extension = tuple[int, np.ndarray, np.ndarray]
+from .rrt import Extension, PlanningRegion, Tree
 
 #: Relative tolerance when checking a System against the planar-quadrotor model (17).
 MODEL_MATCH_TOL = 1e-9
@@ -72,6 +69,10 @@ class SteeringLaw(ABC):
         self.region = region
         self.options = options
 
+    def root_aux(self, x0: np.ndarray) -> np.ndarray:
+        """The law's per-node data at the root (none by default)."""
+        return np.empty(0)
+
     @abstractmethod
     def extend(self, tree: Tree, sample: np.ndarray, max_steps: int,
                rng: np.random.Generator) -> Extension | None:
@@ -101,7 +102,7 @@ class RandomInputSteering(SteeringLaw):
                 break
             xs.append(nxt)
         states = np.array(xs)
-        return parent, states, np.broadcast_to(u, (states.shape[0], u.size))
+        return Extension(parent, states, np.broadcast_to(u, (states.shape[0], u.size)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -181,14 +182,16 @@ class PlanarQuadrotorSteering(SteeringLaw):
     """Closed-loop steering for eq. (17) by differential flatness (notes §6.2).
 
     The flat output is the position p = (x1, x2); the world velocity is v = R(x3) (x4, x5) and
-    (17) gives p'' = (-sin x3, cos x3) T / m - (0, g) with T = u1 + u2. Towards a sample p_s
-    from the node nearest in position, a quintic reference runs from the node's (p, v, p'') to
-    p0 + min(|p_s - p0|, speed * max_steps * tau) along the direction to p_s, arriving with
-    velocity ``speed`` in that direction, in duration distance / speed. Each step applies
-    ``a = a_ref + kd (v_ref - v) + kp (p_ref - p)``, ``T = m |a + (0, g)|``,
-    ``theta_d = atan2(-a_1, a_2 + g)``, ``u1 - u2 = (ka (theta_d - x3) - kw x6) / kappa``,
-    clipped to the deflated U. The reference starts at the node's own state, so a path's inputs
-    are continuous across extensions up to the attitude correction.
+    (17) gives p'' = (-sin x3, cos x3) T / m - (0, g) with T = u1 + u2. Each node stores the
+    state (p_r, v_r, a_r) of the position reference it was tracking (``aux``; at the root the
+    vehicle's own position at rest). Towards a sample p_s from the node nearest in position, a
+    quintic reference runs from (p_r, v_r, a_r) to p_r + min(|p_s - p_r|, speed * max_steps *
+    tau) in the direction of p_s, arriving with velocity ``speed`` in that direction, in
+    duration distance / speed (at least ``min_steps`` steps). The reference is thus C^2 across
+    extensions and the applied inputs are continuous along a path. Each step applies
+    ``a = a_r + kd (v_r - v) + kp (p_r - p)``, ``T = m |a + (0, g)|``,
+    ``theta_d = atan2(-a_1, a_2 + g)``, ``u1 - u2 = (ka (theta_d - x3) - kw x6) / kappa`` with
+    kappa = l / J, ``u1 + u2 = T``, clipped to the deflated U.
     """
 
     name = "planar_quadrotor"
@@ -212,15 +215,10 @@ class PlanarQuadrotorSteering(SteeringLaw):
         _check_positive(options, "speed", "kp", "kd", "ka", "kw", "min_steps")
         self.model = identify_planar_quadrotor(system, spec)
 
-    def world_state(self, x: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Position, world velocity and acceleration of state x after input u_prev (hover
-        thrust if u_prev is NaN, i.e. at the root)."""
-        mdl = self.model
-        s, c = math.sin(x[2]), math.cos(x[2])
-        thrust = mdl.mass * mdl.g if np.isnan(u_prev).any() else float(u_prev.sum())
-        vel = np.array([x[3] * c - x[4] * s, x[3] * s + x[4] * c])
-        acc = np.array([-s * thrust / mdl.mass, c * thrust / mdl.mass - mdl.g])
-        return x[:2].copy(), vel, acc
+    def root_aux(self, x0: np.ndarray) -> np.ndarray:
+        """Reference (p, v, a) at the root: x0's position, world velocity, zero acceleration."""
+        s, c = math.sin(x0[2]), math.cos(x0[2])
+        return np.array([x0[0], x0[1], x0[3] * c - x0[4] * s, x0[3] * s + x0[4] * c, 0.0, 0.0])
 
     def control(self, x: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
                 a_ref: np.ndarray) -> np.ndarray:
@@ -237,8 +235,9 @@ class PlanarQuadrotorSteering(SteeringLaw):
 
     def track(self, x0: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
               a_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Simulate f (``System.f``) from x0 under ``control`` along a sampled reference (L, 2)
-        each; returns states x_1..x_L and the applied inputs u_0..u_{L-1}."""
+        """Simulate ``System.f`` from x0 under ``control`` along a sampled reference ((L, 2)
+        each), stopping after the first state outside the planning region; returns the states
+        x_1..x_L' and the applied inputs u_0..u_{L'-1}."""
         steps = p_ref.shape[0]
         xs = np.empty((steps, x0.size))
         us = np.empty((steps, 2))
@@ -255,7 +254,8 @@ class PlanarQuadrotorSteering(SteeringLaw):
                rng: np.random.Generator) -> Extension | None:
         opt, tau = self.options, self.model.tau
         parent = int(np.argmin(np.abs(tree.x[:, :2] - sample).max(axis=1)))
-        p0, v0, a0 = self.world_state(tree.x[parent], tree.u[parent])
+        ref = tree.aux[parent]
+        p0, v0, a0 = ref[:2], ref[2:4], ref[4:]
         delta = sample - p0
         dist = float(np.hypot(*delta))
         if dist < MIN_STEER_DISTANCE:
@@ -264,9 +264,10 @@ class PlanarQuadrotorSteering(SteeringLaw):
         steps = int(min(max_steps, max(opt.min_steps, math.ceil(step / (opt.speed * tau)))))
         direction = delta / dist
         coef = quintic(p0, v0, a0, p0 + step * direction, opt.speed * direction, steps * tau)
-        pos, vel, acc = eval_quintic(coef, tau * np.arange(steps))
-        xs, us = self.track(tree.x[parent], pos, vel, acc)
-        return parent, xs, us
+        pos, vel, acc = eval_quintic(coef, tau * np.arange(steps + 1))
+        xs, us = self.track(tree.x[parent], pos[:-1], vel[:-1], acc[:-1])
+        aux = np.hstack([pos[1:], vel[1:], acc[1:]])[: xs.shape[0]]
+        return Extension(parent, xs, us, aux)
 
 
 #: steering laws by name
