@@ -60,7 +60,10 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "e
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise ExpressionError(f"{where}: expected an expression string or a number, got {type(text).__name__}")
     if not isinstance(text, str):
-        return number_to_sympy(text)
+        try:
+            return number_to_sympy(text)
+        except ExpressionError as exc:
+            raise ExpressionError(f"{where}: {exc}") from None
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"{where}: expression longer than {MAX_LENGTH} characters")
     try:
@@ -126,6 +129,8 @@ class _Translator:
         if isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
                 raise self.fail(node, f"literal {node.value!r} is not a number")
+            if isinstance(node.value, float) and not math.isfinite(node.value):
+                raise self.fail(node, "a literal that is not a finite number")
             return number_to_sympy(node.value)
         if isinstance(node, ast.Name):
             if node.id in self.names:
