@@ -67,7 +67,7 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "e
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"{where}: expression longer than {MAX_LENGTH} characters")
     try:
-        tree = ast.parse(text, mode="eval")
+        tree = ast.parse(text.strip(), mode="eval")  # leading blanks are an IndentationError
     except SyntaxError as exc:
         raise ExpressionError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
     except (RecursionError, MemoryError):  # e.g. 9000 unary minus signs overflow the parser
