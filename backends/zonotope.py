@@ -295,6 +295,9 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         lam = np.vstack([np.sign(d @ s.G), rng.uniform(-1, 1, size=(count - k_ext, s.num_generators))])
         return s.c + lam @ s.G.T
 
+    def support(self, s: Zonotope, direction: np.ndarray) -> float:
+        return s.support(np.asarray(direction, float))
+
     def volume(self, s: Zonotope) -> float | None:
         """2^n sum over n-subsets S of |det G_S| (exact), when C(p, n) is small."""
         n, p = s.G.shape

@@ -194,6 +194,13 @@ class SetBackend(abc.ABC, Generic[S]):
     def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> S:
         """Rebuild a set from ``to_arrays`` output."""
 
+    def support(self, s: S, direction: np.ndarray) -> float:
+        """h_s(l) = max over x in s of l^T x. The default solves an LP on ``linear_encoding``."""
+        from .geometry import support_point
+
+        d = np.asarray(direction, float)
+        return float(d @ support_point(self.linear_encoding(s), d))
+
     def volume(self, s: S) -> float | None:
         """Exact volume where cheap, else None."""
         return None

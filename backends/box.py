@@ -1,0 +1,163 @@
+"""Box backend: the smallest complete example of the backend contract.
+
+Lambda_k is a hyper-rectangle x~_k + [[-r, r]]. One step of eq. (13):
+
+- difference by [[-w_bar, w_bar]]: exact (radius r - w_bar);
+- A_k^{-1}(.): exact, but the image of a box is a parallelotope, so ``affine_map`` returns an
+  ``AffineBox`` (M, t, box) that stands for {M x + t : x in box};
+- Minkowski sum of that parallelotope and the input zonotope: INNER, the box
+  c + [[-rho, rho]] with rho = t a, a the interval-hull radius of the sum and
+  t = 1 / max_j (|Z^+| a)_j, Z = [M diag(r), G_u]: then diag(rho) = Z (Z^+ diag(rho)) with
+  ||Z^+ diag(rho)||_inf <= 1, the containment certificate of Lemma 6's proof;
+- intersection with a co-centred box: exact (elementwise minimum of the radii);
+- no reduction (a box has fixed complexity).
+
+It is also what a plugin author copies: see ``docs/plugins.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Mapping
+
+import numpy as np
+
+from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.boxes import Box
+from setreps.errors import ContractError, ShapeError
+
+#: Co-centredness required for the exact box intersection (relative).
+CENTER_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class AffineBox:
+    """{M x + t : x in box}: the exact image of a box under an invertible affine map."""
+
+    M: np.ndarray
+    t: np.ndarray
+    box: Box
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.M @ self.box.center + self.t
+
+    @property
+    def generators(self) -> np.ndarray:
+        return self.M * self.box.radius
+
+
+def _as_zonotope(s: Box | AffineBox) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(s, Box):
+        return s.center, np.diag(s.radius)
+    return s.center, s.generators
+
+
+class BoxBackend(SetBackend[Box]):
+    """Hyper-rectangles (see the module docstring for each operator's guarantee)."""
+
+    name = "box"
+    description = "axis-aligned boxes: exact difference and intersection, inner box of box + zonotope"
+    tags = {
+        "from_box": Tag.EXACT,
+        "pontryagin_difference": Tag.EXACT,
+        "affine_map": Tag.EXACT,
+        "minkowski_sum": Tag.INNER,
+        "intersect_box": Tag.EXACT,
+        "reduce": Tag.EXACT,
+    }
+    options: dict = {}
+
+    def from_box(self, box: Box) -> Box:
+        return box
+
+    def difference(self, minuend: Box) -> Callable[..., Box | None]:
+        c, r = minuend.center, minuend.radius
+
+        def exact(w_bar: np.ndarray, final: bool = False) -> Box | None:
+            rr = r - w_bar
+            return None if (rr < 0).any() else Box(c - rr, c + rr)
+
+        return exact
+
+    def affine_map(self, s: Box | AffineBox, M: np.ndarray, t: np.ndarray) -> AffineBox:
+        if isinstance(s, AffineBox):
+            return AffineBox(M @ s.M, M @ s.t + t, s.box)
+        return AffineBox(np.asarray(M, float), np.asarray(t, float), s)
+
+    def minkowski_sum(self, s: Box | AffineBox, center: np.ndarray, generators: np.ndarray) -> Box:
+        c, G = _as_zonotope(s)
+        Z = np.hstack([G, generators])
+        hull = np.abs(Z).sum(axis=1)
+        rho = hull / float((np.abs(np.linalg.pinv(Z)) @ hull).max())
+        return Box(c + center - rho, c + center + rho)
+
+    def intersect_box(self, s: Box, box: Box, *, final: bool = False) -> Box | None:
+        offset = np.abs(s.center - box.center)
+        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.center).max()):
+            raise ContractError(f"box intersection expects co-centred boxes; centres differ by {offset.max():.3g}")
+        r = np.minimum(s.radius, box.radius - offset)
+        return None if (r < 0).any() else Box(s.center - r, s.center + r)
+
+    def reduce(self, s: Box) -> Box:
+        return s
+
+    def size(self, s: Box) -> float:
+        return float(s.radius.min())
+
+    def contains(self, s: Box | AffineBox, x: np.ndarray, tol: float = 1e-9) -> bool:
+        if isinstance(s, AffineBox):
+            s, x = s.box, np.linalg.solve(s.M, np.asarray(x, float) - s.t)
+        return bool(s.contains(x, tol=tol * (1.0 + np.abs(s.radius).max())))
+
+    def interval_hull(self, s: Box | AffineBox) -> Box:
+        c, G = _as_zonotope(s)
+        r = np.abs(G).sum(axis=1)
+        return Box(c - r, c + r)
+
+    def inscribed_radius(self, s: Box, x: np.ndarray) -> float:
+        return float(max(0.0, np.min(s.radius - np.abs(np.asarray(x, float) - s.center))))
+
+    def complexity(self, s: Box) -> dict[str, int]:
+        return {"parameters": 2 * s.dim}
+
+    def project(self, s: Box | AffineBox, dims: tuple[int, int]) -> np.ndarray:
+        from setreps.geometry import zonotope_polygon
+
+        c, G = _as_zonotope(s)
+        idx = list(dims)
+        return zonotope_polygon(c[idx], G[idx])
+
+    def sample(self, s: Box | AffineBox, rng: np.random.Generator, count: int) -> np.ndarray:
+        box = s.box if isinstance(s, AffineBox) else s
+        k = count // 2
+        pts = np.vstack([box.center + box.radius * rng.choice((-1.0, 1.0), size=(k, box.dim)),
+                         box.sample(rng, count - k)])
+        return pts if isinstance(s, Box) else pts @ s.M.T + s.t
+
+    def volume(self, s: Box) -> float:
+        return float(np.prod(2.0 * s.radius))
+
+    def center(self, s: Box) -> np.ndarray:
+        return s.center
+
+    def support(self, s: Box | AffineBox, direction: np.ndarray) -> float:
+        c, G = _as_zonotope(s)
+        d = np.asarray(direction, float)
+        return float(d @ c + np.abs(G.T @ d).sum())
+
+    def to_arrays(self, s: Box) -> dict[str, np.ndarray]:
+        return {"lo": s.lo, "hi": s.hi}
+
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> Box:
+        try:
+            return Box(arrays["lo"], arrays["hi"])
+        except KeyError as exc:
+            raise ShapeError(f"box arrays need 'lo' and 'hi', missing {exc}") from None
+
+    def linear_encoding(self, s: Box) -> LinearEncoding:
+        n = s.dim
+        eye = np.eye(n)
+        return LinearEncoding(Ex=np.zeros((0, n)), El=np.zeros((0, 0)), e=np.zeros(0),
+                              Px=np.vstack([eye, -eye]), Pl=np.zeros((2 * n, 0)),
+                              p0=np.r_[s.center, -s.center], p1=np.r_[s.radius, s.radius])
