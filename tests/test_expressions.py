@@ -340,7 +340,7 @@ def check_interval_enclosure(exprs, syms, rng, boxes: int, points: int, mp_point
     num = codegen.compile_numpy(exprs, syms)
     t = rng.uniform(size=(boxes, points, len(syms)))
     t[:, 0], t[:, 1] = 0.0, 1.0
-    pts = lo[:, None, :] + t * (hi - lo)[:, None, :]
+    pts = np.clip(lo[:, None, :] + t * (hi - lo)[:, None, :], lo[:, None, :], hi[:, None, :])
     vals = num(*(pts[..., j] for j in range(len(syms))))  # (boxes, points, len(exprs))
     for i, r in enumerate(res):
         v = vals[..., i]
