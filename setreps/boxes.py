@@ -133,8 +133,13 @@ def lemma2_H_radius(v: np.ndarray, box: Box) -> np.ndarray:
     """Radius of H(v, [[a, b]]) of eq. (4): r = radius([[a, b]]) - |center([[a, b]]) - v|.
 
     Negative entries mean v is outside the box; the caller decides whether that is an error.
+    Computed as min(v - a, b - v) (the same number in exact arithmetic) and rounded down one
+    ulp where positive, so that v + [[-r, r]] lies inside [[a, b]] in exact arithmetic; the
+    rounded centre and radius of the box could exceed it by an ulp.
     """
-    return box.radius - np.abs(box.center - np.asarray(v, dtype=float))
+    v = np.asarray(v, dtype=float)
+    r = np.minimum(v - box.lo, box.hi - v)
+    return np.where(r > 0, np.nextafter(r, -np.inf), r)
 
 
 def lemma2_H(v: np.ndarray, box: Box) -> Box:
