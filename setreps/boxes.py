@@ -159,13 +159,13 @@ def lemma3_S(x: np.ndarray, box: Box, alpha: float) -> tuple[np.ndarray, np.ndar
     alpha * M. Points inside the box have M = 0.
     """
     x = np.asarray(x, dtype=float)
-    c, r = box.center, box.radius
-    outside = np.abs(x - c) > r
-    y_star = np.where(outside, c + r * np.sign(x - c), x)
-    dist = np.abs(x - y_star)
+    # |x_i - y*_i| = max(a_i - x_i, x_i - b_i, 0), from the bounds themselves: through the
+    # rounded c + r sgn(x - c) a point an ulp outside the box got up to twice its distance
+    dist = np.maximum(np.maximum(box.lo - x, x - box.hi), 0.0)
     i_tilde = np.argmax(dist, axis=-1)
     m = np.take_along_axis(dist, i_tilde[..., None], axis=-1)[..., 0]
-    return i_tilde, alpha * m
+    # alpha M rounded down, so that alpha M < M holds in exact arithmetic (alpha < 1 - 2^-52)
+    return i_tilde, np.nextafter(alpha * m, 0.0)
 
 
 def corollary1_R_radius(
