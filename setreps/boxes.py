@@ -190,7 +190,11 @@ def corollary1_R(y: np.ndarray, operating: Box, unsafe: Iterable[Box], alpha: fl
     y = finite_array(y, "y", (operating.dim,))
     if not 0.0 <= alpha < 1.0:
         raise BoxError(f"Corollary 1 needs alpha in [0, 1), got {alpha}")
-    r = corollary1_R_radius(y, operating, list(unsafe), alpha)
+    unsafe = list(unsafe)
+    for i, box in enumerate(unsafe):
+        if box.contains(y):
+            raise BoxError(f"Corollary 1: point {y.tolist()} lies in unsafe box {i + 1}")
+    r = corollary1_R_radius(y, operating, unsafe, alpha)
     if (r < 0).any():
         raise BoxError(f"Corollary 1: point {y.tolist()} lies outside the operating domain")
     return Box(y - r, y + r, name="R(y, Xo, Xu, alpha)")
