@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from setreps.boxes import Box
-from setreps.errors import ModelError, PlanningError, StudyFileError
+from setreps.errors import InputError, ModelError, PlanningError, StudyFileError
 from setreps.planning import PlanningRegion, plan_nominal, planner_defaults, seed_search
 from setreps.planning.rrt import Tree, replay
 from setreps.planning.steering import (PlanarQuadrotorSteering, eval_quintic,
@@ -140,6 +140,13 @@ def test_small_budget_raises_instead_of_partial_path(dubins_system, dubins_study
 def test_bad_options_raise_study_file_error(dubins_system, dubins_study, planner, options, match):
     with pytest.raises(StudyFileError, match=match):
         plan_nominal(dubins_system, dubins_study.spec, planner, 0, **options)
+
+
+def test_margins_accept_constant_expressions(dubins_system, dubins_study):
+    region = PlanningRegion.from_spec(dubins_study.spec, [0.1, 0.1, "pi/10"], 0.2)
+    assert region.state_margin == pytest.approx([0.1, 0.1, math.pi / 10], rel=1e-15)
+    with pytest.raises(InputError, match="state_margin"):
+        PlanningRegion.from_spec(dubins_study.spec, [0.1, 0.1, "x3"], 0.2)
 
 
 def test_bad_seed(dubins_system, dubins_study):

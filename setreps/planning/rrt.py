@@ -30,6 +30,7 @@ import numpy as np
 
 from ..boxes import Box
 from ..errors import PlanningError, StudyFileError
+from ..expressions import parse_expression
 from ..spec import ReachAvoidSpec
 from ..system import System
 
@@ -56,17 +57,32 @@ def _deflate(box: Box, margin: np.ndarray, label: str, option: str) -> Box:
     return Box(lo, hi, name=f"deflated {label}")
 
 
+def _number(value: object, option: str) -> float:
+    """A number, or a constant expression string such as ``"pi/10"`` (whitelist parser)."""
+    if isinstance(value, str):
+        expr = parse_expression(value, {}, where=f"planner option {option}")
+        if expr.free_symbols:
+            raise StudyFileError(f"planner option {option}: {value!r} is not a constant")
+        return float(expr)
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise StudyFileError(f"planner option {option}: expected a number, got {value!r}")
+    return float(value)
+
+
 def _margin(value: object, default: np.ndarray, option: str) -> np.ndarray:
+    """A margin per coordinate: None (the default), one number for all, or one per coordinate."""
     if value is None:
         return default
-    arr = np.broadcast_to(np.asarray(value, dtype=float), default.shape) if np.ndim(value) == 0 \
-        else np.asarray(value, dtype=float)
+    if isinstance(value, (list, tuple, np.ndarray)):
+        arr = np.array([_number(v, option) for v in value], dtype=float)
+    else:
+        arr = np.full(default.shape, _number(value, option))
     if arr.shape != default.shape:
         raise StudyFileError(
             f"planner option {option}: expected a number or {default.size} numbers, got {value!r}")
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise StudyFileError(f"planner option {option}: margins must be finite and >= 0, got {value!r}")
-    return np.array(arr, dtype=float)
+    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,7 +230,8 @@ class RRTOptions:
         target (the authors' scheme: 0.75); 1 disables the switch.
     state_margin, input_margin:
         deflation of Xo and Xt and inflation of Xu (per state coordinate), deflation of U (per
-        input); a number or one per coordinate (defaults in ``PlanningRegion.from_spec``).
+        input); a number or one per coordinate, numbers or constant expressions such as "pi/10"
+        (defaults in ``PlanningRegion.from_spec``).
     progress:
         show a tqdm bar; None (default) shows it only when stderr is a terminal.
     """
