@@ -97,9 +97,9 @@ class Box:
         return bool(np.all(self.lo <= other.hi) and np.all(other.lo <= self.hi))
 
     def vertices(self) -> np.ndarray:
-        """All 2^n vertices, shape (2^n, n)."""
+        """All 2^n vertices, shape (2^n, n) (exactly the corners: lo_i or hi_i)."""
         signs = np.array(list(product((-1.0, 1.0), repeat=self.dim)))
-        return self.center + signs * self.radius
+        return np.where(signs > 0, self.hi, self.lo)
 
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
         return rng.uniform(self.lo, self.hi, size=(count, self.dim))
