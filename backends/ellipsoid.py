@@ -379,7 +379,9 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         offset = np.abs(q - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(q).max()):
             raise ContractError(f"intersect_box needs co-centred sets; the centres differ by {offset.max():.3g}")
-        r = box.radius - offset  # Lemma 2: the box about q with this radius is inside `box`
+        # Lemma 2: the box about q with radius r = radius - |center - q| is inside `box`;
+        # min(hi - q, q - lo) is the same number with one rounding (relative) per entry
+        r = np.minimum(box.hi - q, q - box.lo)
         if (r <= 0).any():
             return None
         if np.all(s.hull_radius() <= r):
