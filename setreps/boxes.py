@@ -133,13 +133,21 @@ def lemma2_H_radius(v: np.ndarray, box: Box) -> np.ndarray:
     """Radius of H(v, [[a, b]]) of eq. (4): r = radius([[a, b]]) - |center([[a, b]]) - v|.
 
     Negative entries mean v is outside the box; the caller decides whether that is an error.
-    Computed as min(v - a, b - v) (the same number in exact arithmetic) and rounded down one
-    ulp where positive, so that v + [[-r, r]] lies inside [[a, b]] in exact arithmetic; the
-    rounded centre and radius of the box could exceed it by an ulp.
+    Computed as min(v - a, b - v) (the same number in exact arithmetic) with each difference
+    rounded down, so that v + [[-r, r]] lies inside [[a, b]] in exact arithmetic; the rounded
+    centre and radius of the box could exceed it by an ulp.
     """
     v = np.asarray(v, dtype=float)
-    r = np.minimum(v - box.lo, box.hi - v)
-    return np.where(r > 0, np.nextafter(r, -np.inf), r)
+    return np.minimum(_sub_down(v, box.lo), _sub_down(box.hi, v))
+
+
+def _sub_down(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """p - q rounded toward -inf: the rounded difference, one ulp lower where its exact
+    rounding error (Knuth's TwoSum) shows it was rounded up."""
+    s = p - q
+    bq = s - p
+    err = (p - (s - bq)) + (-q - bq)  # p - q = s + err exactly
+    return np.where(err < 0, np.nextafter(s, -np.inf), s)
 
 
 def lemma2_H(v: np.ndarray, box: Box) -> Box:
