@@ -205,4 +205,6 @@ def corollary1_R(y: np.ndarray, operating: Box, unsafe: Iterable[Box], alpha: fl
     r = corollary1_R_radius(y, operating, unsafe, alpha)
     if (r < 0).any():
         raise BoxError(f"Corollary 1: point {y.tolist()} lies outside the operating domain")
-    return Box(y - r, y + r, name="R(y, Xo, Xu, alpha)")
+    # y +- r rounded to nearest may land on an unsafe box that the exact R misses by less
+    # than half an ulp: round the corners inward (the result still contains y)
+    return Box(-_sub_down(r, y), _sub_down(y, -r), name="R(y, Xo, Xu, alpha)")
