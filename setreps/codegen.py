@@ -55,8 +55,9 @@ def compile_scalar(exprs: Sequence[sp.Expr], args: Sequence[sp.Symbol]) -> Calla
 class _IntervalPrinter:
     """Translate a sympy tree into Python source over ``setreps.interval`` objects."""
 
-    def __init__(self) -> None:
+    def __init__(self, original: dict[sp.Symbol, sp.Symbol] | None = None) -> None:
         self.constants: list[iv.Interval] = []
+        self.original = original or {}  # renamed symbol -> the caller's symbol, for messages
 
     def const(self, value: iv.Interval) -> str:
         self.constants.append(value)
@@ -92,7 +93,7 @@ class _IntervalPrinter:
             if isinstance(e, func):
                 return f"_F[{name!r}]({self(e.args[0])})"
         raise ModelError(
-            f"cannot bound {sp.srepr(e)[:80]} by interval arithmetic: it is not an arithmetic "
+            f"cannot bound {str(e.xreplace(self.original))[:80]} by interval arithmetic: it is not an arithmetic "
             "expression in the whitelisted functions (is f twice continuously differentiable? "
             "Assumption 1)"
         )
@@ -106,8 +107,8 @@ def compile_interval(
     ``intervals`` holds one ``Interval`` per argument (arrays of a common shape: one entry per
     box). The enclosure is rigorous (see ``setreps.interval``).
     """
-    printer = _IntervalPrinter()
     safe = [sp.Symbol(f"_z{i}") for i in range(len(args))]
+    printer = _IntervalPrinter(dict(zip(safe, args)))
     exprs = [sp.sympify(e).xreplace(dict(zip(args, safe))) for e in exprs]
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("_t"))
     names = [a.name for a in safe]
