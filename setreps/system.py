@@ -93,7 +93,10 @@ class System:
                         self.hessian_entries.append((i, p, q))
                         hess_exprs.append(entry)
         self.hessian_exprs = tuple(hess_exprs)
-        self._hess_interval = compile_interval(hess_exprs, z) if hess_exprs else None
+        try:
+            self._hess_interval = compile_interval(hess_exprs, z) if hess_exprs else None
+        except ModelError as exc:
+            raise ModelError(f"{name}: the Hessian of f (Lemma 5): {exc}") from None
 
     # -- construction from strings (study files) ------------------------------------------------
     @classmethod
