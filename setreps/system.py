@@ -19,7 +19,7 @@ import sympy as sp
 from . import interval as iv
 from .arrays import finite_array
 from .codegen import compile_interval, compile_numpy, compile_scalar
-from .errors import ModelError, NotAffineInControlError, ShapeError
+from .errors import BoxError, ModelError, NotAffineInControlError, ShapeError
 from .expressions import parse_expression
 
 
@@ -199,6 +199,9 @@ class System:
         d = self.n + self.m
         lo = finite_array(lo, "hessian_bounds.lo", (None, d))
         hi = finite_array(hi, "hessian_bounds.hi", (lo.shape[0], d))
+        if (lo > hi).any():
+            k, j = np.argwhere(lo > hi)[0]
+            raise BoxError(f"hessian_bounds: box {k} is inverted in coordinate {j + 1} of z = (x, u)")
         out = np.zeros((lo.shape[0], self.n, d, d))
         if self._hess_interval is None:
             return out
