@@ -67,7 +67,7 @@ def check_plan(system: System, spec: ReachAvoidSpec, traj: NominalTrajectory,
     assert residual.max() <= REPLAY_RESIDUAL * (1 + np.abs(traj.x).max())
     assert np.array_equal(traj.x, replay(system, traj.x[0], traj.u))
     assert np.all(region.is_free(traj.x[1:]))
-    assert region.in_target(traj.x[-1]) and not np.any(region.in_target(traj.x[:-1]))
+    assert region.in_target(traj.x[-1]) and not np.any(region.in_target(traj.x[1:-1]))
     assert np.all(region.inputs.contains(traj.u))
     assert np.array_equal(traj.x[0], spec.initial.center)
 
@@ -116,6 +116,15 @@ def test_unreachable_target_raises_planning_error(dubins_system, dubins_study):
     # the wall (inflated by 0.1) stops the tree at x1 < 1.9: at least 1.6 from Xt deflated
     dist = float(msg.rsplit("distance", 1)[1].split()[0])
     assert dist >= 1.6
+
+
+def test_start_inside_target_still_takes_a_step(dubins_system, dubins_study):
+    s = dubins_study.spec
+    start = Box([4.2, 1.75, 0.0], [4.2, 1.75, 0.0])
+    spec = ReachAvoidSpec(s.operating, s.unsafe, s.target, start, s.inputs, s.disturbance)
+    traj = plan_nominal(dubins_system, spec, "rrt", 0, **DUBINS_MARGINS)
+    assert traj.N >= 1
+    check_plan(dubins_system, spec, traj, PlanningRegion.from_spec(spec, **DUBINS_MARGINS))
 
 
 def test_small_budget_raises_instead_of_partial_path(dubins_system, dubins_study):
