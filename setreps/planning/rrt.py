@@ -9,9 +9,9 @@ tracking law, ...) is a ``SteeringLaw`` (``setreps.planning.steering``).
 One iteration: draw a sample (in the deflated target with the goal-bias probability, or once
 the tree holds ``goal_switch * max_nodes`` nodes; otherwise in Xo), ask the steering law for an
 extension (a parent node and a sequence of states and inputs obeying x_{j+1} = f(x_j, u_j)),
-keep its longest prefix inside the planning region, add every state of that prefix as a node,
-and stop at the first node inside the deflated target. The path is read off by parent pointers
-and replayed through ``System.f``.
+keep its longest prefix with states inside the planning region and inputs in the deflated U,
+add every state of that prefix as a node, and stop at the first node inside the deflated
+target. The path is read off by parent pointers and replayed through ``System.f``.
 
 Determinism: all randomness comes from one ``numpy.random.Generator``; every choice among nodes
 is an ``argmin`` (first minimiser), nothing iterates over a set or a dict of nodes, and no
@@ -311,8 +311,8 @@ def kinodynamic_rrt(system: System, spec: ReachAvoidSpec, steering: "SteeringLaw
             if ext is None:
                 continue
             parent, xs, us, aux = ext.parent, ext.x, ext.u, ext.aux_or_empty()
-            free = region.is_free(xs)
-            keep = xs.shape[0] if free.all() else int(np.argmin(free))
+            ok = region.is_free(xs) & np.asarray(region.inputs.contains(us))
+            keep = xs.shape[0] if ok.all() else int(np.argmin(ok))
             hit = region.in_target(xs[:keep])
             if hit.any():
                 keep = int(np.argmax(hit)) + 1

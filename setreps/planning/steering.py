@@ -141,7 +141,8 @@ def identify_planar_quadrotor(system: System, spec: ReachAvoidSpec) -> Quadrotor
     a, b = system.jacobians(zx, zu)
     tau = float(a[0, 3])
     if not tau > 0:
-        raise ModelError(f"{system.name}: D_x1 f1 / D_x4 at the origin is {tau}, not a sampling time > 0")
+        raise ModelError(f"{system.name}: d f1 / d x4 at the origin is {tau}, not a sampling "
+                         "time > 0")
     model = QuadrotorModel(tau=tau, g=float(-system.f(zx, zu)[4] / tau), mass=float(tau / b[4, 0]),
                            kappa=float(b[5, 0] / tau))
     rng = np.random.default_rng(0)  # a fixed check, independent of the planner's seed
