@@ -144,7 +144,7 @@ class PlanningRegion:
 @dataclass(frozen=True, eq=False)
 class Extension:
     """What a steering law proposes: from node ``parent``, states x (L, n) reached by inputs
-    u (L, m) (x[j] = f(x[j-1], u[j]), x[-1] being the parent's state), and optional per-state
+    u (L, m) (x[0] = f(parent's state, u[0]), x[j] = f(x[j-1], u[j])), and optional per-state
     data ``aux`` (L, d_aux) of the law, stored with the nodes."""
 
     parent: int
