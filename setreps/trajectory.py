@@ -67,8 +67,10 @@ class NominalTrajectory:
         if (spec.n, spec.m) != (system.n, system.m):
             raise ShapeError(f"spec has n={spec.n}, m={spec.m}; the system n={system.n}, m={system.m}")
         x, u = self.x, self.u
-        residual = np.abs(x[1:] - system.f(x[:-1], u)).max(axis=1)
-        bad = np.flatnonzero(residual > DYNAMICS_TOL * (1.0 + np.abs(x[1:]).max(axis=1)))
+        with np.errstate(invalid="ignore"):  # f undefined at a state (sqrt(-1)) gives NaN
+            residual = np.abs(x[1:] - system.f(x[:-1], u)).max(axis=1)
+        # written as "not <=" so that a NaN residual is a violation, not a pass
+        bad = np.flatnonzero(~(residual <= DYNAMICS_TOL * (1.0 + np.abs(x[1:]).max(axis=1))))
         if bad.size:
             k = int(bad[0])
             raise NominalTrajectoryError(
