@@ -113,9 +113,11 @@ class NominalTrajectory:
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"])) if "meta" in data else {}
-                return cls(data["x"], data["u"], meta)
+                x, u = data["x"], data["u"]
         except (OSError, KeyError, ValueError) as exc:
             raise InputError(f"cannot read a nominal trajectory from {path}: {exc}") from exc
+        # outside the try: a NaN or a wrong shape keeps its own error type (NonFiniteError, ...)
+        return cls(x, u, meta)
 
 
 def load_mat(path: str | Path) -> tuple[NominalTrajectory, dict[str, Any]]:
