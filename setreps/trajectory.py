@@ -103,7 +103,9 @@ class NominalTrajectory:
 
     # -- files ---------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        np.savez(Path(path), x=self.x, u=self.u, meta=np.array(json.dumps(self.meta)))
+        # through a file handle: np.savez on a name appends ".npz", and load(path) then fails
+        with open(Path(path), "wb") as fh:
+            np.savez(fh, x=self.x, u=self.u, meta=np.array(json.dumps(self.meta)))
 
     @classmethod
     def load(cls, path: str | Path) -> "NominalTrajectory":
