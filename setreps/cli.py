@@ -33,6 +33,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if s["ok"] else 1
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .study import dask_executor, run_comparison
+
+    out = Path(args.out) if args.out else Path("runs") / Path(args.spec).stem
+    executor = client = None
+    if args.executor == "dask":
+        executor, client = dask_executor(args.scheduler, n_workers=args.jobs or 2)
+    try:
+        res = run_comparison(args.spec, out, executor=executor, jobs=args.jobs)
+    finally:
+        if client is not None:
+            client.close()
+    cols = [c for c in ("label", "N", "lambda0_contains_x0", "brs_seconds", "controller_ms_median",
+                        "inscribed_radius_lambda0", "unsafe", "missed_target", "infeasible", "error")
+            if c in res.runs]
+    table = res.runs[cols].copy()
+    if "error" in table:
+        table["error"] = table["error"].map(lambda e: e if not isinstance(e, str) else e.split(":")[0])
+    print(table.to_string(index=False))
+    print(f"tables in {out}")
+    return 0 if res.runs.get("ok", False).all() else 1
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -65,6 +88,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rollouts", type=int, help="closed-loop rollouts (default: the study's)")
     r.add_argument("--seed", type=int, help="seed of the rollouts (default: the study's)")
     r.set_defaults(func=_cmd_run)
+
+    c = sub.add_parser("compare", help="a comparison: study x backends x parameter grid -> tables")
+    c.add_argument("spec", help="a comparison file (e.g. studies/zono_vs_cz.toml)")
+    c.add_argument("--out", help="output folder (default runs/SPEC)")
+    c.add_argument("--jobs", type=int, help="parallel runs (default: the number of CPUs)")
+    c.add_argument("--executor", choices=("local", "dask"), default="local")
+    c.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster)")
+    c.set_defaults(func=_cmd_compare)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")

@@ -1,0 +1,336 @@
+"""The study runner: a study x a list of backends x an optional parameter grid, executed on any
+``concurrent.futures.Executor`` (a local process pool by default, or a Dask cluster), with
+tidy pandas tables of size and timing.
+
+A comparison file (TOML)::
+
+    name = "zono_vs_cz"
+    study = "dubins.toml"            # relative to this file, or a built-in study name
+    rollouts = 100
+    seed = 0
+    volume_every = 10                # exact / Monte Carlo volume at every 10th k (0: never)
+
+    [[runs]]
+    label = "zonotope"
+    backend = "zonotope"
+    options = {reduction = "sum"}   # the backend's options
+
+    [grid]                           # optional: every combination is a run of each entry
+    "backward.epsilon" = [0.1, 0.2]
+    "disturbance_scale" = [0.5, 1.0]
+
+Grid keys: ``backward.<key>``, ``controller.<key>``, ``simulation.<key>`` (a study table's
+entry), ``backend.<option>`` (an option of every backend in the run list that declares it)
+and ``disturbance_scale`` (W scaled about 0).
+
+Each run writes its own folder (summary.json, steps.csv, sets.npz, figure.png). The
+comparison writes ``runs.csv/.md`` (one row per run, failures included with their error),
+``steps.csv/.md`` (one row per run and k) and ``manifest.json`` (versions, git revision,
+seed, machine, inputs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+import platform
+import resource
+import subprocess
+import time
+import tomllib
+import traceback
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError, SetrepsError, StudyFileError
+from .studyfile import load_study, resolve_study_path
+
+COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
+                   "volume_samples", "runs", "grid", "figures"}
+RUN_KEYS = {"label", "backend", "options"}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a comparison: picklable, so it can travel to any executor's worker."""
+
+    run_id: str
+    label: str
+    study_path: str
+    backend: str
+    options: dict[str, Any]
+    overrides: dict[str, Any]
+    rollouts: int
+    seed: int
+    out: str
+    volume_every: int
+    volume_samples: int
+
+
+@dataclass
+class Comparison:
+    name: str
+    title: str
+    study_path: Path
+    runs: list[dict[str, Any]]
+    grid: dict[str, list[Any]]
+    rollouts: int
+    seed: int
+    volume_every: int
+    volume_samples: int
+    path: Path | None = None
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    def specs(self, out: Path) -> list[RunSpec]:
+        keys = sorted(self.grid)
+        combos = list(itertools.product(*(self.grid[k] for k in keys))) or [()]
+        specs = []
+        for i, (entry, combo) in enumerate(itertools.product(self.runs, combos)):
+            overrides = dict(zip(keys, combo))
+            suffix = "".join(f"_{k.split('.')[-1]}={v}" for k, v in overrides.items())
+            run_id = f"{len(specs):03d}_{_slug(entry['label'])}{_slug(suffix)}"
+            specs.append(RunSpec(run_id, entry["label"], str(self.study_path), entry["backend"],
+                                 dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
+                                 str(out / "runs" / run_id), self.volume_every, self.volume_samples))
+        return specs
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_=." else "_" for ch in text)
+
+
+def load_comparison(path: str | Path) -> Comparison:
+    """Read and validate a comparison file."""
+    path = Path(path).resolve()
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise StudyFileError(f"cannot read comparison file {path}: {exc}") from None
+    unknown = set(data) - COMPARISON_KEYS
+    if unknown:
+        raise StudyFileError(f"{path.name}: unknown key(s) {sorted(unknown)}; known: {sorted(COMPARISON_KEYS)}")
+    for key in ("name", "study", "runs"):
+        if key not in data:
+            raise StudyFileError(f"{path.name}: needs the key {key!r}")
+    runs = data["runs"]
+    if not isinstance(runs, list) or not runs:
+        raise StudyFileError(f"{path.name}: 'runs' must be a non-empty array of tables")
+    for i, entry in enumerate(runs):
+        bad = set(entry) - RUN_KEYS
+        if bad or "backend" not in entry:
+            raise StudyFileError(f"{path.name}: runs[{i}] needs 'backend' and allows only {sorted(RUN_KEYS)}")
+        entry.setdefault("label", entry["backend"])
+    grid = data.get("grid", {})
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise StudyFileError(f"{path.name}: grid {key!r} must be a non-empty list")
+        head = key.split(".")[0]
+        if key != "disturbance_scale" and head not in ("backward", "controller", "simulation", "backend"):
+            raise StudyFileError(f"{path.name}: grid key {key!r} is not backward.*, controller.*, "
+                                 "simulation.*, backend.* or disturbance_scale")
+    study = data["study"]
+    study_path = (path.parent / study) if (path.parent / study).exists() else resolve_study_path(study)
+    load_study(study_path)  # validate early: a bad study fails before any run starts
+    return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
+                      runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
+                      seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
+                      volume_samples=int(data.get("volume_samples", 400)), path=path, raw=data)
+
+
+# ---------------------------------------------------------------------------------------------
+# One run (executes in a worker process)
+# ---------------------------------------------------------------------------------------------
+
+
+def _apply_overrides(study, spec: RunSpec, backend_cls) -> dict[str, Any]:
+    """Apply the grid values of ``spec`` to the study in place; return the backend options."""
+    options = dict(spec.options)
+    for key, value in spec.overrides.items():
+        if key == "disturbance_scale":
+            study.spec = study.spec.with_disturbance(np.asarray(study.spec.w) * float(value))
+            continue
+        table, name = key.split(".", 1)
+        if table == "backend":
+            if name in backend_cls.options:
+                options[name] = value
+        else:
+            getattr(study, table)[name] = value
+    return options
+
+
+def monte_carlo_volume(backend, s, rng: np.random.Generator, samples: int) -> tuple[float, float]:
+    """Volume of s by uniform sampling in its interval hull: (estimate, standard error)."""
+    hull = backend.interval_hull(s)
+    pts = hull.sample(rng, samples)
+    hits = np.array([backend.contains(s, p) for p in pts], float)
+    box_volume = float(np.prod(hull.hi - hull.lo))
+    p = hits.mean()
+    return box_volume * p, box_volume * float(np.sqrt(p * (1 - p) / samples))
+
+
+def execute_run(spec: RunSpec) -> dict[str, Any]:
+    """Run one comparison entry; never raises: a failure becomes a row with its error."""
+    from .geometry import polygon_area
+    from .registry import load_class
+    from .run import run_study
+
+    row: dict[str, Any] = {"run": spec.run_id, "label": spec.label, "backend": spec.backend,
+                           **{f"param:{k}": v for k, v in spec.overrides.items()}}
+    steps = pd.DataFrame()
+    try:
+        study = load_study(spec.study_path)
+        options = _apply_overrides(study, spec, load_class(spec.backend))
+        t0 = time.perf_counter()
+        run = run_study(study, spec.backend, rollouts_count=spec.rollouts, seed=spec.seed,
+                        out=spec.out, progress=False, on_error="record", backend_options=options)
+        row["wall_seconds"] = time.perf_counter() - t0
+        s = run.summary
+        for key in ("N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds", "controller_ms_median",
+                    "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
+                    "inscribed_radius_lambda0", "size_lambda0", "error", "ok"):
+            if key in s:
+                row[key] = s[key]
+        row["backend_params"] = json.dumps(run.backend.params, default=str, sort_keys=True)
+        steps = run.steps.copy()
+        if run.result is not None:
+            be, dims = run.backend, run.study.plot_dims
+            steps["projection_area"] = [polygon_area(be.project(x, dims)) for x in run.result.sets]
+            vol, vol_se, vol_kind = [], [], []
+            rng = np.random.default_rng(spec.seed)
+            for k, x in enumerate(run.result.sets):
+                exact = be.volume(x) if spec.volume_every and k % spec.volume_every == 0 else None
+                if exact is not None:
+                    vol.append(exact), vol_se.append(0.0), vol_kind.append("exact")
+                elif spec.volume_every and k % spec.volume_every == 0:
+                    v, se = monte_carlo_volume(be, x, rng, spec.volume_samples)
+                    vol.append(v), vol_se.append(se), vol_kind.append("monte_carlo")
+                else:
+                    vol.append(np.nan), vol_se.append(np.nan), vol_kind.append("")
+            steps["volume"], steps["volume_se"], steps["volume_kind"] = vol, vol_se, vol_kind
+    except (SetrepsError, ValueError, OSError) as exc:
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        row["ok"] = False
+    except Exception as exc:  # a bug in one run must not lose the sweep
+        row["error"] = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
+        row["ok"] = False
+    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if not steps.empty:
+        steps.insert(0, "run", spec.run_id)
+        steps.insert(1, "label", spec.label)
+        steps.insert(2, "backend", spec.backend)
+        for k, v in spec.overrides.items():
+            steps[f"param:{k}"] = v
+    return {"row": row, "steps": steps.to_dict(orient="list")}
+
+
+# ---------------------------------------------------------------------------------------------
+# The sweep
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ComparisonResult:
+    comparison: Comparison
+    runs: pd.DataFrame
+    steps: pd.DataFrame
+    out: Path
+
+
+def default_executor(jobs: int | None = None) -> Executor:
+    """A local process pool sized to the machine (one fresh process per run, so that each
+    run's peak memory is its own)."""
+    return ProcessPoolExecutor(max_workers=jobs or os.cpu_count() or 1, max_tasks_per_child=1)
+
+
+def dask_executor(scheduler: str | None = None, **cluster_kwargs: Any) -> tuple[Executor, Any]:
+    """An executor on a Dask distributed cluster (``scheduler`` address, or a LocalCluster).
+
+    Returns (executor, client); close the client when done."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - depends on the extra
+        raise InputError("the Dask executor needs `pip install setreps[dask]`") from exc
+    client = Client(scheduler) if scheduler else Client(LocalCluster(**cluster_kwargs))
+    return client.get_executor(pure=False), client
+
+
+def run_comparison(comparison: Comparison | str | Path, out: str | Path, *,
+                   executor: Executor | None = None, jobs: int | None = None,
+                   progress: bool | None = None) -> ComparisonResult:
+    """Execute every run of ``comparison`` and write the tables to ``out``."""
+    import sys
+
+    comp = comparison if isinstance(comparison, Comparison) else load_comparison(comparison)
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    specs = comp.specs(out)
+    own = executor is None
+    executor = executor or default_executor(jobs)
+    try:
+        futures: list[Future] = [executor.submit(execute_run, spec) for spec in specs]
+        iterator: Iterable = futures
+        show = progress if progress is not None else sys.stderr.isatty()
+        if show:
+            from tqdm import tqdm
+
+            iterator = tqdm(futures, desc=f"compare [{comp.name}]", unit="run")
+        results = [f.result() for f in iterator]
+    finally:
+        if own:
+            executor.shutdown()
+    runs = pd.DataFrame([r["row"] for r in results])
+    steps = pd.concat([pd.DataFrame(r["steps"]) for r in results if r["steps"]], ignore_index=True) \
+        if any(r["steps"] for r in results) else pd.DataFrame()
+    write_tables(comp, runs, steps, out)
+    return ComparisonResult(comp, runs, steps, out)
+
+
+def write_tables(comp: Comparison, runs: pd.DataFrame, steps: pd.DataFrame, out: Path) -> None:
+    runs.to_csv(out / "runs.csv", index=False)
+    (out / "runs.md").write_text(runs.drop(columns=["backend_params"], errors="ignore")
+                                 .to_markdown(index=False, floatfmt=".4g") + "\n")
+    steps.to_csv(out / "steps.csv", index=False)
+    if not steps.empty:
+        (out / "steps.md").write_text(steps.to_markdown(index=False, floatfmt=".4g") + "\n")
+    manifest = {
+        "comparison": comp.name, "file": str(comp.path), "study": str(comp.study_path),
+        "inputs_sha256": _digest([comp.path, comp.study_path]), "seed": comp.seed,
+        "git_revision": _git_revision(), "machine": {"platform": platform.platform(),
+                                                     "processor": platform.processor(),
+                                                     "cpus": os.cpu_count()},
+        "versions": _versions(), "runs": len(runs), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+
+
+def _digest(paths: list[Path | None]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        if p is not None and Path(p).exists():
+            h.update(Path(p).read_bytes())
+    return h.hexdigest()
+
+
+def _git_revision() -> str:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain"], capture_output=True,
+                               text=True, timeout=5)
+        return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if rev.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _versions() -> dict[str, str]:
+    from .run import versions
+
+    return versions()

@@ -1,0 +1,106 @@
+"""The study runner: a study x backends x grid, on a local process pool and on Dask."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from setreps.errors import StudyFileError
+from setreps.study import dask_executor, load_comparison, run_comparison
+from tests.conftest import EXTERNAL, STUDIES, needs_external
+
+TIMING = ["wall_seconds", "tubes_seconds", "brs_seconds", "controller_ms_median", "peak_rss_mb", "seconds"]
+
+
+def _comparison(tmp_path, grid: str = '"backward.epsilon" = [0.1, 0.2]') -> str:
+    study = (STUDIES / "external" / "dubins_xu_61.toml").read_text()
+    (tmp_path / "study.toml").write_text(study.replace("../../../shared/external", str(EXTERNAL)))
+    spec = tmp_path / "cmp.toml"
+    spec.write_text(f'''name = "mini"
+study = "study.toml"
+rollouts = 4
+seed = 3
+volume_every = 30
+volume_samples = 40
+[[runs]]
+label = "zonotope"
+backend = "zonotope"
+[[runs]]
+label = "zonotope merge"
+backend = "zonotope"
+options = {{ reduction = "merge" }}
+[grid]
+{grid}
+''')
+    return str(spec)
+
+
+def _stable(df: pd.DataFrame) -> pd.DataFrame:
+    return df.drop(columns=[c for c in TIMING if c in df]).sort_values(list(df.columns[:2])).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    if EXTERNAL is None:
+        pytest.skip("shared/external is not beside this checkout")
+    tmp = tmp_path_factory.mktemp("sweep")
+    spec = _comparison(tmp)
+    return spec, tmp, run_comparison(spec, tmp / "a", jobs=2, progress=False)
+
+
+def test_local_sweep_tables_and_reproducibility(local_sweep):
+    spec, tmp_path, a = local_sweep
+    assert len(a.runs) == 4 and a.runs["ok"].all()
+    assert {"label", "backend", "param:backward.epsilon", "N", "lambda0_contains_x0", "brs_seconds",
+            "peak_rss_mb", "controller_ms_median", "rollouts", "unsafe", "missed_target",
+            "infeasible"} <= set(a.runs)
+    assert len(a.steps) == 4 * 62
+    assert {"run", "k", "size", "inscribed_radius", "generators", "projection_area", "volume",
+            "volume_kind", "seconds"} <= set(a.steps)
+    assert set(a.steps["volume_kind"].dropna()) >= {"exact", ""}
+    for name in ("runs.csv", "runs.md", "steps.csv", "steps.md", "manifest.json"):
+        assert (tmp_path / "a" / name).exists()
+    manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
+    assert manifest["seed"] == 3 and "numpy" in manifest["versions"]
+    b = run_comparison(spec, tmp_path / "b", jobs=2, progress=False)
+    pd.testing.assert_frame_equal(_stable(a.runs.drop(columns=["backend_params"])),
+                                  _stable(b.runs.drop(columns=["backend_params"])))
+    pd.testing.assert_frame_equal(_stable(a.steps), _stable(b.steps))
+
+
+@needs_external
+def test_a_failing_run_is_a_row(tmp_path):
+    spec = _comparison(tmp_path, grid='"disturbance_scale" = [1.0, 400.0]')
+    res = run_comparison(spec, tmp_path / "out", jobs=2, progress=False)
+    assert len(res.runs) == 4
+    failed = res.runs[res.runs["param:disturbance_scale"] == 400.0]
+    assert (~failed["ok"].astype(bool)).all() and failed["error"].str.contains("EmptyBackwardSetError").all()
+    assert res.runs[res.runs["param:disturbance_scale"] == 1.0]["ok"].all()
+
+
+def test_dask_local_cluster_gives_the_same_tables(local_sweep):
+    spec, tmp_path, local = local_sweep
+    executor, client = dask_executor(n_workers=2, threads_per_worker=1, processes=True,
+                                     dashboard_address=None)
+    try:
+        remote = run_comparison(spec, tmp_path / "dask", executor=executor, progress=False)
+    finally:
+        client.close()
+    pd.testing.assert_frame_equal(_stable(local.runs.drop(columns=["backend_params"])),
+                                  _stable(remote.runs.drop(columns=["backend_params"])))
+    pd.testing.assert_frame_equal(_stable(local.steps), _stable(remote.steps))
+
+
+def test_comparison_files_are_checked(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nstudy = "dubins"\nrunz = 1\n')
+    with pytest.raises(StudyFileError, match="unknown key"):
+        load_comparison(bad)
+    bad.write_text('name = "x"\nstudy = "dubins"\n[[runs]]\nbackend = "zonotope"\n[grid]\n"spec.W" = [1]\n')
+    with pytest.raises(StudyFileError, match="grid key"):
+        load_comparison(bad)
+    for shipped in ("zono_vs_cz", "all_backends"):
+        comp = load_comparison(STUDIES / f"{shipped}.toml")
+        assert comp.runs and comp.study_path.name == "dubins.toml"
