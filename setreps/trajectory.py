@@ -129,11 +129,12 @@ def load_mat(path: str | Path) -> tuple[NominalTrajectory, dict[str, Any]]:
     ``initial`` (a singleton at X0), ``inputs`` (Box) and ``unsafe`` (list of Box).
     """
     from scipy.io import loadmat
+    from scipy.io.matlab import MatReadError
 
     path = Path(path)
     try:
         d = loadmat(path)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, MatReadError) as exc:
         raise InputError(f"cannot read MATLAB file {path}: {exc}") from exc
     missing = {"X", "Trajectory_input", "X0", "Xsl", "Xsu", "Xtl", "Xtu", "XulArray", "XuuArray",
                "Ul", "Uu"} - set(d)
