@@ -45,7 +45,8 @@ class Linearization:
         z = np.concatenate([np.broadcast_to(self.traj.x[k], rx.shape),
                             np.broadcast_to(self.traj.u[k], ru.shape)], axis=1)
         r = np.concatenate([rx, ru], axis=1)
-        hbar = self.system.hessian_bounds(z - r, z + r)
+        # the corners rounded outward: H_bar must bound the Hessian on all of z + [[-r, r]]
+        hbar = self.system.hessian_bounds(np.nextafter(z - r, -np.inf), np.nextafter(z + r, np.inf))
         e = 0.5 * np.einsum("kp,kipq,kq->ki", r, hbar, r)
         d = r.shape[1]
         return np.nextafter(e * (1.0 + 2.0 * (d * d + 2) * _EPS), np.inf)
