@@ -217,10 +217,13 @@ class SetBackend(abc.ABC, Generic[S]):
     def step_solver(self, target: S, input_box: Box, objective: str,
                     u_nominal: np.ndarray) -> StepSolver:
         """A solver of the controller problem for one k. The default builds the HiGHS LP of
-        ``setreps.tracking_lp`` from ``linear_encoding``; non-polyhedral backends override."""
+        ``setreps.tracking_lp`` from ``linear_encoding``, in coordinates scaled to the target's
+        interval hull; non-polyhedral backends override."""
         from .tracking_lp import LinearStepSolver
 
-        return LinearStepSolver(self.linear_encoding(target), input_box, objective, u_nominal)
+        hull = self.interval_hull(target)
+        return LinearStepSolver(self.linear_encoding(target), input_box, objective, u_nominal,
+                                center=hull.center, scale=hull.radius)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "description": self.description,

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .errors import InputError, SetrepsError
+from .errors import InputError, SetrepsError, StudyFileError
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -56,6 +56,29 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0 if res.runs.get("ok", False).all() else 1
 
 
+def _cmd_plan(args: argparse.Namespace) -> int:
+    import time
+
+    from .planning import plan_nominal
+    from .studyfile import load_study
+
+    study = load_study(args.study)
+    nominal = study.nominal
+    planner = args.planner or nominal.get("planner")
+    if planner is None:
+        raise StudyFileError(f"study {study.name!r} names no planner ([nominal] planner = ...)")
+    seed = args.seed if args.seed is not None else int(nominal.get("seed", 0))
+    t0 = time.perf_counter()
+    traj = plan_nominal(study.system, study.spec, planner, seed=seed,
+                        **nominal.get("planner_options", {}))
+    seconds = time.perf_counter() - t0
+    out = Path(args.out) if args.out else Path(f"{study.name}_nominal_seed{seed}.npz")
+    traj.meta["study"] = study.name
+    traj.save(out)
+    print(f"planned {study.name} with {planner!r}, seed {seed}: N = {traj.N} in {seconds:.2f} s -> {out}")
+    return 0
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -96,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--executor", choices=("local", "dask"), default="local")
     c.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster)")
     c.set_defaults(func=_cmd_compare)
+
+    pl = sub.add_parser("plan", help="plan a nominal trajectory for a study (eq. 2 checked)")
+    pl.add_argument("study", help="a study file or built-in study name")
+    pl.add_argument("--seed", type=int, help="planner seed (default: the study's)")
+    pl.add_argument("--planner", help="planner name (default: the study's)")
+    pl.add_argument("--out", help="output .npz (default STUDY_nominal_seedS.npz)")
+    pl.set_defaults(func=_cmd_plan)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")

@@ -18,11 +18,11 @@ from .lp import solve_lp
 
 
 def _blocks(enc: LinearEncoding):
-    n, q = enc.n, enc.q
-    Ex = enc.Ex.reshape(-1, n)
-    El = enc.El.reshape(-1, q)
-    Px = enc.Px.reshape(-1, n)
-    Pl = enc.Pl.reshape(-1, q)
+    n, q, ne, npr = enc.n, enc.q, enc.e.size, enc.p0.size
+    Ex = enc.Ex.reshape(ne, n)
+    El = enc.El.reshape(ne, q)
+    Px = enc.Px.reshape(npr, n)
+    Pl = enc.Pl.reshape(npr, q)
     return n, q, Ex, El, Px, Pl
 
 

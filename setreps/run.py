@@ -144,7 +144,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     count = int(sim["rollouts"] if rollouts_count is None else rollouts_count)
     seed = int(sim["seed"] if seed is None else seed)
     summary: dict[str, Any] = {
-        "study": study.name, "backend": be.name, "backend_params": be.params, "N": problem.N,
+        "study": study.name, "study_path": str(study.path) if study.path else None,
+        "backend": be.name, "backend_params": be.params, "N": problem.N,
         "n": problem.system.n, "m": problem.system.m, "tubes_seconds": problem.tubes_seconds,
         "controller": dict(study.controller), "seed": seed, "versions": versions(),
         "machine": f"{platform.machine()} {platform.system()} ({platform.node()})",

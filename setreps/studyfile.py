@@ -8,7 +8,8 @@ the study file. Tables:
 ``[system]`` states, inputs, parameters (name = number or expression), dynamics (one
 expression per state). ``[spec]`` operating, unsafe (a list of boxes), target, initial, inputs
 (boxes as per-dimension [lo, hi] pairs) and disturbance (the radius w of W = [[-w, w]]).
-``[nominal]`` file (.npz or .mat) or planner, seed and planner_options. ``[backward]`` alpha,
+``[nominal]`` file (.npz or .mat) and/or planner, seed and planner_options (with both,
+runs read the file and ``setreps plan`` remakes it). ``[backward]`` alpha,
 epsilon, order, nsc_max, delta_sc. ``[controller]`` relaxation, objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
 options of one backend.
@@ -167,8 +168,10 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
         disturbance=Box(-w, w, name="W"),
     )
     nominal = dict(data["nominal"])
-    if ("file" in nominal) == ("planner" in nominal):
-        raise StudyFileError("[nominal] needs exactly one of 'file' or 'planner'")
+    if "file" not in nominal and "planner" not in nominal:
+        raise StudyFileError("[nominal] needs 'file' (a trajectory) or 'planner' (with seed and "
+                             "planner_options); with both, runs read the file and `setreps plan` "
+                             "re-plans it")
     if "file" in nominal:
         base = path.parent if path is not None else Path.cwd()
         nominal["file"] = (base / os.path.expandvars(nominal["file"])).resolve()

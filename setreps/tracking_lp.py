@@ -2,11 +2,15 @@
 
 For one k, with next state x+ = y + M u (y = f0(x), M = f1(x) in the affine-in-control
 relaxation; y = A_k x + c_k, M = B_k in the linearized form of eq. 15) and a target in the
-``LinearEncoding`` form, the variables are (u, x+, lam, t, s):
+``LinearEncoding`` form, the LP is written in the target's own coordinates
+x+ = c + diag(d) z (c its centre, d its interval-hull radius), with every row scaled to unit
+max-norm. The sets of a long horizon can be 1e-6 thin in some coordinate; in these
+coordinates HiGHS's absolute feasibility tolerance (1e-7) is relative to the set's size, not to
+1. The variables are (u, z, lam, t, s):
 
-    x+ - M u = y                              (n rows: only these change with x)
-    Ex x+ + El lam = e,  Px x+ + Pl lam - p1 s <= p0,  0 <= s <= 1
-    u in the input box,  objective rows for t.
+    z - diag(d)^{-1} M u = diag(d)^{-1} (y - c)      (n rows: only these change with x)
+    Ex diag(d) z + El lam = e - Ex c,   Px diag(d) z + Pl lam - p1 s <= p0 - Px c,
+    0 <= s <= 1,  u in the input box,  objective rows for t.
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
 min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of
@@ -24,43 +28,64 @@ from .errors import SolverError, StudyFileError
 from .lp import FEASIBILITY_TOL, HighsModel
 
 OBJECTIVES = ("inf", "tracking", "interior")
+#: Hull radii below this (relative to the largest) are floored, so the scaling stays finite.
+MIN_SCALE = 1e-12
+
+
+def _normalize_rows(M: np.ndarray, rhs: np.ndarray, extra: np.ndarray | None = None):
+    """Divide each row of [M | extra] and its right-hand side by the row's max-norm."""
+    width = np.abs(M).max(axis=1) if M.size else np.zeros(len(rhs))
+    if extra is not None:
+        width = np.maximum(width, np.abs(extra))
+    width = np.where(width > 0, width, 1.0)
+    return M / width[:, None], rhs / width, (None if extra is None else extra / width)
 
 
 class LinearStepSolver:
-    """``StepSolver`` for a polyhedral target (see module docstring)."""
+    """``StepSolver`` for a polyhedral target (see module docstring). ``center`` and ``scale``
+    (the target's centre and interval-hull radius) set the LP's coordinates; without them
+    they are computed from the encoding (2n LPs)."""
 
-    def __init__(self, enc: LinearEncoding, input_box: Box, objective: str, u_nominal: np.ndarray) -> None:
+    def __init__(self, enc: LinearEncoding, input_box: Box, objective: str, u_nominal: np.ndarray,
+                 *, center: np.ndarray | None = None, scale: np.ndarray | None = None) -> None:
         if objective not in OBJECTIVES:
             raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
-        self.enc = enc
+        if center is None or scale is None:
+            from .geometry import interval_hull
+
+            lo, hi = interval_hull(enc)
+            center, scale = (lo + hi) / 2, (hi - lo) / 2
         n, q, m = enc.n, enc.q, input_box.dim
+        d = np.maximum(np.asarray(scale, float), MIN_SCALE * max(float(np.max(scale)), MIN_SCALE))
+        self.c, self.d = np.asarray(center, float), d
         ne, npr = enc.e.size, enc.p0.size
+        Ex, El = enc.Ex.reshape(ne, n), enc.El.reshape(ne, q)
+        Px, Pl = enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q)
+        eq, e, _ = _normalize_rows(np.hstack([Ex * d, El]), enc.e - Ex @ self.c)
+        pr, p0, p1 = _normalize_rows(np.hstack([Px * d, Pl]), enc.p0 - Px @ self.c, enc.p1)
+        self.eq, self.e, self.pr, self.p0, self.p1 = eq, e, pr, p0, p1
         self.n, self.m, self.q = n, m, q
         nv = m + n + q + 2
         self.iu = np.arange(m)
-        self.ix = m + np.arange(n)
+        self.iz = m + np.arange(n)
         self.il = m + n + np.arange(q)
         self.it, self.is_ = m + n + q, m + n + q + 1
+        zl = np.r_[self.iz, self.il]
         t_rows = 2 * m if objective != "interior" else 0
         A = np.zeros((n + ne + npr + t_rows, nv))
         lo = np.empty(A.shape[0])
         hi = np.empty(A.shape[0])
-        # dynamics rows x+ - M u = y (M filled at the first solve)
-        A[:n, self.ix] = np.eye(n)
+        A[:n, self.iz] = np.eye(n)  # z - diag(d)^-1 M u = diag(d)^-1 (y - c); M at the first solve
         lo[:n] = hi[:n] = 0.0
         r = n
-        if ne:
-            A[r:r + ne, self.ix] = enc.Ex
-            A[r:r + ne, self.il] = enc.El
-            lo[r:r + ne] = hi[r:r + ne] = enc.e
-            r += ne
-        if npr:
-            A[r:r + npr, self.ix] = enc.Px
-            A[r:r + npr, self.il] = enc.Pl
-            A[r:r + npr, self.is_] = -enc.p1
-            lo[r:r + npr] = -np.inf
-            hi[r:r + npr] = enc.p0
-            r += npr
+        A[r:r + ne, zl] = eq
+        lo[r:r + ne] = hi[r:r + ne] = e
+        r += ne
+        A[r:r + npr, zl] = pr
+        A[r:r + npr, self.is_] = -p1
+        lo[r:r + npr] = -np.inf
+        hi[r:r + npr] = p0
+        r += npr
         if t_rows:
             ref = np.zeros(m) if objective == "inf" else np.asarray(u_nominal, float)
             for i in range(m):
@@ -79,39 +104,41 @@ class LinearStepSolver:
         self.lb, self.ub = lb, ub
         self.model = HighsModel(cost, A, lo, hi, lb, ub, where="controller LP")
         self._M: np.ndarray | None = None
+        self._Ms: np.ndarray | None = None
         self._rows_M = np.repeat(np.arange(n), m)
         self._cols_M = np.tile(self.iu, n)
         self._dyn_rows = np.arange(n)
 
-    def _load(self, y: np.ndarray, M: np.ndarray) -> None:
+    def _load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         if self._M is None or not np.array_equal(M, self._M):
-            self.model.set_coefficients(self._rows_M, self._cols_M, -np.asarray(M, float).ravel())
             self._M = np.array(M, dtype=float)
-        self.model.set_row_bounds(self._dyn_rows, y, y)
+            self._Ms = self._M / self.d[:, None]
+            self.model.set_coefficients(self._rows_M, self._cols_M, -self._Ms.ravel())
+        rhs = (np.asarray(y, float) - self.c) / self.d
+        self.model.set_row_bounds(self._dyn_rows, rhs, rhs)
+        return rhs
 
-    def _check(self, v: np.ndarray, y: np.ndarray) -> None:
-        u, xn = v[self.iu], v[self.ix]
-        dyn = np.abs(xn - y - self._M @ u).max()
-        out_u = max(float(np.max(self.lb[self.iu] - u)), float(np.max(u - self.ub[self.iu])))
-        viol = max(dyn / (1 + np.abs(y).max()), out_u)
-        enc = self.enc
-        lam, s = v[self.il], v[self.is_]
-        if enc.e.size:
-            viol = max(viol, float(np.abs(enc.Ex @ xn + enc.El @ lam - enc.e).max()))
-        if enc.p0.size:
-            viol = max(viol, float(np.max(enc.Px @ xn + enc.Pl @ lam - enc.p1 * s - enc.p0)))
+    def _check(self, v: np.ndarray, rhs: np.ndarray) -> None:
+        u, z, lam, s = v[self.iu], v[self.iz], v[self.il], v[self.is_]
+        viol = float(np.abs(z - self._Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
+        viol = max(viol, float(np.max(self.lb[self.iu] - u)), float(np.max(u - self.ub[self.iu])))
+        zl = np.r_[z, lam]
+        if self.e.size:
+            viol = max(viol, float(np.abs(self.eq @ zl - self.e).max()))
+        if self.p0.size:
+            viol = max(viol, float(np.max(self.pr @ zl - self.p1 * s - self.p0)))
         if viol > FEASIBILITY_TOL:
-            raise SolverError(f"controller LP: solution violates its constraints by {viol:.3g}",
+            raise SolverError(f"controller LP: solution violates its (scaled) constraints by {viol:.3g}",
                               status="residual")
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
-        self._load(y, M)
+        rhs = self._load(y, M)
         res = self.model.solve()
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"controller LP: {res.status}", status=res.status)
-        self._check(res.x, y)
+        self._check(res.x, rhs)
         return StepSolution(res.x[self.iu].copy(), float(res.x[self.is_]))
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
