@@ -66,8 +66,9 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "e
             raise ExpressionError(f"{where}: {exc}") from None
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"{where}: expression longer than {MAX_LENGTH} characters")
+    text = text.strip()  # leading blanks would be an IndentationError; columns count from here
     try:
-        tree = ast.parse(text.strip(), mode="eval")  # leading blanks are an IndentationError
+        tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
     except (RecursionError, MemoryError):  # e.g. 9000 unary minus signs overflow the parser
