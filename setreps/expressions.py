@@ -159,8 +159,9 @@ class _Translator:
             raise self.fail(node, f"operator {type(node.op).__name__} is not allowed")
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
-                name = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
-                raise self.fail(node, f"call of {name!r} is not allowed (allowed: {sorted(FUNCTIONS)})")
+                # the called text itself (e.g. __import__('os').getpid), not only its node type
+                name = ast.get_source_segment(self.text, node.func) or type(node.func).__name__
+                raise self.fail(node, f"call of {name[:60]!r} is not allowed (allowed: {sorted(FUNCTIONS)})")
             if node.keywords or len(node.args) != 1:
                 raise self.fail(node, f"{node.func.id} takes exactly one positional argument")
             return FUNCTIONS[node.func.id](self.visit(node.args[0], depth + 1))
