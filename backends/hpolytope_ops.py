@@ -1,0 +1,173 @@
+"""H-polytope operations beyond eq. (13): redundancy removal, the inner complexity cap, and
+the exact chain used to measure how much an inner backend gives away.
+
+- ``remove_redundancy``: drop the rows that are not facets, certified (exact).
+- ``cap_polytope``: an INNER replacement of a polytope whose vertex or facet count exceeds a
+  budget (notes/algorithms.md section 3.6, vertex pruning): the convex hull of the corners of
+  the exact inscribed box about the centre and of a subset of the vertices taken in +- pairs
+  (the sets are centrally symmetric, section 0.3). The hull of points of P lies in P, and the
+  box corners keep the size of Algorithm 1 (the inscribed radius) up to ``CAP_MARGIN``.
+- ``exact_chain``: the exact polytope chain Lambda_N .. Lambda_0 of eq. (14) along given
+  boxes (e.g. the ones Algorithm 1 chose for another backend), and ``fraction_of_exact``:
+  per k, an inner backend's inscribed radius and volume divided by the exact ones.
+"""
+
+from __future__ import annotations
+
+from itertools import product
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from setreps.backend import SetBackend
+from setreps.errors import ContractError, EmptyBackwardSetError, StudyFileError
+from setreps.geometry import exact_inscribed_radius, support_point
+from setreps.problem import TrackingProblem
+from setreps.recursion import StepRecord, one_step
+
+from .hpolytope import HPolytope, HPolytopeBackend, PolytopeComputationError, certify, from_points
+
+#: The cap's box corners sit at (1 - CAP_MARGIN) times the exact inscribed radius, so that
+#: rounding cannot put them outside the set.
+CAP_MARGIN = 1e-9
+#: Two vertices are a +- pair about the centre when the mirror of one is this close (scaled).
+PAIR_TOL = 1e-7
+
+
+def remove_redundancy(P: HPolytope) -> HPolytope:
+    """P without its redundant rows (exact). The pruned set is certified to have the same
+    vertices; if the certificate fails, P is returned unpruned (still exact)."""
+    vr = P.vrep
+    if vr.keep.all():
+        return P
+    pruned = HPolytope(P.H[vr.keep], P.h[vr.keep], P.c, P.hull_radius())
+    try:
+        return certify(pruned, vr.vertices)
+    except PolytopeComputationError:
+        return P
+
+
+def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np.ndarray) -> list[list[int]]:
+    """Vertex indices in +- groups, farthest first (scaled coordinates) from the seeds and
+    from the groups already taken: an even cover of the boundary."""
+    Z = (V - c) / d
+    dist_m, mirror = cKDTree(Z).query(-Z)
+    mind = cKDTree((seeds - c) / d).query(Z)[0]
+    taken = np.zeros(len(V), bool)
+    groups: list[list[int]] = []
+    while not taken.all():
+        j = int(np.argmax(np.where(taken, -np.inf, mind)))
+        group = [j]
+        if dist_m[j] <= PAIR_TOL and mirror[j] != j and not taken[mirror[j]]:
+            group.append(int(mirror[j]))
+        taken[group] = True
+        groups.append(group)
+        for q in group:
+            mind = np.minimum(mind, np.linalg.norm(Z - Z[q], axis=1))
+    return groups
+
+
+def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None) -> tuple[HPolytope, dict[str, float]]:
+    """An inner polytope of P within the budgets, and a record of what the cap cost.
+
+    Points kept: the 2^n corners of c + rho (1 - CAP_MARGIN) [-1, 1]^n with rho the exact
+    inscribed radius (so the size of Algorithm 1 is kept), then vertex pairs farthest first
+    up to ``max_vertices``; if the hull has more than ``max_facets`` facets, the number of
+    pairs is halved until it has not (the box alone has 2n facets).
+    """
+    n = P.dim
+    if max_vertices is not None and max_vertices < 2 ** n:
+        raise StudyFileError(f"hpolytope max_vertices must be at least 2^n = {2 ** n} (the inscribed box)")
+    if max_facets is not None and max_facets < 2 * n:
+        raise StudyFileError(f"hpolytope max_facets must be at least 2n = {2 * n} (the inscribed box)")
+    c = P.centre()
+    vr = P.vrep
+    rho = P.inscribed_radius(c)
+    corners = c + rho * (1.0 - CAP_MARGIN) * np.array(list(product((-1.0, 1.0), repeat=n)))
+    groups = _pairs_farthest_first(vr.vertices, c, P.hull_radius(), corners)
+    sizes = np.cumsum([len(g) for g in groups])
+    room = len(vr.vertices) if max_vertices is None else max_vertices - 2 ** n
+    count = int(np.searchsorted(sizes, room, side="right"))
+    while True:
+        chosen = [i for g in groups[:count] for i in g]
+        Q = from_points(np.vstack([corners, vr.vertices[chosen]]), centre=c)
+        if max_facets is None or Q.vrep.facets <= max_facets or count == 0:
+            break
+        count //= 2
+    record = {"facets_before": vr.facets, "vertices_before": len(vr.vertices),
+              "facets_after": Q.vrep.facets, "vertices_after": len(Q.vertices),
+              "radius_before": rho, "radius_after": Q.inscribed_radius(c)}
+    return Q, record
+
+
+# ---------------------------------------------------------------------------------------------
+# The exact chain along given boxes, and how much an inner backend gives away
+# ---------------------------------------------------------------------------------------------
+
+
+def exact_chain(problem: TrackingProblem, steps: Sequence[StepRecord],
+                backend: HPolytopeBackend | None = None) -> list[HPolytope]:
+    """Lambda_N = T_x,N and Lambda_k = R_k(T_x,k, T_u,k, Lambda_{k+1}) of eq. (13), exactly,
+    with the boxes (rx, ru, w_bar) of ``steps`` (StepRecords of any backend's run). Since
+    R_k is monotone in its third argument and every inner backend's operators are subsets
+    of the exact ones, each inner Lambda_k along the same boxes lies in this Lambda_k."""
+    be = backend if backend is not None else HPolytopeBackend()
+    if be.max_vertices is not None or be.max_facets is not None:
+        raise ContractError("exact_chain needs an uncapped HPolytopeBackend")
+    N = problem.N
+    sets: list[HPolytope] = [None] * (N + 1)  # type: ignore[list-item]
+    sets[N] = be.from_box(problem.tubes.state_box(N))
+    for k in range(N - 1, -1, -1):
+        rec = steps[k]
+        rset, _ = one_step(be, problem, k, be.difference(sets[k + 1]), rec.rx, rec.ru, rec.w_bar)
+        if rset is None:
+            raise EmptyBackwardSetError(f"exact chain: R_{k} is empty along the given boxes", step=k)
+        sets[k] = be.reduce(rset)
+    return sets
+
+
+def support_values(backend: SetBackend, s: Any, directions: np.ndarray) -> np.ndarray:
+    """max over s of d^T x for each row d: closed form for zonotope-shaped sets (arrays c, G),
+    else support LPs on the backend's linear encoding."""
+    arrays = backend.to_arrays(s)
+    if set(arrays) == {"c", "G"}:
+        return directions @ arrays["c"] + np.abs(directions @ arrays["G"]).sum(axis=1)
+    enc = backend.linear_encoding(s)
+    return np.array([d @ support_point(enc, d) for d in directions])
+
+
+def fraction_of_exact(result, chain: Sequence[HPolytope] | None = None, *,
+                      volumes: bool = True) -> list[dict[str, float]]:
+    """Per k, an inner backend's Lambda_k against the exact polytope along the same boxes.
+
+    Columns: ``inner_size`` (the backend's size~), ``inner_box`` (its exact inscribed box
+    radius about x~_k, an LP on its linear encoding), ``exact_radius`` (the polytope's, closed
+    form), the ratios ``size_fraction`` and ``box_fraction``, the volumes and
+    ``volume_fraction`` when ``volumes``, the polytope's facets and vertices, and
+    ``containment_excess`` = max_i (h_S(H_i) - h_i) (<= 0 up to rounding: inner is inside).
+    """
+    problem = result.problem
+    be = result.backend
+    if chain is None:
+        chain = exact_chain(problem, result.steps)
+    exact_be = HPolytopeBackend()
+    rows = []
+    for k, (s, P) in enumerate(zip(result.sets, chain)):
+        x = problem.traj.x[k]
+        exact_r = P.inscribed_radius(x)
+        inner_size = float(be.size(s))
+        try:
+            inner_box = exact_inscribed_radius(be.linear_encoding(s), x)
+        except ContractError:
+            inner_box = float(be.inscribed_radius(s, x))
+        row = {"k": k, "inner_size": inner_size, "inner_box": inner_box, "exact_radius": exact_r,
+               "size_fraction": inner_size / exact_r, "box_fraction": inner_box / exact_r,
+               **exact_be.complexity(P),
+               "containment_excess": float(np.max(support_values(be, s, P.H) - P.h))}
+        if volumes:
+            vi, ve = be.volume(s), exact_be.volume(P)
+            row.update(inner_volume=np.nan if vi is None else vi, exact_volume=np.nan if ve is None else ve,
+                       volume_fraction=np.nan if vi is None or ve is None else vi / ve)
+        rows.append(row)
+    return rows
