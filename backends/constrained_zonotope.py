@@ -72,6 +72,38 @@ HULL_SLACK = 1e-12
 HIGHS_SMALL = 1e-9
 
 
+#: Feasibility tolerance of the last retry of ``solve_model`` (HiGHS's default).
+RETRY_TOL = 1e-7
+
+
+def solve_model(model: HighsModel) -> LPResult:
+    """``model.solve()``, retried from a cleared basis and then at HiGHS's default
+    tolerances if HiGHS ends with a status other than optimal/infeasible/unbounded (numerical
+    trouble in a warm start). Where a result matters it is certified by duality separately."""
+    try:
+        return model.solve()
+    except SolverError:
+        model.h.clearSolver()
+    try:
+        return model.solve()
+    except SolverError:
+        model.h.clearSolver()
+    h = model.h
+    saved = [_option(h, o) for o in ("primal_feasibility_tolerance", "dual_feasibility_tolerance")]
+    h.setOptionValue("primal_feasibility_tolerance", max(RETRY_TOL, saved[0]))
+    h.setOptionValue("dual_feasibility_tolerance", max(RETRY_TOL, saved[1]))
+    try:
+        return model.solve()
+    finally:
+        h.setOptionValue("primal_feasibility_tolerance", saved[0])
+        h.setOptionValue("dual_feasibility_tolerance", saved[1])
+
+
+def _option(h, name: str) -> float:
+    value = h.getOptionValue(name)
+    return float(value[1] if isinstance(value, tuple) else value)
+
+
 def _for_highs(M: np.ndarray) -> np.ndarray:
     """M with the entries HiGHS would drop (|m| < HIGHS_SMALL) set to zero."""
     M = np.asarray(M, float)
@@ -241,7 +273,7 @@ class ConstrainedZonotope:
                            np.r_[x - self.c, self.b], np.r_[x - self.c, self.b],
                            np.full(self.num_generators, -1.0 - tol), np.full(self.num_generators, 1.0 + tol),
                            where="constrained zonotope membership LP")
-        res = model.solve()
+        res = solve_model(model)
         if res.status == "infeasible":
             return False
         if not res.optimal:
@@ -360,7 +392,7 @@ class FactorLP:
 
     def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> LPResult | None:
         self.model.set_cost(-np.asarray(g, float))
-        res = self.model.solve()
+        res = solve_model(self.model)
         if res.status == "infeasible" and allow_infeasible:
             return None
         if not res.optimal:
@@ -452,7 +484,7 @@ class _HullModels:
             for sign, model in zip(self.signs, models):
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
-                res = model.solve()
+                res = solve_model(model)
                 if res.status == "infeasible":
                     return None
                 if not res.optimal:
@@ -500,6 +532,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
       ``backends.cz_reduction.METHODS``).
     - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
+    - ``headroom``: when the constraints exceed their budget they are cut to
+      (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
     """
 
     name = "constrained_zonotope"
@@ -515,7 +549,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         "reduce": Tag.INNER,
     }
     options = {"size": "hull_product", "size_offsets": None, "max_generators": None,
-               "max_constraints": None, "reduction": "eliminate+merge", "remove_redundant": True}
+               "max_constraints": None, "reduction": "eliminate_private+sum", "remove_redundant": True,
+               "headroom": 0.25}
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
@@ -534,6 +569,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
                 raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer or None, got {v!r}")
         self.methods = parse_methods(p["reduction"])
+        if not 0.0 <= float(p["headroom"]) < 1.0:
+            raise StudyFileError(f"constrained_zonotope headroom must lie in [0, 1), got {p['headroom']!r}")
 
     # -- recursion operators -------------------------------------------------------------------
     def from_box(self, box: Box) -> ConstrainedZonotope:
@@ -623,7 +660,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         from .cz_reduction import reduce_cz
 
         return reduce_cz(s, self.methods, self.params["max_generators"], self.params["max_constraints"],
-                         remove_redundant=bool(self.params["remove_redundant"]))
+                         remove_redundant=bool(self.params["remove_redundant"]),
+                         headroom=float(self.params["headroom"]))
 
     def size(self, s: ConstrainedZonotope) -> float:
         if self.params["size"] == "inscribed":

@@ -29,13 +29,13 @@ import numpy as np
 import scipy.linalg
 
 from setreps.errors import SolverError, StudyFileError
-from setreps.lp import solve_lp
+from setreps.lp import HighsModel, solve_lp
 
-from .constrained_zonotope import ConstrainedZonotope
+from .constrained_zonotope import ConstrainedZonotope, _for_highs, solve_model
 from .zonotope import REDUCTIONS
 
 #: Inner methods: constraint elimination, and the zonotope reductions used on [G; A].
-METHODS = ("eliminate", *REDUCTIONS)
+METHODS = ("eliminate", "eliminate_private", *REDUCTIONS)
 #: Two rows of [A, b] are duplicates when, normalised, they agree to this many ulps.
 DUPLICATE_ULPS = 8.0
 #: A factor's bound is treated as implied by a row when the implied bound is at most 1 - this
@@ -49,6 +49,11 @@ DEPENDENT_TOL = 64 * np.finfo(float).eps
 RANK_TOL = 1e-10
 #: Shrink factors delta below this are treated as 0 (the factor is fixed at 0: a subset).
 DEAD_FACTOR = 1e-12
+#: ``eliminate_private`` removes a row only if its certificate shows max |slack| <= 1 - this.
+ELIMINATION_MARGIN = 1e-9
+#: ``eliminate_private`` keeps a certified inscribed box of this fraction of the radius it
+#: started from (per call).
+KEEP_RADIUS = 0.995
 
 
 def parse_methods(spec: str | Sequence[str]) -> tuple[str, ...]:
@@ -200,16 +205,151 @@ def remove_redundancy(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
 # ---------------------------------------------------------------------------------------------
 
 
+def private_slacks(s: ConstrainedZonotope) -> np.ndarray:
+    """For each constraint row, its private slack factor (a zero column of G that appears in
+    that row only), or -1. Every row added by ``intersect_coordinates`` has one, and the
+    recursion's operators keep it private (column scalings, maps of G, appended columns)."""
+    out = np.full(s.num_constraints, -1)
+    if s.num_constraints == 0:
+        return out
+    nz = s.A != 0
+    cand = np.flatnonzero(~s.G.any(axis=0) & (nz.sum(axis=0) == 1))
+    rows = np.argmax(nz[:, cand], axis=0)
+    out[rows] = cand  # if a row had two, either serves
+    return out
+
+
 def merge_generators(s: ConstrainedZonotope, limit: int, method: str) -> ConstrainedZonotope:
     """At most ``limit`` generators by the inner zonotope reduction ``method`` applied to the
     columns of [G; A] (merging [g_j; a_j] and [g_k; a_k] into their signed sum ties
-    xi_j = +-xi_k: T with one +-1 per row). b is unchanged, so xi' = 0 stays feasible when b = 0."""
+    xi_j = +-xi_k: T with one +-1 per row). b is unchanged, so xi' = 0 stays feasible when
+    b = 0. Private slack factors are not merged (they keep ``eliminate_private`` applicable)."""
     n, p = s.dim, s.num_generators
     if p <= limit:
         return s
-    lifted = np.vstack([s.G, s.A])
-    merged = REDUCTIONS[method](lifted, int(limit))
-    return _make(s.c, merged[:n], merged[n:], s.b)
+    slack = np.zeros(p, bool)
+    slack[private_slacks(s)[private_slacks(s) >= 0]] = True
+    others = np.flatnonzero(~slack)
+    keep = int(limit) - int(slack.sum())
+    if keep < 1 or others.size <= keep:
+        return s
+    lifted = np.vstack([s.G[:, others], s.A[:, others]])
+    merged = REDUCTIONS[method](lifted, keep)
+    G = np.hstack([merged[:n], s.G[:, slack]])
+    A = np.hstack([merged[n:], s.A[:, slack]])
+    return _make(s.c, G, A, s.b)
+
+
+class _FactorBounds:
+    """The persistent LP of ``eliminate_private``: {A xi = 0, |xi| <= u}, rows removed by
+    freeing their private slack (then the row constrains nothing else)."""
+
+    def __init__(self, s: ConstrainedZonotope) -> None:
+
+        self.A = s.A
+        self.u = np.ones(s.num_generators)
+        self.model = HighsModel(np.zeros(s.num_generators), _for_highs(s.A), np.zeros(s.num_constraints),
+                                np.zeros(s.num_constraints), -self.u, self.u,
+                                where="CZ constraint elimination LP")
+        self.removed = np.zeros(s.num_constraints, bool)
+
+    def activity(self, row: int, slack: int) -> tuple[float, np.ndarray]:
+        """Certified max |xi_slack| over the set with that slack's bound dropped, and the
+        coefficients c >= 0 of the certificate: max |xi_slack| <= sum_j c_j u_j for every
+        bound vector u (LP duality: multipliers y of the kept rows, y_row chosen so that the
+        free slack's reduced cost is exactly 0; the rows already removed get y = 0)."""
+        col = np.array([slack])
+        self.model.set_col_bounds(col, np.array([-np.inf]), np.array([np.inf]))
+        cost = np.zeros(self.u.size)
+        cost[slack] = -1.0
+        self.model.set_cost(cost)
+        res = solve_model(self.model)
+        if not res.optimal:
+            raise SolverError(f"CZ constraint elimination LP: {res.status}", status=res.status)
+        y = -np.asarray(self.model.h.getSolution().row_dual, float)
+        y[self.removed] = 0.0
+        y[row] = 1.0 / self.A[row, slack]
+        z = -(self.A.T @ y)
+        z[slack] += 1.0
+        z[slack] = 0.0  # exactly zero by the choice of y_row (up to one rounding)
+        coef = np.abs(z)
+        return float(coef @ self.u), coef
+
+    def restore(self, slack: int) -> None:
+        self.model.set_col_bounds(np.array([slack]), np.array([-self.u[slack]]), np.array([self.u[slack]]))
+
+    def shrink(self, cols: np.ndarray, u_new: np.ndarray) -> None:
+        self.u[cols] = u_new
+        self.model.set_col_bounds(cols, -u_new, u_new)
+
+
+def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = KEEP_RADIUS) -> ConstrainedZonotope:
+    """Remove up to ``count`` constraint rows that have a private slack (b = 0 sets), least
+    active first, each by a certified inner step on one persistent LP {A xi = 0, |xi| <= u}:
+
+    - activity m_i = max |slack_i| with the slack's own bound u_s dropped (LP, certified by
+      duality: m_i <= sum_j c_j u_j). If m_i <= u_s the bound is implied and the row goes exactly
+      (u_s is 1 unless an earlier step of this call shrank it).
+    - else the other factors' bounds shrink, u'_j <= u_j with sum_j c_j u'_j <= u_s, so the
+      bound holds again for the smaller set (a subset: only bounds decrease). The u' are
+      chosen by an LP that keeps u'_j >= t ||row_j(Gamma0)||_1 with t = keep_radius * rho, where
+      Gamma0 = [G; A]^+ [I; 0] and rho = 1/||Gamma0||_inf is the certified inscribed-box radius:
+      Gamma0 still satisfies G Gamma0 = I and (A without the removed rows) Gamma0 = 0, so the
+      result keeps a certified inscribed box of radius t. Rows that cannot be removed so are
+      skipped.
+
+    Every step replaces the set by a subset of the previous one, so the result is inner."""
+    slacks = private_slacks(s)
+    cand = np.flatnonzero(slacks >= 0)
+    count = min(int(count), cand.size)
+    if count <= 0 or not s.is_centered:
+        return s
+    gamma0 = s.lifted_pinv_rows()
+    if gamma0 is None:
+        return s
+    gnorm = np.abs(gamma0).sum(axis=1)
+    t = keep_radius / gnorm.max()
+    lp = _FactorBounds(s)
+    act = []
+    for i in cand:
+        act.append(lp.activity(int(i), int(slacks[i]))[0])
+        lp.restore(int(slacks[i]))
+    removed = 0
+    for i in cand[np.argsort(act, kind="stable")]:
+        if removed == count:
+            break
+        j = int(slacks[i])
+        # the slack's bound now (an earlier step of this call may have shrunk it): freeing it
+        # is exact only if the rest already keeps |xi_j| within it
+        cap = lp.u[j] * (1.0 - ELIMINATION_MARGIN)
+        m, coef = lp.activity(int(i), j)
+        if m <= cap:
+            lp.removed[i] = True
+            removed += 1
+            continue
+        cols = np.flatnonzero(coef > 0)
+        low = np.minimum(t * gnorm[cols], lp.u[cols])
+        fixed = float(np.delete(coef, cols) @ np.delete(lp.u, cols))  # 0: coef vanishes there
+        res = solve_lp(-1.0 / lp.u[cols], coef[cols][None, :], np.array([cap - fixed]),
+                       lb=low, ub=lp.u[cols], where="CZ constraint elimination bounds LP")
+        if res.status == "infeasible":
+            lp.restore(j)
+            continue
+        if not res.optimal:
+            raise SolverError(f"CZ constraint elimination bounds LP: {res.status}", status=res.status)
+        u_new = np.clip(res.x, 0.0, lp.u[cols])
+        total = float(coef[cols] @ u_new) + fixed
+        if total > cap:  # rounding of the LP: shrink a hair more, below the lower bounds if need be
+            u_new = u_new * (cap / total) * (1.0 - ELIMINATION_MARGIN)
+        lp.shrink(cols, u_new)
+        lp.removed[i] = True
+        removed += 1
+    rows = ~lp.removed
+    keep = np.ones(s.num_generators, bool)
+    keep[slacks[lp.removed]] = False
+    keep &= lp.u > DEAD_FACTOR
+    u = lp.u[keep]
+    return _make(s.c, s.G[:, keep] * u, s.A[np.ix_(rows, keep)] * u, s.b[rows])
 
 
 def _choose_rows(s: ConstrainedZonotope, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -289,25 +429,37 @@ def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZono
 
 
 def reduce_cz(s: ConstrainedZonotope, methods: Sequence[str], max_generators: int | None,
-              max_constraints: int | None, *, remove_redundant: bool = True) -> ConstrainedZonotope:
+              max_constraints: int | None, *, remove_redundant: bool = True,
+              headroom: float = 0.0) -> ConstrainedZonotope:
     """OrderReduction of Theorem 8 for CZs: exact redundancy removal, then the inner methods in
-    order until the budgets hold (None = no budget). The generator budget is raised to
-    n + (number of constraints) if needed: below that [G; A] cannot have full row rank, which
-    the next difference needs; with "eliminate" enabled the constraints are first cut to make
-    room instead."""
+    order until the budgets hold (None = no budget).
+
+    The generator budget is raised to n + (number of constraints) if needed: below that
+    [G; A] cannot have full row rank, which the next difference needs; with an elimination
+    method enabled the constraints are first cut to make room instead. When the constraints
+    exceed their budget they are cut to (1 - headroom) times it, so that the LPs of an
+    elimination are paid once every few steps rather than at every step; what
+    "eliminate_private" cannot remove (rows without a private slack, or rows it had to skip) is
+    removed by "eliminate", so the budgets always hold."""
     out = s
     if remove_redundant:
         cleaned = remove_redundancy(s)
         out = s if cleaned is None else cleaned
     n = out.dim
-    target_c = max_constraints
-    if max_generators is not None and "eliminate" in methods:
+    eliminating = "eliminate" in methods or "eliminate_private" in methods
+    limit_c = max_constraints
+    if max_generators is not None and eliminating:
         room = max(0, max_generators - n)
-        target_c = room if target_c is None else min(target_c, room)
+        limit_c = room if limit_c is None else min(limit_c, room)
+    target_c = None if limit_c is None else int(np.floor(limit_c * (1.0 - headroom)))
     for method in methods:
-        if method == "eliminate":
-            if target_c is not None and out.num_constraints > target_c:
-                out = eliminate_constraints(out, out.num_constraints - target_c)
+        if method in ("eliminate", "eliminate_private"):
+            if limit_c is not None and out.num_constraints > limit_c:
+                if method == "eliminate_private":
+                    out = eliminate_private(out, out.num_constraints - target_c)
+                # rows without a private slack, or that eliminate_private had to skip
+                if out.num_constraints > limit_c:
+                    out = eliminate_constraints(out, out.num_constraints - target_c)
         elif max_generators is not None and out.num_generators > max_generators:
             limit = max(int(max_generators), n + out.num_constraints)
             merged = merge_generators(out, limit, method)

@@ -1,0 +1,557 @@
+"""Constrained-zonotope backend: exactness of the exact operations (both ways) and soundness of
+every inner operator (the difference, the intersection, each reduction) against an independent
+oracle: brute-force vertex enumeration of the factor polytope {A xi = b, |xi| <= 1}, mapped by
+c + G xi, and its convex hull (n = 2, 3)."""
+
+from __future__ import annotations
+
+from itertools import combinations, product
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull
+
+from backends import cz_reduction as czr
+from backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
+from backends.zonotope import REDUCTIONS
+from setreps.boxes import Box
+from setreps.errors import ContractError, NonFiniteError, ShapeError, StudyFileError
+from tests.conftest import external_study, needs_external
+
+CASES = 200
+SLOW_CASES = 1000
+TOL = 1e-7
+
+
+# ---------------------------------------------------------------------------------------------
+# Oracle (independent of the code under test)
+# ---------------------------------------------------------------------------------------------
+
+
+def factor_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """All vertices of {xi : A xi = b, -1 <= xi <= 1}: p - nc coordinates at +-1, the other nc
+    solving the equalities (every vertex arises so, with a non-singular square block)."""
+    nc, p = A.shape
+    if nc:  # independent rows only (the same affine subspace, assumed consistent)
+        U, sv, _ = np.linalg.svd(A, full_matrices=False)
+        r = int(np.sum(sv > 1e-10 * sv[0]))
+        A, b = U[:, :r].T @ A, U[:, :r].T @ b
+        nc = r
+    if nc == 0:
+        return np.array(list(product((-1.0, 1.0), repeat=p)))
+    out = []
+    signs = np.array(list(product((-1.0, 1.0), repeat=p - nc))) if p > nc else np.zeros((1, 0))
+    for S in combinations(range(p), nc):
+        S = list(S)
+        rest = [j for j in range(p) if j not in S]
+        A_S = A[:, S]
+        if np.linalg.cond(A_S) > 1e12:
+            continue
+        sol = np.linalg.solve(A_S, (b[:, None] - A[:, rest] @ signs.T)).T
+        ok = np.all(np.abs(sol) <= 1 + 1e-9, axis=1)
+        for s_rest, s_S in zip(signs[ok], sol[ok]):
+            xi = np.empty(p)
+            xi[rest], xi[S] = s_rest, np.clip(s_S, -1, 1)
+            out.append(xi)
+    return np.array(out).reshape(-1, p)
+
+
+def cz_points(cz: ConstrainedZonotope) -> np.ndarray:
+    """The vertices (and possibly some boundary points) of the CZ: c + G (factor vertices)."""
+    return cz.c + factor_vertices(np.asarray(cz.A), np.asarray(cz.b)) @ np.asarray(cz.G).T
+
+
+class HRep:
+    """{x : H x <= h} of conv(points) (full-dimensional), for membership and support."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        hull = ConvexHull(points)
+        self.H, self.h = hull.equations[:, :-1], -hull.equations[:, -1]
+        self.points = points[hull.vertices]
+        self.scale = 1.0 + np.abs(points).max()
+
+    def contains(self, x: np.ndarray, tol: float = TOL) -> np.ndarray:
+        return np.all(np.atleast_2d(x) @ self.H.T <= self.h + tol * self.scale, axis=1)
+
+    def support(self, l: np.ndarray) -> float:
+        return float((self.points @ l).max())
+
+
+def box_support(hrep: HRep, box: Box, l: np.ndarray) -> float:
+    """max l^T x over conv(points) intersected with the box (a plain LP, scipy)."""
+    res = linprog(-l, A_ub=hrep.H, b_ub=hrep.h, bounds=list(zip(box.lo, box.hi)), method="highs")
+    assert res.status == 0
+    return -res.fun
+
+
+# ---------------------------------------------------------------------------------------------
+# Random cases
+# ---------------------------------------------------------------------------------------------
+
+KINDS = ("random", "thin", "parallel", "tiny")
+
+
+def random_cz(rng: np.random.Generator, n: int, kind: str = "random", centered: bool = True,
+              nc: int | None = None) -> ConstrainedZonotope:
+    """A full-dimensional CZ with nc random constraints; b = 0 (centred) or b = A xi0."""
+    nc = int(rng.integers(0, 3)) if nc is None else nc
+    p = n + nc + int(rng.integers(1, 4))
+    c = rng.normal(size=n)
+    G = rng.normal(size=(n, p))
+    if kind == "thin":
+        G[0] *= 1e-3
+    elif kind == "parallel":
+        G[:, 1:] = G[:, :1] + 1e-4 * rng.normal(size=(n, p - 1))
+        G[:, -n:] += rng.normal(size=(n, n))
+    elif kind == "tiny":
+        G *= 1e-5
+    A = rng.normal(size=(nc, p))
+    b = np.zeros(nc) if centered else A @ rng.uniform(-0.5, 0.5, size=p)
+    return ConstrainedZonotope(c, G, A, b)
+
+
+def random_recursion_cz(rng: np.random.Generator, n: int, kind: str = "random") -> ConstrainedZonotope:
+    """A centred CZ shaped like the recursion's sets: a zonotope intersected with co-centred
+    slabs, mapped and summed with new generators, twice (every row has a private slack)."""
+    cz = random_cz(rng, n, kind, centered=True, nc=0)
+    for _ in range(2):
+        reach = np.abs(cz.G).sum(axis=1)
+        rows = np.flatnonzero(rng.uniform(size=n) < 0.6)
+        cz = cz.intersect_coordinates(rows, reach[rows] * rng.uniform(0.3, 0.9, rows.size))
+        M = np.eye(n) + 0.3 * rng.normal(size=(n, n))
+        cz = cz.affine_map(M, np.zeros(n)).minkowski_sum(np.zeros(n), 0.2 * reach.mean() * rng.normal(size=(n, 1)))
+    return cz
+
+
+def cases(seed: int, count: int = CASES, centered: bool | None = None):
+    rng = np.random.default_rng(seed)
+    for i in range(count):
+        n = 2 + i % 2
+        cen = bool(i % 3) if centered is None else centered
+        yield rng, random_cz(rng, n, KINDS[i % len(KINDS)], cen)
+
+
+def directions(rng: np.random.Generator, n: int, count: int = 12) -> np.ndarray:
+    d = rng.normal(size=(count, n))
+    return np.vstack([np.eye(n), -np.eye(n), d / np.linalg.norm(d, axis=1, keepdims=True)])
+
+
+def assert_same_set(cz: ConstrainedZonotope, hrep_points: np.ndarray, rng, rtol: float = 1e-6) -> None:
+    """Exactness both ways: the support functions agree in many directions."""
+    oracle = HRep(hrep_points)
+    scale = 1.0 + np.abs(hrep_points).max()
+    for l in directions(rng, cz.dim):
+        assert abs(cz.support(l) - oracle.support(l)) <= rtol * scale
+
+
+def assert_inside(points: np.ndarray, outer: HRep, what: str) -> None:
+    inside = outer.contains(points)
+    assert inside.all(), f"{what}: {int((~inside).sum())} of {len(points)} points outside"
+
+
+# ---------------------------------------------------------------------------------------------
+# The set class: validation and exact operations
+# ---------------------------------------------------------------------------------------------
+
+
+def test_validation_names_the_array():
+    with pytest.raises(ShapeError, match="generators G"):
+        ConstrainedZonotope([0, 0], np.ones((3, 2)))
+    with pytest.raises(ShapeError, match="constraints A"):
+        ConstrainedZonotope([0, 0], np.ones((2, 3)), np.ones((1, 2)), [0])
+    with pytest.raises(ShapeError, match="right-hand side"):
+        ConstrainedZonotope([0, 0], np.ones((2, 3)), np.ones((1, 3)), [0, 1])
+    with pytest.raises(NonFiniteError, match="center"):
+        ConstrainedZonotope([0, np.nan], np.ones((2, 3)))
+    cz = ConstrainedZonotope([0, 0], np.eye(2))
+    with pytest.raises(AttributeError):
+        cz.c = np.ones(2)
+    with pytest.raises(ValueError):
+        cz.G[0, 0] = 3.0  # read-only arrays
+
+
+def test_affine_map_and_sum_are_exact(rng):
+    for _, cz in cases(2, 60):
+        n = cz.dim
+        M = rng.normal(size=(n, n)) + 2 * np.eye(n)
+        t = rng.normal(size=n)
+        Gz = rng.normal(size=(n, 2))
+        mapped = cz.affine_map(M, t)
+        summed = cz.minkowski_sum(t, Gz)
+        for l in directions(rng, n, 6):
+            assert np.isclose(mapped.support(l), cz.support(M.T @ l) + l @ t, rtol=1e-7, atol=1e-9)
+            assert np.isclose(summed.support(l), cz.support(l) + l @ t + np.abs(Gz.T @ l).sum(),
+                              rtol=1e-7, atol=1e-9)
+
+
+def test_generalized_intersection_and_box_intersection_are_exact(rng):
+    checked = 0
+    for rng_i, cz in cases(3, 80):
+        pts = cz_points(cz)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        box = Box(lo + rng_i.uniform(0, 0.4, cz.dim) * (hi - lo), hi - rng_i.uniform(0, 0.4, cz.dim) * (hi - lo))
+        out = cz.intersect_box(box)
+        oracle = HRep(pts)
+        scale = 1.0 + np.abs(pts).max()
+        for l in directions(rng_i, cz.dim, 6):
+            assert abs(out.support(l) - box_support(oracle, box, l)) <= 1e-6 * scale
+        # the generalized intersection with a zonotope Y under a map R (eq. 13): points check
+        Y = ConstrainedZonotope(box.center, np.diag(box.radius))
+        gen = cz.intersection(Y)
+        sample = gen.support_point(rng_i.normal(size=cz.dim))
+        assert box.contains(sample, tol=1e-7) and oracle.contains(sample)
+        checked += 1
+    assert checked == 80
+
+
+def test_interval_hull_is_tight_and_certified(rng):
+    for _, cz in cases(4, 80):
+        pts = cz_points(cz)
+        hull = cz.interval_hull()
+        scale = 1.0 + np.abs(pts).max()
+        assert np.all(hull.lo <= pts.min(axis=0) + 1e-12 * scale)
+        assert np.all(hull.hi >= pts.max(axis=0) - 1e-12 * scale)
+        np.testing.assert_allclose(hull.lo, pts.min(axis=0), atol=1e-7 * scale)
+        np.testing.assert_allclose(hull.hi, pts.max(axis=0), atol=1e-7 * scale)
+
+
+def test_membership_and_emptiness(rng):
+    for rng_i, cz in cases(5, 60):
+        oracle = HRep(cz_points(cz))
+        for v in oracle.points:
+            assert cz.contains(v, tol=1e-7)
+        # just outside a facet
+        i = rng_i.integers(len(oracle.H))
+        inner = oracle.points.mean(axis=0)
+        hn = oracle.H[i]
+        t = (oracle.h[i] - hn @ inner) / (hn @ hn)
+        out_pt = inner + (t + 1e-3 * oracle.scale) * hn
+        assert not cz.contains(out_pt)
+        assert not cz.is_empty()
+    empty = ConstrainedZonotope([0, 0], np.eye(2), [[1.0, 1.0]], [3.0])
+    assert empty.is_empty()
+    assert not ConstrainedZonotope([0, 0], np.eye(2), [[1.0, 1.0]], [1.5]).is_empty()
+
+
+def test_sample_points_are_in_the_set(rng):
+    be = ConstrainedZonotopeBackend()
+    for rng_i, cz in cases(6, 60):
+        oracle = HRep(cz_points(cz))
+        pts = be.sample(cz, rng_i, 40)
+        assert pts.shape == (40, cz.dim)
+        assert_inside(pts, oracle, "sample")
+
+
+def test_projection_is_exact(rng):
+    be = ConstrainedZonotopeBackend()
+    for rng_i, cz in cases(7, 40):
+        pts = cz_points(cz)[:, :2]
+        hull = ConvexHull(pts)
+        poly = be.project(cz, (0, 1))
+        area = ConvexHull(poly).volume
+        assert abs(area - hull.volume) <= 1e-6 * hull.volume
+        oracle = HRep(pts)
+        assert_inside(poly, oracle, "projection vertex")
+
+
+def test_serialization_round_trip(rng):
+    be = ConstrainedZonotopeBackend()
+    cz = random_cz(rng, 3, centered=False, nc=2)
+    back = be.from_arrays({k: np.array(v) for k, v in be.to_arrays(cz).items()})
+    for name in "cGAb":
+        np.testing.assert_array_equal(getattr(back, name), getattr(cz, name))
+    with pytest.raises(ShapeError, match="missing"):
+        be.from_arrays({"c": cz.c, "G": cz.G})
+
+
+def test_inscribed_radius_is_certified(rng):
+    for rng_i, cz in cases(8, 60, centered=True):
+        rho = cz.inscribed_radius()
+        assert rho > 0
+        oracle = HRep(cz_points(cz))
+        corners = cz.c + rho * np.array(list(product((-1.0, 1.0), repeat=cz.dim)))
+        assert_inside(corners, oracle, "inscribed box corner")
+        x = cz.c + 0.3 * rho * rng_i.uniform(-1, 1, cz.dim)
+        rho_x = cz.inscribed_radius(x)
+        assert_inside(x + rho_x * np.array(list(product((-1.0, 1.0), repeat=cz.dim))), oracle, "box about x")
+
+
+# ---------------------------------------------------------------------------------------------
+# Inner operators: soundness
+# ---------------------------------------------------------------------------------------------
+
+
+def check_difference(rng, cz: ConstrainedZonotope) -> bool:
+    """The Vinod/Yang difference: every vertex of the result plus every vertex of the box is
+    in the minuend (a complete check: both sets are convex). Returns False if it was empty."""
+    be = ConstrainedZonotopeBackend()
+    rho = cz.inscribed_radius() if cz.is_centered else 0.3 * np.abs(cz.G).sum(axis=1).min()
+    w = rng.uniform(0.05, 1.0, cz.dim) * rho * rng.choice([0.3, 0.9, 1.5])
+    out = be.difference(cz)(w)
+    gamma0 = cz.lifted_pinv_rows()
+    if gamma0 is None or (1 - np.abs(gamma0) @ w).min() <= 0:
+        assert out is None
+        return False
+    assert out is not None and out.num_generators <= cz.num_generators
+    assert out.num_constraints == cz.num_constraints
+    np.testing.assert_array_equal(out.c, cz.c)
+    minuend = HRep(cz_points(cz))
+    verts = cz_points(out)
+    if len(verts) == 0:
+        return False
+    shifts = np.array(list(product(*[(-a, a) for a in w])))
+    assert_inside((verts[:, None, :] + shifts[None]).reshape(-1, cz.dim), minuend, "difference + box")
+    return True
+
+
+def test_difference_is_inner():
+    done = sum(check_difference(rng, cz) for rng, cz in cases(10))
+    assert done >= CASES // 3
+
+
+def test_difference_contains_exact_translates_oracle(rng):
+    """Against the exact difference (Althoff's Theorem 1: Y minus [-g, g] = (Y + g) cap (Y - g)),
+    built with the generalized intersection: the inner result's support is at most the exact one."""
+    be = ConstrainedZonotopeBackend()
+    for rng_i, cz in cases(11, 40, centered=True):
+        w = rng_i.uniform(0.1, 0.5, cz.dim) * cz.inscribed_radius()
+        out = be.difference(cz)(w)
+        assert out is not None
+        exact = cz
+        for i in range(cz.dim):
+            g = np.zeros(cz.dim)
+            g[i] = w[i]
+            exact = exact.affine_map(np.eye(cz.dim), g).intersection(exact.affine_map(np.eye(cz.dim), -g))
+        for l in directions(rng_i, cz.dim, 6):
+            assert out.support(l) <= exact.support(l) + 1e-8 * (1 + abs(exact.support(l)))
+
+
+def check_intersection(rng, cz: ConstrainedZonotope, be: ConstrainedZonotopeBackend) -> None:
+    """intersect_box: exact both ways against conv(vertices) cap box, for a box co-centred with
+    the set up to a 1e-15 offset (the box is shrunk by it, Lemma 2)."""
+    pts = cz_points(cz)
+    reach = np.maximum(pts.max(axis=0) - cz.c, cz.c - pts.min(axis=0))
+    r = reach * rng.uniform(0.3, 1.3, cz.dim)
+    center = cz.c + rng.choice([0.0, 1e-15], cz.dim)
+    box = Box(center - r, center + r)
+    out = be.intersect_box(cz, box)
+    assert out is not None
+    np.testing.assert_array_equal(out.c, cz.c)
+    assert out.is_centered
+    oracle = HRep(pts)
+    scale = 1.0 + np.abs(pts).max()
+    res_pts = cz_points(out)
+    assert_inside(res_pts, oracle, "intersection in the set")
+    assert box.contains(res_pts, tol=1e-9 * scale).all()
+    for l in directions(rng, cz.dim, 5):
+        assert abs(out.support(l) - box_support(oracle, box, l)) <= 1e-6 * scale
+
+
+def test_intersection_is_exact():
+    be = ConstrainedZonotopeBackend()
+    for rng, cz in cases(12, centered=True):
+        check_intersection(rng, cz, be)
+
+
+def test_intersection_refuses_offset_boxes():
+    be = ConstrainedZonotopeBackend()
+    cz = ConstrainedZonotope([0, 0], np.eye(2))
+    with pytest.raises(ContractError, match="centred"):
+        be.intersect_box(cz, Box([0.5, -1], [1.5, 1]))
+
+
+def check_reduction(rng, cz: ConstrainedZonotope, method: str) -> None:
+    """A reduction's result lies in the original set (all its vertices)."""
+    oracle = HRep(cz_points(cz))
+    if method == "eliminate":
+        out = czr.eliminate_constraints(cz, int(rng.integers(1, cz.num_constraints + 1)))
+        assert out.num_constraints < cz.num_constraints
+    elif method == "eliminate_private":
+        out = czr.eliminate_private(cz, int(rng.integers(1, cz.num_constraints + 1)),
+                                    keep_radius=float(rng.choice([0.5, 0.995])))
+        assert out.num_constraints <= cz.num_constraints and out.is_centered
+    else:
+        limit = cz.dim + cz.num_constraints + int(rng.integers(0, 2))
+        out = czr.merge_generators(cz, limit, method)
+        assert out.num_generators <= max(limit, 0) or out.num_generators == cz.num_generators
+    pts = cz_points(out)
+    if len(pts):
+        assert_inside(pts, oracle, f"reduction {method!r}")
+
+
+def reduction_case(rng: np.random.Generator, i: int, method: str) -> ConstrainedZonotope:
+    n = 2 + i % 2
+    if method == "eliminate_private" or i % 3 == 0:
+        while True:
+            cz = random_recursion_cz(rng, n, KINDS[i % len(KINDS)])
+            if cz.num_constraints:
+                return cz
+    return random_cz(rng, n, KINDS[i % len(KINDS)], centered=bool(i % 2), nc=1 + i % 3)
+
+
+@pytest.mark.parametrize("method", czr.METHODS)
+def test_reductions_are_inner(method):
+    rng = np.random.default_rng(20)
+    for i in range(CASES // 2):
+        check_reduction(rng, reduction_case(rng, i, method), method)
+
+
+def test_private_slacks_survive_the_recursion_operators(rng):
+    cz = random_recursion_cz(rng, 3)
+    slacks = czr.private_slacks(cz)
+    assert cz.num_constraints > 0 and np.all(slacks >= 0)
+    phi = ConstrainedZonotopeBackend().difference(cz)(1e-3 * np.ones(3))
+    assert np.all(czr.private_slacks(phi) >= 0)
+
+
+def test_redundancy_removal_is_exact(rng):
+    for rng_i, cz in cases(21, 60):
+        n, p = cz.dim, cz.num_generators
+        # add redundancy: a zero column, a duplicated (scaled) row, and a factor whose bound is
+        # implied by its row (a_new = 1, other entries summing to < 1 - |b|)
+        G = np.hstack([cz.G, np.zeros((n, 1)), 0.1 * rng.normal(size=(n, 1))])
+        A = np.hstack([cz.A, np.zeros((cz.num_constraints, 2))])
+        b = cz.b
+        if cz.num_constraints:
+            A = np.vstack([A, -2.5 * A[:1]])
+            b = np.r_[b, -2.5 * b[:1]]
+        row = np.zeros(p + 2)
+        row[-1] = 1.0
+        row[:p] = rng.uniform(-1, 1, p)
+        row[:p] *= 0.5 / np.abs(row[:p]).sum()
+        big = ConstrainedZonotope(cz.c, G, np.vstack([A, row]), np.r_[b, 0.0])
+        out = czr.remove_redundancy(big)
+        assert out is not None
+        assert out.num_generators <= p and out.num_constraints <= cz.num_constraints
+        assert_same_set(out, cz_points(big), rng_i)
+
+
+def test_reduce_keeps_budgets_and_full_rank(rng):
+    be = ConstrainedZonotopeBackend(max_generators=6, max_constraints=1)
+    for rng_i, cz in cases(22, 40, centered=True):
+        G = np.hstack([cz.G, rng_i.normal(size=(cz.dim, 3))])
+        A = np.hstack([cz.A, np.zeros((cz.num_constraints, 3))])
+        big = ConstrainedZonotope(cz.c, G, np.vstack([A, rng_i.normal(size=(1, G.shape[1]))]),
+                                  np.zeros(cz.num_constraints + 1))
+        out = be.reduce(big)
+        assert out.num_constraints <= 1 and out.num_generators <= max(6, cz.dim + out.num_constraints)
+        assert out.lifted_pinv_rows() is not None
+        assert_inside(cz_points(out), HRep(cz_points(big)), "reduce")
+
+
+# ---------------------------------------------------------------------------------------------
+# Backend-level behaviour
+# ---------------------------------------------------------------------------------------------
+
+
+def test_options_are_validated():
+    with pytest.raises(StudyFileError, match="size"):
+        ConstrainedZonotopeBackend(size="volume")
+    with pytest.raises(StudyFileError, match="reduction"):
+        ConstrainedZonotopeBackend(reduction="girard")
+    with pytest.raises(StudyFileError, match="max_generators"):
+        ConstrainedZonotopeBackend(max_generators=-1)
+    with pytest.raises(StudyFileError, match="unknown option"):
+        ConstrainedZonotopeBackend(order=30)
+
+
+def test_step_pipeline_matches_the_generic_path(rng):
+    """difference -> affine map -> sum -> intersect_box through the per-step warm-started hull
+    models gives the same set and hull as the one-off path on the explicit arrays."""
+    be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
+    for rng_i, cz in cases(30, 30, centered=True):
+        if cz.dim != 3:
+            continue
+        diff = be.difference(cz)
+        M = np.eye(3) + 0.05 * rng_i.normal(size=(3, 3))
+        t = -M @ cz.c + rng_i.normal(size=3)
+        x = M @ cz.c + t
+        Gu = rng_i.normal(size=(3, 2)) * 0.1
+        for scale in (1.0, 0.7, 0.49):
+            w = 0.2 * scale * cz.inscribed_radius() * np.ones(3)
+            phi = diff(w)
+            pre = be.minkowski_sum(be.affine_map(phi, M, t), np.zeros(3), Gu * scale)
+            plain = ConstrainedZonotope(pre.c, pre.G, pre.A, pre.b)
+            hull = plain.interval_hull()
+            box = Box(x - 0.8 * hull.radius, x + 0.8 * hull.radius)
+            fast, slow = be.intersect_box(pre, box), be.intersect_box(plain, box)
+            assert fast.num_constraints == slow.num_constraints
+            np.testing.assert_allclose(fast.A, slow.A)
+            assert np.isclose(be.size(fast), be.size(slow), rtol=1e-6)
+            np.testing.assert_allclose(fast.interval_hull().radius, slow.interval_hull().radius, rtol=1e-6)
+
+
+def test_controller_lp_reaches_cz_targets(rng):
+    be = ConstrainedZonotopeBackend()
+    for rng_i, cz in cases(31, 30, centered=True):
+        n = cz.dim
+        box = Box(-np.ones(2), np.ones(2))
+        solver = be.step_solver(cz, box, "inf", np.zeros(2))
+        oracle = HRep(cz_points(cz))
+        for target in be.sample(cz, rng_i, 5):
+            M = rng_i.normal(size=(n, 2))
+            u0 = rng_i.uniform(-1, 1, 2)
+            y = target - M @ u0
+            sol = solver.solve(y, M)
+            assert sol is not None and sol.gauge <= 1 + 1e-7
+            assert box.contains(sol.u, tol=1e-9)
+            assert oracle.contains(y + M @ sol.u)
+            assert np.abs(sol.u).max() <= np.abs(u0).max() + 1e-7  # min ||u||_inf
+
+
+# ---------------------------------------------------------------------------------------------
+# End to end on someone else's trajectory (the authors' group's Dubins data)
+# ---------------------------------------------------------------------------------------------
+
+
+@needs_external
+@pytest.mark.parametrize("options", [{}, {"max_generators": 100, "max_constraints": 30}])
+def test_dubins_external_end_to_end(options):
+    from setreps.controller import TrackingController
+    from setreps.recursion import BackwardOptions, backward_recursion
+    from setreps.run import build_problem
+    from setreps.simulate import rollouts
+
+    study = external_study("dubins_xu_61")
+    problem = build_problem(study)
+    be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3], **options)
+    res = backward_recursion(problem, be, BackwardOptions(int(study.backward["nsc_max"]),
+                                                          study.backward["delta_sc"], progress=False))
+    assert be.contains(res.sets[0], problem.traj.x[0])
+    for k in (0, problem.N // 2):
+        s = res.sets[k]
+        assert s.is_centered and np.allclose(s.c, problem.traj.x[k], atol=1e-12)
+        # the certified hull is an outer bound (LP duality plus a 1e-12 relative slack)
+        assert res.state_box(k).contains_box(be.interval_hull(s), tol=1e-9)
+    if options:
+        assert all(st.complexity["generators"] <= 100 and st.complexity["constraints"] <= 30
+                   for st in res.steps)
+    report = rollouts(TrackingController(res, "affine", "inf"), 12, seed=3, initial="lambda0")
+    summary = report.summary()
+    assert summary["unsafe"] == 0 and summary["missed_target"] == 0 and summary["infeasible"] == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Long runs
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_difference_is_inner_long():
+    assert sum(check_difference(rng, cz) for rng, cz in cases(100, SLOW_CASES)) >= SLOW_CASES // 3
+
+
+@pytest.mark.slow
+def test_intersection_is_exact_long():
+    be = ConstrainedZonotopeBackend()
+    for rng, cz in cases(101, SLOW_CASES, centered=True):
+        check_intersection(rng, cz, be)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", czr.METHODS)
+def test_reductions_are_inner_long(method):
+    rng = np.random.default_rng(102)
+    for i in range(SLOW_CASES):
+        check_reduction(rng, reduction_case(rng, i, method), method)
