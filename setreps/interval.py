@@ -41,6 +41,16 @@ def _up(x: np.ndarray, ulps: int = 1) -> np.ndarray:
     return x
 
 
+#: Integers above this round to inf, not to the largest float (half an ulp above it).
+_MAX_FLOAT_INT = int(np.finfo(np.float64).max) + 2 ** (1023 - 53)
+
+
+def _beyond_float(positive: bool) -> "Interval":
+    """A real constant beyond the float range: [max float, inf] (or its negative)."""
+    big = np.finfo(np.float64).max
+    return Interval(big, _POS) if positive else Interval(_NEG, -big)
+
+
 class Interval:
     """A batch of closed intervals [lo, hi] (NumPy arrays of a common shape)."""
 
@@ -64,6 +74,8 @@ class Interval:
         """
         if isinstance(value, (int, np.integer)) and abs(int(value)) < 2**53:
             return Interval(float(value))
+        if isinstance(value, (int, np.integer)) and abs(int(value)) > _MAX_FLOAT_INT:
+            return _beyond_float(int(value) > 0)  # np.float64(10**400) is an OverflowError
         v = np.float64(value)
         if float(v).is_integer() and abs(v) < 2**53:
             return Interval(v)
@@ -72,7 +84,10 @@ class Interval:
     @staticmethod
     def rational(p: int, q: int) -> "Interval":
         """Enclosure of p/q."""
-        v = np.float64(int(p) / int(q))  # Python's int / int is correctly rounded
+        try:
+            v = np.float64(int(p) / int(q))  # Python's int / int is correctly rounded
+        except OverflowError:  # |p/q| beyond the float range
+            return _beyond_float((int(p) > 0) == (int(q) > 0))
         if Fraction(float(v)) == Fraction(int(p), int(q)):  # exact test: fl(1/3) * 3 == 1
             return Interval(v)
         return Interval(_down(v), _up(v))
