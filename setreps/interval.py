@@ -30,14 +30,16 @@ _POS = np.inf
 
 
 def _down(x: np.ndarray, ulps: int = 1) -> np.ndarray:
-    for _ in range(ulps):
-        x = np.nextafter(x, _NEG)
+    with np.errstate(over="ignore"):  # -max float -> -inf is the right outward step
+        for _ in range(ulps):
+            x = np.nextafter(x, _NEG)
     return x
 
 
 def _up(x: np.ndarray, ulps: int = 1) -> np.ndarray:
-    for _ in range(ulps):
-        x = np.nextafter(x, _POS)
+    with np.errstate(over="ignore"):  # max float -> inf is the right outward step
+        for _ in range(ulps):
+            x = np.nextafter(x, _POS)
     return x
 
 
