@@ -546,6 +546,17 @@ def test_integer_constants():
         x = Interval.const(v)
         assert _contains_fraction(x, Fraction(v)), v
     assert Interval.const(2.0).lo == Interval.const(2.0).hi == 2.0
+    # beyond the float range (a sympy Integer such as 10**400 in a model): [max, inf]
+    big = np.finfo(float).max
+    for v, lo, hi in [(10**400, big, np.inf), (-(10**400), -np.inf, -big),
+                      (int(big), np.nextafter(big, 0), np.inf)]:
+        x = Interval.const(v)
+        assert x.lo <= lo and x.hi == hi, v
+    for p, q in [(10**400, 3), (-(10**400), 7), (10**400, -1)]:
+        x = Interval.rational(p, q)
+        assert (x.hi == np.inf) == (p * q > 0) and (x.lo == -np.inf) == (p * q < 0)
+    x = Interval.rational(1, 10**400)
+    assert x.lo <= 0.0 <= x.hi and x.hi > 0.0
 
 
 @pytest.mark.parametrize("p,q", [(1, 3), (2, 3), (1, 100), (1, 10), (-1, 3), (7, 9), (1, 2),
