@@ -28,6 +28,8 @@ from .errors import SolverError
 
 #: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
 FEASIBILITY_TOL = 1e-7
+#: HiGHS feasibility tolerances of persistent models (``HighsModel``), below FEASIBILITY_TOL.
+MODEL_TOL = 1e-9
 INF = highspy.kHighsInf
 
 _state = threading.local()
@@ -212,35 +214,66 @@ def _run(h: highspy.Highs, where: str, ncols: int) -> LPResult:
 
 class HighsModel:
     """A persistent HiGHS LP (rows l <= A x <= u, bounds lb <= x <= ub) for repeated solves with
-    changed coefficients and bounds; each solve starts from the previous basis."""
+    changed coefficients and bounds; each solve starts from the previous basis. A dense copy of
+    the data is kept for ``polish``."""
 
     def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP") -> None:
         self.where = where
         self.h = new_highs()
+        # re-solved models feed certified inputs: solve well inside FEASIBILITY_TOL
+        self.h.setOptionValue("primal_feasibility_tolerance", MODEL_TOL)
+        self.h.setOptionValue("dual_feasibility_tolerance", MODEL_TOL)
         cost = np.asarray(cost, float)
         self.ncols = cost.size
-        _pass(self.h, cost, np.asarray(lb, float), np.asarray(ub, float),
-              np.asarray(row_lower, float), np.asarray(row_upper, float), *dense_to_csc(A))
+        self.A = np.array(A, dtype=float)
+        self.rl, self.ru = np.array(row_lower, float), np.array(row_upper, float)
+        self.lb, self.ub = np.array(lb, float), np.array(ub, float)
+        _pass(self.h, cost, self.lb, self.ub, self.rl, self.ru, *dense_to_csc(self.A))
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
         for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
             self.h.changeCoeff(r, c, v)
+        self.A[rows, cols] = values
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         self.h.changeRowsBounds(rows.size, rows.astype(np.int32),
                                 np.where(np.isinf(lower), -INF, lower),
                                 np.where(np.isinf(upper), INF, upper))
+        self.rl[rows], self.ru[rows] = lower, upper
 
     def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         self.h.changeColsBounds(cols.size, cols.astype(np.int32),
                                 np.where(np.isinf(lower), -INF, lower),
                                 np.where(np.isinf(upper), INF, upper))
+        self.lb[cols], self.ub[cols] = lower, upper
 
     def set_cost(self, cost: np.ndarray) -> None:
         self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), np.asarray(cost, float))
 
     def solve(self) -> LPResult:
         return _run(self.h, self.where, self.ncols)
+
+    def polish(self) -> np.ndarray | None:
+        """The vertex of the current optimal basis, recomputed in double precision: nonbasic
+        columns at their bounds, nonbasic rows at theirs, the basic columns from the square
+        system of those rows (HiGHS's own point can miss ill-scaled rows by more than its
+        tolerance). None if the basis does not give a square non-singular system."""
+        basis = self.h.getBasis()
+        cs = np.array([int(v) for v in basis.col_status])
+        rs = np.array([int(v) for v in basis.row_status])
+        basic = cs == 1
+        x = np.where(cs == 2, self.ub, np.where(cs == 0, self.lb, 0.0))
+        x = np.where(np.isfinite(x), x, 0.0)
+        tight = rs != 1
+        act = np.where(rs == 2, self.ru, self.rl)[tight]
+        B = self.A[np.ix_(tight, basic)]
+        if B.shape[0] != B.shape[1] or not np.all(np.isfinite(act)):
+            return None
+        try:
+            x[basic] = np.linalg.solve(B, act - self.A[np.ix_(tight, ~basic)] @ x[~basic])
+        except np.linalg.LinAlgError:
+            return None
+        return x
 
 
 class WarmStartLP:

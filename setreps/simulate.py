@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controller import TrackingController
-from .errors import ControllerError, StudyFileError
+from .errors import ControllerError, SolverError, StudyFileError
 
 DISTURBANCES = ("uniform", "vertex", "zero")
 INITIALS = ("nominal", "lambda0")
@@ -114,7 +114,7 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
             t0 = time.perf_counter()
             try:
                 out = controller.solve(z[r], k)
-            except ControllerError as exc:
+            except (ControllerError, SolverError) as exc:
                 feasible[r] = False
                 failure[r] = failure[r] or f"k={k}: {type(exc).__name__}: {exc}"
                 continue

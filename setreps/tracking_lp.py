@@ -132,33 +132,51 @@ class LinearStepSolver:
                               status="residual")
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
+        """The minimiser, or None if infeasible. Thin targets make the next state very
+        sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
+        optimal vertex is recomputed in double precision and checked again."""
         rhs = self._load(y, M)
         res = self.model.solve()
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"controller LP: {res.status}", status=res.status)
-        self._check(res.x, rhs)
-        return StepSolution(res.x[self.iu].copy(), float(res.x[self.is_]))
+        v = self._checked(res.x, rhs)
+        return StepSolution(v[self.iu].copy(), float(v[self.is_]))
+
+    def _checked(self, v: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """v if it satisfies the constraints, else HiGHS's basis polished in double precision
+        (``HighsModel.polish``) if that does; else SolverError."""
+        try:
+            self._check(v, rhs)
+            return v
+        except SolverError:
+            polished = self.model.polish()
+            if polished is None:
+                raise
+            self._check(polished, rhs)
+            return polished
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         """min s with s unbounded above: > 1 means no input reaches the target."""
-        self._load(y, M)
+        rhs = self._load(y, M)
         idx = np.array([self.is_])
         gauge_cost = np.zeros_like(self.cost)
         gauge_cost[self.is_] = 1.0
         self.model.set_cost(gauge_cost)
         self.model.set_col_bounds(idx, np.array([0.0]), np.array([np.inf]))
+        self.ub[self.is_] = np.inf
         try:
             res = self.model.solve()
+            if res.status == "infeasible":
+                return np.inf
+            if not res.optimal:
+                raise SolverError(f"controller gauge LP: {res.status}", status=res.status)
+            return float(self._checked(res.x, rhs)[self.is_])
         finally:
+            self.ub[self.is_] = 1.0
             self.model.set_cost(self.cost)
             self.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))
-        if res.status == "infeasible":
-            return np.inf
-        if not res.optimal:
-            raise SolverError(f"controller gauge LP: {res.status}", status=res.status)
-        return float(res.x[self.is_])
 
     def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
         """As ``solve`` with the target scaled by s_max about its centre (tolerance handling)."""
