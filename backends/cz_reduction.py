@@ -10,7 +10,11 @@ every row of |[T, s]| sums to at most 1, then
 - ``merge_generators``: an inner zonotope reduction of ``backends.zonotope.REDUCTIONS`` applied to
   the columns of the lifted matrix [G; A] jointly (T has one +-1 per row, s = 0). Removes
   generators, keeps the constraints.
-- ``eliminate_constraints``: solve a set of rows A_R xi = b_R for pivot factors P,
+- ``eliminate_private`` (the one the recursion uses): rows with a private slack factor (every
+  box face added by the intersection has one) are dropped least active first; exactly when the
+  slack's bound is implied (certified by LP duality), else after shrinking the other factors'
+  bounds just enough, keeping a certified inscribed box.
+- ``eliminate_constraints`` (any CZ): solve a set of rows A_R xi = b_R for pivot factors P,
   xi_P = p_P - K xi_F (K = A_RP^{-1} A_RF), and keep the eliminated factors' bounds by shrinking
   the free ones, xi_F = diag(delta) z with |p_P| + |K| delta <= 1 (an LP maximizing a weighted
   sum of delta). Removes |R| constraints and |R| generators. Scott et al.'s elimination (2016,
@@ -49,6 +53,9 @@ DEPENDENT_TOL = 64 * np.finfo(float).eps
 RANK_TOL = 1e-10
 #: Shrink factors delta below this are treated as 0 (the factor is fixed at 0: a subset).
 DEAD_FACTOR = 1e-12
+#: ``eliminate_constraints`` keeps every factor at least this fraction of the largest uniform
+#: shrink (the role of alpha_min in eq. 12).
+ELIMINATION_FLOOR = 0.5
 #: ``eliminate_private`` removes a row only if its certificate shows max |slack| <= 1 - this.
 ELIMINATION_MARGIN = 1e-9
 #: ``eliminate_private`` keeps a certified inscribed box of this fraction of the radius it
@@ -381,18 +388,37 @@ def _choose_rows(s: ConstrainedZonotope, count: int) -> tuple[np.ndarray, np.nda
     return np.array(rows, int), np.array(pivots, int)
 
 
+def interior_factors(s: ConstrainedZonotope) -> np.ndarray:
+    """A point xi0 of {A xi = b, |xi| <= 1} as deep inside the box as possible (max t with
+    |xi| <= 1 - t, an LP); xi0 = 0 when b = 0."""
+    p = s.num_generators
+    if s.is_centered:
+        return np.zeros(p)
+    # variables (xi, t): A xi = b, xi_j + t <= 1, -xi_j + t <= 1
+    eye = np.eye(p)
+    A_ub = np.vstack([np.hstack([eye, np.ones((p, 1))]), np.hstack([-eye, np.ones((p, 1))])])
+    res = solve_lp(np.r_[np.zeros(p), -1.0], A_ub, np.ones(2 * p), np.hstack([s.A, np.zeros((s.num_constraints, 1))]),
+                   s.b, lb=np.r_[np.full(p, -1.0), 0.0], ub=np.r_[np.ones(p), 1.0],
+                   where="CZ interior point LP")
+    if not res.optimal:
+        raise SolverError(f"CZ interior point LP: {res.status} (is the set empty?)", status=res.status)
+    return np.clip(res.x[:p], -1.0, 1.0)
+
+
 def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZonotope:
     """Remove ``count`` constraints (and as many generators) by inner constraint elimination.
 
-    With rows R and pivots P (``_choose_rows``), F the other factors: A_R xi = b_R iff
-    xi_P = p_P - K xi_F with K = A_RP^{-1} A_RF and p_P = A_RP^{-1} b_R. Put xi_F = diag(delta) z,
-    z in B: the row sums of |[T, s]| are delta_f <= 1 (free rows) and |p_P| + |K| delta <= 1
-    (pivot rows), so by the rule of the module docstring
+    With rows R, pivots P (``_choose_rows``), F the other factors and a point xi0 of the factor
+    polytope (``interior_factors``): A_R xi = b_R iff xi_P - xi0_P = -K (xi_F - xi0_F) with
+    K = A_RP^{-1} A_RF. Put xi_F = xi0_F + diag(delta) z, z in B: the row sums of |[T, s]| are
+    |xi0_f| + delta_f <= 1 (free rows) and |xi0_P| + |K| delta <= 1 (pivot rows), so by the rule
+    of the module docstring
 
-        <c + G_P p_P, (G_F - G_P K) diag(delta), (A_R'F - A_R'P K) diag(delta), b_R' - A_R'P p_P>
+        <c + G xi0, (G_F - G_P K) diag(delta), (A_R'F - A_R'P K) diag(delta), b_R' - A_R' xi0>
 
     is a subset of s (R' = the other rows). delta maximises sum_f ||(G_F - G_P K) e_f||_2 delta_f
-    (longer generators first, as in CORA's reductions) by one LP."""
+    by one LP, with every delta_f at least ELIMINATION_FLOOR times the largest uniform delta
+    (as alpha_min in eq. 12: no generator is zeroed, the set stays full-dimensional)."""
     count = min(int(count), s.num_constraints)
     if count <= 0:
         return s
@@ -404,27 +430,33 @@ def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZono
     other = np.setdiff1d(np.arange(s.num_constraints), rows)
     A_RP = s.A[np.ix_(rows, piv)]
     K = np.linalg.solve(A_RP, s.A[np.ix_(rows, free)])
-    pP = np.linalg.solve(A_RP, s.b[rows])
-    room = 1.0 - np.abs(pP)
-    if room.min() <= 0:
-        return s  # the particular solution already uses the whole box: nothing inner to fit
+    xi0 = interior_factors(s)
+    room_p = 1.0 - np.abs(xi0[piv])
+    room_f = 1.0 - np.abs(xi0[free])
+    absK = np.abs(K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uniform = min(float(np.min(room_f, initial=1.0)),
+                      float(np.min(np.where(absK.sum(axis=1) > 0, room_p / absK.sum(axis=1), np.inf), initial=1.0)))
+    if uniform <= 0:
+        return s  # no room around xi0: nothing inner of this shape to fit
     G_new = s.G[:, free] - s.G[:, piv] @ K
     A_new = s.A[np.ix_(other, free)] - s.A[np.ix_(other, piv)] @ K
     weights = np.linalg.norm(G_new, axis=0)
     if not weights.any():
         weights = np.ones(free.size)
-    res = solve_lp(-weights, np.abs(K), room, lb=0.0, ub=1.0, where="CZ inner constraint elimination LP")
+    res = solve_lp(-weights, absK, room_p, lb=ELIMINATION_FLOOR * uniform, ub=room_f,
+                   where="CZ inner constraint elimination LP")
     if not res.optimal:
-        raise SolverError(f"CZ inner constraint elimination LP: {res.status} (delta = 0 is feasible)",
+        raise SolverError(f"CZ inner constraint elimination LP: {res.status} (the uniform delta is feasible)",
                           status=res.status)
-    delta = np.clip(res.x, 0.0, 1.0)
+    delta = np.clip(res.x, 0.0, room_f)
     # exact feasibility of the row-sum rule, whatever the solver's tolerance
-    lhs = np.abs(K) @ delta
-    theta = min(1.0, float(np.min(room / np.maximum(lhs, 1e-300))))
+    lhs = absK @ delta
+    theta = min(1.0, float(np.min(room_p / np.maximum(lhs, 1e-300), initial=1.0)))
     delta = delta * theta
     alive = delta > DEAD_FACTOR
-    c = s.c + s.G[:, piv] @ pP
-    b = s.b[other] - s.A[np.ix_(other, piv)] @ pP
+    c = s.c + s.G @ xi0
+    b = s.b[other] - s.A[other] @ xi0
     return _make(c, G_new[:, alive] * delta[alive], A_new[:, alive] * delta[alive], b)
 
 
