@@ -56,6 +56,8 @@ from .ellipsoid_ops import (
     log_abs_det_lower,
     lower_factor,
     orthant_signs,
+    resolved,
+    support_signs,
     triangular_inverse,
 )
 
@@ -65,6 +67,13 @@ CENTER_TOL = 1e-9
 SYMMETRY_TOL = 1e-10
 #: A Minkowski difference whose homothetic shrink leaves less than this is reported empty.
 MIN_SCALE = 1e-9
+#: Box coordinates whose half-width moves a point of the normalized minuend by at most this
+#: (w_i ||L^{-1} e_i|| <= NEGLIGIBLE_REACH, e.g. the one-ulp radii that stand for exact zeros)
+#: leave the vertex enumeration; their total reach is subtracted from the shrink instead
+#: (triangle inequality), which halves the vertex count per such coordinate.
+NEGLIGIBLE_REACH = 1e-13
+#: With solver "auto", the difference SDP goes to SCS from this dimension on (CLARABEL below).
+AUTO_SCS_DIM = 4
 #: Vertices of the polygon inscribed in a projected ellipse (inscribed: inside the set).
 POLYGON_VERTICES = 128
 
@@ -255,8 +264,8 @@ EllipsoidSet = Union[Ellipsoid, Parallelotope]
 class EllipsoidBackend(SetBackend[EllipsoidSet]):
     """Ellipsoids with guaranteed inner operators (module docstring; notes/algorithms.md §4).
 
-    Options: ``solver`` (a cvxpy conic solver with PSD and exponential cones: "CLARABEL" or
-    "SCS") and ``refine`` (solve the maximum-volume SDPs for the candidate chosen by
+    Options: ``solver`` ("auto", or one cvxpy conic solver with PSD and exponential cones for
+    every SDP: "CLARABEL" or "SCS") and ``refine`` (solve the maximum-volume SDPs for the candidate chosen by
     Algorithm 1; False keeps the closed forms only). ``stats`` counts how the refinements went.
     """
 
@@ -271,18 +280,19 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         "intersect_box": Tag.INNER,
         "reduce": Tag.EXACT,
     }
-    options = {"solver": "CLARABEL", "refine": True}
+    options = {"solver": "auto", "refine": True}
     refines_final = True
 
     def __init__(self, **options) -> None:
         super().__init__(**options)
         solver = str(self.params["solver"]).upper()
-        if solver not in ("CLARABEL", "SCS"):
-            raise StudyFileError(f"ellipsoid solver {self.params['solver']!r}: expected CLARABEL or SCS")
-        if solver not in cp.installed_solvers():
-            raise StudyFileError(f"ellipsoid solver {solver} is not installed")
-        self.params["solver"] = solver
-        self._difference_sdp: dict[int, DifferenceSDP] = {}
+        if solver not in ("AUTO", "CLARABEL", "SCS"):
+            raise StudyFileError(f"ellipsoid solver {self.params['solver']!r}: expected auto, CLARABEL or SCS")
+        for name in (("CLARABEL", "SCS") if solver == "AUTO" else (solver,)):
+            if name not in cp.installed_solvers():
+                raise StudyFileError(f"ellipsoid solver {name} is not installed")
+        self.params["solver"] = solver.lower() if solver == "AUTO" else solver
+        self._difference_sdp: dict[tuple[int, int], DifferenceSDP] = {}
         self._intersection_sdp: dict[int, IntersectionSDP] = {}
         self.stats: Counter[str] = Counter()
 
@@ -295,7 +305,9 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     def difference(self, minuend: EllipsoidSet) -> Callable[..., EllipsoidSet | None]:
         """The map w_bar -> inner(minuend minus [-w_bar, w_bar]); L^{-1} once per step.
 
-        Ellipsoid: the homothetic shrink (``homothetic_scale``); with ``final`` and ``refine``
+        Ellipsoid: the homothetic shrink (``homothetic_scale``) over the distinct box vertices
+        (``support_signs``), coordinates of negligible reach bounded separately (see
+        NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
         also the maximum-volume inscribed ellipsoid (``DifferenceSDP``), checked by
         ``ball_image_radius`` and shrunk until it passes; the larger volume is returned.
         Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box)."""
@@ -310,26 +322,32 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
 
             return lemma6
         self._check_ellipsoid(minuend)
-        Linv, L, q, n = minuend.Linv, minuend.L, minuend.q, minuend.dim
-        signs_t = orthant_signs(n).T
+        Linv, L, q = minuend.Linv, minuend.L, minuend.q
+
+        col_norms = np.sqrt((Linv**2).sum(axis=0))
 
         def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
-            images = (Linv * np.asarray(w_bar, float)) @ signs_t
-            s = homothetic_scale(images)
-            if s <= MIN_SCALE:
+            w_bar = np.asarray(w_bar, float)
+            reach = w_bar * col_norms  # ||L^{-1} w_i e_i||: what coordinate i can move a point
+            small = reach <= NEGLIGIBLE_REACH
+            slack = float(reach[small].sum())  # triangle inequality bound of the small part
+            images = (Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
+            s = homothetic_scale(images) - slack
+            if s <= MIN_SCALE or not resolved(s * L, q):
                 return None
             closed = Ellipsoid.from_factor(q, _shrunk(s * L))
             if not (final and self.params["refine"]):
                 return closed
-            return self._refine_difference(minuend, images, closed)
+            return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
 
         return shrink
 
-    def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, closed: Ellipsoid) -> Ellipsoid:
-        n = minuend.dim
-        sdp = self._difference_sdp.get(n)
+    def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, limit: float,
+                           closed: Ellipsoid) -> Ellipsoid:
+        key = images.shape
+        sdp = self._difference_sdp.get(key)
         if sdp is None:
-            sdp = self._difference_sdp[n] = DifferenceSDP(n, self.params["solver"])
+            sdp = self._difference_sdp[key] = DifferenceSDP(*key, self._solver("difference", key[0]))
         C, status = sdp.solve(images)
         self.stats[f"difference_sdp_{status}"] += 1
         if C is None:
@@ -341,10 +359,10 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return closed
         # verify on the factor actually stored: E' + v inside E for every vertex v
         K = minuend.Linv @ L_new
-        t = fit_scale(images, K, 1.0 - CONTAINMENT_MARGIN)
+        t = fit_scale(images, K, limit)
         if t < 1.0:
             self.stats["difference_sdp_shrunk"] += 1
-        if t <= 0.0 or ball_image_radius(images, t * K).max() > 1.0 - CONTAINMENT_MARGIN:
+        if t <= 0.0 or ball_image_radius(images, t * K).max() > limit:
             self.stats["difference_sdp_failed"] += 1
             return closed
         refined = Ellipsoid.from_factor(minuend.q, t * L_new)
@@ -386,13 +404,16 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return None
         if np.all(s.hull_radius() <= r):
             return s  # E inside the box: exact
-        closed = Ellipsoid.from_factor(q, _shrunk(intersection_closed_forms(s.L, s.Linv, r)))
+        F = intersection_closed_forms(s.L, s.Linv, r)
+        if not resolved(F, q):
+            return None
+        closed = Ellipsoid.from_factor(q, _shrunk(F))
         if not (final and self.params["refine"]):
             return closed
         n = s.dim
         sdp = self._intersection_sdp.get(n)
         if sdp is None:
-            sdp = self._intersection_sdp[n] = IntersectionSDP(n, self.params["solver"])
+            sdp = self._intersection_sdp[n] = IntersectionSDP(n, self._solver("intersection", n))
         C, status = sdp.solve(s.L / r[:, None])
         self.stats[f"intersection_sdp_{status}"] += 1
         L_new = lower_factor(s.L @ C) if C is not None else None
@@ -482,6 +503,14 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         if isinstance(target, Parallelotope):
             return LinearStepSolver(target.encoding(), input_box, objective, u_nominal)
         return EllipsoidStepSolver(target.q, target.Linv, input_box.lo, input_box.hi, objective, u_nominal)
+
+    def _solver(self, problem: str, n: int) -> str:
+        """The conic solver for an SDP. "auto" (measured on the Dubins and quadrotor runs, see
+        the module docstring): CLARABEL, except SCS for the difference SDP in n >= 4, where
+        CLARABEL's answers come back "optimal_inaccurate" at several times SCS's cost."""
+        if self.params["solver"] != "auto":
+            return self.params["solver"]
+        return "SCS" if problem == "difference" and n >= AUTO_SCS_DIM else "CLARABEL"
 
     @staticmethod
     def _check_ellipsoid(s: object) -> None:

@@ -46,6 +46,9 @@ CONTAINMENT_MARGIN = 1e-9
 #: A factor whose smallest |R_ii| in a QR factorization is below this times the largest is
 #: treated as rank deficient (the set is not full-dimensional).
 DEGENERATE_TOL = 1e-12
+#: A set whose smallest semi-axis is below this times (1 + ||centre||_inf) is treated as empty:
+#: membership of its points is then decided by rounding (1e-12 is ~5000 ulps of the centre).
+RESOLUTION = 1e-12
 #: Bisection steps of the scalar dual in ``ball_image_radius`` (the bound is valid at every
 #: step; 40 make its relative excess ~4^-40, far below CONTAINMENT_MARGIN).
 DUAL_BISECTIONS = 40
@@ -68,6 +71,25 @@ def orthant_signs(n: int, half: bool = True) -> np.ndarray:
         signs = signs[signs[:, 0] > 0]
     signs.setflags(write=False)
     return signs
+
+
+@lru_cache(maxsize=None)
+def support_signs(support: tuple[bool, ...]) -> np.ndarray:
+    """(n, 2^(k-1)): the sign patterns of ``orthant_signs(k)`` on the k coordinates where
+    ``support`` is True, zero elsewhere (transposed). Box vertices diag(w) sigma that differ
+    only where w_i = 0 coincide, so these columns give each distinct +-pair of vertices once."""
+    idx = np.flatnonzero(support)
+    out = np.zeros((len(support), max(1, 2 ** (idx.size - 1))))
+    if idx.size:
+        out[idx] = orthant_signs(idx.size).T
+    out.setflags(write=False)
+    return out
+
+
+def resolved(L: np.ndarray, q: np.ndarray) -> bool:
+    """True if q + L B2 is a usable full-dimensional set: its smallest semi-axis (sigma_min(L))
+    is at least RESOLUTION (1 + ||q||_inf), above the floating-point resolution of its points."""
+    return bool(np.linalg.svd(L, compute_uv=False)[-1] >= RESOLUTION * (1.0 + np.abs(q).max()))
 
 
 def lower_factor(G: np.ndarray) -> np.ndarray | None:
@@ -160,7 +182,7 @@ def homothetic_scale(vertex_images: np.ndarray) -> float:
 
 class DifferenceSDP:
     """Maximum-volume ellipsoid C B2 (C symmetric PSD) with a_v + C B2 inside B2 for every
-    column a_v of a parameter matrix (n, 2^(n-1)) (notes §4.3 item 3).
+    column a_v of a parameter matrix (n, V) (notes §4.3 item 3).
 
     In the coordinates x = q + L z of the minuend E(q, L L^T), "E' + box inside E" for a
     co-centred E' = q + L C B2 is "a_v + C B2 inside B2 for every box vertex image
@@ -171,11 +193,11 @@ class DifferenceSDP:
 
     and log det C is maximised. The MVIE of the (centrally symmetric) difference is centred
     at q, so this is the exact maximum-volume inscribed ellipsoid of E minus the box. Built
-    once per dimension with a cvxpy Parameter (DPP), re-solved per call.
+    once per shape (n, V) with a cvxpy Parameter (DPP), re-solved per call; V = 2^(k-1) for a
+    box with k non-zero half-widths (``support_signs``).
     """
 
-    def __init__(self, n: int, solver: str) -> None:
-        V = 2 ** (n - 1)
+    def __init__(self, n: int, V: int, solver: str) -> None:
         self.solver = solver
         self.vertices = cp.Parameter((n, V))
         self.C = cp.Variable((n, n), symmetric=True)

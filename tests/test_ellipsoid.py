@@ -72,7 +72,10 @@ def subtrahend(rng: np.random.Generator, E: Ellipsoid) -> np.ndarray:
     (tiny boxes included)."""
     w = rng.uniform(0.05, 1.0, size=E.dim)
     fit = 1.0 / np.sqrt(((E.Linv * w) @ ops.orthant_signs(E.dim).T) ** 2).sum(axis=0).max()
-    return w * fit * rng.choice([1e-9, 0.3, 0.9, 0.999, 1.2])
+    w = w * fit * rng.choice([1e-9, 0.3, 0.9, 0.999, 1.2])
+    if rng.uniform() < 0.3:  # one-ulp radii standing for exact zeros (as the core produces)
+        w[rng.integers(E.dim)] = rng.choice([5e-324, 1e-300, 0.0])
+    return w
 
 
 @pytest.fixture(scope="module")
