@@ -206,7 +206,12 @@ class System:
         if self._hess_interval is None:
             return out
         boxes = [iv.Interval(lo[:, j], hi[:, j]) for j in range(d)]
-        for (i, p, q), enc in zip(self.hessian_entries, self._hess_interval(boxes)):
+        try:
+            encs = self._hess_interval(boxes)
+        except ValueError as exc:  # sqrt / log of an interval wholly outside their domain
+            raise ModelError(f"{self.name}: a Hessian entry of f is undefined on a candidate box "
+                             f"({exc}); is the box outside the domain of f?") from None
+        for (i, p, q), enc in zip(self.hessian_entries, encs):
             mag = enc.mag
             if not np.all(np.isfinite(mag)):
                 raise ModelError(
