@@ -38,6 +38,9 @@ def compute_tubes(traj: NominalTrajectory, spec: ReachAvoidSpec, alpha: float) -
     happens only for trajectories that violate eq. (2)."""
     if not 0.0 <= alpha < 1.0:
         raise SpecError(f"Theorem 4 needs alpha in [0, 1), got {alpha}")
+    if alpha == 0.0 and spec.unsafe:
+        raise SpecError("Theorem 4 with alpha = 0 and unsafe boxes gives tubes of zero radius "
+                        "(the slabs of Lemma 3 have width 0): choose alpha in (0, 1)")
     x_r = np.empty_like(traj.x)
     x_r[:-1] = corollary1_R_radius(traj.x[:-1], spec.operating, spec.unsafe, alpha)
     x_r[-1] = lemma2_H_radius(traj.x[-1], spec.target)
