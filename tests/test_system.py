@@ -252,6 +252,13 @@ def test_unbounded_hessian_is_a_model_error():
     assert np.all(np.isfinite(h))
 
 
+def test_hessian_undefined_on_box_is_a_model_error():
+    s = System.from_strings(["x1"], ["u1"], ["x1 + 0.1*sqrt(x1)*u1"], name="root")
+    with pytest.raises(ModelError, match="root: a Hessian entry of f is undefined on a candidate box"):
+        s.hessian_bounds(np.array([[-2.0, 0.0]]), np.array([[-1.0, 1.0]]))
+    assert np.all(np.isfinite(s.hessian_bounds(np.array([[1.0, 0.0]]), np.array([[2.0, 1.0]]))))
+
+
 def test_linear_system_has_zero_hessian():
     s = System.from_strings(["x1", "x2"], ["u1"], ["x1 + 0.1*x2", "x2 + 0.1*u1"])
     assert s.hessian_entries == [] and s.hessian_variables == ()

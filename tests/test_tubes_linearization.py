@@ -130,8 +130,11 @@ def test_tube_errors():
             compute_tubes(traj, spec, alpha)
     check_eq3(traj, spec, compute_tubes(traj, spec, 0.5))
     # alpha = 0 makes every slab S of Lemma 3 a hyperplane: zero radius for k < N
-    with pytest.raises(NominalTrajectoryError, match="T_x,0 has zero radius"):
+    with pytest.raises(SpecError, match="alpha = 0 and unsafe boxes gives tubes of zero radius"):
         compute_tubes(traj, spec, 0.0)
+    no_unsafe = ReachAvoidSpec(spec.operating, [], spec.target, spec.initial, spec.inputs,
+                               spec.disturbance)
+    check_eq3(traj, no_unsafe, compute_tubes(traj, no_unsafe, 0.0))
     # x~_20 on the upper face of the unsafe box (not validated): zero radius
     x2 = x.copy()
     x2[20, 1] = 4.0
