@@ -19,6 +19,7 @@ from setreps.spec import ReachAvoidSpec
 from setreps.studyfile import load_study, parse_study
 from setreps.system import System
 from setreps.trajectory import NominalTrajectory
+from setreps.tubes import compute_tubes
 from tests.conftest import external_study, needs_external
 
 # ---------------------------------------------------------------------------------------------
@@ -241,6 +242,10 @@ CATALOGUE: list[tuple[str, Callable, type[Exception], str]] = [
     ("dynamics-count", lambda: System.from_strings(["x1", "x2"], ["u1"], ["x1 + u1"], name="short"), E.ModelError,
      r"short: 2 states but 1 dynamics expressions"),
     ("bad-identifier", lambda: System.from_strings(["x 1"], ["u1"], ["u1"]), E.ModelError, r"'x 1' is not a valid identifier"),
+    ("hessian-undefined", lambda: System.from_strings(["x1"], ["u1"], ["x1 + sqrt(x1)*u1"], name="root").hessian_bounds(
+        np.array([[-2.0, 0.0]]), np.array([[-1.0, 1.0]])), E.ModelError, r"root: a Hessian entry of f is undefined"),
+    ("alpha-zero", lambda: compute_tubes(traj_of(P), spec(), 0.0), E.SpecError, r"alpha = 0 and unsafe boxes"),
+    ("alpha-one", lambda: compute_tubes(traj_of(P), spec(), 1.0), E.SpecError, r"Theorem 4 needs alpha in \[0, 1\), got 1\.0"),
     # -- Assumptions 2 and 3 ---------------------------------------------------------------------
     ("Xi-outside-Xo", lambda: spec(initial=Box([-1.0, 5.0], [-1.0, 5.0])), E.SpecError, r"Assumption 3: Xi = .* is not inside Xo"),
     ("Xt-outside-Xo", lambda: spec(target=Box([8.0, 4.0], [11.0, 6.0])), E.SpecError, r"Assumption 3: Xt = .* is not inside Xo"),
