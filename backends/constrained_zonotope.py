@@ -34,11 +34,11 @@ import numpy as np
 import scipy.linalg
 
 from setreps.arrays import finite_array
-from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
-from setreps.lp import HighsModel, LPResult
+from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult
 
 #: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
 #: [G; A] is then not of full row rank and the closed-form difference does not apply.
@@ -417,6 +417,120 @@ class FactorLP:
 
 
 # ---------------------------------------------------------------------------------------------
+# The controller LP of eq. (15) on a CZ target
+# ---------------------------------------------------------------------------------------------
+
+
+class CZStepSolver:
+    """``StepSolver`` for a CZ target <c, G, A, b> and the objectives "inf" / "tracking":
+
+        min t  s.t.  (G lam - M u) / d = (y - c) / d     (n rows: x+ = y + M u = c + G lam)
+                     A lam = b                          (rows scaled to unit max-norm)
+                     -t <= u_i - ref_i <= t,  u in the input box,  -1 <= lam <= 1.
+
+    The factor bounds are column bounds, so the LP has n + nc + 2m rows (the generic encoding
+    needs 2q more rows for |lam| <= s). The dynamics rows are divided by the target's hull
+    radius d, so that HiGHS's absolute tolerance is relative to the set's size (thin sets).
+    Every returned input is checked on the exact data (else HiGHS's basis is polished in
+    double precision, else SolverError). ``gauge`` (only needed when no input exists) goes to the
+    generic LP of ``setreps.tracking_lp``, built on first use. The reported gauge is max |lam|,
+    an upper bound of the target's gauge at x+."""
+
+    def __init__(self, target: ConstrainedZonotope, input_box: Box, objective: str, u_nominal: np.ndarray,
+                 hull: Box) -> None:
+        if objective not in ("inf", "tracking"):
+            raise StudyFileError(f"CZStepSolver handles the objectives 'inf' and 'tracking', not {objective!r}")
+        self.target, self.input_box, self.objective = target, input_box, objective
+        self.u_nominal = np.asarray(u_nominal, float)
+        n, q, nc, m = target.dim, target.num_generators, target.num_constraints, input_box.dim
+        self.n, self.q, self.nc, self.m = n, q, nc, m
+        self.hull = hull
+        radius = np.asarray(hull.radius, float)
+        self.d = np.maximum(radius, 1e-12 * max(float(radius.max()), 1e-300))
+        width = np.abs(target.A).max(axis=1) if nc else np.zeros(0)
+        self.w = np.where(width > 0, width, 1.0)
+        self.iu, self.il, self.it = np.arange(m), m + np.arange(q), m + q
+        nv = m + q + 1
+        rows = n + nc + 2 * m
+        A = np.zeros((rows, nv))
+        A[:n, self.il] = target.G / self.d[:, None]
+        A[n:n + nc, self.il] = target.A / self.w[:, None]
+        lo, hi = np.zeros(rows), np.zeros(rows)
+        lo[n:n + nc] = hi[n:n + nc] = target.b / self.w
+        ref = np.zeros(m) if objective == "inf" else self.u_nominal
+        r = n + nc
+        for i in range(m):
+            A[r, i], A[r, self.it], lo[r], hi[r] = 1.0, -1.0, -np.inf, ref[i]
+            A[r + 1, i], A[r + 1, self.it], lo[r + 1], hi[r + 1] = -1.0, -1.0, -np.inf, -ref[i]
+            r += 2
+        cost = np.zeros(nv)
+        cost[self.it] = 1.0
+        lb = np.r_[input_box.lo, -np.ones(q), 0.0]
+        ub = np.r_[input_box.hi, np.ones(q), np.inf]
+        self.model = HighsModel(cost, _for_highs(A), lo, hi, lb, ub, where="CZ controller LP")
+        self._M: np.ndarray | None = None
+        self._rows_M = np.repeat(np.arange(n), m)
+        self._cols_M = np.tile(self.iu, n)
+        self._dyn = np.arange(n)
+        self._generic: StepSolver | None = None
+        self._s_max = 1.0
+
+    def _load(self, y: np.ndarray, M: np.ndarray) -> None:
+        M = np.asarray(M, float)
+        if self._M is None or not np.array_equal(M, self._M):
+            self._M = M.copy()
+            self.model.set_coefficients(self._rows_M, self._cols_M, (-M / self.d[:, None]).ravel())
+        rhs = (np.asarray(y, float) - self.target.c) / self.d
+        self.model.set_row_bounds(self._dyn, rhs, rhs)
+
+    def _violation(self, v: np.ndarray, y: np.ndarray) -> float:
+        u, lam = v[self.iu], v[self.il]
+        t = self.target
+        viol = float(np.max(np.abs(t.G @ lam - self._M @ u - (y - t.c)) / self.d))
+        if self.nc:
+            viol = max(viol, float(np.max(np.abs(t.A @ lam - t.b) / self.w)))
+        viol = max(viol, float(np.max(np.abs(lam))) - self._s_max if self.q else 0.0,
+                   float(np.max(self.input_box.lo - u)), float(np.max(u - self.input_box.hi)))
+        return viol
+
+    def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
+        y = np.asarray(y, float)
+        self._load(y, M)
+        res = solve_model(self.model)
+        if res.status == "infeasible":
+            return None
+        if not res.optimal:
+            raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
+        v = res.x
+        if self._violation(v, y) > FEASIBILITY_TOL:
+            polished = self.model.polish()
+            if polished is None or self._violation(polished, y) > FEASIBILITY_TOL:
+                raise SolverError(f"CZ controller LP: solution violates its constraints by "
+                                  f"{self._violation(v, y):.3g}", status="residual")
+            v = polished
+        lam = v[self.il]
+        return StepSolution(v[self.iu].copy(), float(np.abs(lam).max()) if self.q else 0.0)
+
+    def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
+        if self._generic is None:
+            from setreps.tracking_lp import LinearStepSolver
+
+            self._generic = LinearStepSolver(self.target.encoding(), self.input_box, self.objective,
+                                             self.u_nominal, center=self.hull.center, scale=self.hull.radius)
+        return self._generic.gauge(y, M)
+
+    def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
+        """As ``solve`` with |lam| <= s_max (the target scaled by s_max about c when b = 0)."""
+        self.model.set_col_bounds(self.il, np.full(self.q, -s_max), np.full(self.q, s_max))
+        self._s_max = s_max
+        try:
+            return self.solve(y, M)
+        finally:
+            self.model.set_col_bounds(self.il, -np.ones(self.q), np.ones(self.q))
+            self._s_max = 1.0
+
+
+# ---------------------------------------------------------------------------------------------
 # The per-step machinery of Algorithm 1 (what depends only on Lambda_{k+1} is built once)
 # ---------------------------------------------------------------------------------------------
 
@@ -472,6 +586,7 @@ class _HullModels:
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)
+        self._fresh = True
 
     def radii(self, ub: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """For S = {C y : A_eq y = b, |C y| <= r, |y| <= ub}: (lo, hi, reach), where lo, hi are
@@ -484,6 +599,10 @@ class _HullModels:
             for sign, model in zip(self.signs, models):
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
+                if self._fresh and model is not self.models[0][0]:
+                    # same rows and bounds, another objective: start from the first model's
+                    # optimal basis (primal feasible) instead of a cold start
+                    model.h.setBasis(self.models[0][0].h.getBasis())
                 res = solve_model(model)
                 if res.status == "infeasible":
                     return None
@@ -498,6 +617,7 @@ class _HullModels:
             hi[i] = vals[0]
             lo[i] = -vals[0] if self.symmetric else -vals[1]
             reach[i] = min(r[i], max(bounds))
+        self._fresh = False
         return lo, hi, reach
 
     def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray) -> float:
@@ -714,6 +834,14 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
 
     def linear_encoding(self, s: ConstrainedZonotope) -> LinearEncoding:
         return s.encoding()
+
+    def step_solver(self, target: ConstrainedZonotope, input_box: Box, objective: str,
+                    u_nominal: np.ndarray) -> StepSolver:
+        """``CZStepSolver`` (factor bounds as column bounds) for "inf" and "tracking"; the generic
+        LP of ``setreps.tracking_lp`` for "interior" (its objective is the gauge)."""
+        if objective in ("inf", "tracking"):
+            return CZStepSolver(target, input_box, objective, u_nominal, self.interval_hull(target))
+        return super().step_solver(target, input_box, objective, u_nominal)
 
 
 def _parallel_scale(Gz: np.ndarray, Gz0: np.ndarray) -> np.ndarray | None:

@@ -482,12 +482,13 @@ def test_step_pipeline_matches_the_generic_path(rng):
             np.testing.assert_allclose(fast.interval_hull().radius, slow.interval_hull().radius, rtol=1e-6)
 
 
-def test_controller_lp_reaches_cz_targets(rng):
+@pytest.mark.parametrize("objective", ["inf", "tracking", "interior"])
+def test_controller_lp_reaches_cz_targets(rng, objective):
     be = ConstrainedZonotopeBackend()
-    for rng_i, cz in cases(31, 30, centered=True):
+    for rng_i, cz in cases(31, 30):
         n = cz.dim
         box = Box(-np.ones(2), np.ones(2))
-        solver = be.step_solver(cz, box, "inf", np.zeros(2))
+        solver = be.step_solver(cz, box, objective, np.zeros(2))
         oracle = HRep(cz_points(cz))
         for target in be.sample(cz, rng_i, 5):
             M = rng_i.normal(size=(n, 2))
@@ -497,7 +498,12 @@ def test_controller_lp_reaches_cz_targets(rng):
             assert sol is not None and sol.gauge <= 1 + 1e-7
             assert box.contains(sol.u, tol=1e-9)
             assert oracle.contains(y + M @ sol.u)
-            assert np.abs(sol.u).max() <= np.abs(u0).max() + 1e-7  # min ||u||_inf
+            if objective != "interior":
+                assert np.abs(sol.u).max() <= np.abs(u0).max() + 1e-7  # min ||u - 0||_inf
+        # a state from which the target is out of reach: no input, and a gauge above 1
+        far = cz.c + 10 * (1 + np.abs(cz_points(cz) - cz.c).max()) * np.ones(n)
+        assert solver.solve(far, np.zeros((n, 2))) is None
+        assert solver.gauge(far, np.zeros((n, 2))) > 1
 
 
 # ---------------------------------------------------------------------------------------------
