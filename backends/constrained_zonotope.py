@@ -38,7 +38,7 @@ from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
-from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult
+from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult, solve_lp
 
 #: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
 #: [G; A] is then not of full row rank and the closed-form difference does not apply.
@@ -46,8 +46,16 @@ RANK_TOL = 1e-10
 #: The Cholesky route to [G; A]^+ is used when the Gram factor's diagonal spans less than
 #: 1/GRAM_TOL (condition of [G; A] below ~1e7) ...
 GRAM_TOL = 1e-7
-#: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this (max-norm); else the QR route.
+#: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this, relative to |[G; A]| |Gamma0|
+#: (the rounding floor of the product itself is ~ p ulps of it); else the QR route.
 PINV_RESIDUAL = 1e-12
+
+
+def _residual_ok(M: np.ndarray, X: np.ndarray, E: np.ndarray) -> bool:
+    """M X = E up to PINV_RESIDUAL relative to |M| |X| (entrywise)."""
+    return bool(np.all(np.abs(M @ X - E) <= PINV_RESIDUAL * (1.0 + np.abs(M) @ np.abs(X))))
+#: ``optimized_gamma``: the total-shrink LP may exceed the optimal largest row sum by this.
+GAMMA_SLACK = 0.01
 #: Factors scaled by less than this by the difference are dropped (fixing xi_j = 0: a subset).
 DEAD_GENERATOR = 1e-12
 #: Co-centredness required by ``intersect_box`` (relative); the residual offset shrinks the box.
@@ -366,18 +374,86 @@ def _pinv_cholesky(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
         return None
     X = M.T @ scipy.linalg.cho_solve(factor, E, check_finite=False)
     X += M.T @ scipy.linalg.cho_solve(factor, E - M @ X, check_finite=False)
-    if np.abs(M @ X - E).max() > PINV_RESIDUAL:
-        return None
-    return X
+    return X if _residual_ok(M, X, E) else None
+
+
+def min_norm_solve(M: np.ndarray, R: np.ndarray) -> np.ndarray | None:
+    """The least-norm X with M X = R (M of full row rank): Cholesky route, QR fallback."""
+    X = _pinv_cholesky(M, R)
+    return _pinv_qr(M, R) if X is None else X
+
+
+def optimized_gamma(cz: ConstrainedZonotope, gamma0: np.ndarray) -> np.ndarray:
+    """A Gamma with G Gamma = I, A Gamma = 0 chosen by LP (notes §2.2; [P] Remark 3: other
+    generalized inverses trade computation for accuracy), instead of the least-norm
+    Gamma0 = [G; A]^+ [I; 0]:
+
+    1. min t s.t. [G; A] Gamma = [I; 0], sum_j |Gamma_ij| <= t (the largest certified inscribed box
+       1/t, and the smallest worst-case shrink of a factor by any w_bar);
+    2. with that row bound (times 1 + GAMMA_SLACK), min sum_i v_i sum_j |Gamma_ij| (the total shrink,
+       v_i = the length of generator i, as in the weighted LP of notes §2.2).
+
+    Gamma = Gamma+ - Gamma- with Gamma+-, >= 0. The LP's point is then moved onto
+    [G; A] Gamma = [I; 0] exactly (to rounding) by the least-norm correction, so the difference stays
+    sound whatever the LP's tolerance. Falls back to Gamma0 if the result is not better, or if
+    an LP fails its residual check (an ill-conditioned [G; A])."""
+    n, p, nc = cz.dim, cz.num_generators, cz.num_constraints
+    M = np.vstack([cz.G, cz.A])
+    E = np.zeros((n + nc, n))
+    E[np.arange(n), np.arange(n)] = 1.0
+    nv = 2 * p * n + 1
+    # Gamma+ in columns [0, pn), Gamma- in [pn, 2pn) (column-major blocks per state j), then t
+    A_eq = np.zeros(((n + nc) * n, nv))
+    for j in range(n):
+        A_eq[j * (n + nc):(j + 1) * (n + nc), j * p:(j + 1) * p] = M
+        A_eq[j * (n + nc):(j + 1) * (n + nc), p * n + j * p:p * n + (j + 1) * p] = -M
+    b_eq = E.T.ravel()
+    rowsum = np.zeros((p, nv))
+    for j in range(n):
+        rowsum[np.arange(p), j * p + np.arange(p)] = 1.0
+        rowsum[np.arange(p), p * n + j * p + np.arange(p)] = 1.0
+    rowsum[:, -1] = -1.0
+    cost = np.zeros(nv)
+    cost[-1] = 1.0
+    try:
+        first = solve_lp(cost, rowsum, np.zeros(p), A_eq, b_eq, lb=0.0, ub=np.inf, where="CZ Gamma LP (max row)")
+    except SolverError:  # an ill-conditioned [G; A]: the closed form is the safe answer
+        return gamma0
+    if not first.optimal:
+        return gamma0
+    t_star = float(first.x[-1]) * (1.0 + GAMMA_SLACK)
+    v = np.linalg.norm(cz.G, axis=0)
+    v = v / v.max() if v.max() > 0 else np.ones(p)
+    cost2 = np.r_[np.tile(v, 2 * n), 0.0]
+    try:
+        second = solve_lp(cost2, rowsum, np.zeros(p), A_eq, b_eq, lb=0.0,
+                          ub=np.r_[np.full(nv - 1, np.inf), t_star], where="CZ Gamma LP (total shrink)")
+    except SolverError:
+        second = first
+    x = second.x if second.optimal else first.x
+    gamma = (x[:p * n] - x[p * n:2 * p * n]).reshape(n, p).T
+    correction = min_norm_solve(M, E - M @ gamma)
+    if correction is None:
+        return gamma0
+    gamma = gamma + correction
+    if not _residual_ok(M, gamma, E):
+        return gamma0
+    return gamma if np.abs(gamma).sum(axis=1).max() <= np.abs(gamma0).sum(axis=1).max() else gamma0
 
 
 def _pinv_qr(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
-    """M^+ E by the pivoted QR of M^T; None if M is rank deficient (RANK_TOL)."""
+    """M^+ E by the pivoted QR of M^T (M^+ = Q R^{-T} P^T), with one step of iterative
+    refinement; None if M is rank deficient (RANK_TOL)."""
     Q, R, perm = scipy.linalg.qr(M.T, mode="economic", pivoting=True, check_finite=False)
     diag = np.abs(np.diag(R))
     if not diag.size or diag[-1] <= RANK_TOL * diag[0]:
         return None
-    return Q @ scipy.linalg.solve_triangular(R, E[perm], trans="T", check_finite=False)
+
+    def apply(rhs: np.ndarray) -> np.ndarray:
+        return Q @ scipy.linalg.solve_triangular(R, rhs[perm], trans="T", check_finite=False)
+
+    X = apply(E)
+    return X + apply(E - M @ X)
 
 
 class FactorLP:
@@ -638,6 +714,7 @@ def _trace(s: ConstrainedZonotope) -> tuple | None:
 # ---------------------------------------------------------------------------------------------
 
 SIZES = ("hull_product", "inscribed")
+GAMMAS = ("pinv", "lp")
 
 
 class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
@@ -654,6 +731,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
     - ``headroom``: when the constraints exceed their budget they are cut to
       (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
+    - ``gamma``: "pinv" (the closed form [G; A]^+ [I; 0]) or "lp" (``optimized_gamma``: two LPs
+      per step with 2 p n variables; for reduced sets).
     """
 
     name = "constrained_zonotope"
@@ -670,7 +749,7 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     }
     options = {"size": "hull_product", "size_offsets": None, "max_generators": None,
                "max_constraints": None, "reduction": "eliminate_private+sum", "remove_redundant": True,
-               "headroom": 0.25}
+               "headroom": 0.25, "gamma": "pinv"}
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
@@ -689,6 +768,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
                 raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer or None, got {v!r}")
         self.methods = parse_methods(p["reduction"])
+        if p["gamma"] not in GAMMAS:
+            raise StudyFileError(f"constrained_zonotope gamma {p['gamma']!r}: expected one of {GAMMAS}")
         if not 0.0 <= float(p["headroom"]) < 1.0:
             raise StudyFileError(f"constrained_zonotope headroom must lie in [0, 1), got {p['headroom']!r}")
 
@@ -706,6 +787,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         gamma0 = minuend.lifted_pinv_rows()
         if gamma0 is None:
             return lambda w_bar, final=False: None
+        if self.params["gamma"] == "lp":
+            gamma0 = optimized_gamma(minuend, gamma0)
         ctx = _StepContext(minuend, gamma0)
         c, G, A, b = minuend.c, minuend.G, minuend.A, minuend.b
 

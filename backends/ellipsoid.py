@@ -323,7 +323,6 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return lemma6
         self._check_ellipsoid(minuend)
         Linv, L, q = minuend.Linv, minuend.L, minuend.q
-
         col_norms = np.sqrt((Linv**2).sum(axis=0))
 
         def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
@@ -336,8 +335,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             if s <= MIN_SCALE or not resolved(s * L, q):
                 return None
             closed = Ellipsoid.from_factor(q, _shrunk(s * L))
-            if not (final and self.params["refine"]):
-                return closed
+            if not (final and self.params["refine"]) or not images.any():
+                return closed  # (a negligible box: the homothet is the maximum-volume set)
             return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
 
         return shrink
@@ -402,7 +401,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         r = np.minimum(box.hi - q, q - box.lo)
         if (r <= 0).any():
             return None
-        if np.all(s.hull_radius() <= r):
+        if np.all(s.hull_radius() <= r * (1.0 - ROUNDING_SHRINK)):
             return s  # E inside the box: exact
         F = intersection_closed_forms(s.L, s.Linv, r)
         if not resolved(F, q):

@@ -60,11 +60,20 @@ INCIDENCE_TOL = 1e-6
 #: of the points it must be the hull of (otherwise cdd missed a facet and nothing is
 #: returned). cdd's floating point merges vertices closer than about 1e-7, so this is looser.
 VERIFY_TOL = 1e-5
-#: The certificate LP for a vertex uses this many of its nearest points.
+#: A vertex this close to one of the points counts as that point; farther ones get an LP.
+MATCH_TOL = 1e-11
+#: The certificate LP for a vertex uses this many of its nearest points, for this many
+#: vertices at a time.
 HULL_NEIGHBOURS = 64
+LP_BATCH = 16
 #: A set whose scaled inscribed distance about its centre is below this fraction of its
 #: largest is flat: treated as empty (inner) since floating-point cdd cannot resolve it.
 THIN_REL = 1e-9
+#: Vertices are re-solved from the rows within this scaled slack (cdd and qhull vertices are
+#: accurate to about 1e-12 in well-conditioned cases, cdd's much worse in degenerate ones).
+REFINE_TOL = 1e-7
+#: A vertex whose slacks on its rows are all below this is accurate already (not re-solved).
+REFINED = 1e-14
 #: Vertices closer than this (scaled max norm) are one (duplicates, cdd and qhull agreeing).
 VERTEX_MERGE = 1e-10
 #: Generators shorter than this (scaled) are skipped in the Minkowski sum (a subset, inner).
@@ -163,9 +172,14 @@ class HPolytope:
 
     @property
     def vrep(self) -> VRep:
-        """Vertices and incidence (one pycddlib enumeration, cached)."""
+        """Vertices and incidence (one enumeration with ``FAST``, cached)."""
         if "vrep" not in self._cache:
-            self._cache["vrep"] = enumerate_vertices(self)
+            self._cache["vrep"] = enumerate_vertices(self, FAST)
+        return self._cache["vrep"]
+
+    def enumerate_again(self, methods: tuple) -> VRep:
+        """Replace the cached vertices by an enumeration with ``methods`` (e.g. ``ROBUST``)."""
+        self._cache["vrep"] = enumerate_vertices(self, methods)
         return self._cache["vrep"]
 
     @property
@@ -272,7 +286,7 @@ def _lp_hull_radius(P: HPolytope) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# pycddlib conversions, in scaled coordinates z = (x - c) / d
+# Conversions (qhull and pycddlib), in scaled coordinates z = (x - c) / d
 # ---------------------------------------------------------------------------------------------
 
 
@@ -301,8 +315,17 @@ def cdd_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return arr[:, 1:]
 
 
+def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Vertices of {z : A z <= b} (0 in the interior) by qhull's halfspace intersection."""
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+    return hs.intersections
+
+
 def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A, b) with conv(Z) = {z : A z <= b}, by pycddlib (to be certified by the caller)."""
+    """(A, b) with conv(Z) = {z : A z <= b} by pycddlib (to be certified by the caller)."""
     mat = cdd.matrix_from_array(np.column_stack([np.ones(len(Z)), Z]), rep_type=cdd.RepType.GENERATOR)
     try:
         ineq = cdd.copy_inequalities(cdd.polyhedron_from_matrix(mat))
@@ -316,45 +339,70 @@ def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return A[nonzero], b[nonzero]
 
 
-def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Vertices of {z : A z <= b} (0 in the interior) by qhull's halfspace intersection."""
+def qhull_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) with conv(Z) = {z : A z <= b} by qhull (triangulated facets, duplicates merged)."""
     try:
-        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
+        eq = ConvexHull(Z).equations
     except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
-    return hs.intersections
+        raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
+    _, first = np.unique(np.round(eq / VERTEX_MERGE), axis=0, return_index=True)
+    eq = eq[np.sort(first)]
+    return eq[:, :-1], -eq[:, -1]
 
 
-def _checked(Z: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Z pulled onto the set along rays from 0; raises if some point is outside by more
-    than VERTEX_TOL (then the enumeration that produced it is broken)."""
-    AZ = A @ Z.T
-    worst = float(np.max(AZ - b[:, None]))
-    if not worst <= VERTEX_TOL:
-        raise PolytopeComputationError(f"a computed vertex lies outside the set (by {worst:.3g}, scaled)")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(AZ > 0, b[:, None] / AZ, np.inf)
-    return Z * np.minimum(1.0, ratio.min(axis=0))[:, None]
+#: Vertex enumeration of every set: qhull. On the Dubins studies floating-point pycddlib
+#: alone missed facets that the certificate caught (its output depends on the row order in
+#: degenerate cases); qhull alone passed every certificate and is several times faster.
+FAST = (qhull_vertices,)
+#: After a failed certificate the input is enumerated again by both, and the checked union
+#: of their vertices is used (a vertex is missed only if both miss it).
+ROBUST = (qhull_vertices, cdd_vertices)
+#: Facet enumeration (the cap's hulls), in the order tried.
+FACETS = (qhull_facets, cdd_facets)
 
 
 def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
-    """Z without points within tol (max norm) of an earlier one."""
+    """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
     drop = np.zeros(len(Z), bool)
     for i, j in sorted(cKDTree(Z).query_pairs(tol, p=np.inf)):
         if not drop[i]:
             drop[j] = True
-    return Z[~drop]
+    return np.flatnonzero(~drop)
 
 
-def enumerate_vertices(P: HPolytope) -> VRep:
+def _polish(Z: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices re-solved from the rows they lie on, then pulled inside; returns (Z, slack).
+
+    A vertex with slack above REFINED on some row within REFINE_TOL is re-solved by least
+    squares on those rows (accepted if of full rank and a correction below REFINE_TOL); then
+    every vertex is pulled onto the set along the ray from the centre 0 (z -> theta z)."""
+    n = A.shape[1]
+    AZ = A @ Z.T
+    slack = b[:, None] - AZ
+    on = np.abs(slack) <= REFINE_TOL
+    residual = np.where(on, np.abs(slack), 0.0).max(axis=0)
+    for j in np.flatnonzero(residual > REFINED):
+        rows = np.flatnonzero(on[:, j])
+        if rows.size < n:
+            continue
+        z, _, rank, _ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
+        if rank == n and np.max(np.abs(z - Z[j])) <= REFINE_TOL:
+            Z[j] = z
+            AZ[:, j] = A @ z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(AZ > 0, b[:, None] / AZ, np.inf)
+    theta = np.minimum(1.0, ratio.min(axis=0))
+    return Z * theta[:, None], b[:, None] - AZ * theta
+
+
+def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
     """Vertices of P with their incidence.
 
-    Floating-point cdd can miss vertices of degenerate inputs (its output then depends on
-    the row order), so the vertices are the union of pycddlib's and qhull's enumerations,
-    each point checked against the rows and pulled inside: the union is never outside P and
-    misses a vertex only if both miss it (which the certificate of the next Minkowski sum
-    would detect). A row is a facet iff at least n vertices lie on it and its vertex set is
-    not a proper subset of another row's (the vertex set of a lower-dimensional face is).
+    The vertices of ``methods`` (their union) are checked against the rows (a point outside
+    by more than VERTEX_TOL means that enumeration is broken, and its output is discarded),
+    re-solved from their rows and pulled inside, so they are never outside P. A row is a
+    facet iff at least n vertices lie on it and its vertex set is not a proper subset of
+    another row's (the vertex set of a lower-dimensional face is).
     """
     c, d, A, b = _scaled(P)
     n = P.dim
@@ -362,15 +410,23 @@ def enumerate_vertices(P: HPolytope) -> VRep:
         raise PolytopeComputationError(
             f"H-polytope is flat or its centre is on the boundary (scaled slack {b.min():.3g})")
     found, errors = [], []
-    for method in (cdd_vertices, qhull_vertices):
+    for method in methods:
         try:
-            found.append(_checked(method(A, b), A, b))
+            Z = method(A, b)
         except PolytopeComputationError as exc:
             errors.append(str(exc))
+            continue
+        worst = float(np.max(A @ Z.T - b[:, None])) if len(Z) else np.inf
+        if worst <= VERTEX_TOL:
+            found.append(Z)
+        else:
+            errors.append(f"{method.__name__}: a vertex lies outside the set by {worst:.3g} (scaled)")
     if not found:
         raise PolytopeComputationError("vertex enumeration failed: " + "; ".join(errors))
-    Z = _unique_points(np.vstack(found), VERTEX_MERGE)
-    slack = b[:, None] - (A @ Z.T)
+    Z = np.vstack(found)
+    Z, slack = _polish(Z[_unique_points(Z, VERTEX_MERGE)], A, b)
+    unique = _unique_points(Z, VERTEX_MERGE)
+    Z, slack = Z[unique], slack[:, unique]
     near = sparse.csr_matrix(slack <= INCIDENCE_TOL, dtype=np.int32)
     # loose incidence: keeping a redundant row or a spurious ridge is harmless, missing one not
     count = np.asarray(near.sum(axis=1)).ravel()
@@ -391,25 +447,29 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
     """P, checked to lie in conv(points), then moved inward by the measured excess.
 
     Each vertex of P must be within VERIFY_TOL (scaled max-norm) of conv(points): first the
-    distance to the nearest point; for a vertex farther than that, an LP gives its distance
-    to the hull of its nearest points (an upper bound of the distance to conv(points)). With
-    delta the largest distance, P is inside conv(points) + delta B, so P with every row moved
-    in by delta ||H_i diag(d)||_1 is inside conv(points). Raises ``PolytopeComputationError``
-    if delta > VERIFY_TOL (cdd missed a facet)."""
+    distance to the nearest point; for the vertices farther than MATCH_TOL from every point,
+    an LP gives the largest distance to the hull of each one's nearest points (an upper bound
+    of the distance to conv(points)). With delta the largest distance, P is inside
+    conv(points) + delta B, so P with every row moved in by delta ||H_i diag(d)||_1 is inside
+    conv(points). Raises ``PolytopeComputationError`` if delta > VERIFY_TOL (a facet of P is
+    wrong: the enumeration of its input missed a ridge)."""
     vr = P.vrep
     c, d = P.centre(), P.scale_hint()
     Zp = (points - c) / d
     Zv = (vr.vertices - c) / d
     tree = cKDTree(Zp)
     dist = tree.query(Zv, p=np.inf)[0]
-    for i in np.flatnonzero(dist > VERIFY_TOL):
-        near = tree.query(Zv[i], k=min(len(Zp), HULL_NEIGHBOURS), p=np.inf)[1]
-        dist[i] = _hull_distance(Zp[np.atleast_1d(near)], Zv[i])
-    excess = float(dist.max())
+    far = np.flatnonzero(dist > MATCH_TOL)
+    excess = float(dist[dist <= MATCH_TOL].max(initial=0.0))
+    k = min(len(Zp), HULL_NEIGHBOURS)
+    for start in range(0, far.size, LP_BATCH):
+        chunk = far[start:start + LP_BATCH]
+        neighbours = tree.query(Zv[chunk], k=k, p=np.inf)[1].reshape(len(chunk), k)
+        excess = max(excess, _hull_distance(Zp, neighbours, Zv[chunk]))
     if excess > VERIFY_TOL:
         raise PolytopeComputationError(
-            f"pycddlib certificate failed: a vertex lies {excess:.3g} (scaled) outside the hull "
-            "of the points the set must be the hull of (a facet was missed)")
+            f"certificate failed: a vertex lies {excess:.3g} (scaled) outside the hull of the "
+            "points the set must be the hull of (a facet was missed)")
     if excess == 0.0:
         return P
     out = HPolytope(P.H, P.h - excess * np.abs(P.H * d).sum(axis=1), P.c, P.scale)
@@ -418,16 +478,25 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
     return out
 
 
-def _hull_distance(Z: np.ndarray, z: np.ndarray) -> float:
-    """max-norm distance from z to conv(Z): min t s.t. Z^T lam - z in [-t, t]^n, lam in the
-    simplex (an LP)."""
-    k, n = Z.shape
-    ones = np.ones((n, 1))
-    A_ub = np.block([[Z.T, -ones], [-Z.T, -ones]])
-    b_ub = np.r_[z, -z]
-    A_eq = np.r_[np.ones(k), 0.0][None, :]
-    res = solve_lp(np.r_[np.zeros(k), 1.0], A_ub, b_ub, A_eq, np.ones(1), lb=0.0, ub=np.inf,
-                   where="H-polytope certificate LP")
+def _hull_distance(Z: np.ndarray, neighbours: np.ndarray, targets: np.ndarray) -> float:
+    """max over j of the max-norm distance from targets[j] to conv(Z[neighbours[j]]): one LP,
+    min t s.t. Z_j^T lam_j - z_j in [-t, t]^n and lam_j in the simplex for every j."""
+    m, k = neighbours.shape
+    n = Z.shape[1]
+    nv = m * k + 1
+    A_ub = np.zeros((2 * n * m, nv))
+    A_eq = np.zeros((m, nv))
+    b_ub = np.empty(2 * n * m)
+    for j in range(m):
+        cols = slice(j * k, (j + 1) * k)
+        rows = slice(2 * n * j, 2 * n * (j + 1))
+        A_ub[rows, cols] = np.vstack([Z[neighbours[j]].T, -Z[neighbours[j]].T])
+        b_ub[rows] = np.r_[targets[j], -targets[j]]
+        A_eq[j, cols] = 1.0
+    A_ub[:, -1] = -1.0
+    cost = np.zeros(nv)
+    cost[-1] = 1.0
+    res = solve_lp(cost, A_ub, b_ub, A_eq, np.ones(m), lb=0.0, ub=np.inf, where="H-polytope certificate LP")
     if not res.optimal:
         raise SolverError(f"H-polytope certificate LP: {res.status}", status=res.status)
     return float(res.x[-1])
@@ -443,15 +512,21 @@ def _pull_factor(P: HPolytope, V: np.ndarray) -> np.ndarray:
 
 
 def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolytope:
-    """conv(points) as a certified HPolytope (pycddlib facet enumeration)."""
+    """conv(points) as a certified HPolytope (facets by qhull, else pycddlib)."""
     points = finite_array(points, "points", (None, None))
     c = points.mean(axis=0) if centre is None else np.asarray(centre, float)
     d = np.abs(points - c).max(axis=0)
     if np.any(d <= THIN_REL * d.max()):
         raise PolytopeComputationError("from_points: the points are not full-dimensional")
-    A, b = cdd_facets((points - c) / d)
-    P = HPolytope(A / d, b + (A / d) @ c, c if centre is not None else None, d)
-    return certify(P, points)
+    errors = []
+    for method in FACETS:
+        try:
+            A, b = method((points - c) / d)
+            P = HPolytope(A / d, b + (A / d) @ c, c if centre is not None else None, d)
+            return certify(P, points)
+        except PolytopeComputationError as exc:
+            errors.append(str(exc))
+    raise PolytopeComputationError("facet enumeration failed: " + "; ".join(errors))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -459,28 +534,44 @@ def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolyto
 # ---------------------------------------------------------------------------------------------
 
 
-def add_segment(P: HPolytope, g: np.ndarray) -> HPolytope:
-    """P + [-g, g] (exact) by Fourier-Motzkin elimination of the segment's factor over the
-    ridges of P, certified against the points {v + g, v - g : v vertex of P}.
-
-    Every row of P is used (also redundant ones): each output row is a valid Fourier-Motzkin
-    row, so no misclassification of a facet can enlarge the result."""
-    vr = P.vrep
-    H, h = P.H, P.h
+def _fourier_motzkin(P: HPolytope, vr: VRep, g: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of P + [-g, g] from the given rows of P: h_i + |b_i| for each, and
+    (-b_j) H_i + b_i H_j for each pair sharing n - 1 vertices (a ridge) with b_i > 0 > b_j,
+    b = H g."""
+    H, h = P.H[rows], P.h[rows]
     b = H @ g
     b[np.abs(b) <= ZERO_ROW * np.linalg.norm(g)] = 0.0  # rounding of 0: tighter rows (inner)
-    near = vr.incidence
-    common = (near @ near.T).tocoo()
+    incidence = vr.incidence[rows]
+    common = (incidence @ incidence.T).tocoo()
     pair = (common.data >= P.dim - 1) & (b[common.row] > 0) & (b[common.col] < 0)
     i, j = common.row[pair], common.col[pair]
     wi, wj = -b[j], b[i]
     H_pair = wi[:, None] * H[i] + wj[:, None] * H[j]
     norms = np.linalg.norm(H_pair, axis=1)  # > 0: adjacent facets are never antiparallel
-    H_new = np.vstack([H, H_pair / norms[:, None]])
-    h_new = np.r_[h + np.abs(b), (wi * h[i] + wj * h[j]) / norms]
-    scale = P.hull_radius() + np.abs(g)
-    out = HPolytope(H_new, h_new, P.c, scale)
-    return certify(out, np.vstack([vr.vertices + g, vr.vertices - g]))
+    return (np.vstack([H, H_pair / norms[:, None]]),
+            np.r_[h + np.abs(b), (wi * h[i] + wj * h[j]) / norms])
+
+
+def add_segment(P: HPolytope, g: np.ndarray) -> HPolytope:
+    """P + [-g, g] (exact) by Fourier-Motzkin elimination of the segment's factor over the
+    ridges of P, certified against the points {v + g, v - g : v vertex of P}.
+
+    The facets of P are used (redundant rows dropped); the certificate shows the result is
+    inside the exact sum. If it fails (the enumeration of P missed a ridge or a facet), the
+    step is redone once with every row of P and with both enumerations (``ROBUST``): each
+    output row is then a valid Fourier-Motzkin row, so the result contains the exact sum."""
+    error: PolytopeComputationError | None = None
+    for methods in (FAST, ROBUST):
+        vr = P.vrep if methods is FAST else P.enumerate_again(ROBUST)
+        rows = np.flatnonzero(vr.keep) if methods is FAST else np.arange(P.rows)
+        out = HPolytope(*_fourier_motzkin(P, vr, g, rows), P.c, P.hull_radius() + np.abs(g))
+        try:
+            if methods is ROBUST:
+                out.enumerate_again(ROBUST)
+            return certify(out, np.vstack([vr.vertices + g, vr.vertices - g]))
+        except PolytopeComputationError as exc:
+            error = exc
+    raise error
 
 
 def minkowski_sum(P: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
@@ -650,6 +741,10 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         idx = rng.integers(0, len(V), size=(count - k_ext, s.dim + 1))
         lam = rng.dirichlet(np.ones(s.dim + 1), size=count - k_ext)
         return np.vstack([ext, np.einsum("kj,kjn->kn", lam, V[idx])])
+
+    def support(self, s: HPolytope, direction: np.ndarray) -> float:
+        """max over the vertices of d^T v (exact: the vertices are certified)."""
+        return float(np.max(s.vertices @ np.asarray(direction, float)))
 
     def volume(self, s: HPolytope) -> float | None:
         if s.dim > MAX_VOLUME_DIM or len(s.vertices) > MAX_VOLUME_VERTICES:

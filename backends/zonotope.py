@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from math import comb
 from typing import Callable, Mapping
 
@@ -149,17 +150,26 @@ def reduce_merge(G: np.ndarray, limit: int) -> np.ndarray:
     return merged
 
 
-def _eq11_columns(abs_g: np.ndarray, abs_gp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Column-wise matrix of eq. (11) in the variables (eta, xi):
-    rows [I_p, |G^+|] (eta + |G^+| xi <= 1) and [|G|, I_n] (|G| eta + xi <= r)."""
-    n, p = abs_g.shape
+@lru_cache(maxsize=64)
+def _eq11_pattern(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column starts and row indices of the eq. (11) matrix (they depend on the shape only)."""
     eta_index = np.hstack([np.arange(p)[:, None], np.broadcast_to(p + np.arange(n), (p, n))])
-    eta_value = np.hstack([np.ones((p, 1)), abs_g.T])
     xi_index = np.hstack([np.broadcast_to(np.arange(p), (n, p)), (p + np.arange(n))[:, None]])
-    xi_value = np.hstack([abs_gp.T, np.ones((n, 1))])
-    start = np.r_[np.arange(p + 1) * (n + 1), p * (n + 1) + np.arange(1, n + 1) * (p + 1)]
-    return (start.astype(np.int32), np.r_[eta_index.ravel(), xi_index.ravel()].astype(np.int32),
-            np.r_[eta_value.ravel(), xi_value.ravel()])
+    start = np.concatenate([np.arange(p + 1) * (n + 1), p * (n + 1) + np.arange(1, n + 1) * (p + 1)])
+    return start.astype(np.int32), np.concatenate([eta_index.ravel(), xi_index.ravel()]).astype(np.int32)
+
+
+def _eq11_columns(abs_g: np.ndarray, abs_gp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Column-wise matrix [[I_p, abs_gp], [abs_g, I_n]] of eq. (11) (called with the rows and
+    columns of xi scaled by 1/r: abs_g = |G| / r, abs_gp = |G^+| r)."""
+    n, p = abs_g.shape
+    start, index = _eq11_pattern(n, p)
+    value = np.empty(index.size)
+    value[:p * (n + 1)].reshape(p, n + 1)[:, 0] = 1.0
+    value[:p * (n + 1)].reshape(p, n + 1)[:, 1:] = abs_g.T
+    value[p * (n + 1):].reshape(n, p + 1)[:, :p] = abs_gp.T
+    value[p * (n + 1):].reshape(n, p + 1)[:, p] = 1.0
+    return start, index, value
 
 
 REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
@@ -167,6 +177,33 @@ REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "signed_sum": reduce_signed_sum,
     "merge": reduce_merge,
 }
+
+
+class Lemma6Difference:
+    """w_bar -> Z minus [[-w_bar, w_bar]] by Lemma 6 / eq. (10), with |G^+| computed once."""
+
+    def __init__(self, minuend: Zonotope) -> None:
+        self.c, self.G = minuend.c, minuend.G
+        Gp = pseudo_inverse(minuend.G)
+        self.abs_gp = None if Gp is None else np.abs(Gp)
+
+    def empty(self, w_bars: np.ndarray) -> np.ndarray:
+        """Batched emptiness: True where Lemma 6's condition |G^+| w_bar < 1 fails."""
+        if self.abs_gp is None:
+            return np.ones(len(w_bars), bool)
+        return (w_bars @ self.abs_gp.T).max(axis=1) >= 1.0
+
+    def __call__(self, w_bar: np.ndarray, final: bool = False) -> Zonotope | None:
+        if self.abs_gp is None:
+            return None
+        scale = 1.0 - self.abs_gp @ w_bar
+        low = scale.min()
+        if low <= 0.0:
+            return None
+        if low > DEAD_GENERATOR:
+            return Zonotope._computed(self.c, self.G * scale)
+        alive = scale > DEAD_GENERATOR
+        return Zonotope._computed(self.c, self.G[:, alive] * scale[alive])
 
 
 class ZonotopeBackend(SetBackend[Zonotope]):
@@ -196,28 +233,16 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             raise StudyFileError(f"eq. (12) needs epsilon in (0, 1], got {self.params['epsilon']}")
         if float(self.params["order"]) < 1:
             raise StudyFileError(f"the order o must be >= 1, got {self.params['order']}")
-        self._lp = WarmStartLP("intersection LP of eq. (12)")
+        self._lp = WarmStartLP("intersection LP of eq. (12)",
+                               {"simplex_strategy": 4, "simplex_scale_strategy": 0})
 
     # -- recursion operators -------------------------------------------------------------------
     def from_box(self, box: Box) -> Zonotope:
         return Zonotope(box.center, np.diag(box.radius))
 
-    def difference(self, minuend: Zonotope) -> Callable[..., Zonotope | None]:
+    def difference(self, minuend: Zonotope) -> "Lemma6Difference":
         """Lemma 6 with Z2 = [[-w_bar, w_bar]]: <c, G diag(1 - |G^+| w_bar)>; G^+ once per step."""
-        Gp = pseudo_inverse(minuend.G)
-        if Gp is None:
-            return lambda w_bar, final=False: None
-        abs_gp = np.abs(Gp)
-        c, G = minuend.c, minuend.G
-
-        def lemma6(w_bar: np.ndarray, final: bool = False) -> Zonotope | None:
-            scale = 1.0 - abs_gp @ w_bar
-            if scale.min() <= 0.0:
-                return None
-            alive = scale > DEAD_GENERATOR
-            return Zonotope._computed(c, G[:, alive] * scale[alive])
-
-        return lemma6
+        return Lemma6Difference(minuend)
 
     def affine_map(self, s: Zonotope, M: np.ndarray, t: np.ndarray) -> Zonotope:
         return s.affine_map(M, t)
@@ -239,14 +264,17 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         n, p = G.shape
         abs_g, abs_gp = np.abs(G), np.abs(Gp)
         alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
-        b_ub = np.r_[np.ones(p), r]
-        res = self._lp.solve(-np.ones(p + n), np.r_[np.full(p, alpha_min), np.zeros(n)],
-                             np.full(p + n, np.inf), np.full(p + n, -np.inf), b_ub,
-                             *_eq11_columns(abs_g, abs_gp))
+        # eq. (11) in the variables (eta, xi / r): every row and column is O(1), also for the
+        # thin sets of long horizons (then no scaling is needed and primal simplex is fastest)
+        res = self._lp.solve(-np.r_[np.ones(p), r], np.r_[np.full(p, alpha_min), np.zeros(n)],
+                             np.full(p + n, np.inf), np.full(p + n, -np.inf), np.ones(p + n),
+                             *_eq11_columns(abs_g / r[:, None], abs_gp * r))
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         v = np.maximum(res.x, 0.0)
+        v[p:] *= r
+        b_ub = np.r_[np.ones(p), r]
         lhs = np.r_[v[:p] + abs_gp @ v[p:], abs_g @ v[:p] + v[p:]]
         theta = min(1.0, float(np.min(b_ub / np.maximum(lhs, 1e-300))))  # exact feasibility of (11)
         eta, xi = theta * v[:p], theta * v[p:]

@@ -139,6 +139,9 @@ class SetBackend(abc.ABC, Generic[S]):
         Called once per step on Lambda_{k+1}; everything that depends only on it (e.g. a
         pseudo-inverse) is computed here, not per candidate. The returned callable takes
         ``w_bar`` (n,) and a keyword ``final`` and returns the set, or None if it is empty.
+        It may also offer ``empty(w_bars)``, a batched test ((K, n) -> (K,) bool, True where
+        the call would return None); Algorithm 1 then skips the leading empty candidates
+        without building them (their size is 0 either way).
         """
 
     @abc.abstractmethod

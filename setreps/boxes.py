@@ -44,6 +44,15 @@ class Box:
         object.__setattr__(self, "lo", lo_a)
         object.__setattr__(self, "hi", hi_a)
 
+    @classmethod
+    def _of(cls, lo: np.ndarray, hi: np.ndarray) -> "Box":
+        """Wrap bounds computed by setreps itself (finite, lo <= hi by construction) without
+        re-validating them: the candidate boxes of Algorithm 1."""
+        box = object.__new__(cls)
+        object.__setattr__(box, "lo", lo)
+        object.__setattr__(box, "hi", hi)
+        return box
+
     # -- construction --------------------------------------------------------------------------
     @classmethod
     def from_center_radius(cls, center: object, radius: object, *, name: str = "box") -> "Box":

@@ -66,6 +66,13 @@ class Interval:
         self.lo = lo_a
         self.hi = hi_a
 
+    @classmethod
+    def _of(cls, lo: np.ndarray, hi: np.ndarray) -> "Interval":
+        """Wrap float arrays of one shape (results of the operators below) without copying."""
+        out = object.__new__(cls)
+        out.lo, out.hi = lo, hi
+        return out
+
     # -- constants ----------------------------------------------------------------------------
     @staticmethod
     def const(value: float | int) -> "Interval":
@@ -101,19 +108,19 @@ class Interval:
     # -- basic arithmetic ---------------------------------------------------------------------
     def __add__(self, other: object) -> "Interval":
         o = Interval._coerce(other)
-        return Interval(_down(self.lo + o.lo), _up(self.hi + o.hi))
+        return Interval._of(_down(self.lo + o.lo), _up(self.hi + o.hi))
 
     __radd__ = __add__
 
     def __sub__(self, other: object) -> "Interval":
         o = Interval._coerce(other)
-        return Interval(_down(self.lo - o.hi), _up(self.hi - o.lo))
+        return Interval._of(_down(self.lo - o.hi), _up(self.hi - o.lo))
 
     def __rsub__(self, other: object) -> "Interval":
         return Interval._coerce(other) - self
 
     def __neg__(self) -> "Interval":
-        return Interval(-self.hi, -self.lo)
+        return Interval._of(-self.hi, -self.lo)
 
     def __pos__(self) -> "Interval":
         return self
@@ -121,10 +128,14 @@ class Interval:
     def __mul__(self, other: object) -> "Interval":
         o = Interval._coerce(other)
         with np.errstate(invalid="ignore"):
-            p = np.stack(np.broadcast_arrays(
-                self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi))
-        p = np.where(np.isnan(p), 0.0, p)  # 0 * inf: the product of a zero endpoint is 0
-        return Interval(_down(p.min(axis=0)), _up(p.max(axis=0)))
+            a, b, c, d = self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi
+        # fmin/fmax skip the NaN of 0 * inf (the product of a zero endpoint is 0); a NaN left
+        # means all four products were 0 * inf
+        lo = np.fmin(np.fmin(a, b), np.fmin(c, d))
+        hi = np.fmax(np.fmax(a, b), np.fmax(c, d))
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            lo, hi = np.nan_to_num(lo, nan=0.0), np.nan_to_num(hi, nan=0.0)
+        return Interval._of(_down(lo), _up(hi))
 
     __rmul__ = __mul__
 

@@ -283,8 +283,9 @@ class WarmStartLP:
     Under ``lp_engine("linprog")`` every LP goes to ``scipy.optimize.linprog`` instead (the
     benchmark baseline)."""
 
-    def __init__(self, where: str = "LP") -> None:
+    def __init__(self, where: str = "LP", options: dict[str, object] | None = None) -> None:
         self.where = where
+        self.options = dict(options or {})
         self.h: highspy.Highs | None = None
         self._basis = None
         self._shape: tuple[int, int] | None = None
@@ -304,6 +305,8 @@ class WarmStartLP:
                             np.r_[row_upper[ub_rows], -row_lower[lo_rows]], lb=lb, ub=ub, where=self.where)
         if self.h is None:
             self.h = new_highs()
+            for key, option in self.options.items():
+                self.h.setOptionValue(key, option)
         shape = (cost.size, row_lower.size)
         _pass(self.h, cost, lb, ub, row_lower, row_upper, start, index, value)
         if self._basis is not None and shape == self._shape:

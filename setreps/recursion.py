@@ -28,7 +28,8 @@ from .boxes import Box
 from .errors import EmptyBackwardSetError, ShapeError, StudyFileError
 from .problem import TrackingProblem
 
-#: Candidate boxes of Algorithm 1 whose error boxes are computed per interval evaluation.
+#: Candidate boxes of Algorithm 1 whose error boxes are computed per interval evaluation (at
+#: least; the chunk adapts to how many candidates the previous step needed).
 CANDIDATE_CHUNK = 16
 
 
@@ -120,12 +121,33 @@ def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference, 
     t = -A_inv @ (lin.c[k] + B @ traj.u[k])
     pre = backend.affine_map(phi, A_inv, t)
     pre = backend.minkowski_sum(pre, np.zeros(problem.system.n), (A_inv @ B) * ru)
-    box = Box(traj.x[k] - rx, traj.x[k] + rx, name=f"T_x,{k}")
+    box = Box._of(traj.x[k] - rx, traj.x[k] + rx)
     return backend.intersect_box(pre, box, final=final), phi
 
 
+def _leading_empty(problem: TrackingProblem, k: int, difference, radii: np.ndarray,
+                   chunk: int) -> tuple[int, np.ndarray]:
+    """(i0, w_bar of candidates i0, i0+1, ... already computed): i0 leading candidates have an
+    empty difference (i0 = 0 if the backend offers no batched ``empty`` test). Under the
+    running maximum they would all be accepted with size 0, so skipping them does not change
+    Algorithm 1's choice."""
+    n = problem.system.n
+    empty = getattr(difference, "empty", None)
+    if empty is None:
+        return 0, np.empty((0, n))
+    block = max(chunk, 64)
+    for lo in range(0, len(radii), block):
+        part = radii[lo:lo + block]
+        w_bar = problem.lin.disturbance_radius(k, part[:, :n], part[:, n:])
+        flags = empty(w_bar)
+        if not flags.all():
+            first = int(np.argmin(flags))
+            return lo + first, w_bar[first:]
+    return len(radii), np.empty((0, n))
+
+
 def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambda_next,
-                    factors: np.ndarray):
+                    factors: np.ndarray, chunk: int = CANDIDATE_CHUNK):
     """Algorithm 1 (OptimizedBoxes_k), with the running maximum m.
 
     As printed, Algorithm 1 never updates m, so every candidate would be compared with the
@@ -134,7 +156,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     on. Error boxes of the candidates are computed in chunks by one batched interval
     evaluation each; backend.difference(Lambda_{k+1}) is prepared once for all candidates.
 
-    Returns (chosen index, R_k, Phi, w_bar, candidates evaluated, size).
+    Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size).
     """
     n = problem.system.n
     r0 = np.concatenate([problem.tubes.x_radius[k], problem.tubes.u_radius[k]])
@@ -143,17 +165,20 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     best = (-1, None, None, None)
     m = -np.inf
     evaluated = 0
-    w_bar = np.empty((0, n))
-    for i in range(len(radii)):
-        if i >= len(w_bar):
-            chunk = radii[i:i + CANDIDATE_CHUNK]
-            w_bar = np.vstack([w_bar, problem.lin.disturbance_radius(k, chunk[:, :n], chunk[:, n:])])
-        rset, phi = one_step(backend, problem, k, difference, radii[i, :n], radii[i, n:], w_bar[i])
+    start, w_bar = _leading_empty(problem, k, difference, radii, chunk)
+    if start:
+        best, m, evaluated = (start - 1, None, None, None), 0.0, start
+    for i in range(start, len(radii)):
+        if i >= len(w_bar) + start:
+            block = radii[i:i + chunk]
+            w_bar = np.vstack([w_bar, problem.lin.disturbance_radius(k, block[:, :n], block[:, n:])])
+        wb = w_bar[i - start]
+        rset, phi = one_step(backend, problem, k, difference, radii[i, :n], radii[i, n:], wb)
         evaluated += 1
         s = backend.size(rset) if rset is not None else 0.0
         if s >= m:
             m = s
-            best = (i, rset, phi, w_bar[i])
+            best = (i, rset, phi, wb)
         else:
             break
     i, rset, phi, wb = best
@@ -191,9 +216,12 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
 
         iterator = tqdm(iterator, total=N, desc=f"BRS [{backend.name}]", unit="step", leave=False)
     start = time.perf_counter()
+    chunk = CANDIDATE_CHUNK
     for k in iterator:
         t0 = time.perf_counter()
-        i, rset, phi_k, wb, radii, evaluated, size = optimized_boxes(backend, problem, k, sets[k + 1], factors)
+        i, rset, phi_k, wb, radii, evaluated, size = optimized_boxes(backend, problem, k, sets[k + 1],
+                                                                     factors, chunk)
+        chunk = max(CANDIDATE_CHUNK, evaluated + evaluated // 4)
         reduced = backend.reduce(rset)
         sets[k], phi[k] = reduced, phi_k
         steps[k] = StepRecord(

@@ -1,0 +1,830 @@
+"""An independent certificate for a computed chain Lambda_0..Lambda_N: ``setreps certify RUN_DIR``.
+
+Theorem 8's conclusion (every z_k in Xo \\ Xu and z_N in Xt, for any z_0 in Lambda_0 and any
+disturbances w_k in W) follows by induction from three properties of the chain alone:
+
+(i)   every Lambda_k lies in Xo \\ Xu;
+(ii)  Lambda_N lies in Xt;
+(iii) for every x in Lambda_k there is an input u in T_u,k (a subset of U) with
+      f(x, u) + W inside Lambda_{k+1}, i.e. f(x, u) + v in Lambda_{k+1} for every vertex v
+      of W = [[-w, w]] (Lambda_{k+1} is convex).
+
+This module checks them from what a run wrote (``summary.json`` and ``sets.npz``), written
+apart from the code that computed the chain: it does not call ``setreps.recursion``, reads
+none of the run's verdicts, and never uses the backend's inner difference or the
+linearization (eq. 7, Lemma 5) in its checks. It rebuilds the study (``load_study``) and the
+backend (``setreps.registry``) and checks:
+
+- sets: (i) exactly (the interval hull inside Xo; for each unsafe box, a separation
+  certificate: disjoint hulls, else the LP "min gauge of Lambda_k over the box" > 1 on the
+  backend's ``linear_encoding``, else, for a non-polyhedral set, a separating direction
+  h_Lambda(l) < min_{x in box} l^T x found from the backend's exact ``support``), (ii)
+  exactly, the construction's invariants Lambda_k inside T_x,k and T_u,k inside U, and
+  x~_0 in Lambda_0 (Theorem 8: Xi meets Lambda_0);
+- steps: (iii) at extreme points (support points in the axis and random directions) and
+  random points (``backend.sample``) of every Lambda_k. For a system affine in control
+  (f = f0(x) + f1(x) u) and a polyhedral Lambda_{k+1}, one LP of this module decides it
+  exactly: min s over (u in T_u,k, lam_v) such that f0(x) + f1(x) u + v lies in Lambda_{k+1}
+  scaled by s about its centre for EVERY vertex v of W; the margin is 1 - s. Otherwise the
+  run's controller (eq. 15 or its relaxation) proposes u and f(x, u) + v is tested for every
+  vertex v (gauge LP, or bisection on ``backend.contains`` for non-polyhedral sets);
+- rollouts: Monte Carlo closed loops z_{k+1} = f(z_k, mu(z_k, k)) + w_k with the run's
+  controller, from points of Lambda_0 (and x~_0), under uniform, random-vertex and
+  adversarial disturbances, checking z_k in Xo \\ Xu, z_k in Lambda_k and z_N in Xt.
+  The adversary picks, after seeing the undisturbed next state y = f(z_k, u_k), the vertex
+  v = w * sign(a) of W, a the gradient of Lambda_{k+1}'s gauge at y (the dual of the gauge
+  LP): v maximises the supporting linear lower bound gauge(y) + a^T v of the convex gauge,
+  so it is the exact worst vertex whenever y + W stays in one cone of the gauge's linear
+  pieces (W is small next to Lambda here), at the cost of one LP instead of 2^n. For a
+  non-polyhedral Lambda_{k+1} (no gauge LP), a = y - centre (the sign pattern pushing every
+  coordinate outward; exact for boxes and axis-aligned ellipsoids).
+
+(i), (ii) are proved; (iii) is checked at the sampled points (f is nonlinear in x, so the
+controllable set need not be convex and vertices do not suffice); the rollouts are evidence.
+A violation is reported with its check, its k and the point, never raised; 0 are expected.
+The report (``certify_run``'s dict) is also written to ``RUN_DIR/certificate.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from itertools import product
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .backend import LinearEncoding, SetBackend
+from .boxes import Box
+from .errors import ContractError, ControllerError, InputError, ShapeError, SolverError, StudyFileError
+from .geometry import support_point
+from .lp import FEASIBILITY_TOL, HighsModel, solve_lp
+from .studyfile import Study, load_study
+from .trajectory import NominalTrajectory
+
+#: A point whose gauge is at most 1 + GAUGE_TOL counts as inside: the LPs here run in
+#: coordinates scaled to each set (rows of unit max-norm), where HiGHS's feasibility tolerance
+#: (1e-7, ``setreps.lp.FEASIBILITY_TOL``) is relative to the set's size.
+GAUGE_TOL = 1e-7
+#: Relative slack of "interval hull inside a box" (the hull |G| 1 is rounded to nearest).
+BOX_TOL = 1e-9
+#: The nominal trajectory stored in sets.npz must equal the study's to this relative precision.
+MATCH_TOL = 1e-12
+#: Hull radii below this (relative to the largest) are floored in the scaled coordinates.
+MIN_SCALE = 1e-12
+#: A cheap upper bound of the gauge (least-norm multipliers) below this skips the exact LP in
+#: the rollouts: such a state is certified inside with margin >= 1 - CHEAP_GAUGE, which is
+#: never the worst margin (extreme points of Lambda_0 have margin 0).
+CHEAP_GAUGE = 0.9
+#: Bisection steps of the gauge of a non-polyhedral set on ``backend.contains`` (2^-40).
+BISECTION_STEPS = 40
+#: Violations listed in full in the report (all are counted).
+MAX_LISTED = 50
+#: Samples searched for a witness point of a non-polyhedral set (unsafe / outside checks).
+WITNESS_SAMPLES = 512
+#: Random directions (beyond the 2n axis directions) of the extreme points per step.
+EXTREME_DIRECTIONS = 6
+
+DISTURBANCES = ("uniform", "vertex", "adversarial")
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading a run
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LoadedRun:
+    """What ``setreps run`` wrote, with the study and backend rebuilt from it."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    study: Study
+    backend: SetBackend
+    traj: NominalTrajectory
+    sets: list[Any]
+    rx: np.ndarray  # (N, n) radii of T_x,k chosen by Algorithm 1
+    ru: np.ndarray  # (N, m) radii of T_u,k
+    w_bar: np.ndarray  # (N, n) radii of W(T_x,k, T_u,k) (only the controller uses them)
+
+    @property
+    def N(self) -> int:
+        return len(self.sets) - 1
+
+    def state_box(self, k: int) -> Box:
+        return Box.from_center_radius(self.traj.x[k], self.rx[k], name=f"T_x,{k}")
+
+    def input_box(self, k: int) -> Box:
+        return Box.from_center_radius(self.traj.u[k], self.ru[k], name=f"T_u,{k}")
+
+
+def load_run(run_dir: str | Path) -> LoadedRun:
+    """Read RUN_DIR/summary.json and RUN_DIR/sets.npz, rebuild study and backend, and check
+    that they belong together. Bad input raises an ``InputError`` naming the cause."""
+    from .registry import get_backend
+    from .run import load_nominal, load_sets
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise InputError(f"certify: {run_dir} is not a folder written by `setreps run`")
+    summary_path, sets_path = run_dir / "summary.json", run_dir / "sets.npz"
+    if not summary_path.is_file():
+        raise InputError(f"certify: {run_dir} has no summary.json (not a `setreps run` output folder)")
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"certify: cannot read {summary_path}: {exc}") from exc
+    if not isinstance(summary, dict):
+        raise InputError(f"certify: {summary_path} does not hold a JSON object")
+    if summary.get("error"):
+        raise InputError(f"certify: the run in {run_dir} stopped with an error ({summary['error']}); "
+                         "there is no chain to certify")
+    for key in ("study_path", "backend", "backend_params"):
+        if summary.get(key) is None:
+            raise InputError(f"certify: {summary_path} has no {key!r}")
+    if not sets_path.is_file():
+        raise InputError(f"certify: {run_dir} has no sets.npz (the run wrote no chain)")
+    study = load_study(summary["study_path"])
+    if "study" in summary and summary["study"] != study.name:
+        raise StudyFileError(f"certify: {run_dir} is a run of study {summary['study']!r}, but "
+                             f"{summary['study_path']} is study {study.name!r}")
+    if not isinstance(summary["backend_params"], dict):
+        raise InputError(f"certify: backend_params in {summary_path} is not a table")
+    backend = get_backend(summary["backend"], **summary["backend_params"])
+    try:
+        with np.load(sets_path, allow_pickle=False) as data:
+            arrays = {key: np.asarray(data[key]) for key in data.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"certify: cannot read {sets_path}: {exc}") from exc
+    for key in ("backend", "N", "rx", "ru", "w_bar", "x_nominal", "u_nominal"):
+        if key not in arrays:
+            raise ShapeError(f"certify: {sets_path} has no array {key!r}")
+    if str(arrays["backend"]) != backend.name:
+        raise InputError(f"certify: {sets_path} holds sets of backend {str(arrays['backend'])!r}, "
+                         f"summary.json names {backend.name!r}")
+    traj = load_nominal(study)
+    N, n, m = traj.N, traj.n, traj.m
+    if int(arrays["N"]) != N:
+        raise StudyFileError(f"certify: {sets_path} has N = {int(arrays['N'])} steps, the nominal "
+                             f"trajectory of study {study.name!r} has N = {N}")
+    for key, ref in (("x_nominal", traj.x), ("u_nominal", traj.u)):
+        got = arrays[key]
+        if got.shape != ref.shape or not np.allclose(got, ref, rtol=MATCH_TOL, atol=MATCH_TOL):
+            raise StudyFileError(f"certify: {key} in {sets_path} is not the nominal trajectory of "
+                                 f"study {study.name!r} ({summary['study_path']})")
+    for key, width in (("rx", n), ("ru", m), ("w_bar", n)):
+        a = arrays[key]
+        if a.shape != (N, width):
+            raise ShapeError(f"certify: {key} in {sets_path} has shape {a.shape}, expected {(N, width)}")
+        if not np.all(np.isfinite(a)) or (a < 0).any():
+            raise InputError(f"certify: {key} in {sets_path} holds negative or non-finite radii")
+    try:
+        sets = load_sets(backend, sets_path)
+    except KeyError as exc:
+        raise ShapeError(f"certify: {sets_path} lacks the arrays of a set: {exc}") from None
+    return LoadedRun(run_dir, summary, study, backend, traj, sets,
+                     arrays["rx"].astype(float), arrays["ru"].astype(float), arrays["w_bar"].astype(float))
+
+
+def run_controller(run: LoadedRun):
+    """The run's controller (eq. 15 or the relaxation of its study), rebuilt from the loaded
+    sets: a ``BackwardResult`` with the saved boxes; phi_k = Lambda_{k+1} minus W(T_x,k, T_u,k)
+    is re-derived with the backend's difference, as the recursion's last evaluation did."""
+    from .controller import TrackingController
+    from .problem import prepare_problem
+    from .recursion import BackwardResult, StepRecord
+
+    study, be = run.study, run.backend
+    problem = prepare_problem(study.system, study.spec, run.traj, float(study.backward["alpha"]))
+    phi, steps = [], []
+    for k in range(run.N):
+        p = be.difference(run.sets[k + 1])(run.w_bar[k], final=be.refines_final)
+        if p is None:
+            raise InputError(f"certify: Lambda_{k + 1} minus W(T_x,{k}, T_u,{k}) is empty; the saved "
+                             "chain cannot come from Theorem 8")
+        phi.append(p)
+        steps.append(StepRecord(k=k, candidate=-1, candidates_evaluated=0, rx=run.rx[k], ru=run.ru[k],
+                                w_bar=run.w_bar[k], size=float("nan"), size_reduced=float("nan"),
+                                complexity={}, complexity_unreduced={}, seconds=0.0))
+    result = BackwardResult(be, problem, list(run.sets), phi, steps, 0.0, {"loaded_from": str(run.run_dir)})
+    ctl = study.controller
+    return TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Gauges of one set
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ScaledEncoding:
+    """A ``LinearEncoding`` in the set's own coordinates z = (x - c) / d (c its centre, d its
+    interval-hull radius), each row divided by its max-norm:
+
+        eqZ z + eqL lam = e,   ubZ z + ubL lam - p1 s <= p0   (s: the gauge).
+    """
+
+    c: np.ndarray
+    d: np.ndarray
+    eqZ: np.ndarray
+    eqL: np.ndarray
+    e: np.ndarray
+    ubZ: np.ndarray
+    ubL: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+
+    @classmethod
+    def build(cls, enc: LinearEncoding, center: np.ndarray, radius: np.ndarray) -> "ScaledEncoding":
+        n, q, ne, npr = enc.n, enc.q, enc.e.size, enc.p0.size
+        c = np.asarray(center, float)
+        d = np.maximum(np.asarray(radius, float), MIN_SCALE * max(float(np.max(radius)), MIN_SCALE))
+        Ex, El = enc.Ex.reshape(ne, n) * d, enc.El.reshape(ne, q)
+        Px, Pl = enc.Px.reshape(npr, n) * d, enc.Pl.reshape(npr, q)
+        we = np.maximum(np.abs(Ex).max(axis=1, initial=0), np.abs(El).max(axis=1, initial=0))
+        wp = np.maximum(np.maximum(np.abs(Px).max(axis=1, initial=0), np.abs(Pl).max(axis=1, initial=0)),
+                        np.abs(enc.p1))
+        we, wp = np.where(we > 0, we, 1.0), np.where(wp > 0, wp, 1.0)
+        e = (enc.e - enc.Ex.reshape(ne, n) @ c) / we
+        p0 = (enc.p0 - enc.Px.reshape(npr, n) @ c) / wp
+        return cls(c, d, Ex / we[:, None], El / we[:, None], e, Px / wp[:, None], Pl / wp[:, None],
+                   p0, enc.p1 / wp)
+
+    @property
+    def q(self) -> int:
+        return self.eqL.shape[1]
+
+    def z(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, float) - self.c) / self.d
+
+
+def _residual(model: HighsModel, x: np.ndarray) -> float:
+    """Largest violation of the model's rows and bounds by x (rows scaled by 1 + |bound|)."""
+    ax = model.A @ x
+    with np.errstate(invalid="ignore"):
+        rows = np.r_[(model.rl - ax) / (1.0 + np.abs(model.rl)), (ax - model.ru) / (1.0 + np.abs(model.ru)),
+                     model.lb - x, x - model.ub, 0.0]
+    return float(np.nanmax(rows))
+
+
+def _checked_solution(model: HighsModel, where: str) -> np.ndarray | None:
+    """The optimal point (None if infeasible), checked against every row (polished once if
+    HiGHS's point misses by more than FEASIBILITY_TOL); any other status is a SolverError."""
+    res = model.solve()
+    if res.status == "infeasible":
+        return None
+    if not res.optimal:
+        raise SolverError(f"{where}: {res.status}", status=res.status)
+    x = res.x
+    if _residual(model, x) > FEASIBILITY_TOL:
+        polished = model.polish()
+        if polished is None or _residual(model, polished) > FEASIBILITY_TOL:
+            raise SolverError(f"{where}: the solver's point violates its constraints by "
+                              f"{_residual(model, x):.3g}", status="residual")
+        x = polished
+    return x
+
+
+class LinearGauge:
+    """The gauge of a polyhedral set (``LinearEncoding``) about its centre, by a persistent
+    HiGHS LP in the set's scaled coordinates; also its gradient (from the row duals) for the
+    adversary, and a cheap upper bound (least-norm multipliers) for states deep inside."""
+
+    def __init__(self, enc: LinearEncoding, center: np.ndarray, radius: np.ndarray) -> None:
+        self.enc = enc
+        self.se = se = ScaledEncoding.build(enc, center, radius)
+        q, ne, npr = se.q, se.e.size, se.p0.size
+        self.ne, self.npr = ne, npr
+        A = np.zeros((ne + npr, q + 1))
+        A[:ne, :q] = se.eqL
+        A[ne:, :q] = se.ubL
+        A[ne:, q] = -se.p1
+        self._rows = np.arange(ne + npr)
+        lo, hi = self._bounds(np.zeros(se.c.size))
+        cost = np.r_[np.zeros(q), 1.0]
+        self.model = HighsModel(cost, A, lo, hi, np.r_[np.full(q, -np.inf), 0.0], np.full(q + 1, np.inf),
+                                where="certificate gauge LP")
+        self._pinv = np.linalg.pinv(se.eqL) if ne and q else None
+
+    def _bounds(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        se = self.se
+        r = se.e - se.eqZ @ z
+        return np.r_[r, np.full(self.npr, -np.inf)], np.r_[r, se.p0 - se.ubZ @ z]
+
+    def exact(self, x: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """(gauge, gradient in x); (inf, None) if x is outside the set's affine hull."""
+        z = self.se.z(x)
+        lo, hi = self._bounds(z)
+        self.model.set_row_bounds(self._rows, lo, hi)
+        sol = _checked_solution(self.model, "certificate gauge LP")
+        if sol is None:
+            return np.inf, None
+        dual = np.asarray(self.model.h.getSolution().row_dual, float)
+        grad_z = -(self.se.eqZ.T @ dual[:self.ne] + self.se.ubZ.T @ dual[self.ne:])
+        return float(sol[-1]), grad_z / self.se.d
+
+    def upper(self, x: np.ndarray) -> float:
+        """An upper bound of the gauge: the least-norm multipliers lam0 of the equality rows and
+        the smallest s that makes (lam0, s) feasible (inf if there is none)."""
+        se = self.se
+        z = se.z(x)
+        lam = np.zeros(se.q)
+        if self._pinv is not None:
+            rhs = se.e - se.eqZ @ z
+            lam = self._pinv @ rhs
+            if np.abs(se.eqL @ lam - rhs).max() > FEASIBILITY_TOL * 1e-3:
+                return np.inf
+        elif self.ne and np.abs(se.e - se.eqZ @ z).max() > FEASIBILITY_TOL * 1e-3:
+            return np.inf
+        lhs = se.ubZ @ z + se.ubL @ lam - se.p0
+        hard = se.p1 <= 0
+        if (lhs[hard] > 0).any():
+            return np.inf
+        return float(max(0.0, np.max(lhs[~hard] / se.p1[~hard], initial=0.0)))
+
+    def __call__(self, x: np.ndarray) -> float:
+        return self.exact(x)[0]
+
+
+class BisectionGauge:
+    """The gauge of a non-polyhedral set about its centre, by bisection on the backend's exact
+    ``contains`` (resolution 2^-BISECTION_STEPS relative; the returned value is an upper bound:
+    the scaled point at that value was tested inside)."""
+
+    def __init__(self, backend: SetBackend, s: Any) -> None:
+        self.backend, self.s = backend, s
+        self.c = np.asarray(backend.center(s), float)
+
+    def _inside(self, x: np.ndarray, t: float) -> bool:
+        return self.backend.contains(self.s, self.c + (x - self.c) / t, tol=0.0)
+
+    def __call__(self, x: np.ndarray) -> float:
+        x = np.asarray(x, float)
+        if not np.any(x != self.c):
+            return 0.0
+        hi = 1.0
+        for _ in range(64):
+            if self._inside(x, hi):
+                break
+            hi *= 2.0
+        else:
+            return np.inf
+        lo = 0.0 if hi == 1.0 else hi / 2.0
+        for _ in range(BISECTION_STEPS):
+            mid = 0.5 * (lo + hi)
+            if mid > 0 and self._inside(x, mid):
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    def exact(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        return self(x), np.asarray(x, float) - self.c
+
+    def upper(self, x: np.ndarray) -> float:
+        return self(x)
+
+
+def set_gauge(backend: SetBackend, s: Any) -> LinearGauge | BisectionGauge:
+    """The gauge oracle of one set: an LP where the backend gives a linear encoding."""
+    try:
+        enc = backend.linear_encoding(s)
+    except ContractError:
+        return BisectionGauge(backend, s)
+    hull = backend.interval_hull(s)
+    return LinearGauge(enc, backend.center(s), hull.radius)
+
+
+def _vertices(w: np.ndarray) -> np.ndarray:
+    """The distinct vertices of [[-w, w]] (a zero radius gives one value)."""
+    return np.array(list(product(*[(-wi, wi) if wi > 0 else (0.0,) for wi in np.asarray(w, float)])))
+
+
+# ---------------------------------------------------------------------------------------------
+# The robust one-step LP (property iii)
+# ---------------------------------------------------------------------------------------------
+
+
+class RobustStepLP:
+    """For one k: min s over u in T_u,k and lam_v such that f0(x) + f1(x) u + v lies in
+    Lambda_{k+1} scaled by s for every vertex v of W (all vertices at once: one u for every
+    disturbance). With z_v = (f0 + v - c) / d + (f1 / d) u the target's rows are static, so
+    per point only the n*m entries of f1 / d (per vertex) and the right-hand sides change."""
+
+    def __init__(self, gauge: LinearGauge, input_box: Box, vertices: np.ndarray) -> None:
+        se = gauge.se
+        n, q, m, V = se.c.size, se.q, input_box.dim, len(vertices)
+        ne, npr = se.e.size, se.p0.size
+        self.se, self.vertices, self.n, self.m, self.V = se, vertices, n, m, V
+        width = n + q
+        nv = m + V * width + 1
+        self.iu = np.arange(m)
+        self.iz = [m + j * width + np.arange(n) for j in range(V)]
+        self.il = [m + j * width + n + np.arange(q) for j in range(V)]
+        self.is_ = nv - 1
+        rows = V * (n + ne + npr)
+        A = np.zeros((rows, nv))
+        lo, hi = np.zeros(rows), np.zeros(rows)
+        self.dyn_rows = []
+        r = 0
+        for j in range(V):
+            iz, il = self.iz[j], self.il[j]
+            A[r:r + n, iz] = np.eye(n)  # z_v - (f1 / d) u = (f0 + v - c) / d: set per point
+            self.dyn_rows.append(np.arange(r, r + n))
+            r += n
+            A[np.ix_(np.arange(r, r + ne), iz)] = se.eqZ
+            A[np.ix_(np.arange(r, r + ne), il)] = se.eqL
+            lo[r:r + ne] = hi[r:r + ne] = se.e
+            r += ne
+            A[np.ix_(np.arange(r, r + npr), iz)] = se.ubZ
+            A[np.ix_(np.arange(r, r + npr), il)] = se.ubL
+            A[r:r + npr, self.is_] = -se.p1
+            lo[r:r + npr], hi[r:r + npr] = -np.inf, se.p0
+            r += npr
+        self.dyn_rows = np.concatenate(self.dyn_rows)
+        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        lb[self.iu], ub[self.iu] = input_box.lo, input_box.hi
+        lb[self.is_] = 0.0
+        cost = np.zeros(nv)
+        cost[self.is_] = 1.0
+        self.model = HighsModel(cost, A, lo, hi, lb, ub, where="certificate robust step LP")
+        self._coef_rows = np.concatenate([np.repeat(self.dyn_rows[j * n:(j + 1) * n], m) for j in range(V)])
+        self._coef_cols = np.tile(self.iu, n * V)
+
+    def solve(self, f0: np.ndarray, f1: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """(s*, u*): s* <= 1 iff some u in T_u,k steers x robustly into Lambda_{k+1}; (inf, None)
+        if no u puts every f0 + f1 u + v in the set's affine hull."""
+        se = self.se
+        Ms = np.asarray(f1, float) / se.d[:, None]
+        self.model.set_coefficients(self._coef_rows, self._coef_cols, np.tile(-Ms.ravel(), self.V))
+        rhs = ((np.asarray(f0, float)[None, :] + self.vertices - se.c) / se.d).ravel()
+        self.model.set_row_bounds(self.dyn_rows, rhs, rhs)
+        sol = _checked_solution(self.model, "certificate robust step LP")
+        if sol is None:
+            return np.inf, None
+        return float(sol[self.is_]), sol[self.iu].copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Findings:
+    """Violations (all counted, the first MAX_LISTED listed) and margins, by section."""
+
+    counts: dict[str, int] = field(default_factory=dict)
+    listed: list[dict[str, Any]] = field(default_factory=list)
+    margins: dict[str, float] = field(default_factory=dict)
+
+    def violation(self, check: str, k: int, point: np.ndarray | None, detail: str, **extra: Any) -> None:
+        self.counts[check] = self.counts.get(check, 0) + 1
+        if len(self.listed) < MAX_LISTED:
+            self.listed.append({"check": check, "k": int(k),
+                                "point": None if point is None else [float(v) for v in np.ravel(point)],
+                                "detail": detail, **extra})
+
+    def margin(self, name: str, value: float) -> None:
+        self.margins[name] = min(self.margins.get(name, np.inf), float(value))
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+def _box_margin(hull: Box, box: Box) -> tuple[float, int, str]:
+    """min over coordinates of the gap between hull and box, relative to the box's radius
+    (negative: the hull sticks out), with the coordinate and side of the minimum."""
+    scale = np.maximum(box.radius, np.finfo(float).tiny)
+    gaps = np.r_[(box.hi - hull.hi) / scale, (hull.lo - box.lo) / scale]
+    j = int(np.argmin(gaps))
+    n = hull.dim
+    return float(gaps[j]), j % n, "upper" if j < n else "lower"
+
+
+def _witness(backend: SetBackend, s: Any, gauge, direction: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A point of s extreme in ``direction``: the support point (LP) of a polyhedral set, else
+    the best of WITNESS_SAMPLES sampled points."""
+    if isinstance(gauge, LinearGauge):
+        return support_point(gauge.enc, direction)
+    pts = backend.sample(s, rng, WITNESS_SAMPLES)
+    return pts[int(np.argmax(pts @ direction))]
+
+
+def _min_gauge_over_box(gauge: LinearGauge, box: Box) -> tuple[float, np.ndarray | None]:
+    """min over x in the box of the gauge of x (an LP in the set's scaled coordinates): > 1
+    certifies that the set misses the box; otherwise the minimiser is a common point."""
+    se = gauge.se
+    n, q, ne, npr = se.c.size, se.q, se.e.size, se.p0.size
+    nv = n + q + 1
+    A_eq = np.hstack([se.eqZ, se.eqL, np.zeros((ne, 1))])
+    A_ub = np.hstack([se.ubZ, se.ubL, -se.p1[:, None]])
+    lb = np.r_[se.z(box.lo), np.full(q, -np.inf), 0.0]
+    ub = np.r_[se.z(box.hi), np.full(q + 1, np.inf)]
+    cost = np.zeros(nv)
+    cost[-1] = 1.0
+    res = solve_lp(cost, A_ub if npr else None, se.p0 if npr else None, A_eq if ne else None,
+                   se.e if ne else None, lb=lb, ub=ub, where="certificate unsafe-box LP")
+    if res.status == "infeasible":
+        return np.inf, None
+    if not res.optimal:
+        raise SolverError(f"certificate unsafe-box LP: {res.status}", status=res.status)
+    return float(res.x[-1]), se.c + se.d * res.x[:n]
+
+
+def _separating_direction(backend: SetBackend, s: Any, box: Box) -> float:
+    """max over unit l of (min_{x in box} l^T x - h_s(l)) / (h_s(l) - l^T c): > 0 is a separating
+    hyperplane (the relative growth of s about its centre c that would reach the box). Searched
+    from the direction towards the box's point nearest c (Nelder-Mead on the sphere); every value
+    is an exact support evaluation, so a positive result is a certificate."""
+    from scipy.optimize import minimize
+
+    c = np.asarray(backend.center(s), float)
+    p = np.clip(c, box.lo, box.hi)
+
+    def gap(v: np.ndarray) -> float:
+        norm = float(np.linalg.norm(v))
+        if norm == 0:
+            return -np.inf
+        l = v / norm
+        h = backend.support(s, l)
+        extent = max(h - float(l @ c), np.finfo(float).tiny)
+        return float(l @ box.center - np.abs(l) @ box.radius - h) / extent
+
+    start = p - c if np.any(p != c) else np.ones_like(c)
+    res = minimize(lambda v: -gap(v), start, method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 400 * c.size})
+    return max(gap(start), -float(res.fun))
+
+
+def _check_sets(run: LoadedRun, gauges: list, findings: _Findings, rng: np.random.Generator) -> None:
+    """(i), (ii) and the construction's invariants, exactly (module docstring)."""
+    be, spec, N, n = run.backend, run.study.spec, run.N, run.traj.n
+    eye = np.eye(n)
+    for k, s in enumerate(run.sets):
+        hull = be.interval_hull(s)
+        boxes = [("operating", spec.operating)]
+        boxes.append(("target", spec.target) if k == N else ("state_box", run.state_box(k)))
+        for check, box in boxes:
+            margin, i, side = _box_margin(hull, box)
+            findings.margin(check, margin)
+            if margin < -BOX_TOL:
+                d = eye[i] if side == "upper" else -eye[i]
+                findings.violation(check, k, _witness(be, s, gauges[k], d, rng),
+                                   f"Lambda_{k} leaves {box!r} in x{i + 1} ({side} side) by "
+                                   f"{-margin:.3g} of its radius")
+        for j, bad in enumerate(spec.unsafe):
+            # separation, as the relative growth of Lambda_k that would reach the box: the
+            # interval hulls first, then an exact LP or a separating hyperplane
+            gaps = np.r_[bad.lo - hull.hi, hull.lo - bad.hi] / np.maximum(np.r_[hull.radius, hull.radius],
+                                                                          np.finfo(float).tiny)
+            if gaps.max() > 0:
+                findings.margin("unsafe", gaps.max())
+                continue
+            g = gauges[k]
+            if isinstance(g, LinearGauge):
+                value, point = _min_gauge_over_box(g, bad)
+                findings.margin("unsafe", value - 1.0)
+                if value <= 1.0 + GAUGE_TOL:
+                    findings.violation("unsafe", k, point, f"Lambda_{k} meets unsafe box {j + 1} "
+                                       f"(min gauge over the box {value:.6g} <= 1)")
+                continue
+            gap = _separating_direction(be, s, bad)
+            findings.margin("unsafe", gap)
+            if gap <= 0:
+                pts = be.sample(s, rng, WITNESS_SAMPLES)
+                inside = pts[bad.contains(pts)]
+                findings.violation("unsafe", k, inside[0] if len(inside) else None,
+                                   f"Lambda_{k} meets unsafe box {j + 1}" if len(inside) else
+                                   f"no separating hyperplane found between Lambda_{k} and unsafe box {j + 1}")
+    for k in range(N):
+        margin, i, side = _box_margin(run.input_box(k), spec.inputs)
+        findings.margin("input_box", margin)
+        if margin < -BOX_TOL:
+            findings.violation("input_box", k, run.input_box(k).center,
+                               f"T_u,{k} leaves U in u{i + 1} ({side} side)")
+    g0 = gauges[0](run.traj.x[0])
+    findings.margin("initial", 1.0 - g0)
+    if g0 > 1.0 + GAUGE_TOL:
+        findings.violation("initial", 0, run.traj.x[0], f"x~_0 is not in Lambda_0 (gauge {g0:.6g})")
+
+
+def _points(run: LoadedRun, k: int, gauge, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Extreme points (support points in the 2n axis and EXTREME_DIRECTIONS random directions)
+    of a polyhedral Lambda_k, and ``count`` points from ``backend.sample``."""
+    be, s, n = run.backend, run.sets[k], run.traj.n
+    pts = [be.sample(s, rng, count)] if count > 0 else []
+    if isinstance(gauge, LinearGauge):
+        dirs = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(EXTREME_DIRECTIONS, n))])
+        pts.append(np.array([support_point(gauge.enc, d) for d in dirs]))
+    return np.vstack(pts) if pts else np.zeros((0, n))
+
+
+def _check_steps(run: LoadedRun, gauges: list, controller_fn: Callable[[], Any], findings: _Findings,
+                 rng: np.random.Generator, samples: int, show: bool) -> int:
+    """(iii) at sampled points of every Lambda_k (module docstring); returns the points checked."""
+    system, spec, N = run.study.system, run.study.spec, run.N
+    vertices = _vertices(spec.w)
+    affine = system.is_affine_in_control
+    checked = 0
+    steps: Any = range(N)
+    if show:
+        from tqdm import tqdm
+
+        steps = tqdm(steps, desc="certify: steps", unit="k", leave=False)
+    for k in steps:
+        target = gauges[k + 1]
+        exact = affine and isinstance(target, LinearGauge)
+        lp = RobustStepLP(target, run.input_box(k), vertices) if exact else None
+        for x in _points(run, k, gauges[k], samples, rng):
+            checked += 1
+            if lp is not None:
+                f0, f1 = system.f0_f1_point(x)
+                s_star, _ = lp.solve(f0, f1)
+                findings.margin("steps", 1.0 - s_star)
+                if s_star > 1.0 + GAUGE_TOL:
+                    findings.violation("step", k, x, f"no u in T_u,{k} keeps f(x, u) + W inside "
+                                       f"Lambda_{k + 1} (robust gauge {s_star:.6g} > 1)")
+                continue
+            try:
+                u = controller_fn().solve(x, k).u
+            except (ControllerError, SolverError) as exc:
+                findings.violation("step", k, x, f"the run's controller fails: {type(exc).__name__}: {exc}")
+                continue
+            if not spec.inputs.contains(u, tol=BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))):
+                findings.violation("step", k, x, f"the controller's input {u.tolist()} is outside U")
+            y = system.f_point(x, u)
+            worst = max(target(y + v) for v in vertices)
+            findings.margin("steps", 1.0 - worst)
+            if worst > 1.0 + GAUGE_TOL:
+                findings.violation("step", k, x, f"f(x, mu(x)) + v leaves Lambda_{k + 1} for a vertex v "
+                                   f"of W (gauge {worst:.6g})")
+    return checked
+
+
+def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
+              count: int, show: bool) -> dict[str, int]:
+    """Closed loops with the run's controller under the DISTURBANCES (module docstring)."""
+    system, spec, N = run.study.system, run.study.spec, run.N
+    w = np.asarray(spec.w, float)
+    kinds = [DISTURBANCES[r % len(DISTURBANCES)] for r in range(count)]
+    starts = run.backend.sample(run.sets[0], rng, count) if count else np.zeros((0, run.traj.n))
+    starts[:len(DISTURBANCES)] = run.traj.x[0]  # the first rollout of each kind starts at x~_0
+    u_tol = BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))
+    bad_rollouts = 0
+    iterator: Any = range(count)
+    if show:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="certify: rollouts", unit="rollout", leave=False)
+    for r in iterator:
+        kind, z = kinds[r], np.array(starts[r], float)
+        before = findings.total
+        tag = {"rollout": r, "disturbance": kind}
+
+        def visit(k: int, z: np.ndarray) -> None:
+            if not spec.is_safe(z):
+                findings.violation("rollout_unsafe", k, z, f"z_{k} is not in Xo \\ Xu", **tag)
+            g = gauges[k]
+            bound = g.upper(z)
+            value = bound if bound <= CHEAP_GAUGE else g(z)
+            if k > 0:
+                findings.margin("rollouts", 1.0 - value)
+            if value > 1.0 + GAUGE_TOL:
+                findings.violation("rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})", **tag)
+
+        visit(0, z)
+        for k in range(N):
+            try:
+                u = controller.solve(z, k).u
+            except (ControllerError, SolverError) as exc:
+                findings.violation("rollout_controller", k, z, f"{type(exc).__name__}: {exc}", **tag)
+                break
+            if not spec.inputs.contains(u, tol=u_tol):
+                findings.violation("rollout_input", k, z, f"input {u.tolist()} outside U", **tag)
+            y = system.f_point(z, u)
+            if kind == "uniform":
+                v = rng.uniform(-w, w)
+            elif kind == "vertex":
+                v = w * rng.choice((-1.0, 1.0), size=w.size)
+            else:
+                _, grad = gauges[k + 1].exact(y)
+                v = w if grad is None else w * np.where(grad < 0, -1.0, 1.0)
+            z = y + v
+            visit(k + 1, z)
+        else:
+            if not spec.target.contains(z):
+                findings.violation("rollout_target", N, z, f"z_{N} is not in Xt", **tag)
+        bad_rollouts += findings.total > before
+    return {"violating_rollouts": bad_rollouts}
+
+
+def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progress: bool | None = None,
+                *, samples_per_step: int = 8) -> dict[str, Any]:
+    """Certify the chain of a ``setreps run`` output folder (module docstring); write
+    RUN_DIR/certificate.json and return the same report.
+
+    ``rollouts`` closed loops, split evenly over ``DISTURBANCES``; ``samples_per_step`` points
+    of ``backend.sample`` per Lambda_k in the step check, besides its 2n + EXTREME_DIRECTIONS
+    support points. ``progress``: tqdm bars (None: when stderr is a terminal). Bad input raises
+    a typed ``InputError``; violations are reported, not raised.
+    """
+    if int(rollouts) < 0 or int(samples_per_step) < 0:
+        raise InputError(f"certify: rollouts and samples_per_step must be >= 0, got {rollouts}, {samples_per_step}")
+    t_start = time.perf_counter()
+    run = load_run(run_dir)
+    show = progress if progress is not None else sys.stderr.isatty()
+    rng = np.random.default_rng(seed)
+    seconds: dict[str, float] = {"load": time.perf_counter() - t_start}
+    findings = _Findings()
+
+    t0 = time.perf_counter()
+    gauges = [set_gauge(run.backend, s) for s in run.sets]
+    _check_sets(run, gauges, findings, rng)
+    seconds["sets"] = time.perf_counter() - t0
+
+    cache: dict[str, Any] = {}
+
+    def controller():
+        if "ctl" not in cache:
+            t = time.perf_counter()
+            cache["ctl"] = run_controller(run)
+            seconds["controller_build"] = time.perf_counter() - t
+        return cache["ctl"]
+
+    t0 = time.perf_counter()
+    points = _check_steps(run, gauges, controller, findings, rng, int(samples_per_step), show)
+    seconds["steps"] = time.perf_counter() - t0 - seconds.get("controller_build", 0.0)
+
+    t0 = time.perf_counter()
+    count = int(rollouts)
+    extra = _rollouts(run, gauges, controller() if count else None, findings, rng, count, show)
+    seconds["rollouts"] = time.perf_counter() - t0
+    seconds["total"] = time.perf_counter() - t_start
+
+    system = run.study.system
+    exact_steps = system.is_affine_in_control and all(isinstance(g, LinearGauge) for g in gauges[1:])
+    margins = findings.margins
+    gauge_margins = [margins[key] for key in ("steps", "rollouts") if key in margins]
+    report: dict[str, Any] = {
+        "run_dir": str(run.run_dir), "study": run.study.name, "study_path": run.summary["study_path"],
+        "backend": run.backend.name, "backend_params": run.backend.params,
+        "N": run.N, "n": system.n, "m": system.m, "seed": int(seed),
+        "certified": findings.total == 0,
+        "points_checked": points,
+        "step_check": ("exact LP: one u in T_u,k for every vertex of W (affine in control, linear encodings)"
+                       if exact_steps else
+                       "the run's controller, then every vertex of W tested (gauge LP or bisection on contains)"),
+        "rollouts": count,
+        "rollouts_by_disturbance": {kind: sum(1 for r in range(count) if DISTURBANCES[r % len(DISTURBANCES)] == kind)
+                                    for kind in DISTURBANCES},
+        "adversary": "the vertex w * sign(grad gauge_{k+1}(y)) at the undisturbed next state y",
+        "violating_rollouts": extra["violating_rollouts"],
+        "violations": findings.total,
+        "violations_by_check": dict(sorted(findings.counts.items())),
+        "violation_list": findings.listed,
+        "worst_margin": min(gauge_margins) if gauge_margins else None,
+        "margins": {key: float(value) for key, value in sorted(margins.items())},
+        "seconds": seconds,
+    }
+    (run.run_dir / "certificate.json").write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The certificate as lines for the terminal."""
+    verdict = "CERTIFIED" if report["certified"] else f"{report['violations']} VIOLATION(S)"
+    by = ", ".join(f"{v} {k}" for k, v in report["rollouts_by_disturbance"].items())
+    wm = report["worst_margin"]
+    lines = [
+        f"certificate of {report['run_dir']}: {verdict}",
+        f"  study {report['study']} (N = {report['N']}), backend {report['backend']} {report['backend_params']}",
+        f"  points checked: {report['points_checked']} ({report['step_check']})",
+        f"  rollouts: {report['rollouts']} ({by}); violating: {report['violating_rollouts']}",
+        f"  worst margin (1 - gauge): {'n/a' if wm is None else f'{wm:.3g}'}",
+        "  margins: " + ", ".join(f"{k} {v:.3g}" for k, v in report["margins"].items()),
+        "  seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in report["seconds"].items()),
+    ]
+    if report["violations"]:
+        lines.append("  violations by check: " + ", ".join(f"{k} {v}" for k, v in report["violations_by_check"].items()))
+        for v in report["violation_list"][:10]:
+            where = f" (rollout {v['rollout']}, {v['disturbance']})" if "rollout" in v else ""
+            lines.append(f"    k={v['k']} {v['check']}{where}: {v['detail']}")
+        if report["violations"] > 10:
+            lines.append(f"    ... {report['violations'] - 10} more in certificate.json")
+    return "\n".join(lines)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
