@@ -266,17 +266,22 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
         # eq. (11) in the variables (eta, xi / r): every row and column is O(1), also for the
         # thin sets of long horizons (then no scaling is needed and primal simplex is fastest)
-        res = self._lp.solve(-np.r_[np.ones(p), r], np.r_[np.full(p, alpha_min), np.zeros(n)],
-                             np.full(p + n, np.inf), np.full(p + n, -np.inf), np.ones(p + n),
+        cost = np.full(p + n, -1.0)
+        cost[p:] = -r
+        lower = np.zeros(p + n)
+        lower[:p] = alpha_min
+        inf = np.full(p + n, np.inf)
+        res = self._lp.solve(cost, lower, inf, -inf, np.ones(p + n),
                              *_eq11_columns(abs_g / r[:, None], abs_gp * r))
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         v = np.maximum(res.x, 0.0)
         v[p:] *= r
-        b_ub = np.r_[np.ones(p), r]
-        lhs = np.r_[v[:p] + abs_gp @ v[p:], abs_g @ v[:p] + v[p:]]
-        theta = min(1.0, float(np.min(b_ub / np.maximum(lhs, 1e-300))))  # exact feasibility of (11)
+        # exact feasibility of (11): scale (eta, xi) down by the largest row excess
+        excess = max(float((v[:p] + abs_gp @ v[p:]).max()),
+                     float(((abs_g @ v[:p] + v[p:]) / r).max()))
+        theta = min(1.0, 1.0 / excess) if excess > 0 else 1.0
         eta, xi = theta * v[:p], theta * v[p:]
         keep_xi = xi > 0
         return Zonotope._computed(s.c, np.hstack([G * eta, np.diag(xi)[:, keep_xi]]))
