@@ -28,6 +28,7 @@ always feasible (the Vinod difference cannot turn the set empty through its cons
 
 from __future__ import annotations
 
+import weakref
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -245,11 +246,9 @@ class ConstrainedZonotope:
 
     # -- LP geometry --------------------------------------------------------------------------
     def factor_lp(self) -> "FactorLP":
-        """The persistent LP over the factors (A xi = b, -1 <= xi <= 1), built once per set."""
-        lp = self._cache.get("factor_lp")
-        if lp is None:
-            lp = self._cache["factor_lp"] = FactorLP(self)
-        return lp
+        """A persistent LP over the factors (A xi = b, -1 <= xi <= 1) for a series of support
+        queries (not cached on the set: the sets of a long horizon would each hold a model)."""
+        return FactorLP(self)
 
     def support(self, direction: np.ndarray) -> float:
         """h(l) = l^T c + max{l^T G xi : A xi = b, ||xi||_inf <= 1} (one LP; closed form
@@ -706,7 +705,12 @@ class _HullModels:
 
 
 def _trace(s: ConstrainedZonotope) -> tuple | None:
-    return s._cache.get("trace")
+    """The derivation of s within the current step (see ``_StepContext``), if its context is
+    still alive."""
+    tr = s._cache.get("trace")
+    if tr is None or tr[1]() is None:
+        return None
+    return tr
 
 
 # ---------------------------------------------------------------------------------------------
@@ -803,7 +807,9 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
                 out = _drop_zero_rows(ConstrainedZonotope._trusted(c, G[:, alive] * d[alive], A[:, alive] * d[alive], b))
                 if out is None:
                     return None
-            out._cache["trace"] = ("difference", ctx, np.where(alive, d, 0.0))
+            # a weak reference: the sets outlive the step (phi is kept for the controller),
+            # its LP models must not
+            out._cache["trace"] = ("difference", weakref.ref(ctx), np.where(alive, d, 0.0))
             return out
 
         return vinod
@@ -850,7 +856,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         when s comes from this step's difference, else by a one-off model."""
         tr = _trace(s)
         if tr is not None and tr[0] == "sum":
-            _, ctx, d, p_phi, M, Gz = tr
+            _, ref, d, p_phi, M, Gz = tr
+            ctx = ref()
             models = ctx.hull_models(M, Gz)
             if models is not None:
                 scale = _parallel_scale(Gz, ctx._key[1])
@@ -966,14 +973,13 @@ def project(s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
     the projection of a point of the set, so the polygon is inside the true projection, and
     equal to it (up to tolerance) when the refinement finishes within MAX_PROJECTION_LPS."""
     idx = list(dims)
-    P = np.zeros((2, s.dim))
-    P[0, idx[0]] = P[1, idx[1]] = 1.0
     Gp, cp = s.G[idx], s.c[idx]
+    lp = s.factor_lp() if s.num_constraints else None
 
     def point(l2: np.ndarray) -> np.ndarray:
-        if s.num_constraints == 0:
+        if lp is None:
             return cp + Gp @ np.sign(Gp.T @ l2)
-        return cp + Gp @ s.factor_lp().maximize(Gp.T @ l2)
+        return cp + Gp @ lp.maximize(Gp.T @ l2)
 
     angles = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     pts = [point(np.array([np.cos(a), np.sin(a)])) for a in angles]

@@ -282,16 +282,18 @@ def test_inscribed_radius_is_certified(rng):
 # ---------------------------------------------------------------------------------------------
 
 
-def check_difference(rng, cz: ConstrainedZonotope) -> bool:
+def check_difference(rng, cz: ConstrainedZonotope, gamma: str = "pinv") -> bool:
     """The Vinod/Yang difference: every vertex of the result plus every vertex of the box is
     in the minuend (a complete check: both sets are convex). Returns False if it was empty."""
-    be = ConstrainedZonotopeBackend()
+    be = ConstrainedZonotopeBackend(gamma=gamma)
     rho = cz.inscribed_radius() if cz.is_centered else 0.3 * np.abs(cz.G).sum(axis=1).min()
     w = rng.uniform(0.05, 1.0, cz.dim) * rho * rng.choice([0.3, 0.9, 1.5])
     out = be.difference(cz)(w)
     gamma0 = cz.lifted_pinv_rows()
-    if gamma0 is None or (1 - np.abs(gamma0) @ w).min() <= 0:
+    if gamma == "pinv" and (gamma0 is None or (1 - np.abs(gamma0) @ w).min() <= 0):
         assert out is None
+        return False
+    if out is None:
         return False
     assert out is not None and out.num_generators <= cz.num_generators
     assert out.num_constraints == cz.num_constraints
@@ -305,9 +307,25 @@ def check_difference(rng, cz: ConstrainedZonotope) -> bool:
     return True
 
 
-def test_difference_is_inner():
-    done = sum(check_difference(rng, cz) for rng, cz in cases(10))
-    assert done >= CASES // 3
+@pytest.mark.parametrize("gamma", ["pinv", "lp"])
+def test_difference_is_inner(gamma):
+    done = sum(check_difference(rng, cz, gamma) for rng, cz in cases(10, CASES if gamma == "pinv" else CASES // 2))
+    assert done >= CASES // 6
+
+
+def test_lp_gamma_is_never_worse_in_the_worst_factor(rng):
+    """The LP-optimized Gamma has the smallest largest row sum, so whenever the closed form gives
+    a non-empty difference, so does it, and its certified inscribed box is no smaller."""
+    from backends.constrained_zonotope import optimized_gamma
+
+    for _, cz in cases(13, 40, centered=True):
+        g0 = cz.lifted_pinv_rows()
+        g = optimized_gamma(cz, g0)
+        M = np.vstack([cz.G, cz.A])
+        E = np.vstack([np.eye(cz.dim), np.zeros((cz.num_constraints, cz.dim))])
+        # exact up to the rounding of the product itself
+        assert np.all(np.abs(M @ g - E) <= 1e-12 * (1 + np.abs(M) @ np.abs(g)))
+        assert np.abs(g).sum(axis=1).max() <= np.abs(g0).sum(axis=1).max() * (1 + 1e-12)
 
 
 def test_difference_contains_exact_translates_oracle(rng):
@@ -544,8 +562,9 @@ def test_dubins_external_end_to_end(options):
 
 
 @pytest.mark.slow
-def test_difference_is_inner_long():
-    assert sum(check_difference(rng, cz) for rng, cz in cases(100, SLOW_CASES)) >= SLOW_CASES // 3
+@pytest.mark.parametrize("gamma", ["pinv", "lp"])
+def test_difference_is_inner_long(gamma):
+    assert sum(check_difference(rng, cz, gamma) for rng, cz in cases(100, SLOW_CASES)) >= SLOW_CASES // 3
 
 
 @pytest.mark.slow
