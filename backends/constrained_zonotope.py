@@ -704,6 +704,49 @@ class _HullModels:
         return bound + HULL_SLACK * (abs(bound) + float(np.abs(g) @ ub))
 
 
+class VinodDifference:
+    """w_bar -> S minus [[-w_bar, w_bar]] (Yang et al. 2022 / Vinod et al.; notes §2.2).
+
+    With Gamma0 = [G; A]^+ [I_n; 0], Gamma = Gamma0 diag(w_bar) satisfies G Gamma = diag(w_bar) and
+    A Gamma = 0, so <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar) is inside the exact
+    difference: z + w = c + G (D xi + Gamma eta), and every entry of D xi + Gamma eta is at most
+    d_i + (|Gamma0| w_bar)_i = 1 in modulus. Same generators and constraints as S (factors with
+    d_i <= DEAD_GENERATOR are fixed at 0). Gamma0 is computed once per step; a candidate costs a
+    column scaling. The result is None when some d_i <= 0, or if [G; A] is rank deficient
+    (``gamma0`` None). ``empty`` is the batched test Algorithm 1 uses to skip candidates."""
+
+    def __init__(self, minuend: ConstrainedZonotope, gamma0: np.ndarray | None) -> None:
+        self.minuend = minuend
+        self.ctx = None if gamma0 is None else _StepContext(minuend, gamma0)
+
+    def empty(self, w_bars: np.ndarray) -> np.ndarray:
+        """(K, n) -> (K,): True where ``self(w_bar)`` is None."""
+        w_bars = np.atleast_2d(np.asarray(w_bars, float))
+        if self.ctx is None:
+            return np.ones(len(w_bars), bool)
+        return (1.0 - w_bars @ self.ctx.abs_gamma0.T).min(axis=1) <= 0.0
+
+    def __call__(self, w_bar: np.ndarray, final: bool = False) -> ConstrainedZonotope | None:
+        if self.ctx is None:
+            return None
+        s = self.minuend
+        d = 1.0 - self.ctx.abs_gamma0 @ np.asarray(w_bar, float)
+        if d.min() <= 0.0:
+            return None
+        alive = d > DEAD_GENERATOR
+        if alive.all():
+            out = ConstrainedZonotope._trusted(s.c, s.G * d, s.A * d, s.b)
+        else:
+            out = _drop_zero_rows(ConstrainedZonotope._trusted(s.c, s.G[:, alive] * d[alive],
+                                                               s.A[:, alive] * d[alive], s.b))
+            if out is None:
+                return None
+        # a weak reference: the sets outlive the step (phi is kept for the controller), the
+        # step's LP models must not
+        out._cache["trace"] = ("difference", weakref.ref(self.ctx), np.where(alive, d, 0.0))
+        return out
+
+
 def _trace(s: ConstrainedZonotope) -> tuple | None:
     """The derivation of s within the current step (see ``_StepContext``), if its context is
     still alive."""
@@ -781,38 +824,12 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     def from_box(self, box: Box) -> ConstrainedZonotope:
         return ConstrainedZonotope(box.center, np.diag(box.radius))
 
-    def difference(self, minuend: ConstrainedZonotope) -> Callable[..., ConstrainedZonotope | None]:
-        """S minus [[-w_bar, w_bar]] (Yang et al. 2022 / Vinod et al.; notes §2.2): with
-        Gamma0 = [G; A]^+ [I_n; 0], Gamma = Gamma0 diag(w_bar) satisfies G Gamma = diag(w_bar) and
-        A Gamma = 0, so <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar) is inside the exact
-        difference (z + w = c + G (D xi + Gamma eta), every entry of D xi + Gamma eta at most
-        d_i + (|Gamma0| w_bar)_i = 1 in modulus). Gamma0 is computed once here; a candidate costs
-        a column scaling. None when some d_i <= 0 (or [G; A] is rank deficient)."""
+    def difference(self, minuend: ConstrainedZonotope) -> "VinodDifference":
+        """S minus [[-w_bar, w_bar]] by ``VinodDifference`` (Gamma0 computed once here)."""
         gamma0 = minuend.lifted_pinv_rows()
-        if gamma0 is None:
-            return lambda w_bar, final=False: None
-        if self.params["gamma"] == "lp":
+        if gamma0 is not None and self.params["gamma"] == "lp":
             gamma0 = optimized_gamma(minuend, gamma0)
-        ctx = _StepContext(minuend, gamma0)
-        c, G, A, b = minuend.c, minuend.G, minuend.A, minuend.b
-
-        def vinod(w_bar: np.ndarray, final: bool = False) -> ConstrainedZonotope | None:
-            d = 1.0 - ctx.abs_gamma0 @ np.asarray(w_bar, float)
-            if d.min() <= 0.0:
-                return None
-            alive = d > DEAD_GENERATOR
-            if alive.all():
-                out = ConstrainedZonotope._trusted(c, G * d, A * d, b)
-            else:
-                out = _drop_zero_rows(ConstrainedZonotope._trusted(c, G[:, alive] * d[alive], A[:, alive] * d[alive], b))
-                if out is None:
-                    return None
-            # a weak reference: the sets outlive the step (phi is kept for the controller),
-            # its LP models must not
-            out._cache["trace"] = ("difference", weakref.ref(ctx), np.where(alive, d, 0.0))
-            return out
-
-        return vinod
+        return VinodDifference(minuend, gamma0)
 
     def affine_map(self, s: ConstrainedZonotope, M: np.ndarray, t: np.ndarray) -> ConstrainedZonotope:
         out = s.affine_map(M, t)

@@ -328,6 +328,14 @@ def test_lp_gamma_is_never_worse_in_the_worst_factor(rng):
         assert np.abs(g).sum(axis=1).max() <= np.abs(g0).sum(axis=1).max() * (1 + 1e-12)
 
 
+def test_batched_emptiness_matches_the_difference(rng):
+    be = ConstrainedZonotopeBackend()
+    for rng_i, cz in cases(14, 40):
+        diff = be.difference(cz)
+        W = rng_i.uniform(0, 2, size=(20, cz.dim)) * cz.inscribed_radius()
+        np.testing.assert_array_equal(diff.empty(W), [diff(w) is None for w in W])
+
+
 def test_difference_contains_exact_translates_oracle(rng):
     """Against the exact difference (Althoff's Theorem 1: Y minus [-g, g] = (Y + g) cap (Y - g)),
     built with the generalized intersection: the inner result's support is at most the exact one."""
