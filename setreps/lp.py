@@ -209,7 +209,7 @@ def _run(h: highspy.Highs, where: str, ncols: int) -> LPResult:
     if status != "optimal":
         return LPResult(status)
     x = np.asarray(h.getSolution().col_value[:ncols], dtype=float)
-    return LPResult("optimal", x, float(h.getInfo().objective_function_value))
+    return LPResult("optimal", x, float(h.getObjectiveValue()))
 
 
 class HighsModel:
@@ -220,9 +220,13 @@ class HighsModel:
     def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP") -> None:
         self.where = where
         self.h = new_highs()
-        # re-solved models feed certified inputs: solve well inside FEASIBILITY_TOL
+        # re-solved models feed certified inputs: solve well inside FEASIBILITY_TOL. Their
+        # rows come normalized, so HiGHS's own scaling is skipped; from the previous basis the
+        # primal simplex re-solves fastest here (measured on the controller LPs)
         self.h.setOptionValue("primal_feasibility_tolerance", MODEL_TOL)
         self.h.setOptionValue("dual_feasibility_tolerance", MODEL_TOL)
+        self.h.setOptionValue("simplex_scale_strategy", 0)
+        self.h.setOptionValue("simplex_strategy", 4)
         cost = np.asarray(cost, float)
         self.ncols = cost.size
         self.A = np.array(A, dtype=float)
