@@ -79,6 +79,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_figs(args: argparse.Namespace) -> int:
+    from .figures import make_figures
+
+    for path in make_figures(args.out, args.runs, fresh=args.fresh, jobs=args.jobs):
+        print(path)
+    return 0
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -126,6 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--planner", help="planner name (default: the study's)")
     pl.add_argument("--out", help="output .npz (default STUDY_nominal_seedS.npz)")
     pl.set_defaults(func=_cmd_plan)
+
+    f = sub.add_parser("figs", help="regenerate the paper's figures and comparison tables")
+    f.add_argument("--out", default="paper_figs", help="output folder (default paper_figs/)")
+    f.add_argument("--runs", default="runs/figs", help="folder of the cached runs (default runs/figs)")
+    f.add_argument("--fresh", action="store_true", help="recompute the runs even if cached")
+    f.add_argument("--jobs", type=int, help="parallel runs")
+    f.set_defaults(func=_cmd_figs)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")

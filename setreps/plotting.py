@@ -79,31 +79,32 @@ def pick_rollout(run: "RunResult") -> np.ndarray | None:
     return None
 
 
-def set_polygons(run: "RunResult", dims: tuple[int, int]) -> list[np.ndarray]:
-    if run.result is None:
-        return []
-    be = run.backend
-    return [be.project(s, dims) for s in run.result.sets if s is not None]
-
-
-def figure_run(run: "RunResult", path: str | Path, title: str | None = None) -> plt.Figure:
-    """Fig. 1 (or 2, 3) for one run, saved to ``path``."""
-    dims = run.study.plot_dims
-    problem = run.problem
+def figure_sets(problem, dims: tuple[int, int], polygons: Sequence[np.ndarray],
+                trajectory: np.ndarray | None, title: str, path: str | Path) -> plt.Figure:
+    """The paper's figure: obstacles, target, tube, sets, nominal and one closed-loop
+    trajectory in the x_a-x_b plane, saved to ``path``."""
     spec = problem.spec
     a, b = dims
     span = spec.operating.hi[[a, b]] - spec.operating.lo[[a, b]]
     fig, ax = plt.subplots(figsize=(8, 8 * span[1] / span[0] + 1.0))
     draw_spec(ax, spec, dims)
     draw_tube(ax, problem.traj.x, problem.tubes.x_radius, dims)
-    draw_sets(ax, set_polygons(run, dims))
+    draw_sets(ax, polygons)
     draw_path(ax, problem.traj.x, dims, "nominal", "nominal trajectory")
-    traj = pick_rollout(run)
-    if traj is not None:
-        draw_path(ax, traj[~np.isnan(traj).any(axis=1)], dims, "trajectory", "closed-loop trajectory")
-    ax.set_title(title or f"{run.study.title}: {run.backend.name}")
+    if trajectory is not None:
+        draw_path(ax, trajectory[~np.isnan(trajectory).any(axis=1)], dims, "trajectory",
+                  "closed-loop trajectory")
+    ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return fig
+
+
+def figure_run(run: "RunResult", path: str | Path, title: str | None = None) -> plt.Figure:
+    """Fig. 1 (or 2, 3) for one run, saved to ``path``."""
+    dims = run.study.plot_dims
+    polygons = [] if run.result is None else [run.backend.project(s, dims) for s in run.result.sets]
+    return figure_sets(run.problem, dims, polygons, pick_rollout(run),
+                       title or f"{run.study.title}: {run.backend.name}", path)

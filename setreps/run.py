@@ -192,6 +192,12 @@ def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
     if run.result is not None:
         run.files["sets"] = out / "sets.npz"
         save_sets(run.result, run.files["sets"])
+    from .plotting import pick_rollout
+
+    shown = pick_rollout(run)
+    if shown is not None:
+        run.files["rollout"] = out / "rollout.npy"
+        np.save(run.files["rollout"], shown)
     if figure:
         from .plotting import figure_run
 
@@ -211,6 +217,23 @@ def save_sets(result: BackwardResult, path: Path) -> None:
     arrays["x_nominal"] = result.problem.traj.x
     arrays["u_nominal"] = result.problem.traj.u
     np.savez_compressed(path, backend=np.array(result.backend.name), N=np.array(result.N), **arrays)
+
+
+def redraw_figure(run_dir: str | Path, path: str | Path, title: str | None = None):
+    """Draw a run's figure again from its folder (sets.npz, rollout.npy, summary.json): no
+    backward recursion is recomputed."""
+    from .plotting import figure_sets
+
+    run_dir = Path(run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    study = load_study(summary["study_path"])
+    backend = make_backend(study, summary["backend"], **summary.get("backend_params", {}))
+    problem = build_problem(study)
+    sets = load_sets(backend, run_dir / "sets.npz")
+    rollout = np.load(run_dir / "rollout.npy") if (run_dir / "rollout.npy").exists() else None
+    dims = study.plot_dims
+    return figure_sets(problem, dims, [backend.project(s, dims) for s in sets], rollout,
+                       title or f"{study.title}: {backend.name}", path)
 
 
 def load_sets(backend: SetBackend, path: Path) -> list[Any]:
