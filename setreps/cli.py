@@ -87,6 +87,15 @@ def _cmd_figs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run_benchmarks
+
+    table = run_benchmarks(quick=args.quick, out=args.out)
+    print(table.drop(columns=["detail"]).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"saved to {args.out}")
+    return 0
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -141,6 +150,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fresh", action="store_true", help="recompute the runs even if cached")
     f.add_argument("--jobs", type=int, help="parallel runs")
     f.set_defaults(func=_cmd_figs)
+
+    bb = sub.add_parser("bench", help="the benchmark suite (times next to in-process baselines)")
+    bb.add_argument("--quick", action="store_true", help="Dubins only, one repeat")
+    bb.add_argument("--out", default="runs/bench", help="where bench.csv and bench.md go")
+    bb.set_defaults(func=_cmd_bench)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")

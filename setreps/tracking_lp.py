@@ -131,6 +131,14 @@ class LinearStepSolver:
             raise SolverError(f"controller LP: solution violates its (scaled) constraints by {viol:.3g}",
                               status="residual")
 
+    def lp_data(self, y: np.ndarray, M: np.ndarray) -> dict[str, np.ndarray]:
+        """The LP for next state y + M u as dense arrays (cost, A, row and column bounds), e.g.
+        for a baseline solver in the benchmarks."""
+        self._load(y, M)
+        m = self.model
+        return {"cost": self.cost, "A": m.A.copy(), "row_lower": m.rl.copy(), "row_upper": m.ru.copy(),
+                "lb": m.lb.copy(), "ub": m.ub.copy()}
+
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its

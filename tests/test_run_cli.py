@@ -52,3 +52,12 @@ def test_bad_study_exits_with_2(tmp_path, capsys):
 def test_unknown_backend_exits_with_2(capsys):
     assert main(["run", "dubins", "--backend", "no_such_sets"]) == 2
     assert "UnknownBackendError" in capsys.readouterr().err
+
+
+def test_bench_quick_smoke(tmp_path, capsys):
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    table = pd.read_csv(tmp_path / "bench.csv")
+    assert {"workload", "seconds", "baseline_seconds", "speedup_vs_baseline", "peak_rss_mb"} <= set(table)
+    brs = table[table["workload"] == "dubins zonotope BRS"].iloc[0]
+    assert brs["seconds"] > 0 and brs["baseline_seconds"] > 0
+    assert (tmp_path / "bench.md").read_text().startswith("Machine:")

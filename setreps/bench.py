@@ -1,0 +1,162 @@
+"""``setreps bench``: the benchmark suite (speed is measured here, never asserted in tests).
+
+Every workload is timed in this process next to its baseline where one exists, so ratios hold
+on a noisy shared machine: the backward recursion against the same recursion with every LP
+sent to ``scipy.optimize.linprog`` (``lp_engine("linprog")``), the controller against the
+same LP solved by ``linprog`` per call. Times are medians of the repeats (wall clock) with the
+CPU time beside them. ``peak_rss_mb`` is the benchmark process's peak resident memory after
+the workload (a high-water mark, so an upper bound for that workload).
+"""
+
+from __future__ import annotations
+
+import platform
+import resource
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from .controller import TrackingController
+from .lp import lp_engine
+from .recursion import backward_recursion
+from .run import backward_options, build_problem, make_backend
+from .studyfile import load_study
+from .tubes import compute_tubes
+
+
+@dataclass
+class Measurement:
+    workload: str
+    seconds: float
+    cpu_seconds: float
+    baseline_seconds: float | None = None
+    detail: str = ""
+
+    def row(self) -> dict[str, Any]:
+        ratio = self.baseline_seconds / self.seconds if self.baseline_seconds else None
+        return {"workload": self.workload, "seconds": self.seconds, "cpu_seconds": self.cpu_seconds,
+                "baseline_seconds": self.baseline_seconds, "speedup_vs_baseline": ratio,
+                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "detail": self.detail}
+
+
+def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
+    walls, cpus, out = [], [], None
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return statistics.median(walls), statistics.median(cpus), out
+
+
+def bench_brs(study_name: str, backend: str, repeats: int, baseline: bool, label: str | None = None,
+              **options: Any) -> tuple[Measurement, Any]:
+    study = load_study(study_name)
+    problem = build_problem(study)
+    be = make_backend(study, backend, **options)
+    opts = backward_options(study, progress=False)
+    wall, cpu, result = _timed(lambda: backward_recursion(problem, be, opts), repeats)
+    base = None
+    if baseline:
+        with lp_engine("linprog"):
+            base, _, _ = _timed(lambda: backward_recursion(problem, make_backend(study, backend, **options), opts), 1)
+    size = be.inscribed_radius(result.sets[0], problem.traj.x[0])
+    return Measurement(label or f"{study_name} {backend} BRS", wall, cpu, base,
+                       f"N={problem.N}, inscribed radius of Lambda_0 {size:.4g}"), result
+
+
+def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:
+    """The controller LP of one call solved by scipy's linprog (the baseline): the same LP
+    as the HiGHS solver's, for this state."""
+    from scipy.optimize import linprog
+
+    d = solver.lp_data(y, M)
+    A, rl, ru = d["A"], d["row_lower"], d["row_upper"]
+    eq = np.isfinite(rl) & (rl == ru)
+    up = ~eq & np.isfinite(ru)
+    lo = ~eq & np.isfinite(rl)
+    bounds = np.column_stack([np.where(np.isinf(d["lb"]), None, d["lb"]),
+                              np.where(np.isinf(d["ub"]), None, d["ub"])])
+    linprog(d["cost"], A_ub=np.vstack([A[up], -A[lo]]), b_ub=np.r_[ru[up], -rl[lo]], A_eq=A[eq],
+            b_eq=rl[eq], bounds=bounds, method="highs-ds")
+
+
+def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
+    """Median milliseconds per controller evaluation over states sampled from Lambda_k."""
+    ctl = study.controller
+    controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
+    rng = np.random.default_rng(seed)
+    N = result.N
+    ks = rng.integers(0, N, size=states)
+    xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
+    times, base = [], []
+    for x, k in zip(xs, ks):
+        t0 = time.perf_counter()
+        controller.solve(x, int(k))
+        times.append(time.perf_counter() - t0)
+    if hasattr(controller._primary[0], "lp_data"):
+        for x, k in zip(xs, ks):
+            solver = controller._primary[int(k)]
+            y, M = controller._dynamics(x, int(k), controller.relaxation != "affine")
+            t0 = time.perf_counter()
+            _linprog_step(solver, y, M)
+            base.append(time.perf_counter() - t0)
+    ms = float(np.median(times)) * 1e3
+    return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
+                       float(np.median(base)) * 1e3 if base else None,
+                       f"{states} states, relaxation {ctl['relaxation']}, objective {ctl['objective']}")
+
+
+def bench_tubes(study_name: str, repeats: int) -> Measurement:
+    study = load_study(study_name)
+    problem = build_problem(study)
+    wall, cpu, _ = _timed(lambda: compute_tubes(problem.traj, problem.spec, float(study.backward["alpha"])),
+                          max(repeats, 20))
+    return Measurement(f"{study_name} tubes", wall, cpu, None, f"N={problem.N}")
+
+
+def bench_planner(study_name: str, repeats: int) -> Measurement:
+    from .planning import plan_nominal
+
+    study = load_study(study_name)
+    nominal = study.nominal
+    wall, cpu, traj = _timed(lambda: plan_nominal(study.system, study.spec, nominal["planner"],
+                                                  seed=int(nominal.get("seed", 0)),
+                                                  **nominal.get("planner_options", {})), repeats)
+    return Measurement(f"{study_name} planner", wall, cpu, None, f"N={traj.N}, seed {nominal.get('seed')}")
+
+
+def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.DataFrame:
+    """All workloads (``quick``: Dubins only, one repeat, fewer controller states)."""
+    repeats = 1 if quick else 3
+    states = 50 if quick else 500
+    rows: list[Measurement] = []
+    m, dub = bench_brs("dubins", "zonotope", repeats, baseline=True)
+    rows += [m, bench_controller(dub, load_study("dubins"), states), bench_tubes("dubins", repeats),
+             bench_planner("dubins", repeats)]
+    if not quick:
+        for label, opts in (("dubins CZ BRS, no reduction", {}),
+                            ("dubins CZ BRS, inner reduction", {"max_generators": 60, "max_constraints": 20})):
+            m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
+            rows.append(m)
+        rows.append(bench_controller(cz, load_study("dubins"), states))
+        for backend in ("hpolytope", "ellipsoid"):
+            m, res = bench_brs("dubins", backend, 1, baseline=False)
+            rows += [m, bench_controller(res, load_study("dubins"), states)]
+        m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
+        rows += [m, bench_controller(quad, load_study("quadrotor"), states), bench_tubes("quadrotor", repeats),
+                 bench_planner("quadrotor", repeats)]
+    table = pd.DataFrame([r.row() for r in rows])
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        table.to_csv(out / "bench.csv", index=False)
+        header = f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}\n\n"
+        (out / "bench.md").write_text(header + table.to_markdown(index=False, floatfmt=".4g") + "\n")
+    return table
