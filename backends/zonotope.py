@@ -21,7 +21,7 @@ from setreps.backend import LinearEncoding, SetBackend, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge, zonotope_polygon
-from setreps.lp import WarmStartLP
+from setreps.lp import WarmStartLP, solve_lp
 
 #: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
 #: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
@@ -179,13 +179,57 @@ REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
 }
 
 
-class Lemma6Difference:
-    """w_bar -> Z minus [[-w_bar, w_bar]] by Lemma 6 / eq. (10), with |G^+| computed once."""
+def lp_difference(G: np.ndarray, Gp: np.ndarray, w_bar: np.ndarray, d0: np.ndarray) -> np.ndarray:
+    """Scales d >= d0 with <c, G diag(d)> inside <c, G> minus [[-w_bar, w_bar]] (Remark 3).
 
-    def __init__(self, minuend: Zonotope) -> None:
+    Lemma 6's proof works for any Gamma with G Gamma = diag(w_bar): then every row of
+    |[diag(d), Gamma]| summing to at most 1 gives the containment. Here Gamma is chosen by an
+    LP maximizing sum_i ||g_i|| d_i, starting from Lemma 6's feasible point (Gamma = G^+
+    diag(w_bar), d = d0), with d >= d0 so the result contains Lemma 6's. The LP's Gamma is
+    then corrected onto G Gamma = diag(w_bar) exactly (Gamma += G^+ residual) and d recomputed
+    from it, so the certificate holds in floating point, not only up to solver tolerance.
+    """
+    n, p = G.shape
+    nv = 2 * p * n + p  # Gamma+ (p x n), Gamma- (p x n), d (p), row-major
+    weight = np.linalg.norm(G, axis=0)
+    cost = np.zeros(nv)
+    cost[2 * p * n:] = -weight
+    # G Gamma = diag(w_bar): n*n equations (i, j): sum_l G[i, l] (Gp[l, j] - Gm[l, j])
+    eq = np.zeros((n * n, nv))
+    for i in range(n):
+        for j in range(n):
+            cols = np.arange(p) * n + j
+            eq[i * n + j, cols] = G[i]
+            eq[i * n + j, p * n + cols] = -G[i]
+    rhs_eq = np.diag(w_bar).ravel()
+    ub_rows = np.zeros((p, nv))
+    for l in range(p):
+        ub_rows[l, l * n:(l + 1) * n] = 1.0
+        ub_rows[l, p * n + l * n:p * n + (l + 1) * n] = 1.0
+        ub_rows[l, 2 * p * n + l] = 1.0
+    lb = np.r_[np.zeros(2 * p * n), d0]
+    res = solve_lp(cost, ub_rows, np.ones(p), eq, rhs_eq, lb=lb, ub=np.r_[np.full(2 * p * n, np.inf), np.ones(p)],
+                   where="LP-optimized generalized inverse (Remark 3)")
+    if not res.optimal:
+        return d0
+    gamma = (res.x[:p * n] - res.x[p * n:2 * p * n]).reshape(p, n)
+    gamma = gamma + Gp @ (np.diag(w_bar) - G @ gamma)  # exactly onto G Gamma = diag(w_bar)
+    d = np.minimum(res.x[2 * p * n:], 1.0 - np.abs(gamma).sum(axis=1))
+    return d if d.min() > 0 and weight @ d >= weight @ d0 else d0
+
+
+class Lemma6Difference:
+    """w_bar -> Z minus [[-w_bar, w_bar]] by Lemma 6 / eq. (10), with |G^+| computed once.
+
+    With ``optimize``, calls with ``final=True`` replace the Moore-Penrose inverse by a
+    generalized inverse chosen by an LP, as Remark 3 suggests (``lp_difference``)."""
+
+    def __init__(self, minuend: Zonotope, optimize: bool = False) -> None:
         self.c, self.G = minuend.c, minuend.G
         Gp = pseudo_inverse(minuend.G)
+        self.Gp = Gp
         self.abs_gp = None if Gp is None else np.abs(Gp)
+        self.optimize = optimize
 
     def empty(self, w_bars: np.ndarray) -> np.ndarray:
         """Batched emptiness: True where Lemma 6's condition |G^+| w_bar < 1 fails."""
@@ -200,6 +244,9 @@ class Lemma6Difference:
         low = scale.min()
         if low <= 0.0:
             return None
+        if final and self.optimize:
+            scale = lp_difference(self.G, self.Gp, w_bar, scale)
+            low = scale.min()
         if low > DEAD_GENERATOR:
             return Zonotope._computed(self.c, self.G * scale)
         alive = scale > DEAD_GENERATOR
@@ -210,7 +257,8 @@ class ZonotopeBackend(SetBackend[Zonotope]):
     """Zonotopes with the operators of Section IV-C (Lemma 6, eq. 12, inner order reduction).
 
     Options: ``epsilon`` (eq. 12), ``order`` (o of Theorem 8), ``reduction`` (one of
-    ``REDUCTIONS``).
+    ``REDUCTIONS``), ``difference`` ("lemma6", or "lp" for the LP-optimized generalized
+    inverse of Remark 3 on the candidate Algorithm 1 chooses).
     """
 
     name = "zonotope"
@@ -223,7 +271,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         "intersect_box": Tag.INNER,
         "reduce": Tag.INNER,
     }
-    options = {"epsilon": 0.2, "order": 30, "reduction": "sum"}
+    options = {"epsilon": 0.2, "order": 30, "reduction": "sum", "difference": "lemma6"}
 
     def __init__(self, **options) -> None:
         super().__init__(**options)
@@ -233,6 +281,11 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             raise StudyFileError(f"eq. (12) needs epsilon in (0, 1], got {self.params['epsilon']}")
         if float(self.params["order"]) < 1:
             raise StudyFileError(f"the order o must be >= 1, got {self.params['order']}")
+        if self.params["difference"] not in ("lemma6", "lp"):
+            raise StudyFileError(f"zonotope difference {self.params['difference']!r}: expected 'lemma6' or 'lp'")
+        # "lp": Algorithm 1 searches with Lemma 6 and re-evaluates its choice with the
+        # LP-optimized generalized inverse of Remark 3
+        self.refines_final = self.params["difference"] == "lp"
         self._lp = WarmStartLP("intersection LP of eq. (12)",
                                {"simplex_strategy": 4, "simplex_scale_strategy": 0})
 
@@ -242,7 +295,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
 
     def difference(self, minuend: Zonotope) -> "Lemma6Difference":
         """Lemma 6 with Z2 = [[-w_bar, w_bar]]: <c, G diag(1 - |G^+| w_bar)>; G^+ once per step."""
-        return Lemma6Difference(minuend)
+        return Lemma6Difference(minuend, optimize=self.params["difference"] == "lp")
 
     def affine_map(self, s: Zonotope, M: np.ndarray, t: np.ndarray) -> Zonotope:
         return s.affine_map(M, t)

@@ -192,3 +192,19 @@ def test_long_soundness_run(method):
         Hb, hb = zonotope_hrep(big.c, big.G)
         red = be.reduce(big)
         assert np.all(zonotope_support(red.c, red.G, Hb) <= hb + 1e-9 * (1 + np.abs(hb)))
+
+
+def test_lp_optimized_difference_remark3_is_inner_and_tighter():
+    be = ZonotopeBackend(difference="lp")
+    assert be.refines_final
+    gains = []
+    for rng, z in cases(7, 80):
+        w = rng.uniform(0.0, 1.0, size=z.dim) * inv_pinv_norm(z.G) * 0.5
+        lemma6, lp = be.difference(z)(w), be.difference(z)(w, final=True)
+        H, h = zonotope_hrep(z.c, z.G)
+        assert np.all(zonotope_support(lp.c, lp.G, H) + np.abs(H) @ w <= h + 1e-9 * (1 + np.abs(h)))
+        for v in box_vertices(w):
+            assert inside_hrep(H, h, be.sample(lp, rng, 10) + v).all()
+        norms = np.linalg.norm(z.G, axis=0)
+        gains.append(norms @ np.linalg.norm(lp.G, axis=0) / (norms @ np.linalg.norm(lemma6.G, axis=0)))
+    assert min(gains) >= 1 - 1e-9 and np.mean(gains) > 1.001
