@@ -29,7 +29,7 @@ always feasible (the Vinod difference cannot turn the set empty through its cons
 from __future__ import annotations
 
 import weakref
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import scipy.linalg
@@ -50,11 +50,6 @@ GRAM_TOL = 1e-7
 #: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this, relative to |[G; A]| |Gamma0|
 #: (the rounding floor of the product itself is ~ p ulps of it); else the QR route.
 PINV_RESIDUAL = 1e-12
-
-
-def _residual_ok(M: np.ndarray, X: np.ndarray, E: np.ndarray) -> bool:
-    """M X = E up to PINV_RESIDUAL relative to |M| |X| (entrywise)."""
-    return bool(np.all(np.abs(M @ X - E) <= PINV_RESIDUAL * (1.0 + np.abs(M) @ np.abs(X))))
 #: ``optimized_gamma``: the total-shrink LP may exceed the optimal largest row sum by this.
 GAMMA_SLACK = 0.01
 #: Factors scaled by less than this by the difference are dropped (fixing xi_j = 0: a subset).
@@ -79,10 +74,24 @@ HULL_SLACK = 1e-12
 #: (hull bounds, which box faces are redundant) is certified by LP duality with the exact
 #: arrays, so the dropped entries cannot make a result wrong.
 HIGHS_SMALL = 1e-9
-
-
 #: Feasibility tolerance of the last retry of ``solve_model`` (HiGHS's default).
 RETRY_TOL = 1e-7
+
+
+#: HiGHS options of this module's models: HiGHS's own defaults (dual simplex, which re-solves
+#: fastest after the bound changes these models see; scaling, since their rows are not
+#: normalized). ``setreps.lp.HighsModel`` defaults to primal simplex without scaling, tuned
+#: for the core's row-normalized controller LP.
+MODEL_OPTIONS = {"simplex_strategy": 1, "simplex_scale_strategy": 2,
+                 "primal_feasibility_tolerance": 1e-7, "dual_feasibility_tolerance": 1e-7}
+
+
+def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsModel:
+    """A ``HighsModel`` with MODEL_OPTIONS, its matrix cleaned as HiGHS would (``_for_highs``)."""
+    model = HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where)
+    for key, value in MODEL_OPTIONS.items():
+        model.h.setOptionValue(key, value)
+    return model
 
 
 def solve_model(model: HighsModel) -> LPResult:
@@ -98,19 +107,21 @@ def solve_model(model: HighsModel) -> LPResult:
     except SolverError:
         model.h.clearSolver()
     h = model.h
-    saved = [_option(h, o) for o in ("primal_feasibility_tolerance", "dual_feasibility_tolerance")]
-    h.setOptionValue("primal_feasibility_tolerance", max(RETRY_TOL, saved[0]))
-    h.setOptionValue("dual_feasibility_tolerance", max(RETRY_TOL, saved[1]))
+    keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance", "simplex_strategy")
+    saved = [_option(h, o) for o in keys]
+    h.setOptionValue(keys[0], max(RETRY_TOL, saved[0]))
+    h.setOptionValue(keys[1], max(RETRY_TOL, saved[1]))
+    h.setOptionValue(keys[2], 1 if saved[2] != 1 else 4)  # the other simplex variant
     try:
         return model.solve()
     finally:
-        h.setOptionValue("primal_feasibility_tolerance", saved[0])
-        h.setOptionValue("dual_feasibility_tolerance", saved[1])
+        for key, value in zip(keys, saved):
+            h.setOptionValue(key, int(value) if key == "simplex_strategy" else value)
 
 
 def _option(h, name: str) -> float:
     value = h.getOptionValue(name)
-    return float(value[1] if isinstance(value, tuple) else value)
+    return value[1] if isinstance(value, tuple) else value
 
 
 def _for_highs(M: np.ndarray) -> np.ndarray:
@@ -276,10 +287,10 @@ class ConstrainedZonotope:
         """x in the set, up to tol: some xi with G xi = x - c, A xi = b, |xi| <= 1 + tol (an LP
         feasibility problem; for b = 0 this is x in c + (1 + tol)(S - c))."""
         x = finite_array(x, "point", (self.dim,))
-        model = HighsModel(np.zeros(self.num_generators), _for_highs(np.vstack([self.G, self.A])),
-                           np.r_[x - self.c, self.b], np.r_[x - self.c, self.b],
-                           np.full(self.num_generators, -1.0 - tol), np.full(self.num_generators, 1.0 + tol),
-                           where="constrained zonotope membership LP")
+        model = new_model(np.zeros(self.num_generators), np.vstack([self.G, self.A]),
+                          np.r_[x - self.c, self.b], np.r_[x - self.c, self.b],
+                          np.full(self.num_generators, -1.0 - tol), np.full(self.num_generators, 1.0 + tol),
+                          where="constrained zonotope membership LP")
         res = solve_model(model)
         if res.status == "infeasible":
             return False
@@ -289,9 +300,9 @@ class ConstrainedZonotope:
 
     def interval_hull(self) -> Box:
         """The tight interval hull by support LPs on one model (only the cost changes): n LPs
-        when b = 0 (symmetry about c), else 2n. Every upper bound is certified by LP duality
-        (h(l) <= l^T c + ||z||_1 - y^T b for the solver's row duals y), so the box contains the
-        set exactly, not merely up to the solver's tolerance."""
+        when b = 0 (symmetry about c), else 2n. Every bound is certified by LP duality
+        (h(l) <= l^T c + ||G^T l - A^T y||_1 + y^T b for any y; y = the solver's row duals), so
+        the box contains the set exactly, not merely up to the solver's tolerance."""
         cached = self._cache.get("hull")
         if cached is not None:
             return cached
@@ -346,8 +357,13 @@ class ConstrainedZonotope:
         rows = np.abs(gamma0).sum(axis=1)
         if not np.any(x != self.c) and self.is_centered:
             return float(1.0 / rows.max())
-        M = np.vstack([self.G, self.A])
-        xi0 = np.linalg.lstsq(M, np.r_[x - self.c, self.b], rcond=None)[0]
+        if self.is_centered:
+            xi0 = gamma0 @ (x - self.c)  # = [G; A]^+ [x - c; 0]
+        else:
+            xi0 = min_norm_solve(np.vstack([self.G, self.A]), np.r_[x - self.c, self.b][:, None])
+            if xi0 is None:
+                return 0.0
+            xi0 = xi0[:, 0]
         slack = 1.0 - np.abs(xi0)
         if slack.min() <= 0:
             return 0.0
@@ -360,6 +376,11 @@ class ConstrainedZonotope:
         return LinearEncoding(Ex=np.vstack([np.eye(n), np.zeros((nc, n))]), El=np.vstack([-self.G, self.A]),
                               e=np.r_[self.c, self.b], Px=np.zeros((2 * p, n)),
                               Pl=np.vstack([np.eye(p), -np.eye(p)]), p0=np.zeros(2 * p), p1=np.ones(2 * p))
+
+
+def _residual_ok(M: np.ndarray, X: np.ndarray, E: np.ndarray) -> bool:
+    """M X = E up to PINV_RESIDUAL relative to |M| |X| (entrywise)."""
+    return bool(np.all(np.abs(M @ X - E) <= PINV_RESIDUAL * (1.0 + np.abs(M) @ np.abs(X))))
 
 
 def _pinv_cholesky(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
@@ -462,8 +483,8 @@ class FactorLP:
     def __init__(self, cz: ConstrainedZonotope) -> None:
         p = cz.num_generators
         self.A, self.b = cz.A, cz.b
-        self.model = HighsModel(np.zeros(p), _for_highs(cz.A), cz.b, cz.b, -np.ones(p), np.ones(p),
-                                where="constrained zonotope support LP")
+        self.model = new_model(np.zeros(p), cz.A, cz.b, cz.b, -np.ones(p), np.ones(p),
+                               where="constrained zonotope support LP")
 
     def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> LPResult | None:
         self.model.set_cost(-np.asarray(g, float))
@@ -542,7 +563,7 @@ class CZStepSolver:
         cost[self.it] = 1.0
         lb = np.r_[input_box.lo, -np.ones(q), 0.0]
         ub = np.r_[input_box.hi, np.ones(q), np.inf]
-        self.model = HighsModel(cost, _for_highs(A), lo, hi, lb, ub, where="CZ controller LP")
+        self.model = new_model(cost, A, lo, hi, lb, ub, where="CZ controller LP")
         self._M: np.ndarray | None = None
         self._rows_M = np.repeat(np.arange(n), m)
         self._cols_M = np.tile(self.iu, n)
@@ -652,12 +673,11 @@ class _HullModels:
         self.C, self.A_eq, self.b = C, A_eq, b
         self.n, self.q, self.nc = n, q, A_eq.shape[0]
         self.rows_exact = np.vstack([A_eq, C])
-        A = _for_highs(self.rows_exact)
         rl = np.r_[b, np.full(n, -np.inf)]
         ru = np.r_[b, np.full(n, np.inf)]
         self.signs = (1.0,) if symmetric else (1.0, -1.0)
-        self.models = [[HighsModel(-s * C[i], A, rl, ru, -np.ones(q), np.ones(q),
-                                   where="constrained zonotope hull LP") for s in self.signs] for i in range(n)]
+        self.models = [[new_model(-s * C[i], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
+                                  where="constrained zonotope hull LP") for s in self.signs] for i in range(n)]
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)

@@ -33,9 +33,9 @@ import numpy as np
 import scipy.linalg
 
 from setreps.errors import SolverError, StudyFileError
-from setreps.lp import HighsModel, solve_lp
+from setreps.lp import solve_lp
 
-from .constrained_zonotope import ConstrainedZonotope, _for_highs, solve_model
+from .constrained_zonotope import ConstrainedZonotope, new_model, solve_model
 from .zonotope import REDUCTIONS
 
 #: Inner methods: constraint elimination, and the zonotope reductions used on [G; A].
@@ -255,9 +255,9 @@ class _FactorBounds:
 
         self.A = s.A
         self.u = np.ones(s.num_generators)
-        self.model = HighsModel(np.zeros(s.num_generators), _for_highs(s.A), np.zeros(s.num_constraints),
-                                np.zeros(s.num_constraints), -self.u, self.u,
-                                where="CZ constraint elimination LP")
+        self.model = new_model(np.zeros(s.num_generators), s.A, np.zeros(s.num_constraints),
+                               np.zeros(s.num_constraints), -self.u, self.u,
+                               where="CZ constraint elimination LP")
         self.removed = np.zeros(s.num_constraints, bool)
 
     def activity(self, row: int, slack: int) -> tuple[float, np.ndarray]:

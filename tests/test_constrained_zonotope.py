@@ -14,7 +14,6 @@ from scipy.spatial import ConvexHull
 
 from backends import cz_reduction as czr
 from backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
-from backends.zonotope import REDUCTIONS
 from setreps.boxes import Box
 from setreps.errors import ContractError, NonFiniteError, ShapeError, StudyFileError
 from tests.conftest import external_study, needs_external
@@ -179,7 +178,10 @@ def test_affine_map_and_sum_are_exact(rng):
         Gz = rng.normal(size=(n, 2))
         mapped = cz.affine_map(M, t)
         summed = cz.minkowski_sum(t, Gz)
+        other = random_cz(rng, n, centered=False, nc=1)
+        both = cz.minkowski_sum_cz(other)
         for l in directions(rng, n, 6):
+            assert np.isclose(both.support(l), cz.support(l) + other.support(l), rtol=1e-7, atol=1e-9)
             assert np.isclose(mapped.support(l), cz.support(M.T @ l) + l @ t, rtol=1e-7, atol=1e-9)
             assert np.isclose(summed.support(l), cz.support(l) + l @ t + np.abs(Gz.T @ l).sum(),
                               rtol=1e-7, atol=1e-9)
