@@ -75,10 +75,9 @@ BOX_TOL = 1e-9
 MATCH_TOL = 1e-12
 #: Hull radii below this (relative to the largest) are floored in the scaled coordinates.
 MIN_SCALE = 1e-12
-#: A cheap upper bound of the gauge (least-norm multipliers) below this skips the exact LP in
-#: the rollouts: such a state is certified inside with margin >= 1 - CHEAP_GAUGE, which is
-#: never the worst margin (extreme points of Lambda_0 have margin 0).
-CHEAP_GAUGE = 0.9
+#: Gauges below this are reported as this: the perspective LP bounds t = 1/s by its inverse,
+#: which keeps it well scaled for points at (or within rounding of) the centre.
+MIN_GAUGE = 1e-6
 #: Bisection steps of the gauge of a non-polyhedral set on ``backend.contains`` (2^-40).
 BISECTION_STEPS = 40
 #: Violations listed in full in the report (all are counted).
@@ -272,8 +271,14 @@ def _residual(model: HighsModel, x: np.ndarray) -> float:
 
 def _checked_solution(model: HighsModel, where: str) -> np.ndarray | None:
     """The optimal point (None if infeasible), checked against every row (polished once if
-    HiGHS's point misses by more than FEASIBILITY_TOL); any other status is a SolverError."""
-    res = model.solve()
+    HiGHS's point misses by more than FEASIBILITY_TOL). A status other than optimal or
+    infeasible from the warm start (HiGHS's "Unknown" after a degenerate basis) is retried once
+    from scratch; a second failure is a SolverError."""
+    try:
+        res = model.solve()
+    except SolverError:
+        model.h.clearSolver()
+        res = model.solve()
     if res.status == "infeasible":
         return None
     if not res.optimal:
@@ -288,62 +293,105 @@ def _checked_solution(model: HighsModel, where: str) -> np.ndarray | None:
     return x
 
 
+class GaugeLP:
+    """The gauge of points of a polyhedral set, optionally steered by an input: for points
+    z0_v (v = 1..V, in the set's scaled coordinates) and an input term Mz u with u in a box,
+
+        s* = min over u of max_v gauge(z0_v + Mz u)          (V = 1 and no u: the gauge).
+
+    Written in perspective form, t = 1/s, mu_v = t lam_v, u~ = t u (exact for s > 0):
+
+        t (eqZ z0_v - e) + eqZ Mz u~ + eqL mu_v = 0,
+        t (ubZ z0_v - p0) + ubZ Mz u~ + ubL mu_v <= p1,     t lo <= u~ <= t hi,   max t,
+
+    so every row "a lam_j <= p1 s" of the encoding (a zonotope's |lam_j| <= s, no x part and
+    p0 = 0) becomes a bound on mu_v,j, and only the n x-rows per point remain: a zonotope with
+    90 generators gives 3 rows instead of 183 per vertex. A persistent HiGHS model; per call
+    only the t and u~ columns change. t* = 0 means no finite s (e.g. outside the affine hull).
+    """
+
+    def __init__(self, se: ScaledEncoding, V: int, input_box: Box | None = None) -> None:
+        n, q = se.c.size, se.q
+        m = 0 if input_box is None else input_box.dim
+        single = (np.abs(se.ubZ).max(axis=1, initial=0) == 0) & ((se.ubL != 0).sum(axis=1) == 1) & (se.p0 == 0)
+        self.se, self.V, self.m, self.n, self.q = se, V, m, n, q
+        self.R = np.vstack([se.eqZ, se.ubZ[~single]])  # the rows that stay, their z part
+        self.const = np.r_[se.e, se.p0[~single]]
+        L = np.vstack([se.eqL, se.ubL[~single]])
+        ne, nk = se.e.size, int((~single).sum())
+        rows_v = ne + nk
+        mu_lo, mu_hi = np.full(q, -np.inf), np.full(q, np.inf)
+        for i in np.flatnonzero(single):
+            j = int(np.flatnonzero(se.ubL[i])[0])
+            bound = se.p1[i] / se.ubL[i, j]
+            if se.ubL[i, j] > 0:
+                mu_hi[j] = min(mu_hi[j], bound)
+            else:
+                mu_lo[j] = max(mu_lo[j], bound)
+        nv = 1 + m + V * q
+        self.it, self.iu = 0, 1 + np.arange(m)
+        A = np.zeros((V * rows_v + 2 * m, nv))
+        lo, hi = np.zeros(A.shape[0]), np.zeros(A.shape[0])
+        for v in range(V):
+            r = slice(v * rows_v, (v + 1) * rows_v)
+            A[r, 1 + m + v * q:1 + m + (v + 1) * q] = L
+            lo[r] = np.r_[np.zeros(ne), np.full(nk, -np.inf)]
+            hi[r] = np.r_[np.zeros(ne), se.p1[~single]]
+        r0 = V * rows_v
+        if m:
+            A[r0:r0 + m, self.iu] = np.eye(m)  # u~ - t hi <= 0
+            A[r0:r0 + m, self.it] = -input_box.hi
+            A[r0 + m:, self.iu] = -np.eye(m)  # t lo - u~ <= 0
+            A[r0 + m:, self.it] = input_box.lo
+            lo[r0:], hi[r0:] = -np.inf, 0.0
+        lb = np.r_[0.0, np.full(m, -np.inf), np.tile(mu_lo, V)]
+        ub = np.r_[1.0 / MIN_GAUGE, np.full(m, np.inf), np.tile(mu_hi, V)]
+        cost = np.zeros(nv)
+        cost[self.it] = -1.0
+        self.rows_v = rows_v
+        self.model = HighsModel(cost, A, lo, hi, lb, ub, where="certificate gauge LP")
+        self._t_rows = np.arange(V * rows_v)
+        self._t_cols = np.zeros(V * rows_v, dtype=int)
+        self._u_rows = np.repeat(self._t_rows, m)
+        self._u_cols = np.tile(self.iu, V * rows_v)
+
+    def solve(self, z0: np.ndarray, Mz: np.ndarray | None = None) -> tuple[float, np.ndarray | None, np.ndarray | None]:
+        """(s*, u*, gradient of s* in z when V = 1); (inf, None, None) if no s is finite."""
+        z0 = np.atleast_2d(np.asarray(z0, float))
+        tcol = (z0 @ self.R.T - self.const).ravel()
+        self.model.set_coefficients(self._t_rows, self._t_cols, tcol)
+        if self.m:
+            RM = self.R @ np.asarray(Mz, float)
+            self.model.set_coefficients(self._u_rows, self._u_cols, np.tile(RM.ravel(), self.V))
+        sol = _checked_solution(self.model, "certificate gauge LP")
+        if sol is None:
+            raise SolverError("certificate gauge LP: infeasible although t = 0 is feasible", status="infeasible")
+        t = float(sol[self.it])
+        if t <= 0.0:
+            return np.inf, None, None
+        u = sol[self.iu] / t if self.m else None
+        grad = None
+        if self.V == 1:
+            # envelope theorem: d(-t*)/d(coefficient of t in row i) = -dual_i t*, and that
+            # coefficient is R_i z; with s = 1/t, ds/dz = -(1/t) sum_i dual_i R_i
+            dual = np.asarray(self.model.h.getSolution().row_dual, float)[:self.rows_v]
+            grad = -(dual @ self.R) / t
+        return 1.0 / t, u, grad
+
+
 class LinearGauge:
-    """The gauge of a polyhedral set (``LinearEncoding``) about its centre, by a persistent
-    HiGHS LP in the set's scaled coordinates; also its gradient (from the row duals) for the
-    adversary, and a cheap upper bound (least-norm multipliers) for states deep inside."""
+    """The gauge of a polyhedral set about its centre (``GaugeLP`` with one point), with its
+    gradient for the adversary."""
 
     def __init__(self, enc: LinearEncoding, center: np.ndarray, radius: np.ndarray) -> None:
         self.enc = enc
-        self.se = se = ScaledEncoding.build(enc, center, radius)
-        q, ne, npr = se.q, se.e.size, se.p0.size
-        self.ne, self.npr = ne, npr
-        A = np.zeros((ne + npr, q + 1))
-        A[:ne, :q] = se.eqL
-        A[ne:, :q] = se.ubL
-        A[ne:, q] = -se.p1
-        self._rows = np.arange(ne + npr)
-        lo, hi = self._bounds(np.zeros(se.c.size))
-        cost = np.r_[np.zeros(q), 1.0]
-        self.model = HighsModel(cost, A, lo, hi, np.r_[np.full(q, -np.inf), 0.0], np.full(q + 1, np.inf),
-                                where="certificate gauge LP")
-        self._pinv = np.linalg.pinv(se.eqL) if ne and q else None
-
-    def _bounds(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        se = self.se
-        r = se.e - se.eqZ @ z
-        return np.r_[r, np.full(self.npr, -np.inf)], np.r_[r, se.p0 - se.ubZ @ z]
+        self.se = ScaledEncoding.build(enc, center, radius)
+        self.lp = GaugeLP(self.se, 1)
 
     def exact(self, x: np.ndarray) -> tuple[float, np.ndarray | None]:
-        """(gauge, gradient in x); (inf, None) if x is outside the set's affine hull."""
-        z = self.se.z(x)
-        lo, hi = self._bounds(z)
-        self.model.set_row_bounds(self._rows, lo, hi)
-        sol = _checked_solution(self.model, "certificate gauge LP")
-        if sol is None:
-            return np.inf, None
-        dual = np.asarray(self.model.h.getSolution().row_dual, float)
-        grad_z = -(self.se.eqZ.T @ dual[:self.ne] + self.se.ubZ.T @ dual[self.ne:])
-        return float(sol[-1]), grad_z / self.se.d
-
-    def upper(self, x: np.ndarray) -> float:
-        """An upper bound of the gauge: the least-norm multipliers lam0 of the equality rows and
-        the smallest s that makes (lam0, s) feasible (inf if there is none)."""
-        se = self.se
-        z = se.z(x)
-        lam = np.zeros(se.q)
-        if self._pinv is not None:
-            rhs = se.e - se.eqZ @ z
-            lam = self._pinv @ rhs
-            if np.abs(se.eqL @ lam - rhs).max() > FEASIBILITY_TOL * 1e-3:
-                return np.inf
-        elif self.ne and np.abs(se.e - se.eqZ @ z).max() > FEASIBILITY_TOL * 1e-3:
-            return np.inf
-        lhs = se.ubZ @ z + se.ubL @ lam - se.p0
-        hard = se.p1 <= 0
-        if (lhs[hard] > 0).any():
-            return np.inf
-        return float(max(0.0, np.max(lhs[~hard] / se.p1[~hard], initial=0.0)))
+        """(gauge, gradient in x); (inf, None) if no scaling of the set contains x."""
+        s, _, grad = self.lp.solve(self.se.z(x))
+        return s, None if grad is None else grad / self.se.d
 
     def __call__(self, x: np.ndarray) -> float:
         return self.exact(x)[0]
@@ -382,10 +430,8 @@ class BisectionGauge:
         return hi
 
     def exact(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """(gauge, x - centre): the sign pattern the adversary uses without a gauge LP."""
         return self(x), np.asarray(x, float) - self.c
-
-    def upper(self, x: np.ndarray) -> float:
-        return self(x)
 
 
 def set_gauge(backend: SetBackend, s: Any) -> LinearGauge | BisectionGauge:
@@ -403,69 +449,20 @@ def _vertices(w: np.ndarray) -> np.ndarray:
     return np.array(list(product(*[(-wi, wi) if wi > 0 else (0.0,) for wi in np.asarray(w, float)])))
 
 
-# ---------------------------------------------------------------------------------------------
-# The robust one-step LP (property iii)
-# ---------------------------------------------------------------------------------------------
+def robust_step(gauge: LinearGauge, input_box: Box, vertices: np.ndarray) -> Callable[..., tuple[float, np.ndarray | None]]:
+    """Property (iii) at one x, exactly, for f = f0(x) + f1(x) u: the map (f0, f1) -> (s*, u*)
+    with s* = min over u in T_u,k of max over the vertices v of W of the gauge of
+    f0 + f1 u + v in Lambda_{k+1} (one u for every disturbance): s* <= 1 iff some u in T_u,k
+    keeps f(x, u) + W inside Lambda_{k+1}. One ``GaugeLP`` per k, re-solved per point."""
+    se = gauge.se
+    lp = GaugeLP(se, len(vertices), input_box)
 
+    def solve(f0: np.ndarray, f1: np.ndarray) -> tuple[float, np.ndarray | None]:
+        z0 = (np.asarray(f0, float)[None, :] + vertices - se.c) / se.d
+        s, u, _ = lp.solve(z0, np.asarray(f1, float) / se.d[:, None])
+        return s, u
 
-class RobustStepLP:
-    """For one k: min s over u in T_u,k and lam_v such that f0(x) + f1(x) u + v lies in
-    Lambda_{k+1} scaled by s for every vertex v of W (all vertices at once: one u for every
-    disturbance). With z_v = (f0 + v - c) / d + (f1 / d) u the target's rows are static, so
-    per point only the n*m entries of f1 / d (per vertex) and the right-hand sides change."""
-
-    def __init__(self, gauge: LinearGauge, input_box: Box, vertices: np.ndarray) -> None:
-        se = gauge.se
-        n, q, m, V = se.c.size, se.q, input_box.dim, len(vertices)
-        ne, npr = se.e.size, se.p0.size
-        self.se, self.vertices, self.n, self.m, self.V = se, vertices, n, m, V
-        width = n + q
-        nv = m + V * width + 1
-        self.iu = np.arange(m)
-        self.iz = [m + j * width + np.arange(n) for j in range(V)]
-        self.il = [m + j * width + n + np.arange(q) for j in range(V)]
-        self.is_ = nv - 1
-        rows = V * (n + ne + npr)
-        A = np.zeros((rows, nv))
-        lo, hi = np.zeros(rows), np.zeros(rows)
-        self.dyn_rows = []
-        r = 0
-        for j in range(V):
-            iz, il = self.iz[j], self.il[j]
-            A[r:r + n, iz] = np.eye(n)  # z_v - (f1 / d) u = (f0 + v - c) / d: set per point
-            self.dyn_rows.append(np.arange(r, r + n))
-            r += n
-            A[np.ix_(np.arange(r, r + ne), iz)] = se.eqZ
-            A[np.ix_(np.arange(r, r + ne), il)] = se.eqL
-            lo[r:r + ne] = hi[r:r + ne] = se.e
-            r += ne
-            A[np.ix_(np.arange(r, r + npr), iz)] = se.ubZ
-            A[np.ix_(np.arange(r, r + npr), il)] = se.ubL
-            A[r:r + npr, self.is_] = -se.p1
-            lo[r:r + npr], hi[r:r + npr] = -np.inf, se.p0
-            r += npr
-        self.dyn_rows = np.concatenate(self.dyn_rows)
-        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        lb[self.iu], ub[self.iu] = input_box.lo, input_box.hi
-        lb[self.is_] = 0.0
-        cost = np.zeros(nv)
-        cost[self.is_] = 1.0
-        self.model = HighsModel(cost, A, lo, hi, lb, ub, where="certificate robust step LP")
-        self._coef_rows = np.concatenate([np.repeat(self.dyn_rows[j * n:(j + 1) * n], m) for j in range(V)])
-        self._coef_cols = np.tile(self.iu, n * V)
-
-    def solve(self, f0: np.ndarray, f1: np.ndarray) -> tuple[float, np.ndarray | None]:
-        """(s*, u*): s* <= 1 iff some u in T_u,k steers x robustly into Lambda_{k+1}; (inf, None)
-        if no u puts every f0 + f1 u + v in the set's affine hull."""
-        se = self.se
-        Ms = np.asarray(f1, float) / se.d[:, None]
-        self.model.set_coefficients(self._coef_rows, self._coef_cols, np.tile(-Ms.ravel(), self.V))
-        rhs = ((np.asarray(f0, float)[None, :] + self.vertices - se.c) / se.d).ravel()
-        self.model.set_row_bounds(self.dyn_rows, rhs, rhs)
-        sol = _checked_solution(self.model, "certificate robust step LP")
-        if sol is None:
-            return np.inf, None
-        return float(sol[self.is_]), sol[self.iu].copy()
+    return solve
 
 
 # ---------------------------------------------------------------------------------------------
@@ -567,16 +564,16 @@ def _check_sets(run: LoadedRun, gauges: list, findings: _Findings, rng: np.rando
     eye = np.eye(n)
     for k, s in enumerate(run.sets):
         hull = be.interval_hull(s)
-        boxes = [("operating", spec.operating)]
-        boxes.append(("target", spec.target) if k == N else ("state_box", run.state_box(k)))
-        for check, box in boxes:
+        boxes = [("operating", "Xo", spec.operating)]
+        boxes.append(("target", "Xt", spec.target) if k == N else ("state_box", f"T_x,{k}", run.state_box(k)))
+        for check, label, box in boxes:
             margin, i, side = _box_margin(hull, box)
             findings.margin(check, margin)
             if margin < -BOX_TOL:
                 d = eye[i] if side == "upper" else -eye[i]
                 findings.violation(check, k, _witness(be, s, gauges[k], d, rng),
-                                   f"Lambda_{k} leaves {box!r} in x{i + 1} ({side} side) by "
-                                   f"{-margin:.3g} of its radius")
+                                   f"Lambda_{k} leaves {label} on the {side} side of x{i + 1}, by "
+                                   f"{-margin:.3g} times the radius of {label}")
         for j, bad in enumerate(spec.unsafe):
             # separation, as the relative growth of Lambda_k that would reach the box: the
             # interval hulls first, then an exact LP or a separating hyperplane
@@ -615,112 +612,126 @@ def _check_sets(run: LoadedRun, gauges: list, findings: _Findings, rng: np.rando
 
 def _points(run: LoadedRun, k: int, gauge, count: int, rng: np.random.Generator) -> np.ndarray:
     """Extreme points (support points in the 2n axis and EXTREME_DIRECTIONS random directions)
-    of a polyhedral Lambda_k, and ``count`` points from ``backend.sample``."""
+    of a polyhedral Lambda_k and ``count`` points from ``backend.sample``; for a non-polyhedral
+    set, as many points from ``backend.sample`` (whose sets sample their boundary too)."""
     be, s, n = run.backend, run.sets[k], run.traj.n
-    pts = [be.sample(s, rng, count)] if count > 0 else []
-    if isinstance(gauge, LinearGauge):
-        dirs = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(EXTREME_DIRECTIONS, n))])
-        pts.append(np.array([support_point(gauge.enc, d) for d in dirs]))
-    return np.vstack(pts) if pts else np.zeros((0, n))
+    extreme = 2 * n + EXTREME_DIRECTIONS
+    if not isinstance(gauge, LinearGauge):
+        return be.sample(s, rng, count + extreme)
+    dirs = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(EXTREME_DIRECTIONS, n))])
+    return np.vstack([np.array([support_point(gauge.enc, d) for d in dirs]), be.sample(s, rng, count)])
+
+
+def _step_margin(run: LoadedRun, k: int, x: np.ndarray, target, lp, vertices: np.ndarray,
+                 controller_fn: Callable[[], Any]) -> tuple[float, str]:
+    """1 - the gauge of the robust next state f(x, u) + W in Lambda_{k+1}, and how u was found
+    (``lp``: the exact robust LP over T_u,k; else the run's controller, whose input must lie
+    in U). -inf if the controller fails."""
+    system, spec = run.study.system, run.study.spec
+    if lp is not None:
+        f0, f1 = system.f0_f1_point(x)
+        s_star, _ = lp(f0, f1)
+        return 1.0 - s_star, f"no u in T_u,{k} keeps f(x, u) + W inside Lambda_{k + 1}"
+    try:
+        u = controller_fn().solve(x, k).u
+    except ControllerError as exc:
+        return -np.inf, f"the run's controller fails: {type(exc).__name__}: {exc}"
+    if not spec.inputs.contains(u, tol=BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))):
+        return -np.inf, f"the controller's input {u.tolist()} is outside U"
+    y = system.f_point(x, u)
+    return 1.0 - max(target(y + v) for v in vertices), f"f(x, mu(x)) + W leaves Lambda_{k + 1}"
 
 
 def _check_steps(run: LoadedRun, gauges: list, controller_fn: Callable[[], Any], findings: _Findings,
-                 rng: np.random.Generator, samples: int, show: bool) -> int:
-    """(iii) at sampled points of every Lambda_k (module docstring); returns the points checked."""
-    system, spec, N = run.study.system, run.study.spec, run.N
-    vertices = _vertices(spec.w)
-    affine = system.is_affine_in_control
-    checked = 0
-    steps: Any = range(N)
+                 rng: np.random.Generator, samples: int, show: bool) -> dict[str, int]:
+    """(iii) at sampled points of every Lambda_k (module docstring); returns the points checked
+    by the exact LP and through the run's controller. A solver failure leaves the point
+    undecided, which is reported as a violation of kind "undecided"."""
+    vertices = _vertices(run.study.spec.w)
+    affine = run.study.system.is_affine_in_control
+    checked = {"exact_lp": 0, "controller": 0}
+    steps: Any = range(run.N)
     if show:
         from tqdm import tqdm
 
         steps = tqdm(steps, desc="certify: steps", unit="k", leave=False)
     for k in steps:
         target = gauges[k + 1]
-        exact = affine and isinstance(target, LinearGauge)
-        lp = RobustStepLP(target, run.input_box(k), vertices) if exact else None
+        lp = robust_step(target, run.input_box(k), vertices) if affine and isinstance(target, LinearGauge) else None
         for x in _points(run, k, gauges[k], samples, rng):
-            checked += 1
-            if lp is not None:
-                f0, f1 = system.f0_f1_point(x)
-                s_star, _ = lp.solve(f0, f1)
-                findings.margin("steps", 1.0 - s_star)
-                if s_star > 1.0 + GAUGE_TOL:
-                    findings.violation("step", k, x, f"no u in T_u,{k} keeps f(x, u) + W inside "
-                                       f"Lambda_{k + 1} (robust gauge {s_star:.6g} > 1)")
-                continue
+            checked["exact_lp" if lp is not None else "controller"] += 1
             try:
-                u = controller_fn().solve(x, k).u
-            except (ControllerError, SolverError) as exc:
-                findings.violation("step", k, x, f"the run's controller fails: {type(exc).__name__}: {exc}")
+                margin, what = _step_margin(run, k, x, target, lp, vertices, controller_fn)
+            except SolverError as exc:
+                findings.violation("undecided", k, x, f"step check: {exc}")
                 continue
-            if not spec.inputs.contains(u, tol=BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))):
-                findings.violation("step", k, x, f"the controller's input {u.tolist()} is outside U")
-            y = system.f_point(x, u)
-            worst = max(target(y + v) for v in vertices)
-            findings.margin("steps", 1.0 - worst)
-            if worst > 1.0 + GAUGE_TOL:
-                findings.violation("step", k, x, f"f(x, mu(x)) + v leaves Lambda_{k + 1} for a vertex v "
-                                   f"of W (gauge {worst:.6g})")
+            findings.margin("steps", margin)
+            if margin < -GAUGE_TOL:
+                findings.violation("step", k, x, f"{what} (margin {margin:.6g})")
     return checked
 
 
-def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
-              count: int, show: bool) -> dict[str, int]:
-    """Closed loops with the run's controller under the DISTURBANCES (module docstring)."""
+def _rollout(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
+             z: np.ndarray, kind: str, tag: dict[str, Any]) -> None:
+    """One closed loop from z under disturbances of ``kind``; violations go to ``findings``."""
     system, spec, N = run.study.system, run.study.spec, run.N
     w = np.asarray(spec.w, float)
+    u_tol = BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))
+
+    def visit(k: int, z: np.ndarray) -> None:
+        if not spec.is_safe(z):
+            findings.violation("rollout_unsafe", k, z, f"z_{k} is not in Xo \\ Xu", **tag)
+        value = gauges[k](z)
+        if k > 0:  # z_0 is a sampled point of Lambda_0, often on its boundary by construction
+            findings.margin("rollouts", 1.0 - value)
+        if value > 1.0 + GAUGE_TOL:
+            findings.violation("rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})", **tag)
+
+    visit(0, z)
+    for k in range(N):
+        try:
+            u = controller.solve(z, k).u
+        except (ControllerError, SolverError) as exc:
+            findings.violation("rollout_controller", k, z, f"{type(exc).__name__}: {exc}", **tag)
+            return
+        if not spec.inputs.contains(u, tol=u_tol):
+            findings.violation("rollout_input", k, z, f"input {u.tolist()} outside U", **tag)
+        y = system.f_point(z, u)
+        if kind == "uniform":
+            v = rng.uniform(-w, w)
+        elif kind == "vertex":
+            v = w * rng.choice((-1.0, 1.0), size=w.size)
+        else:
+            _, grad = gauges[k + 1].exact(y)
+            v = w if grad is None else w * np.where(grad < 0, -1.0, 1.0)
+        z = y + v
+        visit(k + 1, z)
+    if not spec.target.contains(z):
+        findings.violation("rollout_target", N, z, f"z_{N} is not in Xt", **tag)
+
+
+def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
+              count: int, show: bool) -> int:
+    """``count`` closed loops with the run's controller, cycling through DISTURBANCES, from
+    points of Lambda_0 (the first of each kind from x~_0); returns how many had a violation."""
     kinds = [DISTURBANCES[r % len(DISTURBANCES)] for r in range(count)]
     starts = run.backend.sample(run.sets[0], rng, count) if count else np.zeros((0, run.traj.n))
-    starts[:len(DISTURBANCES)] = run.traj.x[0]  # the first rollout of each kind starts at x~_0
-    u_tol = BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))
-    bad_rollouts = 0
+    starts[:len(DISTURBANCES)] = run.traj.x[0]
+    bad = 0
     iterator: Any = range(count)
     if show:
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc="certify: rollouts", unit="rollout", leave=False)
     for r in iterator:
-        kind, z = kinds[r], np.array(starts[r], float)
         before = findings.total
-        tag = {"rollout": r, "disturbance": kind}
-
-        def visit(k: int, z: np.ndarray) -> None:
-            if not spec.is_safe(z):
-                findings.violation("rollout_unsafe", k, z, f"z_{k} is not in Xo \\ Xu", **tag)
-            g = gauges[k]
-            bound = g.upper(z)
-            value = bound if bound <= CHEAP_GAUGE else g(z)
-            if k > 0:
-                findings.margin("rollouts", 1.0 - value)
-            if value > 1.0 + GAUGE_TOL:
-                findings.violation("rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})", **tag)
-
-        visit(0, z)
-        for k in range(N):
-            try:
-                u = controller.solve(z, k).u
-            except (ControllerError, SolverError) as exc:
-                findings.violation("rollout_controller", k, z, f"{type(exc).__name__}: {exc}", **tag)
-                break
-            if not spec.inputs.contains(u, tol=u_tol):
-                findings.violation("rollout_input", k, z, f"input {u.tolist()} outside U", **tag)
-            y = system.f_point(z, u)
-            if kind == "uniform":
-                v = rng.uniform(-w, w)
-            elif kind == "vertex":
-                v = w * rng.choice((-1.0, 1.0), size=w.size)
-            else:
-                _, grad = gauges[k + 1].exact(y)
-                v = w if grad is None else w * np.where(grad < 0, -1.0, 1.0)
-            z = y + v
-            visit(k + 1, z)
-        else:
-            if not spec.target.contains(z):
-                findings.violation("rollout_target", N, z, f"z_{N} is not in Xt", **tag)
-        bad_rollouts += findings.total > before
-    return {"violating_rollouts": bad_rollouts}
+        tag = {"rollout": r, "disturbance": kinds[r]}
+        try:
+            _rollout(run, gauges, controller, findings, rng, np.array(starts[r], float), kinds[r], tag)
+        except SolverError as exc:
+            findings.violation("undecided", -1, None, f"rollout {r}: {exc}", **tag)
+        bad += findings.total > before
+    return bad
 
 
 def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progress: bool | None = None,
@@ -730,8 +741,15 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
 
     ``rollouts`` closed loops, split evenly over ``DISTURBANCES``; ``samples_per_step`` points
     of ``backend.sample`` per Lambda_k in the step check, besides its 2n + EXTREME_DIRECTIONS
-    support points. ``progress``: tqdm bars (None: when stderr is a terminal). Bad input raises
-    a typed ``InputError``; violations are reported, not raised.
+    support points (polyhedral sets). ``progress``: tqdm bars (None: when stderr is a
+    terminal). Bad input raises a typed ``InputError``; violations are reported, not raised.
+
+    Margins (``report["margins"]``, negative = violated): ``operating``, ``state_box``,
+    ``target``, ``input_box``: the smallest gap between a set's interval hull and the box, as
+    a fraction of the box's radius; ``unsafe``: the smallest relative growth of a Lambda_k
+    that would reach an unsafe box; ``initial``, ``steps``, ``rollouts``: 1 - gauge (x~_0 in
+    Lambda_0; the robust next state f(x, u) + W in Lambda_{k+1}; rollout states z_k, k >= 1, in
+    Lambda_k). ``worst_margin`` is the smallest of the last two.
     """
     if int(rollouts) < 0 or int(samples_per_step) < 0:
         raise InputError(f"certify: rollouts and samples_per_step must be >= 0, got {rollouts}, {samples_per_step}")
@@ -759,15 +777,14 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
     t0 = time.perf_counter()
     points = _check_steps(run, gauges, controller, findings, rng, int(samples_per_step), show)
     seconds["steps"] = time.perf_counter() - t0 - seconds.get("controller_build", 0.0)
-
-    t0 = time.perf_counter()
     count = int(rollouts)
-    extra = _rollouts(run, gauges, controller() if count else None, findings, rng, count, show)
+    ctl = controller() if count else None
+    t0 = time.perf_counter()
+    bad_rollouts = _rollouts(run, gauges, ctl, findings, rng, count, show)
     seconds["rollouts"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_start
 
     system = run.study.system
-    exact_steps = system.is_affine_in_control and all(isinstance(g, LinearGauge) for g in gauges[1:])
     margins = findings.margins
     gauge_margins = [margins[key] for key in ("steps", "rollouts") if key in margins]
     report: dict[str, Any] = {
@@ -775,15 +792,13 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
         "backend": run.backend.name, "backend_params": run.backend.params,
         "N": run.N, "n": system.n, "m": system.m, "seed": int(seed),
         "certified": findings.total == 0,
-        "points_checked": points,
-        "step_check": ("exact LP: one u in T_u,k for every vertex of W (affine in control, linear encodings)"
-                       if exact_steps else
-                       "the run's controller, then every vertex of W tested (gauge LP or bisection on contains)"),
+        "points_checked": points["exact_lp"] + points["controller"],
+        "points_by_method": points,
         "rollouts": count,
         "rollouts_by_disturbance": {kind: sum(1 for r in range(count) if DISTURBANCES[r % len(DISTURBANCES)] == kind)
                                     for kind in DISTURBANCES},
-        "adversary": "the vertex w * sign(grad gauge_{k+1}(y)) at the undisturbed next state y",
-        "violating_rollouts": extra["violating_rollouts"],
+        "adversary": "the vertex w * sign(grad gauge_{k+1}(y)) of W at the undisturbed next state y",
+        "violating_rollouts": bad_rollouts,
         "violations": findings.total,
         "violations_by_check": dict(sorted(findings.counts.items())),
         "violation_list": findings.listed,
@@ -791,7 +806,8 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
         "margins": {key: float(value) for key, value in sorted(margins.items())},
         "seconds": seconds,
     }
-    (run.run_dir / "certificate.json").write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    text = json.dumps(_plain(report), indent=2, allow_nan=False)
+    (run.run_dir / "certificate.json").write_text(text + "\n")
     return report
 
 
@@ -803,7 +819,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines = [
         f"certificate of {report['run_dir']}: {verdict}",
         f"  study {report['study']} (N = {report['N']}), backend {report['backend']} {report['backend_params']}",
-        f"  points checked: {report['points_checked']} ({report['step_check']})",
+        f"  points checked: {report['points_checked']} ({report['points_by_method']['exact_lp']} by the "
+        f"exact robust LP, {report['points_by_method']['controller']} through the run's controller)",
         f"  rollouts: {report['rollouts']} ({by}); violating: {report['violating_rollouts']}",
         f"  worst margin (1 - gauge): {'n/a' if wm is None else f'{wm:.3g}'}",
         "  margins: " + ", ".join(f"{k} {v:.3g}" for k, v in report["margins"].items()),
@@ -819,12 +836,18 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
+def _plain(obj: Any) -> Any:
+    """JSON-ready copy: numpy scalars and arrays as numbers and lists, infinities as strings."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else str(float(obj))
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
     return str(obj)
-
