@@ -22,6 +22,15 @@ The operators of eq. (13), each exact or inner (a subset of the exact result):
 size~ (Algorithm 1) is the radius of the largest max-norm ball about the centre inside the
 set (closed form over sign patterns), the cross-backend common size. The controller problem
 (eq. 15) for an ellipsoidal target is an SOCP, solved exactly by ``EllipsoidStepSolver``.
+
+Policy (measured on studies/dubins.toml, N = 259, one run each on a shared 2-core VM): closed
+forms only, 3.6 s, inscribed radius of Lambda_0 0.0245; closed forms in the loop and the two
+SDPs for the chosen candidate (the default), 4.9 s, 0.0311; the SDPs for every candidate,
+67 s (under load), 0.0277 (larger sets at most k, but Algorithm 1's local maximum then picks
+differently near k = 0). On the 6-D quadrotor the closed forms alone lose Lambda_k after 46
+steps (the homothetic shrink is isotropic and the sets are thin), with the SDPs the chain
+survives. CLARABEL solves the 3-D SDPs in ~5 ms; on the 6-D difference SDP it returns
+"optimal_inaccurate" after 0.1-0.6 s where SCS takes ~50 ms, hence solver "auto".
 """
 
 from __future__ import annotations

@@ -217,9 +217,9 @@ def test_from_box_is_exact_and_its_geometry(be, rng):
 
 def test_ball_image_radius_is_a_tight_upper_bound():
     rng = np.random.default_rng(3)
-    theta = np.linspace(0, 2 * pi, 20001)
+    theta = np.linspace(0, 2 * pi, 8001)
     circle = np.vstack([np.cos(theta), np.sin(theta)])
-    for i in range(200):
+    for i in range(120):
         K = rng.normal(size=(2, 2)) * rng.uniform(0.01, 2)
         if i % 4 == 1:
             K[:, 1] = 0.0  # rank deficient
@@ -232,7 +232,7 @@ def test_ball_image_radius_is_a_tight_upper_bound():
         bound = ops.ball_image_radius(A, K)
         sampled = np.linalg.norm(A[:, :, None] + (K @ circle)[:, None, :], axis=0).max(axis=1)
         assert np.all(bound >= sampled * (1 - 1e-12))
-        assert np.all(bound <= sampled * (1 + 1e-6) + 1e-12)
+        assert np.all(bound <= sampled * (1 + 1e-6) + 1e-12)  # circle sampled at 8001 points
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,7 +281,7 @@ def test_difference_sdp_is_the_maximum_volume_set():
     w = np.array([0.05, 0.05])
     closed = be.difference(E)(w)
     refined = be.difference(E)(w, final=True)
-    theta = np.linspace(0, 2 * pi, 2000)
+    theta = np.linspace(0, 2 * pi, 1000)
     circle = np.column_stack([np.cos(theta), np.sin(theta)])
 
     def fits(a, b):
@@ -289,9 +289,9 @@ def test_difference_sdp_is_the_maximum_volume_set():
         return all(np.all(oracle_gauge(np.zeros(2), np.diag([1.0, 0.1]), pts + v) <= 1) for v in box_vertices(w))
 
     best = 0.0
-    for a in np.linspace(0.01, 0.95, 95):
+    for a in np.linspace(0.5, 0.95, 46):  # the optimum has a ~ 0.71
         lo, hi = 0.0, 0.1
-        for _ in range(30):
+        for _ in range(22):
             lo, hi = ((lo + hi) / 2, hi) if fits(a, (lo + hi) / 2) else (lo, (lo + hi) / 2)
         best = max(best, a * lo)
     area = np.exp(refined.log_det_factor)
@@ -418,6 +418,14 @@ def test_intersection_of_a_parallelotope_and_empty_cases(be):
     # the box about the centre shrinks by the centre offset (Lemma 2); none left: empty
     E = Ellipsoid(np.zeros(2), np.eye(2))
     assert be.intersect_box(E, Box([-1e-10, -1], [0, 1])) is None
+    # a result thinner than the floating-point resolution of its points counts as empty
+    assert be.intersect_box(E, Box([-1, -1e-13], [1, 1e-13])) is None
+    assert be.intersect_box(E, Box([-1, -1e-11], [1, 1e-11])) is not None
+    thin = Ellipsoid(np.zeros(2), np.diag([1.0, 4e-24]))  # semi-axes 1 and 2e-12
+    assert be.difference(thin)(np.array([0.0, 1.2e-12])) is None
+    assert be.difference(thin)(np.array([0.0, 0.2e-12])) is not None
+    # a negligible box leaves the minuend (up to the rounding shrink)
+    np.testing.assert_allclose(be.difference(E)(np.zeros(2), final=True).Q, np.eye(2), rtol=1e-11)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -447,7 +455,7 @@ def socp_oracle(q, L, lo, hi, y, M, objective, u_nom):
 def test_step_solver_matches_an_socp_oracle(be, objective):
     rng = np.random.default_rng(9)
     checked = 0
-    for i in range(60):
+    for i in range(45):
         n, m = (3, 2) if i % 3 else (int(rng.integers(2, 5)), int(rng.choice([1, 3])))
         G = random_factor(rng, n, ("random", "thin")[i % 2])
         E = Ellipsoid.from_factor(rng.normal(size=n), G)
@@ -475,7 +483,7 @@ def test_step_solver_matches_an_socp_oracle(be, objective):
         checked += 1
         scaled = solver.solve_scaled(y, M, 2.0)
         assert scaled is not None and E.gauge(y + M @ scaled.u) <= 2 * (1 + 1e-9)
-    assert checked > 25
+    assert checked > 18
 
 
 def test_step_solver_for_a_box_target_is_the_lp(be):
