@@ -93,16 +93,16 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
     controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
     rng = np.random.default_rng(seed)
     N = result.N
-    ks = rng.integers(0, N, size=states)
+    ks = np.sort(rng.integers(0, N, size=states))  # by k, as rollouts visit them
     xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
     times, base = [], []
     for x, k in zip(xs, ks):
         t0 = time.perf_counter()
         controller.solve(x, int(k))
         times.append(time.perf_counter() - t0)
-    if hasattr(controller._primary[0], "lp_data"):
+    if hasattr(controller.step_solver(0), "lp_data"):
         for x, k in zip(xs, ks):
-            solver = controller._primary[int(k)]
+            solver = controller.step_solver(int(k))
             y, M = controller._dynamics(x, int(k), controller.relaxation != "affine")
             t0 = time.perf_counter()
             _linprog_step(solver, y, M)

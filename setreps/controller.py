@@ -21,6 +21,7 @@ is. It never returns an input it could not certify.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,8 @@ from .tracking_lp import OBJECTIVES
 
 RELAXATIONS = ("eq15", "hull", "affine")
 INPUT_SETS = ("tube", "U")
+#: Step solvers kept alive at once (see ``TrackingController.step_solver``).
+SOLVER_CACHE = 8
 #: A next state whose gauge in the target is at most 1 + GAUGE_TOL counts as inside: the
 #: LP's feasibility tolerance is 1e-7 (HiGHS default), so this is "inside up to precision".
 GAUGE_TOL = 1e-7
@@ -73,23 +76,35 @@ class TrackingController:
         self.input_set = input_set
         self.backend = result.backend
         self.problem = problem
-        N = result.N
-        self._primary: list[StepSolver] = []
-        self._fallback: list[StepSolver | None] = []
-        for k in range(N):
-            u_box = result.input_box(k)
-            u_nom = problem.traj.u[k]
-            fallback = self.backend.step_solver(result.phi[k], u_box, objective, u_nom)
-            if relaxation == "eq15":
-                self._primary.append(fallback)
-                self._fallback.append(None)
-                continue
+        self._cache: OrderedDict[tuple[int, bool], StepSolver | None] = OrderedDict()
+
+    def step_solver(self, k: int, fallback: bool = False) -> StepSolver | None:
+        """The LP (or SOCP) of step k: the chosen relaxation's, or with ``fallback`` that of
+        eq. (15) itself (None if the relaxation is eq. (15)). Built on first use and kept in a
+        small cache: rollouts advance k in lockstep, and one solver per k for a long horizon
+        would hold a HiGHS model per step in memory."""
+        key = (k, fallback)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        result, problem = self.result, self.problem
+        u_box, u_nom = result.input_box(k), problem.traj.u[k]
+        eq15 = lambda: self.backend.step_solver(result.phi[k], u_box, self.objective, u_nom)  # noqa: E731
+        if self.relaxation == "eq15":
+            solver = None if fallback else eq15()
+        else:
             target = self.backend.difference(result.sets[k + 1])(self._w_bar(k), final=True)
-            box = problem.spec.inputs if input_set == "U" else u_box
-            primary = (self.backend.step_solver(target, box, objective, u_nom)
-                       if target is not None else fallback)
-            self._primary.append(primary)
-            self._fallback.append(fallback if target is not None else None)
+            if target is None:  # the relaxation's difference is empty: eq. (15) only
+                solver = None if fallback else eq15()
+            elif fallback:
+                solver = eq15()
+            else:
+                box = problem.spec.inputs if self.input_set == "U" else u_box
+                solver = self.backend.step_solver(target, box, self.objective, u_nom)
+        self._cache[key] = solver
+        if len(self._cache) > SOLVER_CACHE:
+            self._cache.popitem(last=False)
+        return solver
 
     def _w_bar(self, k: int) -> np.ndarray:
         """Radius of the subtracted box of the relaxation at step k."""
@@ -126,12 +141,13 @@ class TrackingController:
         x = np.asarray(x, dtype=float)
         if not 0 <= k < self.result.N:
             raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
-        out = self._attempt(self._primary[k], x, k, self.relaxation != "affine", False)
+        out = self._attempt(self.step_solver(k), x, k, self.relaxation != "affine", False)
         if isinstance(out, ControlOutcome):
             return out
         gauge = out
-        if self._fallback[k] is not None:
-            out = self._attempt(self._fallback[k], x, k, True, True)
+        fallback = self.step_solver(k, fallback=True)
+        if fallback is not None:
+            out = self._attempt(fallback, x, k, True, True)
             if isinstance(out, ControlOutcome):
                 return out
             gauge = min(gauge, out)

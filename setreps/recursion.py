@@ -192,7 +192,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
                                         wb, final=True)
         if refined is not None:
             rset, phi = refined, refined_phi
-    return i, rset, phi, wb, radii[i], evaluated, m
+    return i, rset, phi, wb, radii[i].copy(), evaluated, m  # a copy: a view would keep all radii alive
 
 
 def backward_recursion(problem: TrackingProblem, backend: SetBackend,
