@@ -49,10 +49,10 @@ from setreps.backend import LinearEncoding, SetBackend, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
-from setreps.tracking_lp import LinearStepSolver
 
 from .ellipsoid_ops import (
     CONTAINMENT_MARGIN,
+    RESOLUTION,
     ROUNDING_SHRINK,
     DifferenceSDP,
     EllipsoidStepSolver,
@@ -319,7 +319,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
         also the maximum-volume inscribed ellipsoid (``DifferenceSDP``), checked by
         ``ball_image_radius`` and shrunk until it passes; the larger volume is returned.
-        Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box)."""
+        Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box). The callable
+        offers the batched ``empty`` test of the contract (the same test as the call's)."""
         if isinstance(minuend, Parallelotope):
             abs_ginv = np.abs(minuend.Ginv)
 
@@ -329,25 +330,36 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                     return None
                 return Parallelotope(minuend.c, _shrunk(minuend.G * scale))
 
+            lemma6.empty = lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SCALE
             return lemma6
         self._check_ellipsoid(minuend)
         Linv, L, q = minuend.Linv, minuend.L, minuend.q
         col_norms = np.sqrt((Linv**2).sum(axis=0))
+        # resolved(s L, q) of ellipsoid_ops, for every s at once: s sigma_min(L) >= this
+        least = RESOLUTION * (1.0 + np.abs(q).max()) / np.linalg.svd(L, compute_uv=False)[-1]
 
-        def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
+        def homothet(w_bar: np.ndarray) -> tuple[float, np.ndarray, float]:
+            """(s, the distinct vertex images, the slack of the negligible coordinates)."""
             w_bar = np.asarray(w_bar, float)
             reach = w_bar * col_norms  # ||L^{-1} w_i e_i||: what coordinate i can move a point
             small = reach <= NEGLIGIBLE_REACH
             slack = float(reach[small].sum())  # triangle inequality bound of the small part
             images = (Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
-            s = homothetic_scale(images) - slack
-            if s <= MIN_SCALE or not resolved(s * L, q):
+            return homothetic_scale(images) - slack, images, slack
+
+        def empty(s: float) -> bool:
+            return s <= MIN_SCALE or s < least
+
+        def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
+            s, images, slack = homothet(w_bar)
+            if empty(s):
                 return None
             closed = Ellipsoid.from_factor(q, _shrunk(s * L))
             if not (final and self.params["refine"]) or not images.any():
                 return closed  # (a negligible box: the homothet is the maximum-volume set)
             return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
 
+        shrink.empty = lambda w_bars: np.array([empty(homothet(w)[0]) for w in w_bars], dtype=bool)
         return shrink
 
     def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, limit: float,
@@ -480,6 +492,13 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     def volume(self, s: EllipsoidSet) -> float:
         return s.volume()
 
+    def support(self, s: EllipsoidSet, direction: np.ndarray) -> float:
+        """h(l) = l^T q + ||L^T l|| (ellipsoid), l^T c + ||G^T l||_1 (parallelotope): exact."""
+        d = np.asarray(direction, float)
+        if isinstance(s, Ellipsoid):
+            return float(s.support(d))
+        return float(d @ s.c + np.abs(s.G.T @ d).sum())
+
     def center(self, s: EllipsoidSet) -> np.ndarray:
         return s.q if isinstance(s, Ellipsoid) else s.c
 
@@ -509,7 +528,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                     u_nominal: np.ndarray) -> StepSolver:
         """The exact SOCP solver for an ellipsoidal target; the HiGHS LP for a parallelotope."""
         if isinstance(target, Parallelotope):
-            return LinearStepSolver(target.encoding(), input_box, objective, u_nominal)
+            return super().step_solver(target, input_box, objective, u_nominal)
         return EllipsoidStepSolver(target.q, target.Linv, input_box.lo, input_box.hi, objective, u_nominal)
 
     def _solver(self, problem: str, n: int) -> str:

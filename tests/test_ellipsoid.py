@@ -137,6 +137,11 @@ def test_affine_map_support_membership_hull_are_exact(be):
         dirs = directions(rng, n)
         h = E.support(dirs)
         np.testing.assert_allclose(h, support(q, G, dirs), rtol=1e-12, atol=1e-12 * np.abs(q).max())
+        np.testing.assert_allclose([be.support(E, d) for d in dirs[:5]], h[:5], rtol=1e-12, atol=1e-15)
+        P = Parallelotope(q, G)
+        verts = q + box_vertices(np.ones(n)) @ G.T
+        np.testing.assert_allclose([be.support(P, d) for d in dirs[:5]], (verts @ dirs[:5].T).max(axis=0),
+                                   rtol=1e-12)
         pts = be.sample(E, rng, 100)
         assert np.all(oracle_gauge(q, G, pts) <= 1 + TOL)
         np.testing.assert_allclose(oracle_gauge(q, G, pts[:50]), 1.0, rtol=1e-7)  # boundary half
@@ -257,6 +262,15 @@ def check_difference(be, rng, q, G, E, w, final) -> bool:
     lhs = out.support(dirs) + np.abs(dirs) @ w
     assert np.all(lhs <= support(q, G, dirs) + TOL * np.linalg.norm(dirs @ G, axis=1) + 1e-15)
     return True
+
+
+def test_batched_empty_test_agrees_with_the_difference(be):
+    """The contract's optional ``empty(w_bars)``: True exactly where the call returns None."""
+    for rng, q, G, E in cases(12, 40):
+        for s_ in (E, Parallelotope(q, G)):
+            d = be.difference(s_)
+            W = np.array([subtrahend(rng, E) * rng.choice([0.5, 1.0, 1.5]) for _ in range(12)])
+            np.testing.assert_array_equal(d.empty(W), [d(w) is None for w in W])
 
 
 @pytest.mark.parametrize("final", [False, True])
