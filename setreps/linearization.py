@@ -33,6 +33,10 @@ class Linearization:
     B: np.ndarray
     c: np.ndarray
     A_inv: np.ndarray
+    #: per k: rigorous bounds on the rounding of the stored eq. (7) data (see ``linearize``)
+    rounding_const: np.ndarray
+    rounding_A: np.ndarray
+    rounding_B: np.ndarray
 
     def error_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """e(T_x, T_u) of eq. (8), batched over K candidate boxes: rx (K, n), ru (K, m) -> (K, n).
@@ -48,8 +52,10 @@ class Linearization:
         # the corners rounded outward: H_bar must bound the Hessian on all of z + [[-r, r]]
         hbar = self.system.hessian_bounds(np.nextafter(z - r, -np.inf), np.nextafter(z + r, np.inf))
         e = 0.5 * np.einsum("kp,kipq,kq->ki", r, hbar, r)
+        # the float A_k, B_k, c_k are not the exact eq. (7) values: add their rounding bounds
+        e = e + self.rounding_const[k] + rx @ self.rounding_A[k].T + ru @ self.rounding_B[k].T
         d = r.shape[1]
-        return np.nextafter(e * (1.0 + 2.0 * (d * d + 2) * _EPS), np.inf)
+        return np.nextafter(e * (1.0 + 2.0 * (d * d + 4) * _EPS), np.inf)
 
     def disturbance_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. 8), batched like ``error_radius``."""
@@ -69,6 +75,28 @@ def linearize(system: System, traj: NominalTrajectory, spec: ReachAvoidSpec) -> 
             f"Assumption 1: A_{k} = D_x f(x~_{k}, u~_{k}) is singular (condition number {cond[k]:.3g})",
             step=k)
     A_inv = np.linalg.inv(A)
+    rounding_const, rounding_A, rounding_B = _rounding_bounds(system, x, u, A, B, c)
     for arr in (A, B, c, A_inv):
         arr.setflags(write=False)
-    return Linearization(system, traj, np.asarray(spec.w, float), A, B, c, A_inv)
+    return Linearization(system, traj, np.asarray(spec.w, float), A, B, c, A_inv,
+                         rounding_const, rounding_A, rounding_B)
+
+
+def _rounding_bounds(system: System, x: np.ndarray, u: np.ndarray, A: np.ndarray, B: np.ndarray,
+                     c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bounds that make Lemma 5 hold for the stored float A_k, B_k, c_k.
+
+    With the exact values f*, A*, B* at (x~, u~) and the Taylor remainder R (|R| <= e):
+    f(x, u) - (A x + B u + c) = [f* - (A x~ + B u~ + c)] + (A* - A)(x - x~) + (B* - B)(u - u~) + R.
+    Interval evaluation at the nominal points encloses f*, A*, B*; the float evaluation of
+    A x~ + B u~ + c errs by at most gamma_{n+m+1} times its absolute terms. Returns the
+    constant term (N, n) and the entrywise bounds on |A* - A| (N, n, n), |B* - B| (N, n, m).
+    """
+    f_iv, A_iv, B_iv = system.value_enclosures(x, u)
+    lin = np.einsum("kij,kj->ki", A, x) + np.einsum("kij,kj->ki", B, u) + c
+    mags = np.einsum("kij,kj->ki", np.abs(A), np.abs(x)) + np.einsum("kij,kj->ki", np.abs(B), np.abs(u)) + np.abs(c)
+    terms = x.shape[1] + u.shape[1] + 1
+    const = np.maximum(np.abs(f_iv.hi - lin), np.abs(lin - f_iv.lo)) + 2 * terms * _EPS * mags
+    dA = np.maximum(np.abs(A_iv.hi - A), np.abs(A - A_iv.lo))
+    dB = np.maximum(np.abs(B_iv.hi - B), np.abs(B - B_iv.lo))
+    return np.nextafter(const, np.inf), dA, dB

@@ -223,6 +223,28 @@ class System:
         return out
 
     @cached_property
+    def _value_interval(self):
+        z = self.states + self.inputs
+        return compile_interval(list(self.f_exprs) + list(self.jac_x) + list(self.jac_u), z)
+
+    def value_enclosures(self, x: np.ndarray, u: np.ndarray) -> tuple[iv.Interval, iv.Interval, iv.Interval]:
+        """Rigorous enclosures of f, D_x f and D_u f at points (batched: x (K, n), u (K, m)),
+        by interval evaluation on the degenerate boxes {(x, u)}: (K, n), (K, n, n), (K, n, m).
+        They bound the rounding of the float values used for eq. (7)."""
+        x = np.atleast_2d(np.asarray(x, float))
+        u = np.atleast_2d(np.asarray(u, float))
+        cols = [iv.Interval(x[:, i]) for i in range(self.n)] + [iv.Interval(u[:, j]) for j in range(self.m)]
+        encs = self._value_interval(cols)
+        lo = np.stack([e.lo for e in encs], axis=-1)
+        hi = np.stack([e.hi for e in encs], axis=-1)
+        n, m, K = self.n, self.m, x.shape[0]
+
+        def part(a: int, b: int, shape: tuple[int, ...]) -> iv.Interval:
+            return iv.Interval(lo[:, a:b].reshape((K,) + shape), hi[:, a:b].reshape((K,) + shape))
+
+        return part(0, n, (n,)), part(n, n + n * n, (n, n)), part(n + n * n, n + n * n + n * m, (n, m))
+
+    @cached_property
     def hessian_variables(self) -> tuple[int, ...]:
         """Indices into z = (x, u) of the variables the Hessians depend on or couple: the ones
         worth shrinking in Algorithm 1 (delta_sc < 1)."""

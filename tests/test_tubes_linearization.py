@@ -250,7 +250,9 @@ def test_error_radius_batched_and_monotone(problem):
         assert np.array_equal(e[j], lin.error_radius(k, rx[j], ru[j])[0])
     order = np.argsort(s[:, 0])
     assert np.all(np.diff(e[order], axis=0) >= 0), "a larger box gives a larger error box"
-    assert np.all(lin.error_radius(k, 0 * rx[:1], 0 * ru[:1]) <= 1e-300)
+    # a zero box leaves only the rounding bound of the stored eq. (7) data (a few ulps)
+    e0 = lin.error_radius(k, 0 * rx[:1], 0 * ru[:1])[0]
+    assert np.all(e0 >= lin.rounding_const[k]) and np.all(e0 <= 1e-12 * (1 + np.abs(problem.traj.x[k]).max()))
 
 
 def test_error_radius_dubins_closed_form():
@@ -271,7 +273,7 @@ def test_error_radius_dubins_closed_form():
     h34 = 0.01 * np.sin(0.5)
     e1 = 0.5 * (h33 * 0.2**2 + 2 * h34 * 0.2 * 0.5)
     assert e[0] == pytest.approx(e1, rel=1e-12)
-    assert e[2] <= 1e-300
+    assert e[2] <= 1e-14  # the third row is linear: only the rounding bound of eq. (7) remains
 
 
 def test_singular_jacobian_names_k():
