@@ -671,67 +671,78 @@ def _check_steps(run: LoadedRun, gauges: list, controller_fn: Callable[[], Any],
     return checked
 
 
-def _rollout(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
-             z: np.ndarray, kind: str, tag: dict[str, Any]) -> None:
-    """One closed loop from z under disturbances of ``kind``; violations go to ``findings``."""
+def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
+              count: int, show: bool) -> int:
+    """``count`` closed loops z_{k+1} = f(z_k, mu(z_k, k)) + w_k with the run's controller,
+    cycling through DISTURBANCES, from points of Lambda_0 (the first of each kind from x~_0),
+    advanced in lockstep over k (the controller keeps the step solvers of the current k).
+    Checks z_k in Xo \\ Xu and in Lambda_k for every k, the input in U, and z_N in Xt; a
+    controller failure ends that rollout. Returns how many rollouts had a violation."""
     system, spec, N = run.study.system, run.study.spec, run.N
     w = np.asarray(spec.w, float)
     u_tol = BOX_TOL * (1 + float(np.abs(spec.inputs.hi).max()))
+    kinds = [DISTURBANCES[r % len(DISTURBANCES)] for r in range(count)]
+    Z = run.backend.sample(run.sets[0], rng, count) if count else np.zeros((0, run.traj.n))
+    Z = np.array(Z, float)
+    Z[:len(DISTURBANCES)] = run.traj.x[0]
+    live = np.ones(count, bool)
+    bad = np.zeros(count, bool)
 
-    def visit(k: int, z: np.ndarray) -> None:
+    def report(r: int, check: str, k: int, z: np.ndarray | None, detail: str) -> None:
+        findings.violation(check, k, z, detail, rollout=r, disturbance=kinds[r])
+        bad[r] = True
+
+    def visit(r: int, k: int, z: np.ndarray) -> None:
         if not spec.is_safe(z):
-            findings.violation("rollout_unsafe", k, z, f"z_{k} is not in Xo \\ Xu", **tag)
+            report(r, "rollout_unsafe", k, z, f"z_{k} is not in Xo \\ Xu")
         value = gauges[k](z)
         if k > 0:  # z_0 is a sampled point of Lambda_0, often on its boundary by construction
             findings.margin("rollouts", 1.0 - value)
         if value > 1.0 + GAUGE_TOL:
-            findings.violation("rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})", **tag)
+            report(r, "rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})")
 
-    visit(0, z)
-    for k in range(N):
+    def advance(r: int, k: int) -> None:
+        z = Z[r]
         try:
             u = controller.solve(z, k).u
         except (ControllerError, SolverError) as exc:
-            findings.violation("rollout_controller", k, z, f"{type(exc).__name__}: {exc}", **tag)
+            report(r, "rollout_controller", k, z, f"{type(exc).__name__}: {exc}")
+            live[r] = False
             return
         if not spec.inputs.contains(u, tol=u_tol):
-            findings.violation("rollout_input", k, z, f"input {u.tolist()} outside U", **tag)
+            report(r, "rollout_input", k, z, f"input {u.tolist()} outside U")
         y = system.f_point(z, u)
-        if kind == "uniform":
+        if kinds[r] == "uniform":
             v = rng.uniform(-w, w)
-        elif kind == "vertex":
+        elif kinds[r] == "vertex":
             v = w * rng.choice((-1.0, 1.0), size=w.size)
         else:
             _, grad = gauges[k + 1].exact(y)
             v = w if grad is None else w * np.where(grad < 0, -1.0, 1.0)
-        z = y + v
-        visit(k + 1, z)
-    if not spec.target.contains(z):
-        findings.violation("rollout_target", N, z, f"z_{N} is not in Xt", **tag)
+        Z[r] = y + v
+        visit(r, k + 1, Z[r])
 
+    def guarded(step: Callable[[], None], r: int, k: int) -> None:
+        try:
+            step()
+        except SolverError as exc:  # the certifier's own LP failed: the state is undecided
+            report(r, "undecided", k, Z[r], f"rollout check: {exc}")
+            live[r] = False
 
-def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng: np.random.Generator,
-              count: int, show: bool) -> int:
-    """``count`` closed loops with the run's controller, cycling through DISTURBANCES, from
-    points of Lambda_0 (the first of each kind from x~_0); returns how many had a violation."""
-    kinds = [DISTURBANCES[r % len(DISTURBANCES)] for r in range(count)]
-    starts = run.backend.sample(run.sets[0], rng, count) if count else np.zeros((0, run.traj.n))
-    starts[:len(DISTURBANCES)] = run.traj.x[0]
-    bad = 0
-    iterator: Any = range(count)
+    for r in range(count):
+        guarded(lambda: visit(r, 0, Z[r]), r, 0)
+    steps: Any = range(N)
     if show:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc="certify: rollouts", unit="rollout", leave=False)
-    for r in iterator:
-        before = findings.total
-        tag = {"rollout": r, "disturbance": kinds[r]}
-        try:
-            _rollout(run, gauges, controller, findings, rng, np.array(starts[r], float), kinds[r], tag)
-        except SolverError as exc:
-            findings.violation("undecided", -1, None, f"rollout {r}: {exc}", **tag)
-        bad += findings.total > before
-    return bad
+        steps = tqdm(steps, desc=f"certify: {count} rollouts", unit="k", leave=False)
+    for k in steps:
+        for r in np.flatnonzero(live):
+            guarded(lambda: advance(r, k), r, k)
+    for r in np.flatnonzero(live):
+        if not spec.target.contains(Z[r]):
+            report(r, "rollout_target", N, Z[r], f"z_{N} is not in Xt")
+    return int(bad.sum())
 
 
 def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progress: bool | None = None,
