@@ -96,6 +96,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_certify(args: argparse.Namespace) -> int:
+    from .certify import certify_run, format_report
+
+    report = certify_run(args.run_dir, rollouts=args.rollouts, seed=args.seed)
+    print(format_report(report))
+    return 0 if report.get("violations", 1) == 0 else 1
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -150,6 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fresh", action="store_true", help="recompute the runs even if cached")
     f.add_argument("--jobs", type=int, help="parallel runs")
     f.set_defaults(func=_cmd_figs)
+
+    ce = sub.add_parser("certify", help="independently check a computed chain (RUN_DIR of setreps run)")
+    ce.add_argument("run_dir", help="an output folder of `setreps run`")
+    ce.add_argument("--rollouts", type=int, default=10000, help="closed-loop rollouts (default 10000)")
+    ce.add_argument("--seed", type=int, default=0)
+    ce.set_defaults(func=_cmd_certify)
 
     bb = sub.add_parser("bench", help="the benchmark suite (times next to in-process baselines)")
     bb.add_argument("--quick", action="store_true", help="Dubins only, one repeat")
