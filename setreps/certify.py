@@ -269,28 +269,37 @@ def _residual(model: HighsModel, x: np.ndarray) -> float:
     return float(np.nanmax(rows))
 
 
-def _checked_solution(model: HighsModel, where: str) -> np.ndarray | None:
-    """The optimal point (None if infeasible), checked against every row (polished once if
-    HiGHS's point misses by more than FEASIBILITY_TOL). A status other than optimal or
-    infeasible from the warm start (HiGHS's "Unknown" after a degenerate basis) is retried once
-    from scratch; a second failure is a SolverError."""
-    try:
-        res = model.solve()
-    except SolverError:
+def _solve(model: HighsModel, cost: np.ndarray, where: str) -> tuple[np.ndarray | None, bool]:
+    """(optimal point, True if it comes from ``model`` so that its row duals are valid), or
+    (None, True) if the LP is infeasible. The warm-started model's point is checked against
+    every row (polished once if it misses by more than FEASIBILITY_TOL); if HiGHS gives no
+    usable answer (status "Unknown" after a degenerate basis, or at the model's tight
+    tolerances), it is retried from scratch, then solved one-shot by ``setreps.lp.solve_lp``
+    (default tolerances, its own residual check). A failure of that is a SolverError."""
+    for _ in range(2):
+        try:
+            res = model.solve()
+        except SolverError:
+            model.h.clearSolver()
+            continue
+        if res.status == "infeasible":
+            return None, True
+        if res.optimal:
+            if _residual(model, res.x) <= FEASIBILITY_TOL:
+                return res.x, True
+            polished = model.polish()
+            if polished is not None and _residual(model, polished) <= FEASIBILITY_TOL:
+                return polished, True
         model.h.clearSolver()
-        res = model.solve()
+    eq = model.rl == model.ru
+    up, low = ~eq & np.isfinite(model.ru), ~eq & np.isfinite(model.rl)
+    res = solve_lp(cost, np.vstack([model.A[up], -model.A[low]]), np.r_[model.ru[up], -model.rl[low]],
+                   model.A[eq], model.ru[eq], lb=model.lb, ub=model.ub, where=f"{where} (one-shot)")
     if res.status == "infeasible":
-        return None
+        return None, False
     if not res.optimal:
         raise SolverError(f"{where}: {res.status}", status=res.status)
-    x = res.x
-    if _residual(model, x) > FEASIBILITY_TOL:
-        polished = model.polish()
-        if polished is None or _residual(model, polished) > FEASIBILITY_TOL:
-            raise SolverError(f"{where}: the solver's point violates its constraints by "
-                              f"{_residual(model, x):.3g}", status="residual")
-        x = polished
-    return x
+    return res.x, False
 
 
 class GaugeLP:
@@ -348,7 +357,7 @@ class GaugeLP:
         ub = np.r_[1.0 / MIN_GAUGE, np.full(m, np.inf), np.tile(mu_hi, V)]
         cost = np.zeros(nv)
         cost[self.it] = -1.0
-        self.rows_v = rows_v
+        self.rows_v, self.cost = rows_v, cost
         self.model = HighsModel(cost, A, lo, hi, lb, ub, where="certificate gauge LP")
         self._t_rows = np.arange(V * rows_v)
         self._t_cols = np.zeros(V * rows_v, dtype=int)
@@ -356,14 +365,15 @@ class GaugeLP:
         self._u_cols = np.tile(self.iu, V * rows_v)
 
     def solve(self, z0: np.ndarray, Mz: np.ndarray | None = None) -> tuple[float, np.ndarray | None, np.ndarray | None]:
-        """(s*, u*, gradient of s* in z when V = 1); (inf, None, None) if no s is finite."""
+        """(s*, u*, gradient of s* in z when V = 1 and HiGHS's duals are at hand, else None);
+        (inf, None, None) if no s is finite."""
         z0 = np.atleast_2d(np.asarray(z0, float))
         tcol = (z0 @ self.R.T - self.const).ravel()
         self.model.set_coefficients(self._t_rows, self._t_cols, tcol)
         if self.m:
             RM = self.R @ np.asarray(Mz, float)
             self.model.set_coefficients(self._u_rows, self._u_cols, np.tile(RM.ravel(), self.V))
-        sol = _checked_solution(self.model, "certificate gauge LP")
+        sol, duals = _solve(self.model, self.cost, "certificate gauge LP")
         if sol is None:
             raise SolverError("certificate gauge LP: infeasible although t = 0 is feasible", status="infeasible")
         t = float(sol[self.it])
@@ -371,7 +381,7 @@ class GaugeLP:
             return np.inf, None, None
         u = sol[self.iu] / t if self.m else None
         grad = None
-        if self.V == 1:
+        if self.V == 1 and duals:
             # envelope theorem: d(-t*)/d(coefficient of t in row i) = -dual_i t*, and that
             # coefficient is R_i z; with s = 1/t, ds/dz = -(1/t) sum_i dual_i R_i
             dual = np.asarray(self.model.h.getSolution().row_dual, float)[:self.rows_v]
@@ -388,10 +398,11 @@ class LinearGauge:
         self.se = ScaledEncoding.build(enc, center, radius)
         self.lp = GaugeLP(self.se, 1)
 
-    def exact(self, x: np.ndarray) -> tuple[float, np.ndarray | None]:
-        """(gauge, gradient in x); (inf, None) if no scaling of the set contains x."""
+    def exact(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """(gauge, its gradient in x); inf if no scaling of the set contains x. Where the LP
+        gives no gradient, x - centre stands in (the adversary's sign pattern of BisectionGauge)."""
         s, _, grad = self.lp.solve(self.se.z(x))
-        return s, None if grad is None else grad / self.se.d
+        return s, (np.asarray(x, float) - self.se.c) if grad is None else grad / self.se.d
 
     def __call__(self, x: np.ndarray) -> float:
         return self.exact(x)[0]
@@ -718,7 +729,7 @@ def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng
             v = w * rng.choice((-1.0, 1.0), size=w.size)
         else:
             _, grad = gauges[k + 1].exact(y)
-            v = w if grad is None else w * np.where(grad < 0, -1.0, 1.0)
+            v = w * np.where(grad < 0, -1.0, 1.0)
         Z[r] = y + v
         visit(r, k + 1, Z[r])
 

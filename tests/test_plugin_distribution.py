@@ -165,8 +165,10 @@ def test_every_block_is_exercised():
     for lang, text in doc_blocks():
         first = text.partition("\n")[0]
         assert lang in ("python", "toml", "console"), f"unexpected block language {lang!r}"
+        if lang == "python" and first.startswith("#"):  # else run by test_the_pages_python_runs_as_written
+            assert first.startswith((FILE_MARK, BOX_MARK)), first
         if lang == "toml":
-            assert first.startswith(FILE_MARK) or first.startswith(STUDY_MARK), first
+            assert first.startswith((FILE_MARK, STUDY_MARK)), first
         if lang == "console":
             assert first.startswith("$ setreps"), first
 
@@ -215,7 +217,7 @@ def test_the_pages_python_runs_as_written(in_process, cli_run):
 
     assert load_class("lean_zonotope").__module__ == "setreps_lean.backend"
     namespace: dict = {}
-    snippets = [text for lang, text in doc_blocks() if lang == "python" and not text.startswith(("#", '"""'))]
+    snippets = [text for lang, text in doc_blocks() if lang == "python" and not text.startswith("#")]
     assert len(snippets) == 3
     for text in snippets:
         exec(compile(plugin.localize(text), str(DOC), "exec"), namespace)  # noqa: S102
