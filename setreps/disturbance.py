@@ -15,12 +15,16 @@ which the whole method works with W = s W_1 (Assumption 2 keeps W a centred box)
 
 Monotonicity. Nothing in the method makes the set of good s an interval: Lemma 6 and the
 eq. (12) LP are monotone in W for fixed boxes, but Algorithm 1 picks different boxes for a
-different W and stops at the first decrease of a size heuristic, so a larger W can in principle
-succeed where a smaller one failed. In practice the good s form an interval [0, s*]; the search
-assumes it (a bisection), and then checks it: it evaluates extra points below the largest good
-s and reports every evaluated pair (good s above a bad s) that contradicts it
+different W and stops at the first decrease of a size heuristic, so a larger W can succeed where
+a smaller one failed. The search assumes an interval [0, s*] (a bisection) and checks it: it
+evaluates extra points below the largest good s (``checks``) and any scan the caller asks for
+(``grid``), and reports every evaluated pair (good s above a bad s) that contradicts it
 (``DisturbanceSearch.violations``). ``s_star`` is the largest evaluated s below which every
-evaluated s was good, so it is honest also when the assumption fails.
+evaluated s was good, so it is honest also when the assumption fails (it can then only drop
+when more points are evaluated). On the external Dubins problems the good s were an interval
+on every point evaluated. On the planar quadrotor they are not: its 1192-step chain is
+chaotic (a one-ulp change of W changes Algorithm 1's choices some 500 steps later and flips the
+verdict), so there the answer is a scan, see paper_figs/quadrotor_disturbance.md.
 
 Bracketing. s = 0 first (a backend that fails with W = 0 has no largest s), then ``s_max``;
 while no good s > 0 is known, s steps down by ``DECADE`` (to ``s_min``); then geometric
@@ -58,7 +62,7 @@ from .studyfile import Study, load_study
 DECADE = 10.0
 #: Default lower end of the search: s_min = s_max * S_MIN_RATIO (below it, s* is "< s_min").
 S_MIN_RATIO = 1e-6
-#: Disturbance modes of the rollouts (plus one zero-disturbance rollout per initial mode).
+#: Disturbance modes of the rollouts, alternating (with W = {0} both are the zero sequence).
 ROLLOUT_MODES = ("uniform", "vertex")
 #: Initial states of the rollouts: x~_0, then points of Lambda_0 (extreme and random).
 ROLLOUT_INITIALS = ("nominal", "lambda0")
@@ -121,8 +125,8 @@ def evaluate_scale(study: Study | str | Path, backend: str, s: float, *,
                    unit: Sequence[float] | np.ndarray | None = None,
                    rollouts: int = 3, seed: int = 0) -> dict[str, Any]:
     """Run the method with W = s W_1 once and judge it (the three conditions of the module
-    docstring). ``rollouts`` rollouts start from x~_0 and as many from points of Lambda_0
-    (each group: one without disturbance, then uniform and vertex disturbances alternately).
+    docstring). ``rollouts`` rollouts start from x~_0 and as many from points of Lambda_0,
+    each group with uniform and vertex disturbances alternately (rollouts >= 2 tries both).
 
     Returns one row of the evaluations table: s, outcome (a key of ``OUTCOMES``), feasible,
     step (the failing k, if any), brs_seconds (wall), run_cpu_seconds, rollout_cpu_seconds,
@@ -164,7 +168,8 @@ def evaluate_scale(study: Study | str | Path, backend: str, s: float, *,
         return row
     cpu0 = time.process_time()
     reports = [run_rollouts(run.controller, rollouts, seed=seed + i, modes=ROLLOUT_MODES,
-                            initial=initial) for i, initial in enumerate(ROLLOUT_INITIALS)]
+                            initial=initial, include_zero=False)
+               for i, initial in enumerate(ROLLOUT_INITIALS)]
     row["rollout_cpu_seconds"] = time.process_time() - cpu0
     safe = np.concatenate([r.safe for r in reports])
     reached = np.concatenate([r.reached for r in reports])
@@ -227,6 +232,8 @@ class DisturbanceSearch:
         return {
             "backend": self.backend, "method": self.label,
             "largest_s": self.s_star, "s_fail": self.s_fail,
+            "largest_good_s": max((float(v) for v in self.evaluations.loc[self.evaluations["feasible"], "s"]),
+                                  default=None),
             "w_max_at_s_star": None if self.s_star is None else float(self.s_star * self.unit.max()),
             "brs_seconds": best.get("brs_seconds"), "run_cpu_seconds": best.get("run_cpu_seconds"),
             "inscribed_radius_lambda0": best.get("inscribed_radius"),
@@ -273,7 +280,8 @@ def _verdict(evals: list[dict[str, Any]]) -> tuple[float | None, float | None, b
 def largest_disturbance(study: Study | str | Path, backend: str,
                         backend_options: dict[str, Any] | None = None, *, s_max: float, tol: float,
                         rollouts: int, seed: int, unit: Sequence[float] | np.ndarray | None = None,
-                        s_min: float | None = None, checks: int = 1, label: str | None = None,
+                        s_min: float | None = None, checks: int = 1,
+                        grid: Sequence[float] = (), label: str | None = None,
                         log: Any = None) -> DisturbanceSearch:
     """The largest s in [0, s_max] for which the method works with W = s W_1 (module docstring).
 
@@ -296,6 +304,9 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         lower end of the downward decade steps (default s_max * S_MIN_RATIO).
     checks:
         monotonicity checks: s_ok * 2^-j, j = 1..checks, evaluated after the bisection.
+    grid:
+        further s values evaluated at the end (a scan of the transition, see the module
+        docstring); they enter the verdict like every other evaluation.
     label:
         the method's name in the tables.
     log:
@@ -308,6 +319,9 @@ def largest_disturbance(study: Study | str | Path, backend: str,
     rollouts = _check_count(rollouts, "rollouts", 1)
     seed = _check_count(seed, "seed", 0)
     checks = _check_count(checks, "checks", 0)
+    grid = [float(g) for g in grid]
+    if any(not math.isfinite(g) or g < 0 for g in grid):
+        raise InputError(f"largest_disturbance: grid values must be finite and >= 0, got {grid}")
     s_min = s_max * S_MIN_RATIO if s_min is None else _check_positive(s_min, "s_min")
     if s_min >= s_max:
         raise InputError(f"largest_disturbance: s_min = {s_min} must be below s_max = {s_max}")
@@ -338,6 +352,8 @@ def largest_disturbance(study: Study | str | Path, backend: str,
             lo, hi = (s, hi) if good(s) else (lo, s)
         for j in range(1, checks + 1 if lo > 0.0 else 1):
             good(lo * 2.0 ** -j)
+        for g in grid:
+            good(g)
     s_star, s_fail, monotone, violations = _verdict(evals)
     table = pd.DataFrame(evals)
     table.insert(0, "order", np.arange(len(table)))
@@ -346,7 +362,7 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         evaluations=table, s_star=s_star, s_fail=s_fail, monotone=monotone,
         violations=violations, cpu_seconds=time.process_time() - cpu0,
         settings={"s_max": s_max, "s_min": s_min, "tol": tol, "rollouts": rollouts, "seed": seed,
-                  "checks": checks, "backward": dict(study.backward),
+                  "checks": checks, "grid": grid, "backward": dict(study.backward),
                   "nominal": str(study.nominal.get("file", study.nominal.get("planner")))})
 
 
@@ -373,6 +389,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--rollouts", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--checks", type=int, default=1)
+    ap.add_argument("--grid", help="JSON list of further s values to evaluate")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
 
@@ -392,7 +409,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     search = largest_disturbance(study, args.backend, pairs(args.option, "option"), s_max=args.s_max,
                                  tol=args.tol, rollouts=args.rollouts, seed=args.seed,
                                  unit=None if args.unit is None else json.loads(args.unit),
-                                 s_min=args.s_min, checks=args.checks, label=args.label, log=sys.stderr)
+                                 s_min=args.s_min, checks=args.checks,
+                                 grid=json.loads(args.grid) if args.grid else (), label=args.label,
+                                 log=sys.stderr)
     search.write(args.out)
     print(json.dumps(search.summary(), default=str))
     return 0

@@ -145,6 +145,18 @@ def test_non_monotone_is_detected(monkeypatch, quad):
     assert res.s_star < res.s_fail
 
 
+def test_grid_points_enter_the_verdict(monkeypatch, quad):
+    """A scan (``grid``) that hits a bad s below the bisection's s_ok lowers s* to the
+    largest good s below it and is reported as a violation."""
+    _fake(monkeypatch, lambda s: s <= 0.37 and not 0.01 < s < 0.02)
+    res = largest_disturbance(quad, "zonotope", s_max=1.0, tol=0.1, rollouts=1, seed=0, checks=0,
+                              grid=[0.005, 0.015])
+    assert res.s_fail == 0.015 and res.s_star == 0.005 and not res.monotone
+    assert res.summary()["largest_good_s"] > 0.3
+    with pytest.raises(InputError):
+        largest_disturbance(quad, "zonotope", s_max=1.0, tol=0.1, rollouts=1, seed=0, grid=[-1.0])
+
+
 def test_w0_failure_gives_none(monkeypatch, quad):
     seen = _fake(monkeypatch, lambda s: False)
     res = largest_disturbance(quad, "zonotope", s_max=1.0, tol=0.1, rollouts=1, seed=0)
