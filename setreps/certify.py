@@ -709,6 +709,7 @@ def _rollouts(run: LoadedRun, gauges: list, controller, findings: _Findings, rng
         value = gauges[k](z)
         if k > 0:  # z_0 is a sampled point of Lambda_0, often on its boundary by construction
             findings.margin("rollouts", 1.0 - value)
+            findings.margin(f"rollouts_{kinds[r]}", 1.0 - value)
         if value > 1.0 + GAUGE_TOL:
             report(r, "rollout_outside", k, z, f"z_{k} is not in Lambda_{k} (gauge {value:.6g})")
 
@@ -771,7 +772,8 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
     a fraction of the box's radius; ``unsafe``: the smallest relative growth of a Lambda_k
     that would reach an unsafe box; ``initial``, ``steps``, ``rollouts``: 1 - gauge (x~_0 in
     Lambda_0; the robust next state f(x, u) + W in Lambda_{k+1}; rollout states z_k, k >= 1, in
-    Lambda_k). ``worst_margin`` is the smallest of the last two.
+    Lambda_k, also by disturbance kind as ``rollouts_uniform`` etc.). ``worst_margin`` is the
+    smaller of ``steps`` and ``rollouts``.
     """
     if int(rollouts) < 0 or int(samples_per_step) < 0:
         raise InputError(f"certify: rollouts and samples_per_step must be >= 0, got {rollouts}, {samples_per_step}")

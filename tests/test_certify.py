@@ -91,6 +91,8 @@ def test_a_real_run_is_certified(clean_report, zono_run):
     for key in ("operating", "state_box", "target", "input_box"):
         assert margins[key] >= -BOX_TOL, key
     assert margins["unsafe"] > 0
+    # the adversary pushes at least as hard as uniform noise (its worst state is no deeper inside)
+    assert margins["rollouts_adversarial"] <= margins["rollouts_uniform"]
     assert r["worst_margin"] == min(margins["steps"], margins["rollouts"]) >= -GAUGE_TOL
     assert set(r["seconds"]) >= {"load", "sets", "steps", "rollouts", "total"}
     on_disk = json.loads((zono_run / "certificate.json").read_text())
