@@ -56,7 +56,8 @@ DEAD_FACTOR = 1e-12
 #: ``eliminate_constraints`` keeps every factor at least this fraction of the largest uniform
 #: shrink (the role of alpha_min in eq. 12).
 ELIMINATION_FLOOR = 0.5
-#: ``eliminate_private`` removes a row only if its certificate shows max |slack| <= 1 - this.
+#: ``eliminate_private`` frees a slack only if its certificate shows max |slack| <= u (1 - this),
+#: u the slack's current bound.
 ELIMINATION_MARGIN = 1e-9
 #: ``eliminate_private`` keeps a certified inscribed box of this fraction of the radius it
 #: started from (per call).

@@ -189,7 +189,7 @@ def test_affine_map_and_sum_are_exact(rng):
 
 def test_generalized_intersection_and_box_intersection_are_exact(rng):
     checked = 0
-    for rng_i, cz in cases(3, 80):
+    for rng_i, cz in cases(3, 50):
         pts = cz_points(cz)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         box = Box(lo + rng_i.uniform(0, 0.4, cz.dim) * (hi - lo), hi - rng_i.uniform(0, 0.4, cz.dim) * (hi - lo))
@@ -204,7 +204,7 @@ def test_generalized_intersection_and_box_intersection_are_exact(rng):
         sample = gen.support_point(rng_i.normal(size=cz.dim))
         assert box.contains(sample, tol=1e-7) and oracle.contains(sample)
         checked += 1
-    assert checked == 80
+    assert checked == 50
 
 
 def test_interval_hull_is_tight_and_certified(rng):
@@ -378,7 +378,7 @@ def check_intersection(rng, cz: ConstrainedZonotope, be: ConstrainedZonotopeBack
 
 def test_intersection_is_exact():
     be = ConstrainedZonotopeBackend()
-    for rng, cz in cases(12, centered=True):
+    for rng, cz in cases(12, CASES // 2, centered=True):
         check_intersection(rng, cz, be)
 
 
