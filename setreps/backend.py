@@ -233,22 +233,26 @@ class SetBackend(abc.ABC, Generic[S]):
                 "tags": {op: Tag(t).value for op, t in self.tags.items()}, "params": self.params}
 
 
+def check_tags(name: str, tags: object) -> None:
+    """Refuse declared tags that are missing or not allowed for the recursion (exact or inner)."""
+    if not isinstance(tags, Mapping):
+        raise ContractError(f"backend {name!r} declares no operator tags")
+    for op, allowed in ALLOWED_TAGS.items():
+        if op not in tags:
+            raise ContractError(f"backend {name!r} declares no tag for {op!r}")
+        try:
+            tag = Tag(tags[op])
+        except ValueError:
+            raise ContractError(f"backend {name!r}: tag {tags[op]!r} of {op!r} is not a Tag") from None
+        if tag not in allowed:
+            raise ContractError(
+                f"backend {name!r}: {op!r} is declared {tag.value}; the recursion accepts "
+                f"only {sorted(t.value for t in allowed)} (an outer step voids Theorem 8)")
+
+
 def check_contract(backend: object) -> SetBackend:
     """Refuse a backend whose declared tags are missing or not allowed (exact or inner)."""
     if not isinstance(backend, SetBackend):
         raise ContractError(f"{backend!r} is not a setreps.backend.SetBackend")
-    tags = getattr(backend, "tags", None)
-    if not isinstance(tags, Mapping):
-        raise ContractError(f"backend {getattr(backend, 'name', backend)!r} declares no operator tags")
-    for op, allowed in ALLOWED_TAGS.items():
-        if op not in tags:
-            raise ContractError(f"backend {backend.name!r} declares no tag for {op!r}")
-        try:
-            tag = Tag(tags[op])
-        except ValueError:
-            raise ContractError(f"backend {backend.name!r}: tag {tags[op]!r} of {op!r} is not a Tag") from None
-        if tag not in allowed:
-            raise ContractError(
-                f"backend {backend.name!r}: {op!r} is declared {tag.value}; the recursion accepts "
-                f"only {sorted(t.value for t in allowed)} (an outer step voids Theorem 8)")
+    check_tags(getattr(backend, "name", repr(backend)), getattr(backend, "tags", None))
     return backend

@@ -1,7 +1,8 @@
 """The ``setreps`` command line: a thin layer over the Python API.
 
 Exit codes: 0 success, 1 the computation ran but failed its goal (an empty backward set, an
-unsafe rollout, a controller failure), 2 bad input (study file, options, data).
+unsafe rollout, a controller failure), 2 bad input (study file, options, data, or a backend
+that breaks the contract).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .errors import InputError, SetrepsError, StudyFileError
+from .errors import ContractError, InputError, SetrepsError, StudyFileError
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -122,6 +123,8 @@ def _cmd_backends(args: argparse.Namespace) -> int:
             print(f"    {op:<24} {tag}")
         if e.get("options"):
             print(f"    options: {e['options']}")
+        if e.get("contract_error"):
+            print(f"    REFUSED by the recursion: {e['contract_error']}")
     return 0
 
 
@@ -180,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except InputError as exc:
+    except (InputError, ContractError) as exc:  # bad input, or a backend that breaks the contract
         _report(exc)
         return 2
     except SetrepsError as exc:

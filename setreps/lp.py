@@ -30,6 +30,8 @@ from .errors import SolverError
 FEASIBILITY_TOL = 1e-7
 #: HiGHS feasibility tolerances of persistent models (``HighsModel``), below FEASIBILITY_TOL.
 MODEL_TOL = 1e-9
+#: HiGHS's default feasibility tolerances (the retry of ``HighsModel.solve``).
+DEFAULT_TOL = 1e-7
 INF = highspy.kHighsInf
 
 _state = threading.local()
@@ -255,7 +257,18 @@ class HighsModel:
         self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), np.asarray(cost, float))
 
     def solve(self) -> LPResult:
-        return _run(self.h, self.where, self.ncols)
+        """Solve from the current basis; if HiGHS gives up at MODEL_TOL (status unknown), try
+        once more at its default tolerances before reporting a SolverError."""
+        try:
+            return _run(self.h, self.where, self.ncols)
+        except SolverError:
+            self.h.setOptionValue("primal_feasibility_tolerance", DEFAULT_TOL)
+            self.h.setOptionValue("dual_feasibility_tolerance", DEFAULT_TOL)
+            try:
+                return _run(self.h, self.where, self.ncols)
+            finally:
+                self.h.setOptionValue("primal_feasibility_tolerance", MODEL_TOL)
+                self.h.setOptionValue("dual_feasibility_tolerance", MODEL_TOL)
 
     def polish(self) -> np.ndarray | None:
         """The vertex of the current optimal basis, recomputed in double precision: nonbasic

@@ -13,7 +13,7 @@ from __future__ import annotations
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from .backend import SetBackend, check_contract
+from .backend import SetBackend, check_contract, check_tags
 from .errors import BackendLoadError, ContractError, UnknownBackendError
 
 GROUP = "setreps.backends"
@@ -67,9 +67,15 @@ def describe_all() -> list[dict[str, Any]]:
     for name, ep in sorted(registered().items()):
         try:
             cls = load_class(name)
-            out.append({"name": name, "target": ep.value, "description": cls.description,
-                        "tags": {op: getattr(t, "value", t) for op, t in cls.tags.items()},
-                        "options": dict(cls.options)})
         except (BackendLoadError, ContractError) as exc:
             out.append({"name": name, "target": ep.value, "error": str(exc)})
+            continue
+        entry = {"name": name, "target": ep.value, "description": cls.description,
+                 "tags": {op: getattr(t, "value", t) for op, t in getattr(cls, "tags", {}).items()},
+                 "options": dict(cls.options)}
+        try:
+            check_tags(name, getattr(cls, "tags", None))
+        except ContractError as exc:
+            entry["contract_error"] = str(exc)
+        out.append(entry)
     return out

@@ -238,8 +238,8 @@ def test_an_outer_tag_is_refused_by_setreps_run(plugin):
     out = plugin.tmp / "bloated_out"
     done = plugin.setreps(["run", str(plugin.study), "--backend", "bloated_zonotope", "--rollouts", "2",
                            "--out", str(out)])
-    # ContractError is a SetrepsError but not an InputError: the CLI's exit status 1
-    assert done.returncode == 1, done.stdout + done.stderr
+    # a backend that breaks the contract is bad input: exit status 2
+    assert done.returncode == 2, done.stdout + done.stderr
     assert "ContractError" in done.stderr
     assert "backend 'bloated_zonotope': 'minkowski_sum' is declared outer" in done.stderr
     assert not out.exists()
