@@ -683,26 +683,35 @@ class _HullModels:
         self._cols = np.arange(q)
         self._fresh = True
 
-    def radii(self, ub: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True):
         """For S = {C y : A_eq y = b, |C y| <= r, |y| <= ub}: (lo, hi, reach), where lo, hi are
         the LP values of min/max of each coordinate (the hull, for ``size``) and reach_i is a
         certified upper bound of max |x_i| over S (LP duality with the exact arrays), computed
-        only where the LP value stays below r_i (elsewhere reach_i = r_i). None if S is empty."""
-        lo, hi, reach = np.empty(self.n), np.empty(self.n), r.astype(float).copy()
+        only where the LP value stays below r_i (elsewhere reach_i = r_i). None if S is empty.
+
+        Without ``need_hull``, a coordinate whose outer bound (|C| ub)_i (the constraints
+        ignored) is at most r_i gets reach_i = that bound and no LP (lo_i = hi_i = nan)."""
+        lo, hi, reach = np.full(self.n, np.nan), np.full(self.n, np.nan), r.astype(float).copy()
+        cheap = np.abs(self.C) @ ub
+        first: HighsModel | None = None
         for i, models in enumerate(self.models):
+            if not need_hull and cheap[i] <= r[i]:
+                reach[i] = cheap[i]
+                continue
             vals, bounds = [], []
             for sign, model in zip(self.signs, models):
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
-                if self._fresh and model is not self.models[0][0]:
+                if self._fresh and first is not None:
                     # same rows and bounds, another objective: start from the first model's
                     # optimal basis (primal feasible) instead of a cold start
-                    model.h.setBasis(self.models[0][0].h.getBasis())
+                    model.h.setBasis(first.h.getBasis())
                 res = solve_model(model)
                 if res.status == "infeasible":
                     return None
                 if not res.optimal:
                     raise SolverError(f"constrained zonotope hull LP: {res.status}", status=res.status)
+                first = model if first is None else first
                 val = -res.objective
                 vals.append(val)
                 if val < r[i] * (1.0 - ACTIVE_TOL):
@@ -712,7 +721,8 @@ class _HullModels:
             hi[i] = vals[0]
             lo[i] = -vals[0] if self.symmetric else -vals[1]
             reach[i] = min(r[i], max(bounds))
-        self._fresh = False
+        if first is not None:
+            self._fresh = False
         return lo, hi, reach
 
     def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray) -> float:
@@ -879,18 +889,22 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         r = box.radius - offset
         if (r <= 0).any():
             return None
-        hull = self._candidate_hull(s, r)
+        need_hull = self.params["size"] == "hull_product"
+        hull = self._candidate_hull(s, r, need_hull)
         if hull is None:
             return None
         lo, hi, reach = hull
         rows = np.flatnonzero(reach >= r)
         out = s.intersect_coordinates(rows, r[rows])
-        out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        if need_hull:
+            out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
         return out
 
-    def _candidate_hull(self, s: ConstrainedZonotope, r: np.ndarray):
-        """Hull offsets of s intersected with s.c + [[-r, r]], by the step's persistent models
-        when s comes from this step's difference, else by a one-off model."""
+    def _candidate_hull(self, s: ConstrainedZonotope, r: np.ndarray, need_hull: bool = True):
+        """Hull offsets of s intersected with s.c + [[-r, r]] (``_HullModels.radii``), by the
+        step's persistent models when s comes from this step's difference, else by a one-off
+        model. Without ``need_hull`` (size "inscribed") the coordinates that the outer bound
+        |G| 1 shows to be inside the box get no LP."""
         tr = _trace(s)
         if tr is not None and tr[0] == "sum":
             _, ref, d, p_phi, M, Gz = tr
@@ -899,9 +913,9 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             if models is not None:
                 scale = _parallel_scale(Gz, ctx._key[1])
                 if scale is not None:
-                    return models.radii(np.r_[d, scale], r)
+                    return models.radii(np.r_[d, scale], r, need_hull)
         models = _HullModels(s.G, s.A, s.b, symmetric=s.is_centered)
-        return models.radii(np.ones(s.num_generators), r)
+        return models.radii(np.ones(s.num_generators), r, need_hull)
 
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
         from .cz_reduction import reduce_cz

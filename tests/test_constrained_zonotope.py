@@ -376,9 +376,10 @@ def check_intersection(rng, cz: ConstrainedZonotope, be: ConstrainedZonotopeBack
         assert abs(out.support(l) - box_support(oracle, box, l)) <= 1e-6 * scale
 
 
-def test_intersection_is_exact():
-    be = ConstrainedZonotopeBackend()
-    for rng, cz in cases(12, CASES // 2, centered=True):
+@pytest.mark.parametrize("size", ["hull_product", "inscribed"])
+def test_intersection_is_exact(size):
+    be = ConstrainedZonotopeBackend(size=size)
+    for rng, cz in cases(12, CASES // 4, centered=True):
         check_intersection(rng, cz, be)
 
 
