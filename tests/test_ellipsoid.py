@@ -251,8 +251,10 @@ def check_difference(be, rng, q, G, E, w, final) -> bool:
     if np.any(oracle_gauge(q, G, q + verts) >= 1):  # a box vertex outside E: no centred set fits
         assert out is None
         return False
-    if out is None:  # allowed only at the homothetic limit
-        assert ops.homothetic_scale((E.Linv * w) @ ops.orthant_signs(E.dim).T) <= 1e-8
+    if out is None:  # allowed only at the homothetic limit, or below the resolution
+        s = ops.homothetic_scale((E.Linv * w) @ ops.orthant_signs(E.dim).T)
+        thinnest = s * np.linalg.svd(G, compute_uv=False)[-1]
+        assert s <= 1e-8 or thinnest < 1.01 * ops.RESOLUTION * (1 + np.abs(q).max())
         return False
     np.testing.assert_allclose(out.q, q)
     pts = be.sample(out, rng, 40)
