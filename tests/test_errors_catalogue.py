@@ -21,32 +21,16 @@ from setreps.system import System
 from setreps.trajectory import NominalTrajectory
 from setreps.tubes import compute_tubes
 from tests.conftest import external_study, needs_external
+from tests.integrator import integrator_spec, integrator_system, straight_path
 
 # ---------------------------------------------------------------------------------------------
 # A small valid problem (planar integrator) to break in one way at a time
 # ---------------------------------------------------------------------------------------------
 
 
-def system() -> System:
-    return System.from_strings(["x1", "x2"], ["u1", "u2"], ["x1 + u1", "x2 + u2"], name="integrator")
-
-
-def spec(**changes) -> ReachAvoidSpec:
-    boxes = dict(
-        operating=Box([0.0, 0.0], [10.0, 10.0], name="Xo"),
-        unsafe=[Box([4.0, 0.0], [6.0, 3.0], name="Xu1"), Box([4.0, 7.0], [6.0, 10.0], name="Xu2")],
-        target=Box([8.0, 4.0], [9.5, 6.0], name="Xt"),
-        initial=Box([1.0, 5.0], [1.0, 5.0], name="Xi"),
-        inputs=Box([-1.0, -1.0], [1.0, 1.0], name="U"),
-        disturbance=Box([-0.01, -0.01], [0.01, 0.01], name="W"),
-    )
-    boxes.update(changes)
-    return ReachAvoidSpec(**boxes)
-
-
-def path(steps: int = 250) -> np.ndarray:
-    t = np.linspace(0.0, 1.0, steps + 1)[:, None]
-    return np.array([1.0, 5.0]) + t * np.array([8.0, 0.0])
+system = integrator_system
+spec = integrator_spec
+path = straight_path
 
 
 def traj_of(x: np.ndarray) -> NominalTrajectory:
