@@ -61,9 +61,13 @@ CENTER_TOL = 1e-9
 #: by more is redundant (the centre lies in the set, so by convexity the set would reach the
 #: face if it crossed it), and dropping it is exact.
 ACTIVE_TOL = 1e-7
-#: Relative tolerance of the exact 2-D projection: an edge is final when no support point lies
-#: beyond it by more than this (times the polygon's scale).
-PROJECTION_TOL = 1e-9
+#: Relative tolerance of the 2-D projection (for plots): an edge is final when no support point
+#: lies beyond it by more than this times the polygon's size, which bounds the Hausdorff gap.
+#: 1e-3 is below a pixel of any figure and costs ~0.8 s for a 742-generator set (1e-9, exact to
+#: LP precision, ~5 s).
+PROJECTION_TOL = 1e-3
+#: Support directions of the 2-D projection before the edge refinement.
+PROJECTION_DIRECTIONS = 64
 #: Largest number of support LPs spent on one 2-D projection.
 MAX_PROJECTION_LPS = 4000
 #: Relative slack added to the certified upper bounds of the interval hull (rounding of the
@@ -84,6 +88,8 @@ RETRY_TOL = 1e-7
 #: for the core's row-normalized controller LP.
 MODEL_OPTIONS = {"simplex_strategy": 1, "simplex_scale_strategy": 2,
                  "primal_feasibility_tolerance": 1e-7, "dual_feasibility_tolerance": 1e-7}
+#: HiGHS's primal simplex (for models whose objective changes between solves).
+PRIMAL_SIMPLEX = 4
 
 
 def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsModel:
@@ -111,7 +117,7 @@ def solve_model(model: HighsModel) -> LPResult:
     saved = [_option(h, o) for o in keys]
     h.setOptionValue(keys[0], max(RETRY_TOL, saved[0]))
     h.setOptionValue(keys[1], max(RETRY_TOL, saved[1]))
-    h.setOptionValue(keys[2], 1 if saved[2] != 1 else 4)  # the other simplex variant
+    h.setOptionValue(keys[2], 1 if saved[2] != 1 else PRIMAL_SIMPLEX)  # the other simplex variant
     try:
         return model.solve()
     finally:
@@ -485,26 +491,35 @@ class FactorLP:
         self.A, self.b = cz.A, cz.b
         self.model = new_model(np.zeros(p), cz.A, cz.b, cz.b, -np.ones(p), np.ones(p),
                                where="constrained zonotope support LP")
+        # only the cost changes: the last optimal basis stays primal feasible
+        self.model.h.setOptionValue("simplex_strategy", PRIMAL_SIMPLEX)
 
-    def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> LPResult | None:
-        self.model.set_cost(-np.asarray(g, float))
+    def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> tuple[LPResult, float] | None:
+        """Solve max g^T xi with the cost scaled to unit max-norm (HiGHS's tolerances are
+        absolute: a 1e-5 small set would otherwise look dual feasible from the start).
+        Returns the result and the scale."""
+        g = np.asarray(g, float)
+        scale = float(np.abs(g).max()) if g.size else 0.0
+        scale = scale if scale > 0 else 1.0
+        self.model.set_cost(-g / scale)
         res = solve_model(self.model)
         if res.status == "infeasible" and allow_infeasible:
             return None
         if not res.optimal:
             raise SolverError(f"constrained zonotope support LP: {res.status} (empty set?)", status=res.status)
-        return res
+        return res, scale
 
     def maximize(self, g: np.ndarray, allow_infeasible: bool = False) -> np.ndarray | None:
         """The optimal factors xi (a vertex of the factor polytope)."""
-        res = self._solve(g, allow_infeasible)
-        return None if res is None else np.clip(res.x, -1.0, 1.0)
+        out = self._solve(g, allow_infeasible)
+        return None if out is None else np.clip(out[0].x, -1.0, 1.0)
 
     def certified_max(self, g: np.ndarray) -> float:
         """An upper bound on max g^T xi that holds exactly: with the row duals y of the solve,
         g^T xi = (g - A^T y)^T xi + y^T b <= ||g - A^T y||_1 + y^T b for every feasible xi."""
-        res = self._solve(g)
-        y = -np.asarray(self.model.h.getSolution().row_dual, float)
+        g = np.asarray(g, float)
+        res, scale = self._solve(g)
+        y = -np.asarray(self.model.h.getSolution().row_dual, float) * scale
         bound = float(np.abs(g - self.A.T @ y).sum() + y @ self.b)
         primal = float(g @ res.x)
         # HiGHS' sign convention gives the tight certificate; any y gives a valid bound
@@ -676,7 +691,10 @@ class _HullModels:
         rl = np.r_[b, np.full(n, -np.inf)]
         ru = np.r_[b, np.full(n, np.inf)]
         self.signs = (1.0,) if symmetric else (1.0, -1.0)
-        self.models = [[new_model(-s * C[i], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
+        # objectives scaled to unit max-norm (HiGHS's tolerances are absolute; thin sets)
+        norms = np.abs(C).max(axis=1) if q else np.zeros(n)
+        self.cost_scale = np.where(norms > 0, norms, 1.0)
+        self.models = [[new_model(-s * C[i] / self.cost_scale[i], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
                                   where="constrained zonotope hull LP") for s in self.signs] for i in range(n)]
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
@@ -712,10 +730,10 @@ class _HullModels:
                 if not res.optimal:
                     raise SolverError(f"constrained zonotope hull LP: {res.status}", status=res.status)
                 first = model if first is None else first
-                val = -res.objective
+                val = -res.objective * self.cost_scale[i]
                 vals.append(val)
                 if val < r[i] * (1.0 - ACTIVE_TOL):
-                    bounds.append(self._certificate(model, sign * self.C[i], ub, r))
+                    bounds.append(self._certificate(model, sign * self.C[i], ub, r, self.cost_scale[i]))
                 else:
                     bounds.append(np.inf)
             hi[i] = vals[0]
@@ -725,10 +743,12 @@ class _HullModels:
             self._fresh = False
         return lo, hi, reach
 
-    def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray) -> float:
+    def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray,
+                     scale: float) -> float:
         """max g^T y over S <= sum_j ub_j |g_j - (R^T y)_j| + y_eq^T b + sum_i |y_box,i| r_i for
-        any multipliers y of the rows R = [A_eq; C] (the solver's row duals, sign-flipped)."""
-        y = -np.asarray(model.h.getSolution().row_dual, float)
+        any multipliers y of the rows R = [A_eq; C] (the solver's row duals, sign-flipped and
+        scaled back by the objective's scale)."""
+        y = -np.asarray(model.h.getSolution().row_dual, float) * scale
         z = g - self.rows_exact.T @ y
         bound = float(ub @ np.abs(z) + y[:self.nc] @ self.b + np.abs(y[self.nc:]) @ r)
         return bound + HULL_SLACK * (abs(bound) + float(np.abs(g) @ ub))
@@ -1016,13 +1036,16 @@ def _drop_zero_rows(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
 
 
 def project(s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
-    """Exact vertex enumeration of the projection on ``dims`` (counter-clockwise).
+    """The projection on ``dims`` as a counter-clockwise polygon, inside the true projection and
+    within PROJECTION_TOL times its size of it (Hausdorff distance; with a tiny tolerance this
+    is exact vertex enumeration of the projection).
 
-    Start from support points in 8 directions; for each edge of their hull, ask for the support
-    point along its outward normal: if nothing lies beyond the edge (up to PROJECTION_TOL), the
-    edge is an edge of the projection, else the new point splits it. Every vertex returned is
-    the projection of a point of the set, so the polygon is inside the true projection, and
-    equal to it (up to tolerance) when the refinement finishes within MAX_PROJECTION_LPS."""
+    Support points in PROJECTION_DIRECTIONS directions sorted by angle (each LP starts from its
+    neighbour's optimal basis); then, for each edge of their hull, the support point along the
+    edge's outward normal: if nothing lies beyond the edge by more than the tolerance, the edge
+    is final, else the new point splits it. Every vertex is the projection of a point of the
+    set (an LP solution), so the polygon is inner; the edge test bounds the gap. At most
+    MAX_PROJECTION_LPS support LPs (then the polygon is still inner)."""
     idx = list(dims)
     Gp, cp = s.G[idx], s.c[idx]
     lp = s.factor_lp() if s.num_constraints else None
@@ -1032,7 +1055,7 @@ def project(s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
             return cp + Gp @ np.sign(Gp.T @ l2)
         return cp + Gp @ lp.maximize(Gp.T @ l2)
 
-    angles = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    angles = np.linspace(0, 2 * np.pi, PROJECTION_DIRECTIONS, endpoint=False)
     pts = [point(np.array([np.cos(a), np.sin(a)])) for a in angles]
     scale = max(1e-300, float(np.abs(np.array(pts) - cp).max()))
     done: set[tuple] = set()

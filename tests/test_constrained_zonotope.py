@@ -245,16 +245,25 @@ def test_sample_points_are_in_the_set(rng):
         assert_inside(pts, oracle, "sample")
 
 
-def test_projection_is_exact(rng):
+@pytest.mark.parametrize("tol", [None, 1e-10])
+def test_projection_is_inner_and_close(monkeypatch, tol):
+    """Inside the true projection, and within PROJECTION_TOL of it: the area deficit is at most
+    perimeter * tol * size; with a tiny tolerance the vertex enumeration is exact."""
+    import backends.constrained_zonotope as czmod
+
+    if tol is not None:
+        monkeypatch.setattr(czmod, "PROJECTION_TOL", tol)
+    tol = czmod.PROJECTION_TOL
     be = ConstrainedZonotopeBackend()
     for rng_i, cz in cases(7, 40):
         pts = cz_points(cz)[:, :2]
         hull = ConvexHull(pts)
         poly = be.project(cz, (0, 1))
         area = ConvexHull(poly).volume
-        assert abs(area - hull.volume) <= 1e-6 * hull.volume
-        oracle = HRep(pts)
-        assert_inside(poly, oracle, "projection vertex")
+        size = np.abs(poly - cz.c[:2]).max()
+        assert area <= hull.volume * (1 + 1e-9)
+        assert hull.volume - area <= hull.area * tol * size * 1.01 + 1e-9 * hull.volume
+        assert_inside(poly, HRep(pts), "projection vertex")
 
 
 def test_serialization_round_trip(rng):
