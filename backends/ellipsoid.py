@@ -386,7 +386,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             self.stats["difference_sdp_failed"] += 1
             return closed
         refined = Ellipsoid.from_factor(minuend.q, t * L_new)
-        if refined.log_det_factor <= closed.log_det_factor:
+        if refined.log_det_factor <= closed.log_det_factor or not resolved(refined.L, minuend.q):
             self.stats["difference_closed_form_kept"] += 1
             return closed
         self.stats["difference_sdp_used"] += 1
@@ -447,7 +447,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         if t < 1.0:
             self.stats["intersection_sdp_rescaled"] += 1
         refined = Ellipsoid.from_factor(q, t * L_new)
-        if refined.log_det_factor <= closed.log_det_factor:
+        if refined.log_det_factor <= closed.log_det_factor or not resolved(refined.L, q):
             self.stats["intersection_closed_form_kept"] += 1
             return closed
         self.stats["intersection_sdp_used"] += 1
