@@ -206,7 +206,7 @@ def run_controller(run: LoadedRun):
                              "chain cannot come from Theorem 8")
         phi.append(p)
         steps.append(StepRecord(k=k, candidate=-1, candidates_evaluated=0, rx=run.rx[k], ru=run.ru[k],
-                                w_bar=run.w_bar[k], size=float("nan"), size_reduced=float("nan"),
+                                w_bar=run.w_bar[k], size=float("nan"),
                                 complexity={}, complexity_unreduced={}, seconds=0.0))
     result = BackwardResult(be, problem, list(run.sets), phi, steps, 0.0, {"loaded_from": str(run.run_dir)})
     ctl = study.controller

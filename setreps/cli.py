@@ -9,7 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+
+# One BLAS thread per process: the sets are small, the machine's cores go to parallel runs,
+# and multi-threaded OpenBLAS was measured 20-30x slower on a shared 2-core machine. Set
+# before NumPy is imported by any command.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 from pathlib import Path
 from typing import Sequence
 

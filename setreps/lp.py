@@ -219,16 +219,21 @@ class HighsModel:
     changed coefficients and bounds; each solve starts from the previous basis. A dense copy of
     the data is kept for ``polish``."""
 
-    def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP") -> None:
+    #: Options of persistent models: they feed certified inputs, so they solve well inside
+    #: FEASIBILITY_TOL; their rows come normalized (``setreps.tracking_lp``), so HiGHS's own
+    #: scaling is skipped, and from the previous basis the primal simplex re-solves fastest
+    #: (measured on the controller LPs). Models with other data pass their own ``options``.
+    DEFAULT_OPTIONS: dict[str, object] = {
+        "primal_feasibility_tolerance": MODEL_TOL, "dual_feasibility_tolerance": MODEL_TOL,
+        "simplex_scale_strategy": 0, "simplex_strategy": 4}
+
+    def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP",
+                 options: dict[str, object] | None = None) -> None:
         self.where = where
         self.h = new_highs()
-        # re-solved models feed certified inputs: solve well inside FEASIBILITY_TOL. Their
-        # rows come normalized, so HiGHS's own scaling is skipped; from the previous basis the
-        # primal simplex re-solves fastest here (measured on the controller LPs)
-        self.h.setOptionValue("primal_feasibility_tolerance", MODEL_TOL)
-        self.h.setOptionValue("dual_feasibility_tolerance", MODEL_TOL)
-        self.h.setOptionValue("simplex_scale_strategy", 0)
-        self.h.setOptionValue("simplex_strategy", 4)
+        self.options = {**self.DEFAULT_OPTIONS, **(options or {})}
+        for key, value in self.options.items():
+            self.h.setOptionValue(key, value)
         cost = np.asarray(cost, float)
         self.ncols = cost.size
         self.A = np.array(A, dtype=float)
@@ -262,13 +267,14 @@ class HighsModel:
         try:
             return _run(self.h, self.where, self.ncols)
         except SolverError:
-            self.h.setOptionValue("primal_feasibility_tolerance", DEFAULT_TOL)
-            self.h.setOptionValue("dual_feasibility_tolerance", DEFAULT_TOL)
+            keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance")
+            for key in keys:
+                self.h.setOptionValue(key, DEFAULT_TOL)
             try:
                 return _run(self.h, self.where, self.ncols)
             finally:
-                self.h.setOptionValue("primal_feasibility_tolerance", MODEL_TOL)
-                self.h.setOptionValue("dual_feasibility_tolerance", MODEL_TOL)
+                for key in keys:
+                    self.h.setOptionValue(key, self.options[key])
 
     def polish(self) -> np.ndarray | None:
         """The vertex of the current optimal basis, recomputed in double precision: nonbasic

@@ -20,6 +20,8 @@ from .spec import ReachAvoidSpec  # noqa: E402
 if TYPE_CHECKING:
     from .run import RunResult
 
+#: At most this many Lambda_k are drawn in a figure (see ``drawn_steps``).
+MAX_DRAWN_SETS = 150
 COLORS = {"unsafe": "#d62728", "target": "#1f77b4", "nominal": "black", "tube": "#aed6f1",
           "sets": "#7f7f7f", "trajectory": "#ff7f0e"}
 
@@ -102,9 +104,19 @@ def figure_sets(problem, dims: tuple[int, int], polygons: Sequence[np.ndarray],
     return fig
 
 
+def drawn_steps(N: int) -> np.ndarray:
+    """The k whose Lambda_k are drawn: all of them up to MAX_DRAWN_SETS, else evenly spaced
+    ones including 0 and N (neighbouring sets overlap almost entirely; projecting a large
+    constrained zonotope costs many LPs)."""
+    if N + 1 <= MAX_DRAWN_SETS:
+        return np.arange(N + 1)
+    return np.unique(np.linspace(0, N, MAX_DRAWN_SETS).round().astype(int))
+
+
 def figure_run(run: "RunResult", path: str | Path, title: str | None = None) -> plt.Figure:
     """Fig. 1 (or 2, 3) for one run, saved to ``path``."""
     dims = run.study.plot_dims
-    polygons = [] if run.result is None else [run.backend.project(s, dims) for s in run.result.sets]
+    polygons = [] if run.result is None else [run.backend.project(run.result.sets[k], dims)
+                                              for k in drawn_steps(run.result.N)]
     return figure_sets(run.problem, dims, polygons, pick_rollout(run),
                        title or f"{run.study.title}: {run.backend.name}", path)

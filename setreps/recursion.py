@@ -64,7 +64,6 @@ class StepRecord:
     ru: np.ndarray
     w_bar: np.ndarray
     size: float
-    size_reduced: float
     complexity: dict[str, int]
     complexity_unreduced: dict[str, int]
     seconds: float
@@ -226,7 +225,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
         sets[k], phi[k] = reduced, phi_k
         steps[k] = StepRecord(
             k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,
-            size=float(size), size_reduced=float(backend.size(reduced)),
+            size=float(size),
             complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
             seconds=time.perf_counter() - t0)
     return BackwardResult(backend, problem, sets, phi, steps, time.perf_counter() - start)

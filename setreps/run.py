@@ -90,7 +90,7 @@ def steps_table(result: BackwardResult) -> pd.DataFrame:
         x = problem.traj.x[k]
         hull = backend.interval_hull(s)
         row["size"] = rec.size if rec else backend.size(s)
-        row["size_reduced"] = rec.size_reduced if rec else backend.size(s)
+        row["size_reduced"] = backend.size(s)  # of Lambda_k itself (after OrderReduction)
         row["inscribed_radius"] = backend.inscribed_radius(s, x)
         for i in range(n):
             row[f"hull_radius_{i + 1}"] = float(max(hull.hi[i] - x[i], x[i] - hull.lo[i]))
@@ -222,7 +222,7 @@ def save_sets(result: BackwardResult, path: Path) -> None:
 def redraw_figure(run_dir: str | Path, path: str | Path, title: str | None = None):
     """Draw a run's figure again from its folder (sets.npz, rollout.npy, summary.json): no
     backward recursion is recomputed."""
-    from .plotting import figure_sets
+    from .plotting import drawn_steps, figure_sets
 
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -232,7 +232,7 @@ def redraw_figure(run_dir: str | Path, path: str | Path, title: str | None = Non
     sets = load_sets(backend, run_dir / "sets.npz")
     rollout = np.load(run_dir / "rollout.npy") if (run_dir / "rollout.npy").exists() else None
     dims = study.plot_dims
-    return figure_sets(problem, dims, [backend.project(s, dims) for s in sets], rollout,
+    return figure_sets(problem, dims, [backend.project(sets[k], dims) for k in drawn_steps(len(sets) - 1)], rollout,
                        title or f"{study.title}: {backend.name}", path)
 
 

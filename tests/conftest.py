@@ -6,10 +6,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
-import pytest
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # as the CLI does
+    os.environ.setdefault(_var, "1")
 
-from setreps.studyfile import load_study
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from setreps.studyfile import load_study  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDIES = ROOT / "studies"
