@@ -282,7 +282,7 @@ def largest_disturbance(study: Study | str | Path, backend: str,
                         rollouts: int, seed: int, unit: Sequence[float] | np.ndarray | None = None,
                         s_min: float | None = None, checks: int = 1,
                         grid: Sequence[float] = (), label: str | None = None,
-                        log: Any = None) -> DisturbanceSearch:
+                        log: Any = None, checkpoint: str | Path | None = None) -> DisturbanceSearch:
     """The largest s in [0, s_max] for which the method works with W = s W_1 (module docstring).
 
     Parameters
@@ -306,11 +306,14 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         monotonicity checks: s_ok * 2^-j, j = 1..checks, evaluated after the bisection.
     grid:
         further s values evaluated at the end (a scan of the transition, see the module
-        docstring); they enter the verdict like every other evaluation.
+        docstring; values evaluated already are not run again); they enter the verdict like
+        every other evaluation.
     label:
         the method's name in the tables.
     log:
         a text stream that gets one line per evaluation (None: silent).
+    checkpoint:
+        a CSV file rewritten with the evaluations so far after each one (long searches).
     """
     study = study if isinstance(study, Study) else load_study(study)
     w1 = unit_disturbance(study, unit)
@@ -336,6 +339,8 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         row = evaluate_scale(study, backend, s, backend_options=options, unit=w1,
                              rollouts=rollouts, seed=seed)
         evals.append(row)
+        if checkpoint is not None:
+            pd.DataFrame(evals).to_csv(checkpoint, index=False)
         if log is not None:
             print(f"[{label or backend}] s = {s:.6g}: {row['outcome']}"
                   + (f" at k = {row['step']}" if row["step"] is not None else "")
@@ -353,7 +358,8 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         for j in range(1, checks + 1 if lo > 0.0 else 1):
             good(lo * 2.0 ** -j)
         for g in grid:
-            good(g)
+            if g not in {e["s"] for e in evals}:
+                good(g)
     s_star, s_fail, monotone, violations = _verdict(evals)
     table = pd.DataFrame(evals)
     table.insert(0, "order", np.arange(len(table)))
@@ -364,6 +370,46 @@ def largest_disturbance(study: Study | str | Path, backend: str,
         settings={"s_max": s_max, "s_min": s_min, "tol": tol, "rollouts": rollouts, "seed": seed,
                   "checks": checks, "grid": grid, "backward": dict(study.backward),
                   "nominal": str(study.nominal.get("file", study.nominal.get("planner")))})
+
+
+#: Default relative step of ``verdict_spread``: W is scaled by 1 + j * this (j = 0..count-1),
+#: a few hundred ulps, far below any physical meaning of s.
+SPREAD_STEP = 1e-12
+
+
+def verdict_spread(study: Study | str | Path, backend: str, s: float, *, count: int,
+                   relative: float = SPREAD_STEP, backend_options: dict[str, Any] | None = None,
+                   unit: Sequence[float] | np.ndarray | None = None) -> pd.DataFrame:
+    """The chain's verdict (conditions 1 and 2 of the module docstring, no rollouts) at the
+    ``count`` scales s (1 + j relative), j = 0..count-1: how sensitive the answer at s is.
+
+    A well-conditioned chain gives the same verdict for all of them; a chaotic one (the planar
+    quadrotor's) gives a mixture, whose good fraction is the meaningful statistic at s. Returns
+    one row per scale: s, good (chain reached k = 0 with x~_0 in Lambda_0), outcome, step,
+    inscribed_radius, run_cpu_seconds.
+    """
+    study = study if isinstance(study, Study) else load_study(study)
+    w1 = unit_disturbance(study, unit)
+    count = _check_count(count, "count", 1)
+    s = _check_positive(s, "s")
+    relative = _check_positive(relative, "relative")
+    options = dict(backend_options or {})
+    make_backend(study, backend, **options)
+    rows = []
+    for j in range(count):
+        sj = s * (1.0 + j * relative)
+        cpu0 = time.process_time()
+        run = run_study(_scaled(study, w1, sj), backend, rollouts_count=0, on_error="record",
+                        figure=False, progress=False, backend_options=options)
+        ok = run.error is None and bool(run.summary["lambda0_contains_x0"])
+        outcome = "ok" if ok else ("x0_outside" if run.error is None else
+                                   "empty_set" if type(run.error).__name__ == "EmptyBackwardSetError"
+                                   else "computation_error")
+        rows.append({"s": sj, "good": ok, "outcome": outcome,
+                     "step": getattr(run.error, "step", None),
+                     "inscribed_radius": run.summary.get("inscribed_radius_lambda0"),
+                     "run_cpu_seconds": time.process_time() - cpu0})
+    return pd.DataFrame(rows)
 
 
 def summary_table(searches: Sequence[DisturbanceSearch]) -> pd.DataFrame:
@@ -402,6 +448,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out[key] = json.loads(value)
         return out
 
+    Path(args.out).mkdir(parents=True, exist_ok=True)
     study = load_study(args.study)
     backward = {**study.backward, **pairs(args.backward, "backward")}
     nominal = {"file": Path(args.nominal).resolve()} if args.nominal else study.nominal
@@ -411,7 +458,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  unit=None if args.unit is None else json.loads(args.unit),
                                  s_min=args.s_min, checks=args.checks,
                                  grid=json.loads(args.grid) if args.grid else (), label=args.label,
-                                 log=sys.stderr)
+                                 log=sys.stderr, checkpoint=Path(args.out) / "partial.csv")
     search.write(args.out)
     print(json.dumps(search.summary(), default=str))
     return 0

@@ -12,7 +12,7 @@ import pytest
 
 import setreps.disturbance as dist
 from setreps.disturbance import (DECADE, OUTCOMES, evaluate_scale, largest_disturbance, main,
-                                 summary_table, unit_disturbance)
+                                 summary_table, unit_disturbance, verdict_spread)
 from setreps.errors import InputError, ShapeError, StudyFileError, UnknownBackendError
 from setreps.studyfile import load_study
 
@@ -95,6 +95,22 @@ def test_unit_overrides_the_study_w(dubins):
     row = evaluate_scale(dubins, "zonotope", 2.0, unit=[0.0, 0.0, 5e-3], rollouts=1)
     assert row["w_max"] == pytest.approx(1e-2)
     assert row["feasible"] in (True, False) and row["outcome"] in OUTCOMES
+
+
+@needs_external
+def test_verdict_spread_is_stable_on_a_regular_chain(dubins, dubins_search):
+    """The Dubins chain is well conditioned: perturbing W by ~1e-12 (relative) changes no
+    verdict, inside the good range and beyond s_fail alike."""
+    inside = verdict_spread(dubins, "zonotope", dubins_search.s_star / 2, count=3)
+    outside = verdict_spread(dubins, "zonotope", 10 * dubins_search.s_fail, count=2)
+    assert list(inside.columns[:4]) == ["s", "good", "outcome", "step"]
+    assert inside["good"].all() and (inside["outcome"] == "ok").all()
+    assert not outside["good"].any() and (outside["outcome"] == "empty_set").all()
+    assert inside["s"].is_monotonic_increasing and inside["s"].iloc[-1] > inside["s"].iloc[0]
+    with pytest.raises(InputError):
+        verdict_spread(dubins, "zonotope", 1.0, count=0)
+    with pytest.raises(InputError):
+        verdict_spread(dubins, "zonotope", 0.0, count=1)
 
 
 # ---------------------------------------------------------------------------------------------
