@@ -80,7 +80,8 @@ class LinearEncoding:
 
 @dataclass(frozen=True)
 class StepSolution:
-    """A control u and the gauge of its next state in the target (<= 1 means inside)."""
+    """A control u, whose next state lies in the target, and that next state's gauge in the
+    target where the solver computed it (the interior objective; NaN otherwise)."""
 
     u: np.ndarray
     gauge: float

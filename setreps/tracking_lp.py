@@ -41,6 +41,66 @@ def _normalize_rows(M: np.ndarray, rhs: np.ndarray, extra: np.ndarray | None = N
     return M / width[:, None], rhs / width, (None if extra is None else extra / width)
 
 
+class _Model:
+    """One HiGHS model of the controller LP (see ``LinearStepSolver``), in one of two forms:
+    ``gauge=False``: s fixed at 1 and every P row that bounds a single factor turned into a
+    column bound (a zonotope's |lam_j| <= 1: a 10-row LP instead of a 190-row one);
+    ``gauge=True``: every P row kept with the gauge variable s (interior objective, gauge
+    queries, tolerance handling)."""
+
+    def __init__(self, owner: "LinearStepSolver", gauge: bool) -> None:
+        o = owner
+        n, m, q = o.n, o.m, o.q
+        nv = m + n + q + 2
+        zl = np.r_[o.iz, o.il]
+        pr, p0, p1 = o.pr, o.p0, o.p1
+        lb = np.full(nv, -np.inf)
+        ub = np.full(nv, np.inf)
+        keep = np.ones(p0.size, bool)
+        if not gauge:  # single-factor rows a lam_j <= p0 + p1 become bounds of lam_j
+            lam = pr[:, n:]
+            single = (np.abs(pr[:, :n]).max(axis=1, initial=0.0) == 0) & ((lam != 0).sum(axis=1) == 1)
+            for i in np.flatnonzero(single):
+                j = int(np.flatnonzero(lam[i])[0])
+                a, bound = lam[i, j], (p0[i] + p1[i]) / lam[i, j]
+                col = o.il[j]
+                if a > 0:
+                    ub[col] = min(ub[col], bound)
+                else:
+                    lb[col] = max(lb[col], bound)
+            keep = ~single
+        pr, p0, p1 = pr[keep], p0[keep], p1[keep]
+        ne, npr = o.e.size, p0.size
+        t_rows = 0 if o.objective == "interior" else 2 * m
+        A = np.zeros((n + ne + npr + t_rows, nv))
+        lo = np.empty(A.shape[0])
+        hi = np.empty(A.shape[0])
+        A[:n, o.iz] = np.eye(n)  # z - diag(d)^-1 M u = diag(d)^-1 (y - c); M at the first solve
+        lo[:n] = hi[:n] = 0.0
+        r = n
+        A[r:r + ne, zl] = o.eq
+        lo[r:r + ne] = hi[r:r + ne] = o.e
+        r += ne
+        A[r:r + npr, zl] = pr
+        A[r:r + npr, o.is_] = -p1
+        lo[r:r + npr] = -np.inf
+        hi[r:r + npr] = p0
+        r += npr
+        for i in range(m if t_rows else 0):
+            A[r, o.iu[i]], A[r, o.it] = 1.0, -1.0
+            lo[r], hi[r] = -np.inf, o.ref[i]
+            A[r + 1, o.iu[i]], A[r + 1, o.it] = -1.0, -1.0
+            lo[r + 1], hi[r + 1] = -np.inf, -o.ref[i]
+            r += 2
+        lb[o.iu], ub[o.iu] = o.input_box.lo, o.input_box.hi
+        lb[o.it] = 0.0
+        lb[o.is_], ub[o.is_] = (0.0, 1.0) if gauge else (1.0, 1.0)
+        self.pr, self.p0, self.p1 = pr, p0, p1
+        self.lb, self.ub = lb, ub
+        self.model = HighsModel(o.cost, A, lo, hi, lb, ub, where="controller LP")
+        self.M: np.ndarray | None = None
+
+
 class LinearStepSolver:
     """``StepSolver`` for a polyhedral target (see module docstring). ``center`` and ``scale``
     (the target's centre and interval-hull radius) set the LP's coordinates; without them
@@ -61,138 +121,122 @@ class LinearStepSolver:
         ne, npr = enc.e.size, enc.p0.size
         Ex, El = enc.Ex.reshape(ne, n), enc.El.reshape(ne, q)
         Px, Pl = enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q)
-        eq, e, _ = _normalize_rows(np.hstack([Ex * d, El]), enc.e - Ex @ self.c)
-        pr, p0, p1 = _normalize_rows(np.hstack([Px * d, Pl]), enc.p0 - Px @ self.c, enc.p1)
-        self.eq, self.e, self.pr, self.p0, self.p1 = eq, e, pr, p0, p1
+        self.eq, self.e, _ = _normalize_rows(np.hstack([Ex * d, El]), enc.e - Ex @ self.c)
+        self.pr, self.p0, self.p1 = _normalize_rows(np.hstack([Px * d, Pl]), enc.p0 - Px @ self.c, enc.p1)
         self.n, self.m, self.q = n, m, q
-        nv = m + n + q + 2
+        self.objective, self.input_box = objective, input_box
+        self.ref = np.zeros(m) if objective != "tracking" else np.asarray(u_nominal, float)
         self.iu = np.arange(m)
         self.iz = m + np.arange(n)
         self.il = m + n + np.arange(q)
         self.it, self.is_ = m + n + q, m + n + q + 1
-        zl = np.r_[self.iz, self.il]
-        t_rows = 2 * m if objective != "interior" else 0
-        A = np.zeros((n + ne + npr + t_rows, nv))
-        lo = np.empty(A.shape[0])
-        hi = np.empty(A.shape[0])
-        A[:n, self.iz] = np.eye(n)  # z - diag(d)^-1 M u = diag(d)^-1 (y - c); M at the first solve
-        lo[:n] = hi[:n] = 0.0
-        r = n
-        A[r:r + ne, zl] = eq
-        lo[r:r + ne] = hi[r:r + ne] = e
-        r += ne
-        A[r:r + npr, zl] = pr
-        A[r:r + npr, self.is_] = -p1
-        lo[r:r + npr] = -np.inf
-        hi[r:r + npr] = p0
-        r += npr
-        if t_rows:
-            ref = np.zeros(m) if objective == "inf" else np.asarray(u_nominal, float)
-            for i in range(m):
-                A[r, self.iu[i]], A[r, self.it] = 1.0, -1.0
-                lo[r], hi[r] = -np.inf, ref[i]
-                A[r + 1, self.iu[i]], A[r + 1, self.it] = -1.0, -1.0
-                lo[r + 1], hi[r + 1] = -np.inf, -ref[i]
-                r += 2
-        cost = np.zeros(nv)
-        cost[self.is_ if objective == "interior" else self.it] = 1.0
-        self.cost = cost
-        lb = np.full(nv, -np.inf)
-        ub = np.full(nv, np.inf)
-        lb[self.iu], ub[self.iu] = input_box.lo, input_box.hi
-        lb[self.it], lb[self.is_], ub[self.is_] = 0.0, 0.0, 1.0
-        self.lb, self.ub = lb, ub
-        self.model = HighsModel(cost, A, lo, hi, lb, ub, where="controller LP")
-        self._M: np.ndarray | None = None
-        self._Ms: np.ndarray | None = None
+        self.cost = np.zeros(m + n + q + 2)
+        self.cost[self.is_ if objective == "interior" else self.it] = 1.0
+        self._models: dict[bool, _Model] = {}
         self._rows_M = np.repeat(np.arange(n), m)
         self._cols_M = np.tile(self.iu, n)
         self._dyn_rows = np.arange(n)
 
-    def _load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
-        if self._M is None or not np.array_equal(M, self._M):
-            self._M = np.array(M, dtype=float)
-            self._Ms = self._M / self.d[:, None]
-            self.model.set_coefficients(self._rows_M, self._cols_M, -self._Ms.ravel())
-        rhs = (np.asarray(y, float) - self.c) / self.d
-        self.model.set_row_bounds(self._dyn_rows, rhs, rhs)
-        return rhs
+    def _get(self, gauge: bool) -> _Model:
+        gauge = gauge or self.objective == "interior"
+        if gauge not in self._models:
+            self._models[gauge] = _Model(self, gauge)
+        return self._models[gauge]
 
-    def _check(self, v: np.ndarray, rhs: np.ndarray) -> None:
+    @property
+    def model(self) -> HighsModel:
+        """The model ``solve`` uses."""
+        return self._get(False).model
+
+    def _load(self, y: np.ndarray, M: np.ndarray, gauge: bool = False) -> tuple[_Model, np.ndarray, np.ndarray]:
+        mdl = self._get(gauge)
+        Ms = np.asarray(M, float) / self.d[:, None]
+        if mdl.M is None or not np.array_equal(M, mdl.M):
+            mdl.M = np.array(M, dtype=float)
+            mdl.model.set_coefficients(self._rows_M, self._cols_M, -Ms.ravel())
+        rhs = (np.asarray(y, float) - self.c) / self.d
+        mdl.model.set_row_bounds(self._dyn_rows, rhs, rhs)
+        return mdl, rhs, Ms
+
+    def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
         u, z, lam, s = v[self.iu], v[self.iz], v[self.il], v[self.is_]
-        viol = float(np.abs(z - self._Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
-        viol = max(viol, float(np.max(self.lb[self.iu] - u)), float(np.max(u - self.ub[self.iu])))
+        viol = float(np.abs(z - Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
+        with np.errstate(invalid="ignore"):
+            viol = max(viol, float(np.nanmax(np.r_[mdl.lb - v, v - mdl.ub])))
         zl = np.r_[z, lam]
         if self.e.size:
             viol = max(viol, float(np.abs(self.eq @ zl - self.e).max()))
-        if self.p0.size:
-            viol = max(viol, float(np.max(self.pr @ zl - self.p1 * s - self.p0)))
+        if mdl.p0.size:
+            viol = max(viol, float(np.max(mdl.pr @ zl - mdl.p1 * s - mdl.p0)))
         if viol > FEASIBILITY_TOL:
             raise SolverError(f"controller LP: solution violates its (scaled) constraints by {viol:.3g}",
                               status="residual")
 
+    def _checked(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
+        """v if it satisfies the constraints, else HiGHS's basis polished in double precision
+        (``HighsModel.polish``) if that does; else SolverError."""
+        try:
+            self._check(mdl, v, rhs, Ms)
+            return v
+        except SolverError:
+            polished = mdl.model.polish()
+            if polished is None:
+                raise
+            self._check(mdl, polished, rhs, Ms)
+            return polished
+
     def lp_data(self, y: np.ndarray, M: np.ndarray) -> dict[str, np.ndarray]:
         """The LP for next state y + M u as dense arrays (cost, A, row and column bounds), e.g.
         for a baseline solver in the benchmarks."""
-        self._load(y, M)
-        m = self.model
+        mdl = self._load(y, M)[0]
+        m = mdl.model
         return {"cost": self.cost, "A": m.A.copy(), "row_lower": m.rl.copy(), "row_upper": m.ru.copy(),
                 "lb": m.lb.copy(), "ub": m.ub.copy()}
+
+    def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str) -> np.ndarray | None:
+        res = mdl.model.solve()
+        if res.status == "infeasible":
+            return None
+        if not res.optimal:
+            raise SolverError(f"{what}: {res.status}", status=res.status)
+        return self._checked(mdl, res.x, rhs, Ms)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
-        rhs = self._load(y, M)
-        res = self.model.solve()
-        if res.status == "infeasible":
+        mdl, rhs, Ms = self._load(y, M)
+        v = self._solve(mdl, rhs, Ms, "controller LP")
+        if v is None:
             return None
-        if not res.optimal:
-            raise SolverError(f"controller LP: {res.status}", status=res.status)
-        v = self._checked(res.x, rhs)
-        return StepSolution(v[self.iu].copy(), float(v[self.is_]))
-
-    def _checked(self, v: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        """v if it satisfies the constraints, else HiGHS's basis polished in double precision
-        (``HighsModel.polish``) if that does; else SolverError."""
-        try:
-            self._check(v, rhs)
-            return v
-        except SolverError:
-            polished = self.model.polish()
-            if polished is None:
-                raise
-            self._check(polished, rhs)
-            return polished
+        return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         """min s with s unbounded above: > 1 means no input reaches the target."""
-        rhs = self._load(y, M)
+        mdl, rhs, Ms = self._load(y, M, gauge=True)
         idx = np.array([self.is_])
         gauge_cost = np.zeros_like(self.cost)
         gauge_cost[self.is_] = 1.0
-        self.model.set_cost(gauge_cost)
-        self.model.set_col_bounds(idx, np.array([0.0]), np.array([np.inf]))
-        self.ub[self.is_] = np.inf
+        mdl.model.set_cost(gauge_cost)
+        mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([np.inf]))
+        mdl.ub[self.is_] = np.inf
         try:
-            res = self.model.solve()
-            if res.status == "infeasible":
-                return np.inf
-            if not res.optimal:
-                raise SolverError(f"controller gauge LP: {res.status}", status=res.status)
-            return float(self._checked(res.x, rhs)[self.is_])
+            v = self._solve(mdl, rhs, Ms, "controller gauge LP")
+            return np.inf if v is None else float(v[self.is_])
         finally:
-            self.ub[self.is_] = 1.0
-            self.model.set_cost(self.cost)
-            self.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))
+            mdl.ub[self.is_] = 1.0
+            mdl.model.set_cost(self.cost)
+            mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))
 
     def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
         """As ``solve`` with the target scaled by s_max about its centre (tolerance handling)."""
+        mdl, rhs, Ms = self._load(y, M, gauge=True)
         idx = np.array([self.is_])
-        self.model.set_col_bounds(idx, np.array([0.0]), np.array([s_max]))
-        self.ub[self.is_] = s_max
+        mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([s_max]))
+        mdl.ub[self.is_] = s_max
         try:
-            return self.solve(y, M)
+            v = self._solve(mdl, rhs, Ms, "controller LP")
+            return None if v is None else StepSolution(v[self.iu].copy(), float(v[self.is_]))
         finally:
-            self.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))
-            self.ub[self.is_] = 1.0
+            mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))
+            mdl.ub[self.is_] = 1.0

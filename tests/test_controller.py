@@ -44,10 +44,14 @@ def test_objectives_do_what_they_say(ext_result, rng):
     by = {o: [TrackingController(ext_result, "affine", o).solve(x, k) for x in xs]
           for o in ("inf", "tracking", "interior")}
     u_nom = ext_result.problem.traj.u[k]
-    for a, b, c in zip(by["inf"], by["tracking"], by["interior"]):
+    system = ext_result.problem.system
+    target = TrackingController(ext_result, "affine", "interior").step_solver(k)
+    for x, a, b, c in zip(xs, by["inf"], by["tracking"], by["interior"]):
         assert np.abs(a.u).max() <= np.abs(b.u).max() + 1e-9
         assert np.abs(b.u - u_nom).max() <= np.abs(a.u - u_nom).max() + 1e-9
-        assert c.gauge <= min(a.gauge, b.gauge) + 1e-9
+        y, M = system.f0_f1_point(x)
+        gauges = [target.gauge(y + M @ o.u, np.zeros_like(M)) for o in (a, b)]
+        assert c.gauge <= min(gauges) + 1e-9 and max(gauges) <= 1 + 1e-7
 
 
 def test_state_outside_lambda_is_refused(ext_result):
