@@ -98,6 +98,13 @@ def test_contract_registry_and_options():
         EllipsoidBackend(order=3)
 
 
+def test_conformance_kit():
+    from setreps.testing import check_backend
+
+    report = check_backend(EllipsoidBackend(), dims=(2, 3, 6), cases=8)
+    assert report.checks["pontryagin_difference"] == 24
+
+
 def test_construction_and_bad_input():
     Q = np.array([[4.0, 1.0], [1.0, 2.0]])
     E = Ellipsoid([1.0, 2.0], Q)
