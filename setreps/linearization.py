@@ -59,7 +59,10 @@ class Linearization:
 
     def disturbance_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. 8), batched like ``error_radius``."""
-        return np.nextafter(self.w + self.error_radius(k, rx, ru), np.inf)
+        e = self.error_radius(k, rx, ru)
+        total = self.w + e
+        # a sum with an exact zero is exact: round up only where both terms are non-zero
+        return np.where((self.w != 0) & (e != 0), np.nextafter(total, np.inf), total)
 
 
 def linearize(system: System, traj: NominalTrajectory, spec: ReachAvoidSpec) -> Linearization:

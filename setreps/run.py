@@ -206,11 +206,15 @@ def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
 
 
 def save_sets(result: BackwardResult, path: Path) -> None:
-    """Every Lambda_k as the backend's arrays, keyed ``k{k}_{name}``, plus the chosen boxes."""
+    """Every Lambda_k as the backend's arrays, keyed ``k{k}_{name}``, the eq. (15) targets Phi_k
+    (``phi{k}_{name}``) and the chosen boxes."""
     arrays: dict[str, np.ndarray] = {}
     for k, s in enumerate(result.sets):
         for key, value in result.backend.to_arrays(s).items():
             arrays[f"k{k}_{key}"] = np.asarray(value)
+    for k, s in enumerate(result.phi):  # the controller targets of eq. (15)
+        for key, value in result.backend.to_arrays(s).items():
+            arrays[f"phi{k}_{key}"] = np.asarray(value)
     arrays["rx"] = result.rx()
     arrays["ru"] = result.ru()
     arrays["w_bar"] = result.w_bar()
