@@ -236,6 +236,7 @@ class HighsModel:
             self.h.setOptionValue(key, value)
         cost = np.asarray(cost, float)
         self.ncols = cost.size
+        self._cost = cost.copy()
         self.A = np.array(A, dtype=float)
         self.rl, self.ru = np.array(row_lower, float), np.array(row_upper, float)
         self.lb, self.ub = np.array(lb, float), np.array(ub, float)
@@ -259,11 +260,13 @@ class HighsModel:
         self.lb[cols], self.ub[cols] = lower, upper
 
     def set_cost(self, cost: np.ndarray) -> None:
-        self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), np.asarray(cost, float))
+        self._cost = np.array(cost, dtype=float)
+        self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), self._cost)
 
     def solve(self) -> LPResult:
-        """Solve from the current basis; if HiGHS gives up at MODEL_TOL (status unknown), try
-        once more at its default tolerances before reporting a SolverError."""
+        """Solve from the current basis. If HiGHS gives up (status unknown: seen on degenerate
+        LPs, e.g. a state exactly at the target's centre), retry at its default tolerances,
+        then cold from scratch with HiGHS's default options, before reporting a SolverError."""
         try:
             return _run(self.h, self.where, self.ncols)
         except SolverError:
@@ -272,9 +275,18 @@ class HighsModel:
                 self.h.setOptionValue(key, DEFAULT_TOL)
             try:
                 return _run(self.h, self.where, self.ncols)
+            except SolverError:
+                return self._cold()
             finally:
                 for key in keys:
                     self.h.setOptionValue(key, self.options[key])
+
+    def _cold(self) -> LPResult:
+        """The current LP in a fresh HiGHS instance with default options (presolve included)."""
+        h = new_highs()
+        h.setOptionValue("presolve", "on")
+        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *dense_to_csc(self.A))
+        return _run(h, self.where, self.ncols)
 
     def polish(self) -> np.ndarray | None:
         """The vertex of the current optimal basis, recomputed in double precision: nonbasic
