@@ -31,11 +31,13 @@ scaled by its hull radius, where the set has unit size and the tolerances below 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Callable, Mapping
 
 import cdd
 import numpy as np
 from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from setreps.arrays import finite_array
@@ -60,20 +62,23 @@ INCIDENCE_TOL = 1e-6
 #: of the points it must be the hull of (otherwise cdd missed a facet and nothing is
 #: returned). cdd's floating point merges vertices closer than about 1e-7, so this is looser.
 VERIFY_TOL = 1e-5
-#: A vertex this close to one of the points counts as that point; farther ones get an LP.
-MATCH_TOL = 1e-11
-#: The certificate LP for a vertex uses this many of its nearest points, for this many
-#: vertices at a time.
+#: A vertex this close (scaled) to one of the points is bounded by that distance; farther
+#: ones get an LP (a vertex of an ill-conditioned corner is accurate to about this).
+MATCH_TOL = 1e-8
+#: The certificate LP for a vertex uses this many of its nearest points (first).
 HULL_NEIGHBOURS = 64
-LP_BATCH = 16
 #: A set whose scaled inscribed distance about its centre is below this fraction of its
 #: largest is flat: treated as empty (inner) since floating-point cdd cannot resolve it.
 THIN_REL = 1e-9
+#: Rows (unit normal and offset, scaled) closer than this are merged: the triangles qhull
+#: reports for one facet, near-duplicates from a Minkowski sum. Nearly coincident rows make
+#: vertices ill-conditioned and every later step slow.
+ROW_MERGE = 1e-7
 #: Vertices are re-solved from the rows within this scaled slack (cdd and qhull vertices are
 #: accurate to about 1e-12 in well-conditioned cases, cdd's much worse in degenerate ones).
 REFINE_TOL = 1e-7
 #: A vertex whose slacks on its rows are all below this is accurate already (not re-solved).
-REFINED = 1e-14
+REFINED = 1e-12
 #: Vertices closer than this (scaled max norm) are one (duplicates, cdd and qhull agreeing).
 VERTEX_MERGE = 1e-10
 #: Generators shorter than this (scaled) are skipped in the Minkowski sum (a subset, inner).
@@ -106,7 +111,11 @@ class VRep:
     vertices: np.ndarray
     incidence: sparse.csr_matrix
     keep: np.ndarray
-    facets: int
+
+    @cached_property
+    def facets(self) -> int:
+        inc = self.incidence
+        return len({tuple(inc.indices[inc.indptr[i]:inc.indptr[i + 1]]) for i in np.flatnonzero(self.keep)})
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,9 +181,13 @@ class HPolytope:
 
     @property
     def vrep(self) -> VRep:
-        """Vertices and incidence (one enumeration with ``FAST``, cached)."""
+        """Vertices and incidence (one enumeration with ``FAST``, or ``ROBUST`` if that fails;
+        cached)."""
         if "vrep" not in self._cache:
-            self._cache["vrep"] = enumerate_vertices(self, FAST)
+            try:
+                self._cache["vrep"] = enumerate_vertices(self, FAST)
+            except PolytopeComputationError:
+                self._cache["vrep"] = enumerate_vertices(self, ROBUST)
         return self._cache["vrep"]
 
     def enumerate_again(self, methods: tuple) -> VRep:
@@ -229,7 +242,7 @@ class HPolytope:
         out = HPolytope(self.H, self.h + self.H @ t, None if self.c is None else self.c + t, self.scale)
         if self.has_vertices():
             vr = self.vrep
-            out._cache["vrep"] = VRep(vr.vertices + t, vr.incidence, vr.keep, vr.facets)
+            out._cache["vrep"] = VRep(vr.vertices + t, vr.incidence, vr.keep)
         return out
 
     def affine_map(self, M: np.ndarray, t: np.ndarray) -> "HPolytope":
@@ -248,7 +261,7 @@ class HPolytope:
         out = HPolytope(HM, self.h + HM @ t, None if self.c is None else M @ self.c + t, scale)
         if self.has_vertices():
             vr = self.vrep
-            out._cache["vrep"] = VRep(vr.vertices @ M.T + t, vr.incidence, vr.keep, vr.facets)
+            out._cache["vrep"] = VRep(vr.vertices @ M.T + t, vr.incidence, vr.keep)
         return out
 
 
@@ -300,6 +313,30 @@ def _scaled(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     return c, d, A / norms[:, None], b / norms
 
 
+def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
+    drop = np.zeros(len(Z), bool)
+    for i, j in sorted(cKDTree(Z).query_pairs(tol, p=np.inf)):
+        if not drop[i]:
+            drop[j] = True
+    return np.flatnonzero(~drop)
+
+
+def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Indices of the rows to keep when near-identical rows (unit normals and offsets within
+    ROW_MERGE, scaled) are merged: the tightest row of each cluster. Dropping a looser
+    near-duplicate can enlarge the set by about ROW_MERGE; every caller certifies the result."""
+    M = np.column_stack([A, b])
+    pairs = cKDTree(M).query_pairs(ROW_MERGE, p=np.inf, output_type="ndarray")
+    if pairs.size == 0:
+        return np.arange(len(b))
+    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(b),) * 2)
+    _, label = connected_components(graph, directed=False)
+    order = np.lexsort((b, label))  # by cluster, tightest first
+    first = np.r_[True, label[order][1:] != label[order][:-1]]
+    return np.sort(order[first])
+
+
 def cdd_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Vertices of the bounded polyhedron {z : A z <= b} by pycddlib (double description)."""
     mat = cdd.matrix_from_array(np.column_stack([b, -A]), rep_type=cdd.RepType.INEQUALITY)
@@ -345,9 +382,8 @@ def qhull_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         eq = ConvexHull(Z).equations
     except (QhullError, ValueError) as exc:
         raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
-    _, first = np.unique(np.round(eq / VERTEX_MERGE), axis=0, return_index=True)
-    eq = eq[np.sort(first)]
-    return eq[:, :-1], -eq[:, -1]
+    keep = merge_rows(eq[:, :-1], -eq[:, -1])  # the triangles of one facet: one row
+    return eq[keep, :-1], -eq[keep, -1]
 
 
 #: Vertex enumeration of every set: qhull. On the Dubins studies floating-point pycddlib
@@ -359,15 +395,6 @@ FAST = (qhull_vertices,)
 ROBUST = (qhull_vertices, cdd_vertices)
 #: Facet enumeration (the cap's hulls), in the order tried.
 FACETS = (qhull_facets, cdd_facets)
-
-
-def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
-    """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
-    drop = np.zeros(len(Z), bool)
-    for i, j in sorted(cKDTree(Z).query_pairs(tol, p=np.inf)):
-        if not drop[i]:
-            drop[j] = True
-    return np.flatnonzero(~drop)
 
 
 def _polish(Z: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -436,23 +463,24 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
                      & candidate[common.col])
     keep = candidate.copy()
     keep[common.row[proper_subset]] = False
-    kept = np.flatnonzero(keep)
-    facets = len({tuple(near.indices[near.indptr[i]:near.indptr[i + 1]]) for i in kept})
     V = c + Z * d
     V.setflags(write=False)
-    return VRep(V, near, keep, facets)
+    return VRep(V, near, keep)
 
 
 def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
-    """P, checked to lie in conv(points), then moved inward by the measured excess.
+    """P, checked to lie in conv(points), then shrunk about its centre by the measured excess.
 
     Each vertex of P must be within VERIFY_TOL (scaled max-norm) of conv(points): first the
     distance to the nearest point; for the vertices farther than MATCH_TOL from every point,
     an LP gives the largest distance to the hull of each one's nearest points (an upper bound
-    of the distance to conv(points)). With delta the largest distance, P is inside
-    conv(points) + delta B, so P with every row moved in by delta ||H_i diag(d)||_1 is inside
-    conv(points). Raises ``PolytopeComputationError`` if delta > VERIFY_TOL (a facet of P is
-    wrong: the enumeration of its input missed a ridge)."""
+    of the distance to conv(points); more points are taken while it exceeds VERIFY_TOL).
+    With delta the largest distance, P is inside K + delta B with K = conv(points); if P
+    contains c + rho B then K contains c + (rho - delta) B (support functions), and convexity
+    gives c + theta (P - c) inside K for theta = 1 - delta / rho. That homothety is returned
+    (it keeps the vertices and their incidence consistent). Raises
+    ``PolytopeComputationError`` if delta > VERIFY_TOL (a facet of P is wrong: the
+    enumeration of its input missed a ridge)."""
     vr = P.vrep
     c, d = P.centre(), P.scale_hint()
     Zp = (points - c) / d
@@ -461,48 +489,56 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
     dist = tree.query(Zv, p=np.inf)[0]
     far = np.flatnonzero(dist > MATCH_TOL)
     excess = float(dist[dist <= MATCH_TOL].max(initial=0.0))
-    k = min(len(Zp), HULL_NEIGHBOURS)
-    for start in range(0, far.size, LP_BATCH):
-        chunk = far[start:start + LP_BATCH]
-        neighbours = tree.query(Zv[chunk], k=k, p=np.inf)[1].reshape(len(chunk), k)
-        excess = max(excess, _hull_distance(Zp, neighbours, Zv[chunk]))
+    for i in far:
+        k = min(len(Zp), HULL_NEIGHBOURS)
+        while True:  # more neighbours while the bound is too weak (a vertex on a wide face)
+            bound = _hull_distance(Zp[np.atleast_1d(tree.query(Zv[i], k=k, p=np.inf)[1])], Zv[i])
+            if bound <= VERIFY_TOL or k == len(Zp):
+                break
+            k = min(len(Zp), 8 * k)
+        excess = max(excess, bound)
     if excess > VERIFY_TOL:
         raise PolytopeComputationError(
             f"certificate failed: a vertex lies {excess:.3g} (scaled) outside the hull of the "
             "points the set must be the hull of (a facet was missed)")
     if excess == 0.0:
         return P
-    out = HPolytope(P.H, P.h - excess * np.abs(P.H * d).sum(axis=1), P.c, P.scale)
-    V = c + (vr.vertices - c) * _pull_factor(out, vr.vertices)[:, None]
-    out._cache["vrep"] = VRep(V, vr.incidence, vr.keep, vr.facets)
+    _, _, A, b = _scaled(P)
+    rho = float(np.min(b / np.abs(A).sum(axis=1)))  # inscribed radius about c, scaled
+    theta = 1.0 - excess / rho
+    out = HPolytope(P.H, P.H @ c + theta * P.slack(c), P.c, P.scale)
+    out._cache["vrep"] = VRep(c + theta * (vr.vertices - c), vr.incidence, vr.keep)
     return out
 
 
-def _hull_distance(Z: np.ndarray, neighbours: np.ndarray, targets: np.ndarray) -> float:
-    """max over j of the max-norm distance from targets[j] to conv(Z[neighbours[j]]): one LP,
-    min t s.t. Z_j^T lam_j - z_j in [-t, t]^n and lam_j in the simplex for every j."""
-    m, k = neighbours.shape
-    n = Z.shape[1]
-    nv = m * k + 1
-    A_ub = np.zeros((2 * n * m, nv))
-    A_eq = np.zeros((m, nv))
-    b_ub = np.empty(2 * n * m)
-    for j in range(m):
-        cols = slice(j * k, (j + 1) * k)
-        rows = slice(2 * n * j, 2 * n * (j + 1))
-        A_ub[rows, cols] = np.vstack([Z[neighbours[j]].T, -Z[neighbours[j]].T])
-        b_ub[rows] = np.r_[targets[j], -targets[j]]
-        A_eq[j, cols] = 1.0
-    A_ub[:, -1] = -1.0
-    cost = np.zeros(nv)
-    cost[-1] = 1.0
-    res = solve_lp(cost, A_ub, b_ub, A_eq, np.ones(m), lb=0.0, ub=np.inf, where="H-polytope certificate LP")
-    if not res.optimal:
-        raise SolverError(f"H-polytope certificate LP: {res.status}", status=res.status)
-    return float(res.x[-1])
+def _hull_distance(Z: np.ndarray, z: np.ndarray) -> float:
+    """An upper bound of the max-norm distance from z to conv(Z), certified by evaluation.
+
+    The LP min t s.t. Z^T lam - z in [-t, t]^n, lam in the simplex (HiGHS) only proposes lam;
+    the bound is the distance from z to the point Z^T lam of conv(Z) after clipping lam to the
+    simplex, computed here, so no solver tolerance enters it. Without a usable LP point the
+    bound is the distance to the nearest point of Z (also in conv(Z))."""
+    k, n = Z.shape
+    bound = float(np.abs(Z - z).max(axis=1).min())
+    ones = np.ones((n, 1))
+    args = (np.r_[np.zeros(k), 1.0], np.block([[Z.T, -ones], [-Z.T, -ones]]), np.r_[z, -z],
+            np.r_[np.ones(k), 0.0][None, :], np.ones(1))
+    try:
+        res = solve_lp(*args, lb=0.0, ub=np.inf, where="H-polytope certificate LP")
+        x = res.x
+    except SolverError:  # the point failed setreps.lp's residual check: try the other path
+        from scipy.optimize import linprog
+
+        x = linprog(args[0], A_ub=args[1], b_ub=args[2], A_eq=args[3], b_eq=args[4], bounds=(0, None),
+                    method="highs-ds").x
+    if x is not None and np.all(np.isfinite(x)):
+        lam = np.maximum(x[:k], 0.0)
+        if lam.sum() > 0:
+            bound = min(bound, float(np.abs((lam / lam.sum()) @ Z - z).max()))
+    return bound
 
 
-def _pull_factor(P: HPolytope, V: np.ndarray) -> np.ndarray:
+def pull_factor(P: HPolytope, V: np.ndarray) -> np.ndarray:
     """Per point, the largest theta <= 1 with c + theta (v - c) in P."""
     c = P.centre()
     num = (V - c) @ P.H.T
@@ -685,6 +721,13 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                 return None
             return out
 
+        def empty(w_bars: np.ndarray) -> np.ndarray:
+            """Batched: True where the difference is empty (or flat) for that w_bar."""
+            if c is None:
+                return np.array([kolmanovsky_gilbert(w) is None for w in w_bars])
+            return (slack0[None, :] - w_bars @ absH.T).min(axis=1) <= THIN_REL * slack0.max()
+
+        kolmanovsky_gilbert.empty = empty  # type: ignore[attr-defined]
         return kolmanovsky_gilbert
 
     def affine_map(self, s: HPolytope, M: np.ndarray, t: np.ndarray) -> HPolytope:

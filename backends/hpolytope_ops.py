@@ -6,7 +6,7 @@ the exact chain used to measure how much an inner backend gives away.
   budget (notes/algorithms.md section 3.6, vertex pruning): the convex hull of the corners of
   the exact inscribed box about the centre and of a subset of the vertices taken in +- pairs
   (the sets are centrally symmetric, section 0.3). The hull of points of P lies in P, and the
-  box corners keep the size of Algorithm 1 (the inscribed radius) up to ``CAP_MARGIN``.
+  box corners keep the size of Algorithm 1 (the inscribed radius).
 - ``exact_chain``: the exact polytope chain Lambda_N .. Lambda_0 of eq. (14) along given
   boxes (e.g. the ones Algorithm 1 chose for another backend), and ``fraction_of_exact``:
   per k, an inner backend's inscribed radius and volume divided by the exact ones.
@@ -26,11 +26,10 @@ from setreps.geometry import exact_inscribed_radius, support_point
 from setreps.problem import TrackingProblem
 from setreps.recursion import StepRecord, one_step
 
-from .hpolytope import HPolytope, HPolytopeBackend, PolytopeComputationError, certify, from_points
+from .hpolytope import HPolytope, HPolytopeBackend, PolytopeComputationError, certify, from_points, pull_factor
 
-#: The cap's box corners sit at (1 - CAP_MARGIN) times the exact inscribed radius, so that
-#: rounding cannot put them outside the set.
-CAP_MARGIN = 1e-9
+#: The cap takes no vertex closer than this (scaled) to a point already taken.
+CAP_SPACING = 1e-3
 #: Two vertices are a +- pair about the centre when the mirror of one is this close (scaled).
 PAIR_TOL = 1e-7
 
@@ -50,7 +49,8 @@ def remove_redundancy(P: HPolytope) -> HPolytope:
 
 def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np.ndarray) -> list[list[int]]:
     """Vertex indices in +- groups, farthest first (scaled coordinates) from the seeds and
-    from the groups already taken: an even cover of the boundary."""
+    from the groups already taken (an even cover of the boundary), stopping at vertices
+    closer than CAP_SPACING to a point already taken (they would only add slivers)."""
     Z = (V - c) / d
     dist_m, mirror = cKDTree(Z).query(-Z)
     mind = cKDTree((seeds - c) / d).query(Z)[0]
@@ -58,6 +58,8 @@ def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np
     groups: list[list[int]] = []
     while not taken.all():
         j = int(np.argmax(np.where(taken, -np.inf, mind)))
+        if mind[j] < CAP_SPACING:
+            break
         group = [j]
         if dist_m[j] <= PAIR_TOL and mirror[j] != j and not taken[mirror[j]]:
             group.append(int(mirror[j]))
@@ -71,10 +73,11 @@ def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np
 def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None) -> tuple[HPolytope, dict[str, float]]:
     """An inner polytope of P within the budgets, and a record of what the cap cost.
 
-    Points kept: the 2^n corners of c + rho (1 - CAP_MARGIN) [-1, 1]^n with rho the exact
-    inscribed radius (so the size of Algorithm 1 is kept), then vertex pairs farthest first
-    up to ``max_vertices``; if the hull has more than ``max_facets`` facets, the number of
-    pairs is halved until it has not (the box alone has 2n facets).
+    Points kept: the 2^n corners of c + rho [-1, 1]^n with rho the exact inscribed radius
+    (pulled inside P against rounding; they keep the size of Algorithm 1), then vertex pairs
+    farthest first up to ``max_vertices``; if the hull has more than ``max_facets`` facets (or
+    its facets cannot be certified), the number of pairs is halved until it has not; with no
+    pairs left the result is the box itself (2n facets). Every point is in P, so the hull is.
     """
     n = P.dim
     if max_vertices is not None and max_vertices < 2 ** n:
@@ -84,17 +87,24 @@ def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None)
     c = P.centre()
     vr = P.vrep
     rho = P.inscribed_radius(c)
-    corners = c + rho * (1.0 - CAP_MARGIN) * np.array(list(product((-1.0, 1.0), repeat=n)))
+    corners = c + rho * np.array(list(product((-1.0, 1.0), repeat=n)))
+    corners = c + (corners - c) * pull_factor(P, corners)[:, None]
     groups = _pairs_farthest_first(vr.vertices, c, P.hull_radius(), corners)
     sizes = np.cumsum([len(g) for g in groups])
     room = len(vr.vertices) if max_vertices is None else max_vertices - 2 ** n
     count = int(np.searchsorted(sizes, room, side="right"))
-    while True:
+    while count > 0:
         chosen = [i for g in groups[:count] for i in g]
-        Q = from_points(np.vstack([corners, vr.vertices[chosen]]), centre=c)
-        if max_facets is None or Q.vrep.facets <= max_facets or count == 0:
-            break
+        try:
+            Q = from_points(np.vstack([corners, vr.vertices[chosen]]), centre=c)
+            if max_facets is None or Q.vrep.facets <= max_facets:
+                break
+        except PolytopeComputationError:  # a degenerate hull: fewer points
+            pass
         count //= 2
+    else:
+        hi, lo = corners.max(axis=0), corners.min(axis=0)
+        Q = HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
     record = {"facets_before": vr.facets, "vertices_before": len(vr.vertices),
               "facets_after": Q.vrep.facets, "vertices_after": len(Q.vertices),
               "radius_before": rho, "radius_after": Q.inscribed_radius(c)}
