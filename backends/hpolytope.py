@@ -49,6 +49,8 @@ from setreps.lp import solve_lp
 
 #: Rows of H with a Euclidean norm below this (relative to the largest row) are 0 <= h_i.
 ZERO_ROW = 1e-12
+#: A row whose norm is within this of 1 is left as it is (serialization round trips exactly).
+UNIT_ROW = 8 * np.finfo(float).eps
 #: A vertex from cdd may violate a row by at most this (scaled units) before the vertex
 #: enumeration is declared broken (cdd's own zero tolerance is 1e-7); smaller violations
 #: are removed by pulling the vertex inward.
@@ -65,6 +67,9 @@ VERIFY_TOL = 1e-5
 #: A vertex this close (scaled) to one of the points is bounded by that distance; farther
 #: ones get an LP (a vertex of an ill-conditioned corner is accurate to about this).
 MATCH_TOL = 1e-8
+#: Up to this dimension the certificate measures far vertices by their gauge in qhull's hull
+#: of the points; beyond it (where that hull is costly) by LPs.
+GAUGE_DIM = 4
 #: The certificate LP for a vertex uses this many of its nearest points (first).
 HULL_NEIGHBOURS = 64
 #: A set whose scaled inscribed distance about its centre is below this fraction of its
@@ -142,6 +147,7 @@ class HPolytope:
         if np.any(h[zero] < 0):
             raise InputError("H-polytope: a zero row with a negative offset (0 <= h_i < 0): the set is empty")
         H, h, norms = H[~zero], h[~zero], norms[~zero]
+        norms[np.abs(norms - 1.0) <= UNIT_ROW] = 1.0  # already normalized: keep bit for bit
         if H.shape[0] == 0:
             raise InputError("H-polytope: no constraints (the set is all of R^n, not a polytope)")
         H = H / norms[:, None]
@@ -469,73 +475,105 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
 
 
 def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
-    """P, checked to lie in conv(points), then shrunk about its centre by the measured excess.
+    """P, checked to lie in K = conv(points), then shrunk about its centre c by the measured
+    excess (a homothety keeps the vertices and their incidence consistent).
 
-    Each vertex of P must be within VERIFY_TOL (scaled max-norm) of conv(points): first the
-    distance to the nearest point; for the vertices farther than MATCH_TOL from every point,
-    an LP gives the largest distance to the hull of each one's nearest points (an upper bound
-    of the distance to conv(points); more points are taken while it exceeds VERIFY_TOL).
-    With delta the largest distance, P is inside K + delta B with K = conv(points); if P
-    contains c + rho B then K contains c + (rho - delta) B (support functions), and convexity
-    gives c + theta (P - c) inside K for theta = 1 - delta / rho. That homothety is returned
-    (it keeps the vertices and their incidence consistent). Raises
-    ``PolytopeComputationError`` if delta > VERIFY_TOL (a facet of P is wrong: the
+    If every vertex of P is within MATCH_TOL (scaled max norm) of a point, with delta the
+    largest such distance, P is inside K + delta B; P contains c + rho B, so K contains
+    c + (rho - delta) B (support functions) and convexity gives c + theta (P - c) inside K for
+    theta = 1 - delta / rho. Otherwise, in dimension <= GAUGE_DIM, theta = 1 / the largest
+    gauge of a vertex of P in qhull's hull of the points; beyond that (or if qhull fails), an
+    LP bounds each far vertex's distance to the hull of its nearest points (more points while
+    the bound exceeds VERIFY_TOL) and delta is the largest bound. Raises
+    ``PolytopeComputationError`` if the excess exceeds VERIFY_TOL (a facet of P is wrong: the
     enumeration of its input missed a ridge)."""
     vr = P.vrep
     c, d = P.centre(), P.scale_hint()
     Zp = (points - c) / d
     Zv = (vr.vertices - c) / d
+    _, _, A, b = _scaled(P)
+    rho = float(np.min(b / np.abs(A).sum(axis=1)))  # inscribed radius about c, scaled
     tree = cKDTree(Zp)
     dist = tree.query(Zv, p=np.inf)[0]
     far = np.flatnonzero(dist > MATCH_TOL)
-    excess = float(dist[dist <= MATCH_TOL].max(initial=0.0))
-    for i in far:
-        k = min(len(Zp), HULL_NEIGHBOURS)
-        while True:  # more neighbours while the bound is too weak (a vertex on a wide face)
-            bound = _hull_distance(Zp[np.atleast_1d(tree.query(Zv[i], k=k, p=np.inf)[1])], Zv[i])
-            if bound <= VERIFY_TOL or k == len(Zp):
-                break
-            k = min(len(Zp), 8 * k)
-        excess = max(excess, bound)
+    theta = 1.0 - float(dist.max(initial=0.0)) / rho
+    if far.size:
+        gamma = _hull_gauge(Zp, Zv) if P.dim <= GAUGE_DIM else None
+        if gamma is not None:
+            theta = 1.0 / max(gamma, 1.0)
+        else:
+            excess = float(dist[dist <= MATCH_TOL].max(initial=0.0))
+            for i in far:
+                k = min(len(Zp), HULL_NEIGHBOURS)
+                while True:  # more neighbours while the bound is too weak (a vertex on a wide face)
+                    bound = _hull_distance(Zp[np.atleast_1d(tree.query(Zv[i], k=k, p=np.inf)[1])], Zv[i])
+                    if bound <= VERIFY_TOL or k == len(Zp):
+                        break
+                    k = min(len(Zp), 8 * k)
+                excess = max(excess, bound)
+            theta = 1.0 - excess / rho
+    excess = (1.0 - theta) * rho
     if excess > VERIFY_TOL:
         raise PolytopeComputationError(
-            f"certificate failed: a vertex lies {excess:.3g} (scaled) outside the hull of the "
-            "points the set must be the hull of (a facet was missed)")
-    if excess == 0.0:
+            f"certificate failed: a vertex lies about {excess:.3g} (scaled) outside the hull of "
+            "the points the set must be the hull of (a facet was missed)")
+    if theta >= 1.0:
         return P
-    _, _, A, b = _scaled(P)
-    rho = float(np.min(b / np.abs(A).sum(axis=1)))  # inscribed radius about c, scaled
-    theta = 1.0 - excess / rho
     out = HPolytope(P.H, P.H @ c + theta * P.slack(c), P.c, P.scale)
     out._cache["vrep"] = VRep(c + theta * (vr.vertices - c), vr.incidence, vr.keep)
+    out._cache["excess"] = excess
     return out
+
+
+def _hull_gauge(Z: np.ndarray, X: np.ndarray) -> float | None:
+    """The largest gauge of the rows of X about 0 in qhull's hull of Z (None if qhull fails)."""
+    try:
+        eq = ConvexHull(Z).equations
+    except (QhullError, ValueError):
+        return None
+    offset = -eq[:, -1]
+    if offset.min() <= 0:
+        return None
+    return float(np.max((X @ eq[:, :-1].T) / offset))
 
 
 def _hull_distance(Z: np.ndarray, z: np.ndarray) -> float:
     """An upper bound of the max-norm distance from z to conv(Z), certified by evaluation.
 
-    The LP min t s.t. Z^T lam - z in [-t, t]^n, lam in the simplex (HiGHS) only proposes lam;
-    the bound is the distance from z to the point Z^T lam of conv(Z) after clipping lam to the
-    simplex, computed here, so no solver tolerance enters it. Without a usable LP point the
-    bound is the distance to the nearest point of Z (also in conv(Z))."""
+    The LP min t s.t. Z^T lam - z in [-t, t]^n, lam in the simplex (HiGHS), posed in
+    coordinates centred at z and scaled by the distance to the nearest point (so that its
+    feasibility tolerance is relative to that distance), only proposes lam; the affine
+    combination on its support is re-solved exactly, and the bound is the distance from z to
+    the resulting point of conv(Z), computed here, so no solver tolerance enters it. The
+    distance to the nearest point of Z (also in conv(Z)) is the fallback."""
     k, n = Z.shape
     bound = float(np.abs(Z - z).max(axis=1).min())
+    if bound == 0.0:
+        return 0.0
+    Y = (Z - z) / bound
     ones = np.ones((n, 1))
-    args = (np.r_[np.zeros(k), 1.0], np.block([[Z.T, -ones], [-Z.T, -ones]]), np.r_[z, -z],
+    args = (np.r_[np.zeros(k), 1.0], np.block([[Y.T, -ones], [-Y.T, -ones]]), np.zeros(2 * n),
             np.r_[np.ones(k), 0.0][None, :], np.ones(1))
     try:
-        res = solve_lp(*args, lb=0.0, ub=np.inf, where="H-polytope certificate LP")
-        x = res.x
+        x = solve_lp(*args, lb=0.0, ub=np.inf, where="H-polytope certificate LP").x
     except SolverError:  # the point failed setreps.lp's residual check: try the other path
         from scipy.optimize import linprog
 
         x = linprog(args[0], A_ub=args[1], b_ub=args[2], A_eq=args[3], b_eq=args[4], bounds=(0, None),
                     method="highs-ds").x
-    if x is not None and np.all(np.isfinite(x)):
-        lam = np.maximum(x[:k], 0.0)
-        if lam.sum() > 0:
-            bound = min(bound, float(np.abs((lam / lam.sum()) @ Z - z).max()))
-    return bound
+    if x is None or not np.all(np.isfinite(x)):
+        return bound
+    lam = np.maximum(x[:k], 0.0)
+    if lam.sum() <= 0:
+        return bound
+    candidates = [lam / lam.sum()]
+    S = np.flatnonzero(lam > 1e-12 * lam.max())
+    exact = np.linalg.lstsq(np.vstack([Y[S].T, np.ones(len(S))]), np.r_[np.zeros(n), 1.0], rcond=None)[0]
+    if np.all(exact >= 0) and exact.sum() > 0:
+        full = np.zeros(k)
+        full[S] = exact / exact.sum()
+        candidates.append(full)
+    return min([bound] + [float(np.abs(w @ Z - z).max()) for w in candidates])
 
 
 def pull_factor(P: HPolytope, V: np.ndarray) -> np.ndarray:

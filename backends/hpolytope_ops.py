@@ -28,6 +28,9 @@ from setreps.recursion import StepRecord, one_step
 
 from .hpolytope import HPolytope, HPolytopeBackend, PolytopeComputationError, certify, from_points, pull_factor
 
+#: Redundancy removal is kept only if its certificate needs no shrink beyond this (scaled):
+#: it is meant to be exact, and near-duplicate rows can make vertices ill-conditioned.
+PRUNE_EXCESS = 1e-12
 #: The cap takes no vertex closer than this (scaled) to a point already taken.
 CAP_SPACING = 1e-3
 #: Two vertices are a +- pair about the centre when the mirror of one is this close (scaled).
@@ -35,16 +38,17 @@ PAIR_TOL = 1e-7
 
 
 def remove_redundancy(P: HPolytope) -> HPolytope:
-    """P without its redundant rows (exact). The pruned set is certified to have the same
-    vertices; if the certificate fails, P is returned unpruned (still exact)."""
+    """P without its redundant rows (exact). The pruned set must be certified to have the
+    same vertices up to PRUNE_EXCESS; otherwise P is returned unpruned (still exact)."""
     vr = P.vrep
     if vr.keep.all():
         return P
     pruned = HPolytope(P.H[vr.keep], P.h[vr.keep], P.c, P.hull_radius())
     try:
-        return certify(pruned, vr.vertices)
+        out = certify(pruned, vr.vertices)
     except PolytopeComputationError:
         return P
+    return out if out._cache.get("excess", 0.0) <= PRUNE_EXCESS else P
 
 
 def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np.ndarray) -> list[list[int]]:
