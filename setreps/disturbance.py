@@ -45,15 +45,16 @@ import math
 import re
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from .arrays import finite_array
-from .errors import InputError
+from .errors import EmptyBackwardSetError, InputError
 from .run import make_backend, run_study
 from .simulate import rollouts as run_rollouts
 from .studyfile import Study, load_study
@@ -157,7 +158,7 @@ def evaluate_scale(study: Study | str | Path, backend: str, s: float, *,
         row["k_min_radius"] = int(run.steps["k"].to_numpy()[int(np.argmin(radii))])
     row["error"] = summary.get("error", "")
     if run.error is not None:
-        row["outcome"] = "empty_set" if type(run.error).__name__ == "EmptyBackwardSetError" \
+        row["outcome"] = "empty_set" if isinstance(run.error, EmptyBackwardSetError) \
             else "computation_error"
         row["step"] = getattr(run.error, "step", None)
         row["rollout_cpu_seconds"] = 0.0
@@ -403,7 +404,7 @@ def verdict_spread(study: Study | str | Path, backend: str, s: float, *, count: 
                         figure=False, progress=False, backend_options=options)
         ok = run.error is None and bool(run.summary["lambda0_contains_x0"])
         outcome = "ok" if ok else ("x0_outside" if run.error is None else
-                                   "empty_set" if type(run.error).__name__ == "EmptyBackwardSetError"
+                                   "empty_set" if isinstance(run.error, EmptyBackwardSetError)
                                    else "computation_error")
         rows.append({"s": sj, "good": ok, "outcome": outcome,
                      "step": getattr(run.error, "step", None),

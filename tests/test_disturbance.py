@@ -11,8 +11,16 @@ import numpy as np
 import pytest
 
 import setreps.disturbance as dist
-from setreps.disturbance import (DECADE, OUTCOMES, evaluate_scale, largest_disturbance, main,
-                                 summary_table, unit_disturbance, verdict_spread)
+from setreps.disturbance import (
+    DECADE,
+    OUTCOMES,
+    evaluate_scale,
+    largest_disturbance,
+    main,
+    summary_table,
+    unit_disturbance,
+    verdict_spread,
+)
 from setreps.errors import InputError, ShapeError, StudyFileError, UnknownBackendError
 from setreps.studyfile import load_study
 
@@ -212,8 +220,8 @@ def test_quadrotor_disturbed_is_quadrotor_with_unit_w(quad):
     assert quad.raw["system"] == base.raw["system"]
     assert quad.raw["nominal"] == base.raw["nominal"]
     # the study runner's grid key disturbance_scale = s gives W = tau s [-1, 1]^6
-    from setreps.study import RunSpec, _apply_overrides
     from setreps.registry import load_class
+    from setreps.study import RunSpec, _apply_overrides
 
     spec = RunSpec("r", "r", str(quad.path), "zonotope", {}, {"disturbance_scale": 3e-5}, 1, 0, "", 0, 0)
     study = load_study(quad.path)
