@@ -142,7 +142,7 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
              bench_planner("dubins", repeats)]
     if not quick:
         for label, opts in (("dubins CZ BRS, no reduction", {}),
-                            ("dubins CZ BRS, inner reduction", {"max_generators": 60, "max_constraints": 20})):
+                            ("dubins CZ BRS, inner reduction", {"max_generators": 200, "max_constraints": 60})):
             m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
             rows.append(m)
         rows.append(bench_controller(cz, load_study("dubins"), states))
