@@ -58,6 +58,7 @@ class BoxBackend(SetBackend[Box]):
 
     name = "box"
     description = "axis-aligned boxes: exact difference and intersection, inner box of box + zonotope"
+    exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
         "pontryagin_difference": Tag.EXACT,

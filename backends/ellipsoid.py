@@ -281,6 +281,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     name = "ellipsoid"
     description = ("ellipsoids q + L B2: homothetic / max-volume SDP difference, closed-form inner "
                    "sum, closed-form / max-volume SDP intersection, exact SOCP controller")
+    exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
         "pontryagin_difference": Tag.INNER,

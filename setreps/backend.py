@@ -47,6 +47,9 @@ ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
 
 S = TypeVar("S")
 
+#: ``exact_inscribed_radius`` by LP only up to this dimension (2^(n-1) vertex groups).
+EXACT_INSCRIBED_MAX_DIM = 4
+
 
 @dataclass(frozen=True)
 class LinearEncoding:
@@ -118,6 +121,8 @@ class SetBackend(abc.ABC, Generic[S]):
     #: If True, the recursion re-evaluates the candidate chosen by Algorithm 1 with
     #: ``final=True`` (the backend may then spend more effort, e.g. an SDP).
     refines_final: ClassVar[bool] = False
+    #: True if ``inscribed_radius`` is the exact largest inscribed box (not only a bound).
+    exact_inscribed: ClassVar[bool] = False
     SHARED_OPTIONS: ClassVar[tuple[str, ...]] = ("epsilon", "order")
 
     def __init__(self, **options: Any) -> None:
@@ -204,6 +209,25 @@ class SetBackend(abc.ABC, Generic[S]):
 
         d = np.asarray(direction, float)
         return float(d @ support_point(self.linear_encoding(s), d))
+
+    def exact_inscribed_radius(self, s: S, x: np.ndarray) -> float | None:
+        """The largest rho with x + rho B_n inside s: ``inscribed_radius`` where that is exact,
+        else one LP on ``linear_encoding`` over the box's vertices (2^(n-1) of them: only up to
+        EXACT_INSCRIBED_MAX_DIM dimensions), else None. The common size of cross-backend
+        comparisons."""
+        if self.exact_inscribed:
+            return self.inscribed_radius(s, x)
+        x = np.asarray(x, float)
+        if x.size > EXACT_INSCRIBED_MAX_DIM:
+            return None
+        from .geometry import exact_inscribed_radius
+
+        try:
+            enc = self.linear_encoding(s)
+        except ContractError:
+            return None
+        symmetric = bool(np.allclose(self.center(s), x, rtol=0, atol=1e-12 * (1 + np.abs(x).max())))
+        return exact_inscribed_radius(enc, x, symmetric=symmetric)
 
     def volume(self, s: S) -> float | None:
         """Exact volume where cheap, else None."""

@@ -32,12 +32,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     s = run.summary
     keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
             "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
-            "inscribed_radius_lambda0", "error"]
+            "inscribed_radius_lambda0", "inscribed_radius_exact_lambda0", "error"]
     for key in keys:
         if key in s:
             value = s[key]
-            print(f"{key:>26}: {value:.6g}" if isinstance(value, float) else f"{key:>26}: {value}")
-    print(f"{'outputs':>26}: {out}")
+            print(f"{key:>30}: {value:.6g}" if isinstance(value, float) else f"{key:>30}: {value}")
+    print(f"{'outputs':>30}: {out}")
     return 0 if s["ok"] else 1
 
 
@@ -54,7 +54,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     cols = [c for c in ("label", "N", "lambda0_contains_x0", "brs_seconds", "controller_ms_median",
-                        "inscribed_radius_lambda0", "unsafe", "missed_target", "infeasible", "error")
+                        "inscribed_radius_exact_lambda0", "unsafe", "missed_target", "infeasible", "error")
             if c in res.runs]
     table = res.runs[cols].copy()
     if "error" in table:

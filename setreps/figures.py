@@ -63,9 +63,10 @@ def size_over_k(steps: pd.DataFrame, path: Path, title: str) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for label, part in steps.groupby("label", sort=False):
         part = part.sort_values("k")
-        ax.semilogy(part["k"], part["inscribed_radius"].clip(lower=1e-12), lw=1.3, label=label)
+        column = "inscribed_radius_exact" if part["inscribed_radius_exact"].notna().all() else "inscribed_radius"
+        ax.semilogy(part["k"], part[column].clip(lower=1e-12), lw=1.3, label=label)
     ax.set_xlabel("k")
-    ax.set_ylabel("inscribed max-norm box radius of $\\Lambda_k$")
+    ax.set_ylabel("largest inscribed max-norm box about $\\tilde x_k$")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -86,12 +87,12 @@ def zono_vs_cz_table(steps: pd.DataFrame, every: int = 20) -> pd.DataFrame:
         for label, part in steps.groupby("label", sort=False):
             r = part.set_index("k").loc[k]
             short = label.split(" (")[0].split(",")[0] if label.startswith("zonotope") else label
-            row[f"{short}: radius"] = r["inscribed_radius"]
+            row[f"{short}: radius"] = r["inscribed_radius_exact"]
             row[f"{short}: hull widths"] = " x ".join(
                 f"{2 * r[c]:.3g}" for c in sorted(c for c in part.columns if c.startswith("hull_radius_")))
             row[f"{short}: gens/cons"] = f"{int(r.get('generators', 0))}/{int(r.get('constraints', 0) or 0)}"
             if label != base["label"].iloc[0]:
-                row[f"{short} / zonotope"] = r["inscribed_radius"] / base.loc[k, "inscribed_radius"]
+                row[f"{short} / zonotope"] = r["inscribed_radius_exact"] / base.loc[k, "inscribed_radius_exact"]
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -151,7 +152,8 @@ def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/fi
     (out / FILES[5]).write_text("# Zonotopes vs constrained zonotopes over k (Dubins, Section V-A)\n\n"
                                 + zono_vs_cz_table(zc_steps).to_markdown(index=False, floatfmt=".4g") + "\n")
     cols = [c for c in ("label", "N", "lambda0_contains_x0", "brs_seconds", "controller_ms_median",
-                        "inscribed_radius_lambda0", "unsafe", "missed_target", "infeasible", "error")
+                        "inscribed_radius_exact_lambda0", "inscribed_radius_lambda0", "unsafe",
+                        "missed_target", "infeasible", "error")
             if c in all_runs]
     (out / FILES[6]).write_text("# Every backend on the Dubins study\n\n"
                                 + all_runs[cols].to_markdown(index=False, floatfmt=".4g") + "\n")

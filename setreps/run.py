@@ -92,6 +92,8 @@ def steps_table(result: BackwardResult) -> pd.DataFrame:
         row["size"] = rec.size if rec else backend.size(s)
         row["size_reduced"] = backend.size(s)  # of Lambda_k itself (after OrderReduction)
         row["inscribed_radius"] = backend.inscribed_radius(s, x)
+        exact = backend.exact_inscribed_radius(s, x)
+        row["inscribed_radius_exact"] = np.nan if exact is None else exact
         for i in range(n):
             row[f"hull_radius_{i + 1}"] = float(max(hull.hi[i] - x[i], x[i] - hull.lo[i]))
         for key, value in backend.complexity(s).items():
@@ -161,6 +163,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         summary["lambda0_contains_x0"] = bool(be.contains(result.sets[0], x0))
         summary["size_lambda0"] = float(be.size(result.sets[0]))
         summary["inscribed_radius_lambda0"] = float(be.inscribed_radius(result.sets[0], x0))
+        exact = be.exact_inscribed_radius(result.sets[0], x0)
+        summary["inscribed_radius_exact_lambda0"] = None if exact is None else float(exact)
         steps = steps_table(result)
         ctl = study.controller
         controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])

@@ -194,7 +194,8 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         s = run.summary
         for key in ("N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds", "controller_ms_median",
                     "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
-                    "inscribed_radius_lambda0", "size_lambda0", "error", "ok"):
+                    "inscribed_radius_lambda0", "inscribed_radius_exact_lambda0", "size_lambda0",
+                    "error", "ok"):
             if key in s:
                 row[key] = s[key]
         row["backend_params"] = json.dumps(run.backend.params, default=str, sort_keys=True)
