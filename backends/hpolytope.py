@@ -367,6 +367,17 @@ def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return hs.intersections
 
 
+def joggled_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """As ``qhull_vertices`` with qhull's joggled input ('QJ'): every facet simplicial, so no
+    precision error, at the price of vertices off by the joggle (checked and re-solved by
+    the caller). The last resort for degenerate sets."""
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), qhull_options="QJ")
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull halfspace intersection (joggled) failed: {exc}") from exc
+    return hs.intersections
+
+
 def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A, b) with conv(Z) = {z : A z <= b} by pycddlib (to be certified by the caller)."""
     mat = cdd.matrix_from_array(np.column_stack([np.ones(len(Z)), Z]), rep_type=cdd.RepType.GENERATOR)
@@ -396,9 +407,10 @@ def qhull_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 #: alone missed facets that the certificate caught (its output depends on the row order in
 #: degenerate cases); qhull alone passed every certificate and is several times faster.
 FAST = (qhull_vertices,)
-#: After a failed certificate the input is enumerated again by both, and the checked union
-#: of their vertices is used (a vertex is missed only if both miss it).
-ROBUST = (qhull_vertices, cdd_vertices)
+#: After a failed certificate (or a failed FAST enumeration) the input is enumerated again
+#: by each, and the checked union of their vertices is used (a vertex is missed only if all
+#: miss it); qhull and cdd both fail on some 6-D sets that the joggled qhull resolves.
+ROBUST = (qhull_vertices, cdd_vertices, joggled_vertices)
 #: Facet enumeration (the cap's hulls), in the order tried.
 FACETS = (qhull_facets, cdd_facets)
 
@@ -433,7 +445,8 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
 
     The vertices of ``methods`` (their union) are checked against the rows (a point outside
     by more than VERTEX_TOL means that enumeration is broken, and its output is discarded),
-    re-solved from their rows and pulled inside, so they are never outside P. A row is a
+    re-solved from their rows and pulled inside, so they are never outside P (a joggled
+    enumeration can add boundary points that are not vertices: harmless for the hull). A row is a
     facet iff at least n vertices lie on it and its vertex set is not a proper subset of
     another row's (the vertex set of a lower-dimensional face is).
     """

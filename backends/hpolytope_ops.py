@@ -80,7 +80,8 @@ def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None)
     Points kept: the 2^n corners of c + rho [-1, 1]^n with rho the exact inscribed radius
     (pulled inside P against rounding; they keep the size of Algorithm 1), then vertex pairs
     farthest first up to ``max_vertices``; if the hull has more than ``max_facets`` facets (or
-    its facets cannot be certified), the number of pairs is halved until it has not; with no
+    its facets cannot be certified, or its rows are so degenerate that they have more
+    vertices than there are points), the number of pairs is halved until it has not; with no
     pairs left the result is the box itself (2n facets). Every point is in P, so the hull is.
     """
     n = P.dim
@@ -99,9 +100,11 @@ def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None)
     count = int(np.searchsorted(sizes, room, side="right"))
     while count > 0:
         chosen = [i for g in groups[:count] for i in g]
+        points = np.vstack([corners, vr.vertices[chosen]])
         try:
-            Q = from_points(np.vstack([corners, vr.vertices[chosen]]), centre=c)
-            if max_facets is None or Q.vrep.facets <= max_facets:
+            Q = from_points(points, centre=c)
+            # more vertices than points: the hull's rows are numerically degenerate
+            if len(Q.vertices) <= len(points) and (max_facets is None or Q.vrep.facets <= max_facets):
                 break
         except PolytopeComputationError:  # a degenerate hull: fewer points
             pass
@@ -121,23 +124,32 @@ def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None)
 
 
 def exact_chain(problem: TrackingProblem, steps: Sequence[StepRecord],
-                backend: HPolytopeBackend | None = None) -> list[HPolytope]:
+                backend: HPolytopeBackend | None = None, *, last: int | None = None,
+                seconds: list[float] | None = None) -> list[HPolytope | None]:
     """Lambda_N = T_x,N and Lambda_k = R_k(T_x,k, T_u,k, Lambda_{k+1}) of eq. (13), exactly,
     with the boxes (rx, ru, w_bar) of ``steps`` (StepRecords of any backend's run). Since
     R_k is monotone in its third argument and every inner backend's operators are subsets
-    of the exact ones, each inner Lambda_k along the same boxes lies in this Lambda_k."""
+    of the exact ones, each inner Lambda_k along the same boxes lies in this Lambda_k.
+
+    ``last``: compute only Lambda_N .. Lambda_{N-last} (the rest is None): the exact sets
+    grow with every step. ``seconds``, if given, receives the time of each step."""
+    import time
+
     be = backend if backend is not None else HPolytopeBackend()
     if be.max_vertices is not None or be.max_facets is not None:
         raise ContractError("exact_chain needs an uncapped HPolytopeBackend")
     N = problem.N
-    sets: list[HPolytope] = [None] * (N + 1)  # type: ignore[list-item]
+    sets: list[HPolytope | None] = [None] * (N + 1)
     sets[N] = be.from_box(problem.tubes.state_box(N))
-    for k in range(N - 1, -1, -1):
+    for k in range(N - 1, -1 if last is None else max(-1, N - 1 - last), -1):
+        t0 = time.perf_counter()
         rec = steps[k]
         rset, _ = one_step(be, problem, k, be.difference(sets[k + 1]), rec.rx, rec.ru, rec.w_bar)
         if rset is None:
             raise EmptyBackwardSetError(f"exact chain: R_{k} is empty along the given boxes", step=k)
         sets[k] = be.reduce(rset)
+        if seconds is not None:
+            seconds.append(time.perf_counter() - t0)
     return sets
 
 
@@ -151,9 +163,10 @@ def support_values(backend: SetBackend, s: Any, directions: np.ndarray) -> np.nd
     return np.array([d @ support_point(enc, d) for d in directions])
 
 
-def fraction_of_exact(result, chain: Sequence[HPolytope] | None = None, *,
+def fraction_of_exact(result, chain: Sequence[HPolytope | None] | None = None, *,
                       volumes: bool = True) -> list[dict[str, float]]:
-    """Per k, an inner backend's Lambda_k against the exact polytope along the same boxes.
+    """Per k, an inner backend's Lambda_k against the exact polytope along the same boxes
+    (the k where ``chain`` is None are left out).
 
     Columns: ``inner_size`` (the backend's size~), ``inner_box`` (its exact inscribed box
     radius about x~_k, an LP on its linear encoding), ``exact_radius`` (the polytope's, closed
@@ -168,6 +181,8 @@ def fraction_of_exact(result, chain: Sequence[HPolytope] | None = None, *,
     exact_be = HPolytopeBackend()
     rows = []
     for k, (s, P) in enumerate(zip(result.sets, chain)):
+        if P is None:
+            continue
         x = problem.traj.x[k]
         exact_r = P.inscribed_radius(x)
         inner_size = float(be.size(s))
