@@ -43,10 +43,11 @@ FILES = ("fig1_dubins_zonotope.png", "fig2_dubins_cz.png", "fig3_quadrotor_zonot
          "size_over_k.png", "table_comparison.md", "zono_vs_cz.md", "all_backends.md")
 
 
-def _comparison(name: str, runs_dir: Path, fresh: bool, jobs: int | None) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _comparison(name: str, spec: Path, runs_dir: Path, fresh: bool,
+                jobs: int | None) -> tuple[pd.DataFrame, pd.DataFrame]:
     folder = runs_dir / name
     if fresh or not (folder / "runs.csv").exists():
-        res = run_comparison(builtin_studies_dir() / f"{name}.toml", folder, jobs=jobs)
+        res = run_comparison(spec, folder, jobs=jobs)
         return res.runs, res.steps
     return pd.read_csv(folder / "runs.csv"), pd.read_csv(folder / "steps.csv")
 
@@ -90,11 +91,16 @@ def zono_vs_cz_table(steps: pd.DataFrame, every: int = 20) -> pd.DataFrame:
             row[f"{short}: radius"] = r["inscribed_radius_exact"]
             row[f"{short}: hull widths"] = " x ".join(
                 f"{2 * r[c]:.3g}" for c in sorted(c for c in part.columns if c.startswith("hull_radius_")))
-            row[f"{short}: gens/cons"] = f"{int(r.get('generators', 0))}/{int(r.get('constraints', 0) or 0)}"
+            row[f"{short}: gens/cons"] = f"{_count(r, 'generators')}/{_count(r, 'constraints')}"
             if label != base["label"].iloc[0]:
                 row[f"{short} / zonotope"] = r["inscribed_radius_exact"] / base.loc[k, "inscribed_radius_exact"]
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _count(row: pd.Series, key: str) -> int:
+    value = row.get(key, 0)
+    return 0 if pd.isna(value) else int(value)
 
 
 def comparison_table(dubins_runs: pd.DataFrame, quad: dict[str, Any], planning: dict[str, Any]) -> str:
@@ -129,16 +135,26 @@ def comparison_table(dubins_runs: pd.DataFrame, quad: dict[str, Any], planning: 
 
 
 def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/figs", *,
-                 fresh: bool = False, jobs: int | None = None, quad_rollouts: int = 20) -> list[Path]:
-    """Regenerate every file of ``FILES`` in ``out``; returns their paths."""
+                 fresh: bool = False, jobs: int | None = None, quad_rollouts: int = 20,
+                 zono_vs_cz: str | Path | None = None, all_backends: str | Path | None = None,
+                 quadrotor: str | Path = "quadrotor", planning: bool = True) -> list[Path]:
+    """Regenerate every file of ``FILES`` in ``out``; returns their paths.
+
+    ``zono_vs_cz`` and ``all_backends`` are comparison files (default: the built-in ones; the
+    first needs runs labelled "zonotope (paper)", "CZ, no reduction (paper)" and "CZ, inner
+    reduction"), ``quadrotor`` the study of Fig. 3; ``planning`` times the planner for the
+    comparison table."""
     out, runs_dir = Path(out), Path(runs_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    zc_runs, zc_steps = _comparison("zono_vs_cz", runs_dir, fresh, jobs)
-    all_runs, all_steps = _comparison("all_backends", runs_dir, fresh, jobs)
+    zc_runs, zc_steps = _comparison("zono_vs_cz", Path(zono_vs_cz or builtin_studies_dir() / "zono_vs_cz.toml"),
+                                    runs_dir, fresh, jobs)
+    all_runs, all_steps = _comparison("all_backends",
+                                      Path(all_backends or builtin_studies_dir() / "all_backends.toml"),
+                                      runs_dir, fresh, jobs)
     quad_dir = runs_dir / "quadrotor_zonotope"
     if fresh or not (quad_dir / "summary.json").exists():
-        run_study("quadrotor", "zonotope", rollouts_count=quad_rollouts, out=quad_dir, on_error="record")
+        run_study(quadrotor, "zonotope", rollouts_count=quad_rollouts, out=quad_dir, on_error="record")
     quad = json.loads((quad_dir / "summary.json").read_text())
     redraw_figure(_run_dir(zc_runs, runs_dir, "zono_vs_cz", "zonotope (paper)"), out / FILES[0],
                   "Fig. 1: Dubins car, zonotopic backward reachable sets")
@@ -147,7 +163,7 @@ def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/fi
     redraw_figure(quad_dir, out / FILES[2], "Fig. 3: planar quadrotor, zonotopic backward reachable sets")
     steps = pd.concat([zc_steps, all_steps[~all_steps["label"].isin(zc_steps["label"])]], ignore_index=True)
     size_over_k(steps, out / FILES[3], "Dubins car: size of Lambda_k over k, every backend")
-    planning = _planning_seconds()
+    planning = _planning_seconds() if planning else {}
     (out / FILES[4]).write_text("# setreps against the paper\n\n" + comparison_table(zc_runs, quad, planning))
     (out / FILES[5]).write_text("# Zonotopes vs constrained zonotopes over k (Dubins, Section V-A)\n\n"
                                 + zono_vs_cz_table(zc_steps).to_markdown(index=False, floatfmt=".4g") + "\n")
