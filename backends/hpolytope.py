@@ -79,6 +79,8 @@ THIN_REL = 1e-9
 #: reports for one facet, near-duplicates from a Minkowski sum. Nearly coincident rows make
 #: vertices ill-conditioned and every later step slow.
 ROW_MERGE = 1e-7
+#: Facet equations closer than this are the same plane (the triangles of one qhull facet).
+DUPLICATE_ROW = 1e-12
 #: Vertices are re-solved from the rows within this scaled slack (cdd and qhull vertices are
 #: accurate to about 1e-12 in well-conditioned cases, cdd's much worse in degenerate ones).
 REFINE_TOL = 1e-7
@@ -614,6 +616,39 @@ def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolyto
         except PolytopeComputationError as exc:
             errors.append(str(exc))
     raise PolytopeComputationError("facet enumeration failed: " + "; ".join(errors))
+
+
+def hull_of_points(points: np.ndarray, centre: np.ndarray) -> HPolytope:
+    """conv(points) from qhull's convex hull, without a vertex enumeration.
+
+    Rows: the distinct facet planes of qhull's triangulated hull, each offset raised to the
+    largest value over the points (so every point satisfies every row); vertices: qhull's
+    hull vertices. The rows describe conv(points) exactly when the facet list closes up,
+    which is checked: every ridge of the triangulation has a simplex on both sides (qhull's
+    neighbours are all present). Raises ``PolytopeComputationError`` otherwise."""
+    points = finite_array(points, "points", (None, None))
+    c = np.asarray(centre, float)
+    d = np.abs(points - c).max(axis=0)
+    if np.any(d <= THIN_REL * d.max()):
+        raise PolytopeComputationError("hull_of_points: the points are not full-dimensional")
+    Z = (points - c) / d
+    try:
+        hull = ConvexHull(Z)
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
+    if np.any(hull.neighbors < 0):
+        raise PolytopeComputationError("qhull convex hull: the facets do not close up")
+    eq = hull.equations[_unique_points(hull.equations, DUPLICATE_ROW)]
+    A = eq[:, :-1]
+    b = np.max(Z @ A.T, axis=0)
+    if b.min() <= 0:
+        raise PolytopeComputationError("qhull convex hull: the centre is not interior")
+    P = HPolytope(A / d, b + (A / d) @ c, c, d)
+    V = points[hull.vertices]
+    V = c + (V - c) * pull_factor(P, V)[:, None]
+    slack = b[:, None] - A @ ((V - c) / d).T
+    P._cache["vrep"] = VRep(V, sparse.csr_matrix(slack <= INCIDENCE_TOL, dtype=np.int32), np.ones(len(b), bool))
+    return P
 
 
 # ---------------------------------------------------------------------------------------------

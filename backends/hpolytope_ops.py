@@ -3,10 +3,11 @@ the exact chain used to measure how much an inner backend gives away.
 
 - ``remove_redundancy``: drop the rows that are not facets, certified (exact).
 - ``cap_polytope``: an INNER replacement of a polytope whose vertex or facet count exceeds a
-  budget (notes/algorithms.md section 3.6, vertex pruning): the convex hull of the corners of
-  the exact inscribed box about the centre and of a subset of the vertices taken in +- pairs
-  (the sets are centrally symmetric, section 0.3). The hull of points of P lies in P, and the
-  box corners keep the size of Algorithm 1 (the inscribed radius).
+  budget (notes/algorithms.md section 3.6). Vertex cap (vertex pruning): the convex hull of
+  the corners of the exact inscribed box about the centre and of a subset of the vertices
+  taken in +- pairs (the sets are centrally symmetric, section 0.3); points of P span a
+  subset of P, and the box corners keep the size of Algorithm 1. Facet cap (a homothetic
+  template): cutting planes from P's own facets around its interval hull, shrunk into P.
 - ``exact_chain``: the exact polytope chain Lambda_N .. Lambda_0 of eq. (14) along given
   boxes (e.g. the ones Algorithm 1 chose for another backend), and ``fraction_of_exact``:
   per k, an inner backend's inscribed radius and volume divided by the exact ones.
@@ -26,7 +27,8 @@ from setreps.geometry import exact_inscribed_radius, support_point
 from setreps.problem import TrackingProblem
 from setreps.recursion import StepRecord, one_step
 
-from .hpolytope import HPolytope, HPolytopeBackend, PolytopeComputationError, certify, from_points, pull_factor
+from .hpolytope import (HPolytope, HPolytopeBackend, PolytopeComputationError, VRep, certify, hull_of_points,
+                         pull_factor)
 
 #: Redundancy removal is kept only if its certificate needs no shrink beyond this (scaled):
 #: it is meant to be exact, and near-duplicate rows can make vertices ill-conditioned.
@@ -74,47 +76,86 @@ def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np
     return groups
 
 
+def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
+    """The hull of the 2^n corners of c + rho [-1, 1]^n (rho the exact inscribed radius,
+    pulled inside P against rounding: they keep the size of Algorithm 1) and of vertex pairs
+    of P taken farthest first, at most ``max_vertices`` points. Every point is in P, so the
+    hull is. If the hull is degenerate (qhull fails, or its rows have more vertices than
+    there are points), the number of pairs is halved; with none left, the box itself."""
+    n = P.dim
+    if max_vertices < 2 ** n:
+        raise StudyFileError(f"hpolytope max_vertices must be at least 2^n = {2 ** n} (the inscribed box)")
+    c = P.centre()
+    V = P.vertices
+    corners = c + P.inscribed_radius(c) * np.array(list(product((-1.0, 1.0), repeat=n)))
+    corners = c + (corners - c) * pull_factor(P, corners)[:, None]
+    groups = _pairs_farthest_first(V, c, P.hull_radius(), corners)
+    sizes = np.cumsum([len(g) for g in groups])
+    count = int(np.searchsorted(sizes, max_vertices - 2 ** n, side="right"))
+    while count > 0:
+        points = np.vstack([corners, V[[i for g in groups[:count] for i in g]]])
+        try:
+            Q = hull_of_points(points, c)
+            if len(Q.vertices) <= len(points):
+                return Q
+        except PolytopeComputationError:
+            pass
+        count //= 2
+    hi, lo = corners.max(axis=0), corners.min(axis=0)
+    return HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
+
+
+def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
+    """At most ``max_facets`` rows: cutting planes from P's own facets, then a homothety into P.
+
+    Q0 starts as the interval hull of P (2n rows, exact bounds). Repeatedly, at the vertex of
+    Q0 with the largest gauge in P, the facet of P attaining it is added with its mirror
+    (the sets are symmetric about c). Every row is valid for P, so Q0 contains P; with g the
+    largest gauge in P of a vertex of Q0, Q = c + (Q0 - c) / g lies in P (P is convex and
+    contains c). The size of Algorithm 1 shrinks by the factor 1 / g at most."""
+    n = P.dim
+    if max_facets < 2 * n:
+        raise StudyFileError(f"hpolytope max_facets must be at least 2n = {2 * n} (the interval hull)")
+    c = P.centre()
+    V = P.vertices
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    rows = np.flatnonzero(P.vrep.keep)
+    H, slack = P.H[rows], P.slack(c)[rows]
+    mirror = cKDTree(H).query(-H)[1]
+    chosen: list[int] = []
+    while True:
+        Q0 = HPolytope(np.vstack([np.eye(n), -np.eye(n), H[chosen]]),
+                       np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
+        gauges = ((Q0.vertices - c) @ H.T) / slack
+        j = np.unravel_index(np.argmax(gauges), gauges.shape)
+        g = float(gauges[j])
+        new = [r for r in dict.fromkeys([int(j[1]), int(mirror[j[1]])]) if r not in chosen]
+        if g <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:
+            break
+        chosen += new
+    theta = 1.0 / max(g, 1.0)
+    Q = HPolytope(Q0.H, Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)
+    vr = Q0.vrep
+    Q._cache["vrep"] = VRep(c + theta * (vr.vertices - c), vr.incidence, vr.keep)
+    return Q
+
+
 def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None) -> tuple[HPolytope, dict[str, float]]:
     """An inner polytope of P within the budgets, and a record of what the cap cost.
 
-    Points kept: the 2^n corners of c + rho [-1, 1]^n with rho the exact inscribed radius
-    (pulled inside P against rounding; they keep the size of Algorithm 1), then vertex pairs
-    farthest first up to ``max_vertices``; if the hull has more than ``max_facets`` facets (or
-    its facets cannot be certified, or its rows are so degenerate that they have more
-    vertices than there are points), the number of pairs is halved until it has not; with no
-    pairs left the result is the box itself (2n facets). Every point is in P, so the hull is.
+    The vertex cap (``vertex_cap``) applies if P has more than ``max_vertices`` vertices; then
+    the facet cap (``facet_cap``) if the result has more than ``max_facets`` facets (its
+    vertex count is then whatever its rows have). Both are inner, so the result is in P.
     """
-    n = P.dim
-    if max_vertices is not None and max_vertices < 2 ** n:
-        raise StudyFileError(f"hpolytope max_vertices must be at least 2^n = {2 ** n} (the inscribed box)")
-    if max_facets is not None and max_facets < 2 * n:
-        raise StudyFileError(f"hpolytope max_facets must be at least 2n = {2 * n} (the inscribed box)")
-    c = P.centre()
-    vr = P.vrep
-    rho = P.inscribed_radius(c)
-    corners = c + rho * np.array(list(product((-1.0, 1.0), repeat=n)))
-    corners = c + (corners - c) * pull_factor(P, corners)[:, None]
-    groups = _pairs_farthest_first(vr.vertices, c, P.hull_radius(), corners)
-    sizes = np.cumsum([len(g) for g in groups])
-    room = len(vr.vertices) if max_vertices is None else max_vertices - 2 ** n
-    count = int(np.searchsorted(sizes, room, side="right"))
-    while count > 0:
-        chosen = [i for g in groups[:count] for i in g]
-        points = np.vstack([corners, vr.vertices[chosen]])
-        try:
-            Q = from_points(points, centre=c)
-            # more vertices than points: the hull's rows are numerically degenerate
-            if len(Q.vertices) <= len(points) and (max_facets is None or Q.vrep.facets <= max_facets):
-                break
-        except PolytopeComputationError:  # a degenerate hull: fewer points
-            pass
-        count //= 2
-    else:
-        hi, lo = corners.max(axis=0), corners.min(axis=0)
-        Q = HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
+    Q = P
+    if max_vertices is not None and len(Q.vertices) > max_vertices:
+        Q = vertex_cap(Q, max_vertices)
+    if max_facets is not None and Q.vrep.facets > max_facets:
+        Q = facet_cap(Q, max_facets)
+    vr, c = P.vrep, P.centre()
     record = {"facets_before": vr.facets, "vertices_before": len(vr.vertices),
               "facets_after": Q.vrep.facets, "vertices_after": len(Q.vertices),
-              "radius_before": rho, "radius_after": Q.inscribed_radius(c)}
+              "radius_before": P.inscribed_radius(c), "radius_after": Q.inscribed_radius(c)}
     return Q, record
 
 

@@ -15,7 +15,8 @@ from scipy.optimize import linprog
 from backends.hpolytope import (ROBUST, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
                                 add_segment, certify, enumerate_vertices, from_points, intersect_box,
                                 minkowski_sum)
-from backends.hpolytope_ops import cap_polytope, exact_chain, fraction_of_exact, remove_redundancy
+from backends.hpolytope_ops import (cap_polytope, exact_chain, facet_cap, fraction_of_exact, remove_redundancy,
+                                    vertex_cap)
 from setreps.boxes import Box
 from setreps.errors import (ComputationError, ContractError, InputError, NonFiniteError, ShapeError,
                             StudyFileError)
@@ -183,7 +184,9 @@ def test_unbounded_and_flat_sets_raise_typed_errors():
     with pytest.raises(StudyFileError):
         HPolytopeBackend(max_vertices=-3)
     with pytest.raises(StudyFileError):
-        cap_polytope(be.from_box(Box([0, 0, 0], [1, 1, 1])), 4, None)  # fewer than 2^n
+        vertex_cap(be.from_box(Box([0, 0, 0], [1, 1, 1])), 4)  # fewer than 2^n
+    with pytest.raises(StudyFileError):
+        facet_cap(be.from_box(Box([0, 0, 0], [1, 1, 1])), 5)  # fewer than 2n
     with pytest.raises(InputError, match="invertible"):
         be.affine_map(be.from_box(Box([0, 0], [1, 1])), np.array([[1.0, 1.0], [1.0, 1.0]]), np.zeros(2))
 
@@ -340,17 +343,20 @@ def _check_cap(rng: np.random.Generator, n: int) -> None:
     mv = int(rng.choice([2 ** n, 2 ** n + 6, 2 ** n + 30]))
     mf = [None, 2 * n, 4 * n + 10][int(rng.integers(3))]
     Q, rec = cap_polytope(P, mv, mf)
-    assert len(Q.vertices) <= mv
-    if mf is not None:
+    if mf is None:
+        assert len(Q.vertices) <= mv
+    else:
         assert Q.vrep.facets <= mf
     # inner: every vertex and sample of Q lies in P, support never exceeds P's
     assert inside(P, Q.vertices, 1e-9).all()
     assert inside(P, be.sample(Q, rng, 50), 1e-9).all()
     for d in directions(rng, n, 6):
         assert lp_support(Q.H, Q.h, d) <= lp_support(P.H, P.h, d) + 1e-9 * (1 + abs(lp_support(P.H, P.h, d)))
-    # the size of Algorithm 1 survives the cap
-    assert Q.inscribed_radius(P.c) >= (1 - 1e-9) * P.inscribed_radius(P.c)
-    assert rec["radius_after"] >= (1 - 1e-9) * rec["radius_before"]
+    # the size of Algorithm 1 survives the vertex cap (the facet cap may shrink it)
+    if mf is None:
+        assert Q.inscribed_radius(P.c) >= (1 - 1e-9) * P.inscribed_radius(P.c)
+        assert rec["radius_after"] >= (1 - 1e-9) * rec["radius_before"]
+    assert 0 < rec["radius_after"] <= rec["radius_before"] * (1 + 1e-9)
     assert rec["vertices_before"] == len(vr.vertices)
 
 
