@@ -168,7 +168,8 @@ def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/fi
     (out / FILES[5]).write_text("# Zonotopes vs constrained zonotopes over k (Dubins, Section V-A)\n\n"
                                 + zono_vs_cz_table(zc_steps).to_markdown(index=False, floatfmt=".4g") + "\n")
     cols = [c for c in ("label", "N", "lambda0_contains_x0", "brs_seconds", "controller_ms_median",
-                        "inscribed_radius_exact_lambda0", "inscribed_radius_lambda0", "unsafe",
+                        "inscribed_radius_exact_lambda0", "fraction_of_exact_radius",
+                        "fraction_of_exact_volume", "inscribed_radius_lambda0", "unsafe",
                         "missed_target", "infeasible", "error")
             if c in all_runs]
     (out / FILES[6]).write_text("# Every backend on the Dubins study\n\n"

@@ -9,6 +9,7 @@ A comparison file (TOML)::
     rollouts = 100
     seed = 0
     volume_every = 10                # exact / Monte Carlo volume at every 10th k (0: never)
+    exact = "H-polytope (exact)"     # optional: the yardstick run of "fraction of exact"
 
     [[runs]]
     label = "zonotope"
@@ -27,6 +28,12 @@ Each run writes its own folder (summary.json, steps.csv, sets.npz, figure.png). 
 comparison writes ``runs.csv/.md`` (one row per run, failures included with their error),
 ``steps.csv/.md`` (one row per run and k) and ``manifest.json`` (versions, git revision,
 seed, machine, inputs).
+
+"Fraction of exact" (Section IV-C-1: polytopes evaluate eq. (9) exactly): every run's exact
+inscribed-box radius of Lambda_k about x~_k, and its volume where measured, divided by the
+yardstick run's at the same k and grid point. The yardstick is the run labelled ``exact``, by
+default the first run without options whose backend is exact on every operator of eq. (13)
+(the H-polytope backend).
 """
 
 from __future__ import annotations
@@ -53,7 +60,7 @@ from .errors import InputError, SetrepsError, StudyFileError
 from .studyfile import load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
-                   "volume_samples", "runs", "grid", "figures"}
+                   "volume_samples", "runs", "grid", "figures", "exact"}
 RUN_KEYS = {"label", "backend", "options"}
 
 
@@ -85,6 +92,7 @@ class Comparison:
     seed: int
     volume_every: int
     volume_samples: int
+    exact: str | None = None
     path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -135,13 +143,57 @@ def load_comparison(path: str | Path) -> Comparison:
         if key != "disturbance_scale" and head not in ("backward", "controller", "simulation", "backend"):
             raise StudyFileError(f"{path.name}: grid key {key!r} is not backward.*, controller.*, "
                                  "simulation.*, backend.* or disturbance_scale")
+    labels = [entry["label"] for entry in runs]
+    exact = data.get("exact", _default_exact(runs))
+    if exact is not None and exact not in labels:
+        raise StudyFileError(f"{path.name}: exact = {exact!r} is not the label of a run; labels: {labels}")
     study = data["study"]
     study_path = (path.parent / study) if (path.parent / study).exists() else resolve_study_path(study)
     load_study(study_path)  # validate early: a bad study fails before any run starts
     return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
                       runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
                       seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
-                      volume_samples=int(data.get("volume_samples", 400)), path=path, raw=data)
+                      volume_samples=int(data.get("volume_samples", 400)), exact=exact,
+                      path=path, raw=data)
+
+
+EXACT_PATH = ("from_box", "pontryagin_difference", "affine_map", "minkowski_sum", "intersect_box")
+
+
+def _default_exact(runs: list[dict[str, Any]]) -> str | None:
+    """The first run without options whose backend is exact on eq. (13)'s operators."""
+    from .backend import Tag
+    from .registry import load_class
+
+    for entry in runs:
+        try:
+            cls = load_class(entry["backend"])
+        except SetrepsError:
+            continue  # an unknown backend fails its own run, with its error in the table
+        if not entry.get("options") and all(cls.tags.get(op) == Tag.EXACT for op in EXACT_PATH):
+            return entry["label"]
+    return None
+
+
+def add_fraction_of_exact(runs: pd.DataFrame, steps: pd.DataFrame, exact: str | None) -> None:
+    """Columns ``fraction_of_exact_radius`` (and ``fraction_of_exact_volume`` where both
+    volumes exist) in place: each run's value over the yardstick run's, per k in ``steps`` and
+    at k = 0 in ``runs``."""
+    if exact is None or runs.empty or steps.empty or "inscribed_radius_exact" not in steps:
+        return
+    keys = [c for c in steps.columns if c.startswith("param:")]
+    cols = ["inscribed_radius_exact"] + (["volume"] if "volume" in steps else [])
+    ref = steps.loc[steps["label"] == exact, keys + ["k"] + cols]
+    ref = ref.rename(columns={c: f"_ref_{c}" for c in cols})
+    merged = steps[keys + ["k", "run"] + cols].merge(ref, on=keys + ["k"], how="left")
+    merged.index = steps.index
+    steps["fraction_of_exact_radius"] = merged["inscribed_radius_exact"] / merged["_ref_inscribed_radius_exact"]
+    if "volume" in cols:
+        steps["fraction_of_exact_volume"] = merged["volume"] / merged["_ref_volume"]
+    at0 = steps[steps["k"] == 0].set_index("run")
+    for col in ("fraction_of_exact_radius", "fraction_of_exact_volume"):
+        if col in at0:
+            runs[col] = runs["run"].map(at0[col])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,6 +341,7 @@ def run_comparison(comparison: Comparison | str | Path, out: str | Path, *,
     runs = pd.DataFrame([r["row"] for r in results])
     steps = pd.concat([pd.DataFrame(r["steps"]) for r in results if r["steps"]], ignore_index=True) \
         if any(r["steps"] for r in results) else pd.DataFrame()
+    add_fraction_of_exact(runs, steps, comp.exact)
     write_tables(comp, runs, steps, out)
     return ComparisonResult(comp, runs, steps, out)
 
@@ -303,7 +356,7 @@ def write_tables(comp: Comparison, runs: pd.DataFrame, steps: pd.DataFrame, out:
     manifest = {
         "comparison": comp.name, "file": str(comp.path), "study": str(comp.study_path),
         "inputs_sha256": _digest([comp.path, comp.study_path]), "seed": comp.seed,
-        "git_revision": _git_revision(), "machine": {"platform": platform.platform(),
+        "exact_reference": comp.exact, "git_revision": _git_revision(), "machine": {"platform": platform.platform(),
                                                      "processor": platform.processor(),
                                                      "cpus": os.cpu_count()},
         "versions": _versions(), "runs": len(runs), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

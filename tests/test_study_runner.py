@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from setreps.errors import StudyFileError
-from setreps.study import dask_executor, load_comparison, run_comparison
+from setreps.study import add_fraction_of_exact, dask_executor, load_comparison, run_comparison
 from tests.conftest import EXTERNAL, STUDIES, needs_external
 
 TIMING = ["wall_seconds", "tubes_seconds", "brs_seconds", "controller_ms_median", "peak_rss_mb", "seconds"]
@@ -104,3 +104,29 @@ def test_comparison_files_are_checked(tmp_path):
     for shipped in ("zono_vs_cz", "all_backends"):
         comp = load_comparison(STUDIES / f"{shipped}.toml")
         assert comp.runs and comp.study_path.name == "dubins.toml"
+
+
+def test_fraction_of_exact_divides_by_the_yardstick_per_k_and_grid_point():
+    steps = pd.DataFrame({
+        "run": ["e1", "e1", "z1", "z1", "e2", "e2", "z2", "z2"],
+        "label": ["exact", "exact", "zono", "zono"] * 2,
+        "param:disturbance_scale": [1.0] * 4 + [2.0] * 4,
+        "k": [0, 1] * 4,
+        "inscribed_radius_exact": [0.4, 0.5, 0.2, 0.25, 0.1, 0.2, 0.05, 0.2],
+        "volume": [2.0, float("nan"), 1.0, float("nan"), 1.0, float("nan"), 0.25, float("nan")],
+    })
+    runs = pd.DataFrame({"run": ["e1", "z1", "e2", "z2"], "label": ["exact", "zono"] * 2})
+    add_fraction_of_exact(runs, steps, "exact")
+    assert steps["fraction_of_exact_radius"].tolist() == [1.0, 1.0, 0.5, 0.5, 1.0, 1.0, 0.5, 1.0]
+    assert runs["fraction_of_exact_radius"].tolist() == [1.0, 0.5, 1.0, 0.5]
+    assert runs["fraction_of_exact_volume"].tolist() == [1.0, 0.5, 1.0, 0.25]
+
+
+def test_the_yardstick_is_the_exact_backend_or_a_named_run(tmp_path):
+    comp = load_comparison(STUDIES / "all_backends.toml")
+    assert comp.exact == "H-polytope (exact)"
+    assert load_comparison(STUDIES / "zono_vs_cz.toml").exact is None  # no exact backend in it
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nstudy = "dubins"\nexact = "nope"\n[[runs]]\nbackend = "zonotope"\n')
+    with pytest.raises(StudyFileError, match="not the label of a run"):
+        load_comparison(bad)
