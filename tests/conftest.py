@@ -43,7 +43,9 @@ needs_external = pytest.mark.skipif(
 
 def external_study(name: str):
     """The study file studies/external/NAME.toml, with its trajectory read from wherever
-    shared/external was found."""
+    shared/external was found (skips the test where it was not)."""
+    if EXTERNAL is None:
+        pytest.skip("shared/external (someone else's trajectories) is not beside this checkout")
     study = load_study(STUDIES / "external" / f"{name}.toml")
     study.nominal["file"] = EXTERNAL / EXTERNAL_FILES[name]
     return study
