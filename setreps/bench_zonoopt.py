@@ -32,18 +32,24 @@ ZonoOpt is an optional dependency (``pip install setreps[bench]``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
-from backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend, VinodDifference, sample
+from backends.constrained_zonotope import (
+    ConstrainedZonotope,
+    ConstrainedZonotopeBackend,
+    VinodDifference,
+    sample,
+)
+
 from .bench import Measurement, _timed
 from .boxes import Box
 from .errors import EmptyBackwardSetError, InputError, ShapeError
 from .geometry import gauge
 from .problem import TrackingProblem
-from .recursion import optimized_boxes, one_step
+from .recursion import one_step, optimized_boxes
 from .run import backward_options, build_problem, make_backend
 from .studyfile import load_study
 
@@ -255,7 +261,7 @@ def _support_points(s: ConstrainedZonotope, directions: np.ndarray) -> np.ndarra
     return s.c + np.array(xi) @ s.G.T
 
 
-def _supports(s: ConstrainedZonotope, directions: np.ndarray) -> np.ndarray:
+def support_values(s: ConstrainedZonotope, directions: np.ndarray) -> np.ndarray:
     """h_s(l) per row l of ``directions`` (exact LPs)."""
     return np.einsum("ij,ij->i", directions, _support_points(s, directions))
 
@@ -275,8 +281,8 @@ def compare_sets(a: ConstrainedZonotope, b: ConstrainedZonotope, backend: Constr
     only with ``radii``: that LP has 2^(n-1) copies of the factors, ~100 MB for 344 of them)."""
     c = a.c
     dirs = unit_directions(rng, directions, a.dim)
-    ha = _supports(a, dirs) - dirs @ c
-    hb = _supports(b, dirs) - dirs @ c
+    ha = support_values(a, dirs) - dirs @ c
+    hb = support_values(b, dirs) - dirs @ c
     rel = (ha - hb) / hb
     enc_a, enc_b = a.encoding(), b.encoding()
     out = SetComparison(directions, float(np.abs(rel).max()), float(rel.mean()),
@@ -294,7 +300,7 @@ def admm_support_error(z, exact: ConstrainedZonotope, directions: np.ndarray) ->
     every direction."""
     zo = _zonoopt()
     c = exact.c
-    h = _supports(exact, directions) - directions @ c
+    h = support_values(exact, directions) - directions @ c
     rel, converged = [], True
     for d, hd in zip(directions, h):
         sol = zo.OptSolution()
