@@ -16,8 +16,9 @@ with fixed data by three chains of the one-step operator R_k of eq. (13):
 - ``zonoopt_chain``: ZonoOpt's ``pontry_diff(S, W, exact=False)``, ``affine_map``,
   ``minkowski_sum`` and ``intersection`` with the box as a ``Zono``.
 
-What ZonoOpt's operators are (read from its source, ``src/SetOperations.cpp``, v2.5):
-``pontry_diff(..., exact=False)`` is the inner difference of Vinod, Weiss and Di Cairano (the
+What ZonoOpt's operators are (its docstrings in the 2.5.0 wheel, and src/SetOperations.cpp of
+psu-PAC-Lab/ZonoOpt): ``pontry_diff(..., exact=False)`` is the inner difference of Vinod, Weiss and
+Di Cairano (the
 one setreps uses: D = diag(1 - |[G; A]^+ [G_W; 0]| 1), G D, A D), exact only when [G; A] is
 square and invertible; ``exact=True`` (the default) intersects the translates S + g and S - g
 per generator of W, which is exact but multiplies the generators by 2^(columns of W) per step
