@@ -17,10 +17,9 @@ with fixed data by three chains of the one-step operator R_k of eq. (13):
   ``minkowski_sum`` and ``intersection`` with the box as a ``Zono``.
 
 What ZonoOpt's operators are (its docstrings in the 2.5.0 wheel, and src/SetOperations.cpp of
-psu-PAC-Lab/ZonoOpt): ``pontry_diff(..., exact=False)`` is the inner difference of Vinod, Weiss and
-Di Cairano (the
-one setreps uses: D = diag(1 - |[G; A]^+ [G_W; 0]| 1), G D, A D), exact only when [G; A] is
-square and invertible; ``exact=True`` (the default) intersects the translates S + g and S - g
+psu-PAC-Lab/ZonoOpt): ``pontry_diff(..., exact=False)`` is the inner difference of Vinod, Weiss
+and Di Cairano (the one setreps uses: D = diag(1 - |[G; A]^+ [G_W; 0]| 1), G D, A D), exact only
+when [G; A] is square and invertible; ``exact=True`` (the default) intersects the translates S + g and S - g
 per generator of W, which is exact but multiplies the generators by 2^(columns of W) per step
 (8 per step here), so it cannot run 15 steps; ``affine_map``, ``minkowski_sum`` and
 ``intersection`` are exact (eqs. 11-13). Its optimization (``support``, ``contains_point``) is
