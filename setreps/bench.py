@@ -152,6 +152,10 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
         m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
         rows += [m, bench_controller(quad, load_study("quadrotor"), states), bench_tubes("quadrotor", repeats),
                  bench_planner("quadrotor", repeats)]
+        from .bench_zonoopt import bench_zonoopt, zonoopt_available
+
+        if zonoopt_available():  # optional extra: pip install setreps[bench]
+            rows += bench_zonoopt(repeats)
     table = pd.DataFrame([r.row() for r in rows])
     if out is not None:
         out = Path(out)
