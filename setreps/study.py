@@ -10,6 +10,7 @@ A comparison file (TOML)::
     seed = 0
     volume_every = 10                # exact / Monte Carlo volume at every 10th k (0: never)
     exact = "H-polytope (exact)"     # optional: the yardstick run of "fraction of exact"
+    memory_limit_gb = 8              # optional: address-space cap of each run (default below)
 
     [[runs]]
     label = "zonotope"
@@ -34,6 +35,11 @@ inscribed-box radius of Lambda_k about x~_k, and its volume where measured, divi
 yardstick run's at the same k and grid point. The yardstick is the run labelled ``exact``, by
 default the first run without options whose backend is exact on every operator of eq. (13)
 (the H-polytope backend).
+
+A run that exhausts its memory cap (default: 80 % of the machine's memory over its CPU count)
+is a row with a MemoryError instead of a machine brought down by the kernel's OOM killer; a
+worker process that dies all the same (a crash in a C extension) is a row with that error, and
+the runs that were waiting in the broken pool are run again, each in a fresh process.
 """
 
 from __future__ import annotations
@@ -49,9 +55,10 @@ import time
 import tomllib
 import traceback
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import pandas as pd
@@ -60,7 +67,7 @@ from .errors import InputError, SetrepsError, StudyFileError
 from .studyfile import load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
-                   "volume_samples", "runs", "grid", "figures", "exact"}
+                   "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb"}
 RUN_KEYS = {"label", "backend", "options"}
 
 
@@ -79,6 +86,7 @@ class RunSpec:
     out: str
     volume_every: int
     volume_samples: int
+    memory_limit_bytes: int | None = None
 
 
 @dataclass
@@ -93,6 +101,7 @@ class Comparison:
     volume_every: int
     volume_samples: int
     exact: str | None = None
+    memory_limit_gb: float | None = None
     path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -106,7 +115,8 @@ class Comparison:
             run_id = f"{len(specs):03d}_{_slug(entry['label'])}{_slug(suffix)}"
             specs.append(RunSpec(run_id, entry["label"], str(self.study_path), entry["backend"],
                                  dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
-                                 str(out / "runs" / run_id), self.volume_every, self.volume_samples))
+                                 str(out / "runs" / run_id), self.volume_every, self.volume_samples,
+                                 int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None))
         return specs
 
 
@@ -154,7 +164,26 @@ def load_comparison(path: str | Path) -> Comparison:
                       runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
                       seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
                       volume_samples=int(data.get("volume_samples", 400)), exact=exact,
+                      memory_limit_gb=_memory_limit_gb(data.get("memory_limit_gb"), path),
                       path=path, raw=data)
+
+
+#: Share of the machine's memory that the runs of a sweep may use together.
+MEMORY_SHARE = 0.8
+
+
+def _memory_limit_gb(value: Any, path: Path) -> float | None:
+    """The per-run cap: as given (0 or false: none), else MEMORY_SHARE of the physical memory
+    split over the CPUs (one run per CPU by default)."""
+    if value is None:
+        try:
+            total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+            return None
+        return MEMORY_SHARE * total / 2**30 / (os.cpu_count() or 1)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+        raise StudyFileError(f"{path.name}: memory_limit_gb must be a non-negative number, got {value!r}")
+    return float(value) or None
 
 
 EXACT_PATH = ("from_box", "pontryagin_difference", "affine_map", "minkowski_sum", "intersect_box")
@@ -228,7 +257,27 @@ def monte_carlo_volume(backend, s, rng: np.random.Generator, samples: int) -> tu
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
-    """Run one comparison entry; never raises: a failure becomes a row with its error."""
+    """Run one comparison entry; never raises: a failure becomes a row with its error. The
+    process's address space is capped at ``spec.memory_limit_bytes`` meanwhile (the soft limit,
+    restored afterwards: a Dask worker lives on)."""
+    with _address_space_cap(spec.memory_limit_bytes):
+        return _execute_run(spec)
+
+
+@contextmanager
+def _address_space_cap(limit: int | None) -> Iterator[None]:
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if limit is None or (hard != resource.RLIM_INFINITY and hard < limit):
+        yield
+        return
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def _execute_run(spec: RunSpec) -> dict[str, Any]:
     from .geometry import polygon_area
     from .registry import load_class
     from .run import run_study
@@ -269,6 +318,9 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
             steps["volume"], steps["volume_se"], steps["volume_kind"] = vol, vol_se, vol_kind
     except (SetrepsError, ValueError, OSError) as exc:
         row["error"] = f"{type(exc).__name__}: {exc}"
+        row["ok"] = False
+    except MemoryError:
+        row["error"] = f"MemoryError: the run exceeded its memory cap of {spec.memory_limit_bytes / 2**30:.3g} GiB"
         row["ok"] = False
     except Exception as exc:  # a bug in one run must not lose the sweep
         row["error"] = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
@@ -326,24 +378,49 @@ def run_comparison(comparison: Comparison | str | Path, out: str | Path, *,
     specs = comp.specs(out)
     own = executor is None
     executor = executor or default_executor(jobs)
+    results: list[dict[str, Any] | None] = [None] * len(specs)
+    died: dict[int, BaseException] = {}
     try:
         futures: list[Future] = [executor.submit(execute_run, spec) for spec in specs]
-        iterator: Iterable = futures
+        iterator: Iterable = enumerate(futures)
         show = progress if progress is not None else sys.stderr.isatty()
         if show:
             from tqdm import tqdm
 
-            iterator = tqdm(futures, desc=f"compare [{comp.name}]", unit="run")
-        results = [f.result() for f in iterator]
+            iterator = tqdm(iterator, total=len(futures), desc=f"compare [{comp.name}]", unit="run")
+        for i, future in iterator:
+            try:
+                results[i] = future.result()
+            except Exception as exc:  # the worker died (killed, or a crash in C code)
+                died[i] = exc
     finally:
         if own:
             executor.shutdown()
+    for i, exc in died.items():
+        results[i] = _rerun_alone(specs[i], exc) if own else _died_row(specs[i], exc)
     runs = pd.DataFrame([r["row"] for r in results])
     steps = pd.concat([pd.DataFrame(r["steps"]) for r in results if r["steps"]], ignore_index=True) \
         if any(r["steps"] for r in results) else pd.DataFrame()
     add_fraction_of_exact(runs, steps, comp.exact)
     write_tables(comp, runs, steps, out)
     return ComparisonResult(comp, runs, steps, out)
+
+
+def _rerun_alone(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
+    """A run lost with a broken process pool, again in a fresh process of its own: the runs
+    that were only waiting in the pool succeed; the one that broke it becomes its error row."""
+    with ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1) as alone:
+        try:
+            return alone.submit(execute_run, spec).result()
+        except Exception as again:
+            return _died_row(spec, again)
+
+
+def _died_row(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
+    return {"row": {"run": spec.run_id, "label": spec.label, "backend": spec.backend,
+                    **{f"param:{k}": v for k, v in spec.overrides.items()},
+                    "error": f"{type(exc).__name__}: the worker process died ({exc})", "ok": False},
+            "steps": {}}
 
 
 def write_tables(comp: Comparison, runs: pd.DataFrame, steps: pd.DataFrame, out: Path) -> None:

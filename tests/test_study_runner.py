@@ -130,3 +130,60 @@ def test_the_yardstick_is_the_exact_backend_or_a_named_run(tmp_path):
     bad.write_text('name = "x"\nstudy = "dubins"\nexact = "nope"\n[[runs]]\nbackend = "zonotope"\n')
     with pytest.raises(StudyFileError, match="not the label of a run"):
         load_comparison(bad)
+
+
+def test_the_memory_cap_turns_a_runaway_allocation_into_a_memory_error():
+    import numpy as np
+    import resource
+
+    from setreps.study import _address_space_cap
+
+    before = resource.getrlimit(resource.RLIMIT_AS)
+    with open("/proc/self/statm") as f:
+        used = int(f.read().split()[0]) * resource.getpagesize()
+    with _address_space_cap(used + 2**30):
+        with pytest.raises(MemoryError):
+            np.empty(2**31, dtype=np.uint8)
+    assert resource.getrlimit(resource.RLIMIT_AS) == before
+    np.empty(2**31, dtype=np.uint8)  # restored: the same allocation succeeds
+
+
+class _OneWorkerDies:
+    """An executor whose first submission dies like a worker killed by the OOM killer."""
+
+    def __init__(self):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.pool, self.count = ThreadPoolExecutor(1), 0
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        self.count += 1
+        if self.count == 1:
+            future = Future()
+            future.set_exception(BrokenProcessPool("a process in the pool was terminated abruptly"))
+            return future
+        return self.pool.submit(fn, *args)
+
+
+@needs_external
+def test_a_dead_worker_is_a_row_and_the_sweep_goes_on(tmp_path):
+    spec = _comparison(tmp_path, grid='"backward.epsilon" = [0.2]')
+    res = run_comparison(spec, tmp_path / "out", executor=_OneWorkerDies(), progress=False)
+    assert len(res.runs) == 2
+    dead, alive = res.runs.iloc[0], res.runs.iloc[1]
+    assert not dead["ok"] and "worker process died" in dead["error"] and "BrokenProcessPool" in dead["error"]
+    assert alive["ok"] and alive["unsafe"] == 0
+    assert set(res.steps["label"]) == {alive["label"]}
+
+
+def test_memory_limit_key_is_checked(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nstudy = "dubins"\nmemory_limit_gb = "lots"\n[[runs]]\nbackend = "zonotope"\n')
+    with pytest.raises(StudyFileError, match="memory_limit_gb"):
+        load_comparison(bad)
+    bad.write_text('name = "x"\nstudy = "dubins"\nmemory_limit_gb = 0\n[[runs]]\nbackend = "zonotope"\n')
+    assert load_comparison(bad).memory_limit_gb is None
+    assert load_comparison(STUDIES / "zono_vs_cz.toml").memory_limit_gb > 0
