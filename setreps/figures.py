@@ -9,7 +9,11 @@ Produces in ``out`` (default ``paper_figs/``):
 - ``table_comparison.md``       our figures next to the paper's (times, N, outcomes);
 - ``zono_vs_cz.md``             the Section V-A comparison over k (common size, hull widths,
                                 generators and constraints, seconds per step);
-- ``all_backends.md``           one row per backend on the Dubins study.
+- ``all_backends.md``           one row per backend on the Dubins study;
+- ``fraction_of_exact.md``      every backend against the exact H-polytopes (Section IV-C-1)
+                                on a 61-step external nominal, where the exact chain is
+                                practical (``OPTIONAL_FILES``: skipped, with a message, where
+                                shared/external is absent).
 
 Runs are cached in ``runs_dir``: a run folder that exists is redrawn from its serialized sets
 (``sets.npz``) unless ``fresh`` is set.
@@ -18,6 +22,7 @@ Runs are cached in ``runs_dir``: a run folder that exists is redrawn from its se
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .errors import InputError, StudyFileError  # noqa: E402
 from .run import redraw_figure, run_study  # noqa: E402
 from .study import run_comparison  # noqa: E402
 from .studyfile import builtin_studies_dir  # noqa: E402
@@ -41,6 +47,7 @@ PAPER = {
 }
 FILES = ("fig1_dubins_zonotope.png", "fig2_dubins_cz.png", "fig3_quadrotor_zonotope.png",
          "size_over_k.png", "table_comparison.md", "zono_vs_cz.md", "all_backends.md")
+OPTIONAL_FILES = ("fraction_of_exact.md",)
 
 
 def _comparison(name: str, spec: Path, runs_dir: Path, fresh: bool,
@@ -137,13 +144,16 @@ def comparison_table(dubins_runs: pd.DataFrame, quad: dict[str, Any], planning: 
 def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/figs", *,
                  fresh: bool = False, jobs: int | None = None, quad_rollouts: int = 20,
                  zono_vs_cz: str | Path | None = None, all_backends: str | Path | None = None,
-                 quadrotor: str | Path = "quadrotor", planning: bool = True) -> list[Path]:
-    """Regenerate every file of ``FILES`` in ``out``; returns their paths.
+                 quadrotor: str | Path = "quadrotor", planning: bool = True,
+                 exact_yardstick: str | Path | bool = True) -> list[Path]:
+    """Regenerate every file of ``FILES`` (and of ``OPTIONAL_FILES`` where their data is
+    there) in ``out``; returns their paths.
 
     ``zono_vs_cz`` and ``all_backends`` are comparison files (default: the built-in ones; the
     first needs runs labelled "zonotope (paper)", "CZ, no reduction (paper)" and "CZ, inner
     reduction"), ``quadrotor`` the study of Fig. 3; ``planning`` times the planner for the
-    comparison table."""
+    comparison table; ``exact_yardstick`` the comparison of ``fraction_of_exact.md`` (True: the
+    built-in one, False: skip it)."""
     out, runs_dir = Path(out), Path(runs_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -174,7 +184,34 @@ def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/fi
             if c in all_runs]
     (out / FILES[6]).write_text("# Every backend on the Dubins study\n\n"
                                 + all_runs[cols].to_markdown(index=False, floatfmt=".4g") + "\n")
-    return [out / f for f in FILES]
+    paths = [out / f for f in FILES]
+    if exact_yardstick is not False:
+        spec = builtin_studies_dir() / "exact_yardstick.toml" if exact_yardstick is True else Path(exact_yardstick)
+        try:
+            y_runs, y_steps = _comparison("exact_yardstick", spec, runs_dir, fresh, jobs)
+        except (InputError, StudyFileError) as exc:  # the external nominal is not beside this checkout
+            print(f"setreps figs: {OPTIONAL_FILES[0]} not regenerated: {exc}", file=sys.stderr)
+        else:
+            (out / OPTIONAL_FILES[0]).write_text(fraction_of_exact_page(y_runs, y_steps))
+            paths.append(out / OPTIONAL_FILES[0])
+    return paths
+
+
+def fraction_of_exact_page(runs: pd.DataFrame, steps: pd.DataFrame, every: int = 10) -> str:
+    """Markdown: per run, Lambda_0's fraction of the exact set (radius, volume) with its cost,
+    then the radius fraction over k."""
+    cols = [c for c in ("label", "N", "fraction_of_exact_radius", "fraction_of_exact_volume",
+                        "inscribed_radius_exact_lambda0", "brs_seconds", "controller_ms_median",
+                        "unsafe", "missed_target", "infeasible", "error") if c in runs]
+    over_k = steps.pivot_table(index="k", columns="label", values="fraction_of_exact_radius", sort=False)
+    ks = list(over_k.index)
+    over_k = over_k.loc[ks[::every] + ([ks[-1]] if (len(ks) - 1) % every else [])]
+    return ("# Every backend against the exact polytopes (Section IV-C-1)\n\n"
+            "Fraction of exact: the exact inscribed max-norm box radius of Lambda_k about the "
+            "nominal state (and the volume), divided by that of the exact H-polytope chain.\n\n"
+            + runs[cols].to_markdown(index=False, floatfmt=".4g")
+            + "\n\n## Radius fraction over k\n\n" + over_k.reset_index().to_markdown(index=False, floatfmt=".3g")
+            + "\n")
 
 
 def _planning_seconds() -> dict[str, str]:

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from matplotlib.image import imread
 
-from setreps.figures import FILES, make_figures, zono_vs_cz_table
+from setreps.figures import FILES, OPTIONAL_FILES, make_figures, zono_vs_cz_table
 from setreps.plotting import figure_sets
 from tests.conftest import EXTERNAL, STUDIES
 
@@ -16,6 +16,8 @@ RUNS = {
     "zono_vs_cz": [("zonotope (paper)", "zonotope", ""), ("CZ, no reduction (paper)", "constrained_zonotope", ""),
                    ("CZ, inner reduction", "constrained_zonotope", "options = { max_generators = 60, max_constraints = 30 }")],
     "all_backends": [("zonotope", "zonotope", ""), ("box", "box", "")],
+    "exact_yardstick": [("zonotope", "zonotope", ""),
+                        ("zonotope merge", "zonotope", 'options = { reduction = "merge" }')],
 }
 
 
@@ -31,17 +33,18 @@ def figs(tmp_path_factory):
     for name, runs in RUNS.items():
         body = "".join(f'[[runs]]\nlabel = "{label}"\nbackend = "{backend}"\n{opts}\n' for label, backend, opts in runs)
         specs[name] = tmp / f"{name}.toml"
+        exact = 'exact = "zonotope"\n' if name == "exact_yardstick" else ""
         specs[name].write_text(f'name = "{name}"\nstudy = "dubins_xu_61.toml"\nrollouts = 3\nvolume_every = 30\n'
-                               f'volume_samples = 40\n{body}')
+                               f'volume_samples = 40\n{exact}{body}')
     paths = make_figures(tmp / "paper_figs", tmp / "runs", jobs=2, quad_rollouts=3, zono_vs_cz=specs["zono_vs_cz"],
                          all_backends=specs["all_backends"], quadrotor=tmp / "dubins_xu_67_111_ll.toml",
-                         planning=False)
+                         planning=False, exact_yardstick=specs["exact_yardstick"])
     return tmp, paths
 
 
 def test_every_file_is_produced_and_non_trivial(figs):
     tmp, paths = figs
-    assert [p.name for p in paths] == list(FILES)
+    assert [p.name for p in paths] == list(FILES) + list(OPTIONAL_FILES)
     for p in paths:
         assert p.exists() and p.stat().st_size > 500
         if p.suffix == ".png":
@@ -59,6 +62,13 @@ def test_tables_have_their_columns_and_rows(figs):
     assert len(per_k) == len(range(0, 62, 20)) + 1  # every 20th k and the last
     assert {"k", "zonotope: radius", "CZ, no reduction (paper) / zonotope"} <= set(per_k.columns)
     assert (tmp / "paper_figs" / "all_backends.md").read_text().count("\n| ") == 3  # rule + 2 runs
+    runs = pd.read_csv(tmp / "runs" / "exact_yardstick" / "runs.csv").set_index("label")
+    assert runs.loc["zonotope", "fraction_of_exact_radius"] == 1.0  # the yardstick itself
+    merge = runs.loc["zonotope merge", "fraction_of_exact_radius"]
+    assert 0 < merge == (runs.loc["zonotope merge", "inscribed_radius_exact_lambda0"]
+                         / runs.loc["zonotope", "inscribed_radius_exact_lambda0"])
+    page = (tmp / "paper_figs" / "fraction_of_exact.md").read_text()
+    assert "| label " in page and "## Radius fraction over k" in page and page.count("\n| ") >= 3 + 8
 
 
 def test_the_figure_has_the_papers_artists(figs, tmp_path):
