@@ -96,6 +96,15 @@ def _cmd_figs(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.exact_growth:
+        from .bench_hpolytope import write_growth
+
+        out = Path(args.out) / f"hpolytope_growth_{Path(args.exact_growth).stem}.md"
+        _, path = write_growth(args.exact_growth, out, step_budget=args.step_budget,
+                               total_budget=args.total_budget)
+        print(path.read_text())
+        print(f"saved to {path}")
+        return 0
     from .bench import run_benchmarks
 
     table = run_benchmarks(quick=args.quick, out=args.out)
@@ -178,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     bb = sub.add_parser("bench", help="the benchmark suite (times next to in-process baselines)")
     bb.add_argument("--quick", action="store_true", help="Dubins only, one repeat")
     bb.add_argument("--out", default="runs/bench", help="where bench.csv and bench.md go")
+    bb.add_argument("--exact-growth", metavar="STUDY",
+                    help="instead: how far the exact H-polytope chain gets on STUDY, and what the inner cap costs")
+    bb.add_argument("--step-budget", type=float, default=30.0, help="--exact-growth: stop after a step this long [s]")
+    bb.add_argument("--total-budget", type=float, default=300.0, help="--exact-growth: stop after this long in all [s]")
     bb.set_defaults(func=_cmd_bench)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")

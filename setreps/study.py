@@ -260,12 +260,14 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Run one comparison entry; never raises: a failure becomes a row with its error. The
     process's address space is capped at ``spec.memory_limit_bytes`` meanwhile (the soft limit,
     restored afterwards: a Dask worker lives on)."""
-    with _address_space_cap(spec.memory_limit_bytes):
+    with address_space_cap(spec.memory_limit_bytes):
         return _execute_run(spec)
 
 
 @contextmanager
-def _address_space_cap(limit: int | None) -> Iterator[None]:
+def address_space_cap(limit: int | None) -> Iterator[None]:
+    """Cap this process's address space at ``limit`` bytes (soft RLIMIT_AS) meanwhile; a
+    MemoryError then stops an exploding computation before the machine's OOM killer does."""
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
     if limit is None or (hard != resource.RLIM_INFINITY and hard < limit):
         yield

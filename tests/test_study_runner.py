@@ -136,12 +136,12 @@ def test_the_memory_cap_turns_a_runaway_allocation_into_a_memory_error():
     import numpy as np
     import resource
 
-    from setreps.study import _address_space_cap
+    from setreps.study import address_space_cap
 
     before = resource.getrlimit(resource.RLIMIT_AS)
     with open("/proc/self/statm") as f:
         used = int(f.read().split()[0]) * resource.getpagesize()
-    with _address_space_cap(used + 2**30):
+    with address_space_cap(used + 2**30):
         with pytest.raises(MemoryError):
             np.empty(2**31, dtype=np.uint8)
     assert resource.getrlimit(resource.RLIMIT_AS) == before
