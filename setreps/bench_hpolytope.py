@@ -5,11 +5,12 @@ sets grows with the number of steps". ``exact_growth`` measures that growth: it 
 backwards from Lambda_N = T_x,N with the H-polytope backend uncapped, one step of eq. (14) at a
 time (Algorithm 1, then the backend's reduction), and records per step the facets and vertices
 of Lambda_k, the step's seconds, the process's peak memory and the exact inscribed max-norm
-radius of Lambda_k about x~_k. It stops at the first step over ``step_budget`` seconds, over
-``total_budget`` in all, or over the memory cap (a MemoryError under a soft address-space
-limit, not the machine's OOM killer). Each capped configuration then runs the same steps, so
-the loss of the cap is the ratio of the radii at the same k (each chain on its own candidate
-boxes: the cap changes Lambda_{k+1} and so Algorithm 1's choice).
+radius of Lambda_k about x~_k. It stops at the first step that has not finished after
+``step_budget`` seconds (a SIGALRM interrupts it), after ``total_budget`` seconds in all, or over the memory cap (a MemoryError under a soft address-space
+limit, not the machine's OOM killer). Each capped configuration then runs the same steps (or
+``cap_steps``, if more, under the same budgets), so the loss of the cap is the ratio of the
+radii at the same k (each chain on its own candidate boxes: the cap changes Lambda_{k+1} and so
+Algorithm 1's choice), and its cost per step shows where the exact chain could not go.
 
 ``setreps bench --exact-growth STUDY`` prints the table and writes it as markdown.
 """
@@ -17,9 +18,12 @@ boxes: the cap changes Lambda_{k+1} and so Algorithm 1's choice).
 from __future__ import annotations
 
 import resource
+import signal
+import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import pandas as pd
 
@@ -34,12 +38,38 @@ DEFAULT_CAPS: tuple[tuple[str, int, int], ...] = (("cap 200 facets / 400 vertice
                                                   ("cap 100 facets / 200 vertices", 100, 200))
 
 
+class _Overrun(Exception):
+    """A step of the probe outlived its budget."""
+
+
+@contextmanager
+def _deadline(seconds: float) -> Iterator[None]:
+    """Raise _Overrun in this (main) thread once ``seconds`` have passed; inf: no deadline."""
+    if seconds == float("inf"):
+        yield
+        return
+
+    def overrun(signum: int, frame: Any) -> None:
+        raise _Overrun
+
+    previous = signal.signal(signal.SIGALRM, overrun)
+    signal.setitimer(signal.ITIMER_REAL, max(seconds, 1e-3))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+COLUMNS = ["k", "steps_done", "facets", "vertices", "seconds", "inscribed_radius", "peak_rss_mb"]
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | None,
-           step_budget: float, total_budget: float, memory_limit_gb: float) -> tuple[list[dict[str, Any]], str]:
+           step_budget: float, total_budget: float, memory_limit_gb: float,
+           progress: bool = False) -> tuple[list[dict[str, Any]], str]:
     """Eq. (14) for k = N-1, N-2, ...: one row per step, and why the chain stopped."""
     study = load_study(study_name)
     problem = build_problem(study)
@@ -53,8 +83,11 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
         for k in range(problem.N - 1, last - 1, -1):
             t0 = time.perf_counter()
             try:
-                _, rset, *_ = optimized_boxes(backend, problem, k, lam, factors)
-                lam = backend.reduce(rset)
+                with _deadline(step_budget):
+                    _, rset, *_ = optimized_boxes(backend, problem, k, lam, factors)
+                    lam = backend.reduce(rset)
+            except _Overrun:
+                return rows, f"step k={k} not done after {step_budget:g} s"
             except MemoryError:
                 return rows, f"MemoryError at k={k} (cap {memory_limit_gb:g} GiB)"
             except EmptyBackwardSetError:
@@ -63,8 +96,9 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
             rows.append({"k": k, "steps_done": problem.N - k, **backend.complexity(lam), "seconds": seconds,
                          "inscribed_radius": backend.inscribed_radius(lam, problem.traj.x[k]),
                          "peak_rss_mb": _peak_rss_mb()})
-            if seconds > step_budget:
-                return rows, f"step k={k} took {seconds:.3g} s > {step_budget:g} s"
+            if progress:
+                print(f"[hpolytope {max_facets}/{max_vertices}] k={k}: {rows[-1]['facets']} facets, "
+                      f"{rows[-1]['vertices']} vertices, {seconds:.3g} s", file=sys.stderr, flush=True)
             if time.perf_counter() - start > total_budget:
                 return rows, f"{time.perf_counter() - start:.3g} s in all > {total_budget:g} s"
     return rows, f"all {len(rows)} steps done"
@@ -72,18 +106,20 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
 
 def exact_growth(study_name: str, *, steps: int | None = None, step_budget: float = 30.0,
                  total_budget: float = 300.0, memory_limit_gb: float = 8.0,
-                 caps: Iterable[tuple[str, int, int]] = DEFAULT_CAPS) -> tuple[pd.DataFrame, dict[str, str]]:
+                 caps: Iterable[tuple[str, int, int]] = DEFAULT_CAPS, cap_steps: int = 0,
+                 progress: bool = False) -> tuple[pd.DataFrame, dict[str, str]]:
     """The exact chain until a budget stops it, then every cap over the same steps.
 
     Returns (one row per configuration and step, with ``radius_fraction_of_exact``; why each
     configuration stopped)."""
-    rows, reason = _chain(study_name, 0, 0, steps, step_budget, total_budget, memory_limit_gb)
-    frames = [pd.DataFrame(rows).assign(configuration="exact")]
+    rows, reason = _chain(study_name, 0, 0, steps, step_budget, total_budget, memory_limit_gb, progress)
+    frames = [pd.DataFrame(rows, columns=COLUMNS).assign(configuration="exact")]
     stopped = {"exact": reason}
-    done = len(rows)
+    done = max(len(rows), cap_steps)
     for label, facets, vertices in caps:
-        capped, why = _chain(study_name, facets, vertices, done, float("inf"), float("inf"), memory_limit_gb)
-        frames.append(pd.DataFrame(capped).assign(configuration=label))
+        capped, why = _chain(study_name, facets, vertices, done, step_budget, total_budget, memory_limit_gb,
+                             progress)
+        frames.append(pd.DataFrame(capped, columns=COLUMNS).assign(configuration=label))
         stopped[label] = why
     table = pd.concat(frames, ignore_index=True)
     exact = table[table.configuration == "exact"].set_index("k")["inscribed_radius"]
@@ -94,11 +130,12 @@ def exact_growth(study_name: str, *, steps: int | None = None, step_budget: floa
 def growth_markdown(study_name: str, table: pd.DataFrame, stopped: dict[str, str], every: int = 1) -> str:
     """The table as a page: why each chain stopped, then the rows (every ``every``-th step)."""
     shown = table[(table.steps_done % every == 0) | (table.steps_done == 1)]
-    cols = ["configuration", "k", "steps_done", "facets", "vertices", "seconds", "inscribed_radius",
-            "radius_fraction_of_exact", "peak_rss_mb"]
+    cols = ["configuration", *COLUMNS, "radius_fraction_of_exact"]
     summary = table.groupby("configuration", sort=False).agg(
         steps=("k", "size"), seconds=("seconds", "sum"), last_facets=("facets", "last"),
         last_vertices=("vertices", "last"), last_radius_fraction=("radius_fraction_of_exact", "last"))
+    summary = summary.reindex(list(stopped))
+    summary["steps"] = summary["steps"].fillna(0).astype(int)
     summary["stopped"] = summary.index.map(stopped)
     return (f"# Exact H-polytopes on {study_name}: how far they get, and what the inner cap costs\n\n"
             "Made by `setreps bench --exact-growth " + study_name + "`: Theorem 8 from "

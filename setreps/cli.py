@@ -101,7 +101,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         out = Path(args.out) / f"hpolytope_growth_{Path(args.exact_growth).stem}.md"
         _, path = write_growth(args.exact_growth, out, step_budget=args.step_budget,
-                               total_budget=args.total_budget)
+                               total_budget=args.total_budget, cap_steps=args.cap_steps, progress=True)
         print(path.read_text())
         print(f"saved to {path}")
         return 0
@@ -191,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="instead: how far the exact H-polytope chain gets on STUDY, and what the inner cap costs")
     bb.add_argument("--step-budget", type=float, default=30.0, help="--exact-growth: stop after a step this long [s]")
     bb.add_argument("--total-budget", type=float, default=300.0, help="--exact-growth: stop after this long in all [s]")
+    bb.add_argument("--cap-steps", type=int, default=0,
+                    help="--exact-growth: run the capped chains this many steps if the exact one stops sooner")
     bb.set_defaults(func=_cmd_bench)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")

@@ -24,15 +24,28 @@ def test_exact_chain_then_caps_over_the_same_steps():
     assert "| cap 12/16" in page and "all 4 steps done" in page
 
 
-def test_a_step_over_budget_stops_the_exact_chain_and_says_why():
-    table, stopped = exact_growth("dubins", steps=5, step_budget=0.0, caps=())
-    assert len(table) == 1 and stopped["exact"].startswith("step k=258 took")
+def test_budgets_stop_the_exact_chain_and_say_why():
+    table, stopped = exact_growth("dubins", steps=5, total_budget=0.0, caps=())
+    assert len(table) == 1 and stopped["exact"].endswith("in all > 0 s")
+    # a step is interrupted, not waited for
+    table, stopped = exact_growth("dubins", steps=5, step_budget=1e-3, caps=(("cap", 12, 16),))
+    assert table.empty and stopped == {"exact": "step k=258 not done after 0.001 s", "cap": "all 0 steps done"}
+    assert "not done after 0.001 s" in growth_markdown("dubins", table, stopped)
+
+
+def test_caps_can_go_further_than_the_exact_chain():
+    table, stopped = exact_growth("dubins", steps=6, total_budget=0.0, cap_steps=3, caps=(("cap", 12, 16),))
+    capped = table[table.configuration == "cap"]
+    assert stopped["exact"].endswith("in all > 0 s") and list(capped.k) == [258]  # the same budget stops it
+    table, stopped = exact_growth("dubins", steps=1, cap_steps=3, caps=(("cap", 12, 16),))
+    capped = table[table.configuration == "cap"]
+    assert list(capped.k) == [258, 257, 256] and capped.radius_fraction_of_exact.isna().tolist() == [False, True, True]
 
 
 def test_cli_writes_the_growth_page(tmp_path, capsys):
     from setreps.cli import main
 
-    assert main(["bench", "--exact-growth", "dubins", "--step-budget", "0", "--out", str(tmp_path)]) == 0
+    assert main(["bench", "--exact-growth", "dubins", "--total-budget", "0", "--out", str(tmp_path)]) == 0
     page = (tmp_path / "hpolytope_growth_dubins.md").read_text()
-    assert "step k=258 took" in page and "cap 100 facets / 200 vertices" in page
+    assert "in all > 0 s" in page and "cap 100 facets / 200 vertices" in page
     assert "saved to" in capsys.readouterr().out
