@@ -752,9 +752,10 @@ class HPolytopeBackend(SetBackend[HPolytope]):
     """Exact H-polytopes (Section IV-C-1): the yardstick for the inner backends.
 
     Options: ``max_vertices``, ``max_facets`` (None or 0: exact, no cap). With a cap,
-    ``reduce`` replaces a set that exceeds it by the convex hull of a subset of its vertices
-    that contains the exact inscribed box (inner; see ``hpolytope_ops.cap_polytope``). Each
-    cap is recorded in ``cap_log`` (complexity and inscribed radius before and after).
+    ``reduce`` replaces a set that exceeds it by an inner polytope within the budget that
+    contains the exact inscribed box (see ``hpolytope_ops.cap_polytope``), so its tag is inner;
+    without one it only removes redundant rows, and an instance tags it exact. Each cap is
+    recorded in ``cap_log`` (complexity and inscribed radius before and after).
     """
 
     name = "hpolytope"
@@ -765,7 +766,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.EXACT,
         "intersect_box": Tag.EXACT,
-        "reduce": Tag.INNER,  # exact unless a cap applies
+        "reduce": Tag.INNER,  # exact on an instance without a cap (__init__)
     }
     options = {"max_vertices": None, "max_facets": None}
 
@@ -773,6 +774,8 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         super().__init__(**options)
         self.max_vertices = _positive_int_or_none(self.params["max_vertices"], "max_vertices")
         self.max_facets = _positive_int_or_none(self.params["max_facets"], "max_facets")
+        if self.max_vertices is None and self.max_facets is None:
+            self.tags = {**type(self).tags, "reduce": Tag.EXACT}  # type: ignore[misc]
         self.cap_log: list[dict[str, float]] = []
 
     # -- recursion operators -------------------------------------------------------------------

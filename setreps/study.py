@@ -64,7 +64,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, SetrepsError, StudyFileError
-from .studyfile import load_study, resolve_study_path
+from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
                    "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb"}
@@ -154,12 +154,12 @@ def load_comparison(path: str | Path) -> Comparison:
             raise StudyFileError(f"{path.name}: grid key {key!r} is not backward.*, controller.*, "
                                  "simulation.*, backend.* or disturbance_scale")
     labels = [entry["label"] for entry in runs]
-    exact = data.get("exact", _default_exact(runs))
-    if exact is not None and exact not in labels:
-        raise StudyFileError(f"{path.name}: exact = {exact!r} is not the label of a run; labels: {labels}")
     study = data["study"]
     study_path = (path.parent / study) if (path.parent / study).exists() else resolve_study_path(study)
-    load_study(study_path)  # validate early: a bad study fails before any run starts
+    study_obj = load_study(study_path)  # validate early: a bad study fails before any run starts
+    exact = data.get("exact", _default_exact(runs, study_obj))
+    if exact is not None and exact not in labels:
+        raise StudyFileError(f"{path.name}: exact = {exact!r} is not the label of a run; labels: {labels}")
     return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
                       runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
                       seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
@@ -186,20 +186,21 @@ def _memory_limit_gb(value: Any, path: Path) -> float | None:
     return float(value) or None
 
 
-EXACT_PATH = ("from_box", "pontryagin_difference", "affine_map", "minkowski_sum", "intersect_box")
+EXACT_PATH = ("from_box", "pontryagin_difference", "affine_map", "minkowski_sum", "intersect_box", "reduce")
 
 
-def _default_exact(runs: list[dict[str, Any]]) -> str | None:
-    """The first run without options whose backend is exact on eq. (13)'s operators."""
+def _default_exact(runs: list[dict[str, Any]], study: Study) -> str | None:
+    """The first run whose backend, with the study's and the run's options, tags every operator
+    of eq. (13) and its reduction exact (an H-polytope backend with a complexity cap does not)."""
     from .backend import Tag
-    from .registry import load_class
+    from .run import make_backend
 
     for entry in runs:
         try:
-            cls = load_class(entry["backend"])
+            backend = make_backend(study, entry["backend"], **entry.get("options", {}))
         except SetrepsError:
-            continue  # an unknown backend fails its own run, with its error in the table
-        if not entry.get("options") and all(cls.tags.get(op) == Tag.EXACT for op in EXACT_PATH):
+            continue  # an unknown backend or bad options fail their own run, with the error in the table
+        if all(backend.tags.get(op) == Tag.EXACT for op in EXACT_PATH):
             return entry["label"]
     return None
 

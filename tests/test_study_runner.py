@@ -123,9 +123,15 @@ def test_fraction_of_exact_divides_by_the_yardstick_per_k_and_grid_point():
 
 
 def test_the_yardstick_is_the_exact_backend_or_a_named_run(tmp_path):
-    comp = load_comparison(STUDIES / "all_backends.toml")
-    assert comp.exact == "H-polytope (exact)"
+    # dubins.toml caps its H-polytopes: the all_backends run is inner, not a yardstick
+    assert load_comparison(STUDIES / "all_backends.toml").exact is None
     assert load_comparison(STUDIES / "zono_vs_cz.toml").exact is None  # no exact backend in it
+    uncapped = tmp_path / "uncapped.toml"
+    uncapped.write_text(f'name = "u"\nstudy = "{(STUDIES / "dubins.toml").as_posix()}"\n'
+                        '[[runs]]\nbackend = "zonotope"\n[[runs]]\nlabel = "capped"\nbackend = "hpolytope"\n'
+                        '[[runs]]\nlabel = "exact"\nbackend = "hpolytope"\n'
+                        'options = { max_facets = 0, max_vertices = 0 }\n')
+    assert load_comparison(uncapped).exact == "exact"
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nstudy = "dubins"\nexact = "nope"\n[[runs]]\nbackend = "zonotope"\n')
     with pytest.raises(StudyFileError, match="not the label of a run"):
