@@ -60,7 +60,7 @@ def _deadline(seconds: float) -> Iterator[None]:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
 
-COLUMNS = ["k", "steps_done", "facets", "vertices", "seconds", "inscribed_radius", "peak_rss_mb"]
+COLUMNS = ["k", "steps_done", "facets", "vertices", "seconds", "candidates", "inscribed_radius", "peak_rss_mb"]
 
 
 def _peak_rss_mb() -> float:
@@ -74,6 +74,14 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
     study = load_study(study_name)
     problem = build_problem(study)
     backend = make_backend(study, "hpolytope", max_facets=max_facets, max_vertices=max_vertices)
+    sized = [0]  # candidates of Algorithm 1 built so far in this step (each one is sized)
+    size = backend.size
+
+    def counting_size(s: Any) -> float:
+        sized[0] += 1
+        return size(s)
+
+    backend.size = counting_size  # type: ignore[method-assign]
     factors = backward_options(study, progress=False).factors(problem.system.n + problem.system.m)
     lam = backend.from_box(problem.tubes.state_box(problem.N))
     rows: list[dict[str, Any]] = []
@@ -81,19 +89,19 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
     last = problem.N - (steps if steps is not None else problem.N)
     with address_space_cap(int(memory_limit_gb * 2**30)):
         for k in range(problem.N - 1, last - 1, -1):
-            t0 = time.perf_counter()
+            t0, sized[0] = time.perf_counter(), 0
             try:
                 with _deadline(step_budget):
                     _, rset, *_ = optimized_boxes(backend, problem, k, lam, factors)
                     lam = backend.reduce(rset)
             except _Overrun:
-                return rows, f"step k={k} not done after {step_budget:g} s"
+                return rows, f"step k={k} not done after {step_budget:g} s ({sized[0]} candidates built)"
             except MemoryError:
                 return rows, f"MemoryError at k={k} (cap {memory_limit_gb:g} GiB)"
             except EmptyBackwardSetError:
                 return rows, f"empty backward set at k={k}"
             seconds = time.perf_counter() - t0
-            rows.append({"k": k, "steps_done": problem.N - k, **backend.complexity(lam), "seconds": seconds,
+            rows.append({"k": k, "steps_done": problem.N - k, **backend.complexity(lam), "seconds": seconds, "candidates": sized[0],
                          "inscribed_radius": backend.inscribed_radius(lam, problem.traj.x[k]),
                          "peak_rss_mb": _peak_rss_mb()})
             if progress:

@@ -1,5 +1,7 @@
 """The exact-growth probe of the H-polytope backend (setreps.bench_hpolytope)."""
 
+import re
+
 import numpy as np
 
 from setreps.bench_hpolytope import exact_growth, growth_markdown
@@ -16,6 +18,7 @@ def test_exact_chain_then_caps_over_the_same_steps():
     # the facet cap is a ceiling; the vertex cap applies first, and the facet cap's cuts then
     # have whatever vertices their rows have (hpolytope_ops.cap_polytope)
     assert (capped.facets <= 12).all()
+    assert (exact.candidates >= 1).all()
     assert exact.facets.iloc[-1] > 12  # the cap is binding, else this test shows nothing
     # the capped chain is inner: never larger than the exact one at the same k (+ rounding)
     assert (capped.radius_fraction_of_exact <= 1 + 1e-9).all()
@@ -29,7 +32,8 @@ def test_budgets_stop_the_exact_chain_and_say_why():
     assert len(table) == 1 and stopped["exact"].endswith("in all > 0 s")
     # a step is interrupted, not waited for
     table, stopped = exact_growth("dubins", steps=5, step_budget=1e-3, caps=(("cap", 12, 16),))
-    assert table.empty and stopped == {"exact": "step k=258 not done after 0.001 s", "cap": "all 0 steps done"}
+    assert table.empty and stopped["cap"] == "all 0 steps done"
+    assert re.fullmatch(r"step k=258 not done after 0.001 s \(\d+ candidates built\)", stopped["exact"])
     assert "not done after 0.001 s" in growth_markdown("dubins", table, stopped)
 
 
