@@ -27,7 +27,7 @@ from typing import Any, Iterable, Iterator
 
 import pandas as pd
 
-from .errors import EmptyBackwardSetError
+from .errors import EmptyBackwardSetError, StudyFileError
 from .recursion import optimized_boxes
 from .run import backward_options, build_problem, make_backend
 from .study import address_space_cap
@@ -135,18 +135,20 @@ def exact_growth(study_name: str, *, steps: int | None = None, step_budget: floa
     return table, stopped
 
 
-def growth_markdown(study_name: str, table: pd.DataFrame, stopped: dict[str, str], every: int = 1) -> str:
-    """The table as a page: why each chain stopped, then the rows (every ``every``-th step)."""
+def growth_markdown(study_name: str, table: pd.DataFrame, stopped: dict[str, str], every: int = 1,
+                    command: str | None = None) -> str:
+    """The table as a page: why each chain stopped, then the rows (every ``every``-th step);
+    ``command`` is the one that made it."""
     shown = table[(table.steps_done % every == 0) | (table.steps_done == 1)]
     cols = ["configuration", *COLUMNS, "radius_fraction_of_exact"]
     summary = table.groupby("configuration", sort=False).agg(
         steps=("k", "size"), seconds=("seconds", "sum"), last_facets=("facets", "last"),
-        last_vertices=("vertices", "last"), last_radius_fraction=("radius_fraction_of_exact", "last"))
+        last_vertices=("vertices", "last"), radius_fraction_at_last_exact_k=("radius_fraction_of_exact", "last"))
     summary = summary.reindex(list(stopped))
     summary["steps"] = summary["steps"].fillna(0).astype(int)
     summary["stopped"] = summary.index.map(stopped)
     return (f"# Exact H-polytopes on {study_name}: how far they get, and what the inner cap costs\n\n"
-            "Made by `setreps bench --exact-growth " + study_name + "`: Theorem 8 from "
+            f"Made by `{command or 'setreps bench --exact-growth ' + study_name}`: Theorem 8 from "
             "Lambda_N, Algorithm 1 at each step, uncapped until a budget stops it; then each "
             "inner cap over the same steps. radius_fraction_of_exact: the exact inscribed "
             "max-norm radius of Lambda_k about x~_k over the exact chain's at the same k.\n\n"
@@ -154,9 +156,19 @@ def growth_markdown(study_name: str, table: pd.DataFrame, stopped: dict[str, str
             + "\n\n## Per step\n\n" + shown[cols].to_markdown(index=False, floatfmt=".4g") + "\n")
 
 
-def write_growth(study_name: str, out: str | Path, **kwargs: Any) -> tuple[pd.DataFrame, Path]:
+def parse_cap(text: str) -> tuple[str, int, int]:
+    """"FACETS/VERTICES" -> (label, max_facets, max_vertices)."""
+    try:
+        facets, vertices = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise StudyFileError(f"a cap is FACETS/VERTICES, e.g. 200/400; got {text!r}") from None
+    return f"cap {facets} facets / {vertices} vertices", facets, vertices
+
+
+def write_growth(study_name: str, out: str | Path, command: str | None = None,
+                 **kwargs: Any) -> tuple[pd.DataFrame, Path]:
     table, stopped = exact_growth(study_name, **kwargs)
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(growth_markdown(study_name, table, stopped))
+    path.write_text(growth_markdown(study_name, table, stopped, command=command))
     return table, path

@@ -97,11 +97,16 @@ def _cmd_figs(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.exact_growth:
-        from .bench_hpolytope import write_growth
+        from .bench_hpolytope import DEFAULT_CAPS, parse_cap, write_growth
 
         out = Path(args.out) / f"hpolytope_growth_{Path(args.exact_growth).stem}.md"
-        _, path = write_growth(args.exact_growth, out, step_budget=args.step_budget,
-                               total_budget=args.total_budget, cap_steps=args.cap_steps, progress=True)
+        caps = [parse_cap(c) for c in args.cap] if args.cap else DEFAULT_CAPS
+        command = (f"setreps bench --exact-growth {args.exact_growth} --step-budget {args.step_budget:g} "
+                   f"--total-budget {args.total_budget:g}" + "".join(f" --cap {c}" for c in args.cap or ())
+                   + (f" --cap-steps {args.cap_steps}" if args.cap_steps else ""))
+        _, path = write_growth(args.exact_growth, out, command, step_budget=args.step_budget,
+                               total_budget=args.total_budget, caps=caps, cap_steps=args.cap_steps,
+                               progress=True)
         print(path.read_text())
         print(f"saved to {path}")
         return 0
@@ -191,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="instead: how far the exact H-polytope chain gets on STUDY, and what the inner cap costs")
     bb.add_argument("--step-budget", type=float, default=30.0, help="--exact-growth: stop after a step this long [s]")
     bb.add_argument("--total-budget", type=float, default=300.0, help="--exact-growth: stop after this long in all [s]")
+    bb.add_argument("--cap", action="append", metavar="FACETS/VERTICES",
+                    help="--exact-growth: an inner cap to measure (repeatable; default 200/400 and 100/200)")
     bb.add_argument("--cap-steps", type=int, default=0,
                     help="--exact-growth: run the capped chains this many steps if the exact one stops sooner")
     bb.set_defaults(func=_cmd_bench)

@@ -49,7 +49,10 @@ def test_caps_can_go_further_than_the_exact_chain():
 def test_cli_writes_the_growth_page(tmp_path, capsys):
     from setreps.cli import main
 
-    assert main(["bench", "--exact-growth", "dubins", "--total-budget", "0", "--out", str(tmp_path)]) == 0
+    assert main(["bench", "--exact-growth", "dubins", "--total-budget", "0", "--cap", "40/80",
+                 "--out", str(tmp_path)]) == 0
     page = (tmp_path / "hpolytope_growth_dubins.md").read_text()
-    assert "in all > 0 s" in page and "cap 100 facets / 200 vertices" in page
+    assert "in all > 0 s" in page and "cap 40 facets / 80 vertices" in page
+    assert "`setreps bench --exact-growth dubins --step-budget 30 --total-budget 0 --cap 40/80`" in page
     assert "saved to" in capsys.readouterr().out
+    assert main(["bench", "--exact-growth", "dubins", "--cap", "40"]) == 2  # FACETS/VERTICES
