@@ -697,7 +697,9 @@ def add_segment(P: HPolytope, g: np.ndarray) -> HPolytope:
 
 
 def minkowski_sum(P: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
-    """P + <center, G> (exact): one segment per generator, then a translation."""
+    """P + <center, G> (exact): one segment per generator, then a translation. Exact up to the
+    certificate of each segment (``certify``): the result never leaves the exact sum and is
+    inside it by at most an inward homothety of scaled excess VERIFY_TOL."""
     G = finite_array(generators, "zonotope generators", (P.dim, None))
     out = P
     for g in G.T:

@@ -12,7 +12,7 @@ import pytest
 from scipy import sparse
 from scipy.optimize import linprog
 
-from backends.hpolytope import (ROBUST, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
+from backends.hpolytope import (ROBUST, VERIFY_TOL, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
                                 add_segment, certify, enumerate_vertices, from_points, intersect_box,
                                 minkowski_sum)
 from backends.hpolytope_ops import (cap_polytope, exact_chain, facet_cap, fraction_of_exact, remove_redundancy,
@@ -34,8 +34,11 @@ KINDS = ["random", "thin", "near_duplicate", "redundant"]
 
 
 def lp_support(H: np.ndarray, h: np.ndarray, d: np.ndarray) -> float:
-    """max d^T x s.t. H x <= h, by scipy's HiGHS (not the backend's vertices)."""
-    res = linprog(-d, A_ub=H, b_ub=h, bounds=(None, None), method="highs")
+    """max d^T x s.t. H x <= h, by scipy's HiGHS (not the backend's vertices), at tolerances
+    tight enough for thin polytopes (at the default 1e-7 the maximizer of a thin set moves by
+    1e-6 along its long axis)."""
+    res = linprog(-d, A_ub=H, b_ub=h, bounds=(None, None), method="highs-ds",
+                  options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
     assert res.status == 0, res.message
     return float(-res.fun)
 
@@ -257,6 +260,14 @@ def _generators(rng: np.random.Generator, P: HPolytope, kind: str) -> np.ndarray
     return G
 
 
+def assert_support_exact(got: float, exact: float, what: str) -> None:
+    """Exact as certify() makes it: never outside the exact set (up to the LP's tolerance that
+    measures ``got``), and inside by at most its certified inward homothety (a scaled excess up
+    to VERIFY_TOL)."""
+    assert got <= exact + 1e-7 * (1 + abs(exact)), f"{what}: support {got} above the exact {exact}"
+    assert got >= exact - VERIFY_TOL * (1 + abs(exact)), f"{what}: support {got} far below the exact {exact}"
+
+
 def test_minkowski_sum_is_exact_against_brute_force_point_sums():
     """h_R(d) = max over (vertex of P) + (vertex of the zonotope) of d^T p, with h_R by an LP
     on R's own H-representation (both directions: R inside the exact sum and containing it)."""
@@ -271,9 +282,8 @@ def test_minkowski_sum_is_exact_against_brute_force_point_sums():
         pts = (ref[:, None, :] + (signs @ G.T)[None] + c0).reshape(-1, n)
         for d in directions(rng, n, 8):
             exact = float(np.max(pts @ d))
-            got = lp_support(R.H, R.h, d)
-            assert abs(got - exact) <= 1e-7 * (1 + abs(exact)), f"{kind}/{gkind}: {got} != {exact}"
-        assert inside(R, pts, 1e-7).all()
+            assert_support_exact(lp_support(R.H, R.h, d), exact, f"{kind}/{gkind}")
+        assert inside(R, pts, VERIFY_TOL).all()
 
 
 def test_intersect_box_is_exact():
@@ -376,7 +386,7 @@ def test_minkowski_sum_is_exact_long():
         pts = (P.vertices[:, None, :] + (signs @ G.T)[None]).reshape(-1, n)
         for d in directions(rng, n, 4):
             exact = float(np.max(pts @ d))
-            assert abs(lp_support(R.H, R.h, d) - exact) <= 1e-7 * (1 + abs(exact)), kind
+            assert_support_exact(lp_support(R.H, R.h, d), exact, kind)
 
 
 @pytest.mark.slow
