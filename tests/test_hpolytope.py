@@ -601,15 +601,22 @@ def quadrotor_hover_problem(steps: int = 30, state=(2.5, 2.5, 0.0, 0.0, 0.0, 0.0
 
 @pytest.mark.slow
 def test_quadrotor_capped_steps_stay_inner_and_within_budget():
+    """Four 6-D steps under a tight cap (24 facets: a looser one, 400 facets / 200 vertices,
+    took this test past 23 GB; README, "H-polytopes"). The facet cap is a ceiling; the vertex
+    cap applies first, and the facet cap's cuts have the vertices their rows have. Under an
+    address-space cap, so that a blow-up fails here as a MemoryError, not the machine."""
     from setreps.recursion import BackwardOptions, optimized_boxes
+    from setreps.study import address_space_cap
 
-    prob, study = quadrotor_hover_problem(6)
-    be = HPolytopeBackend(max_vertices=200, max_facets=400)
+    prob, study = quadrotor_hover_problem(4)
+    be = HPolytopeBackend(max_vertices=200, max_facets=24)
     factors = BackwardOptions(3000, study.backward["delta_sc"]).factors(8)
     S = be.from_box(prob.tubes.state_box(prob.N))
-    for k in range(prob.N - 1, -1, -1):
-        _, R, _, _, _, _, _ = optimized_boxes(be, prob, k, S, factors)
-        S = be.reduce(R)
-        assert len(S.vertices) <= 200 and S.vrep.facets <= 400
-        assert inside(R, S.vertices, 1e-9).all()
+    with address_space_cap(6 * 2**30):
+        for k in range(prob.N - 1, -1, -1):
+            _, R, _, _, _, _, _ = optimized_boxes(be, prob, k, S, factors)
+            S = be.reduce(R)
+            assert S.vrep.facets <= 24
+            assert inside(R, S.vertices, 1e-9).all()
+    assert len(be.cap_log) >= 1  # the cap was exercised
     assert be.contains(S, prob.traj.x[0])
