@@ -208,7 +208,11 @@ def fraction_of_exact_page(runs: pd.DataFrame, steps: pd.DataFrame, every: int =
     over_k = over_k.loc[ks[::every] + ([ks[-1]] if (len(ks) - 1) % every else [])]
     return ("# Every backend against the exact polytopes (Section IV-C-1)\n\n"
             "Fraction of exact: the exact inscribed max-norm box radius of Lambda_k about the "
-            "nominal state (and the volume), divided by that of the exact H-polytope chain.\n\n"
+            "nominal state (and the volume), divided by that of the exact H-polytope chain at "
+            "the same k. Each chain runs on its own Algorithm 1 choices (the sizes differ: CZ "
+            "uses the product of hull widths), so a fraction above 1 is possible and is not a "
+            "soundness failure; on the same boxes the exact set contains every inner one "
+            "(tests/test_hpolytope.py, `exact_chain`).\n\n"
             + runs[cols].to_markdown(index=False, floatfmt=".4g")
             + "\n\n## Radius fraction over k\n\n" + over_k.reset_index().to_markdown(index=False, floatfmt=".3g")
             + "\n")
