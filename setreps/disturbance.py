@@ -24,7 +24,7 @@ evaluated s was good, so it is honest also when the assumption fails (it can the
 when more points are evaluated). On the external Dubins problems the good s were an interval
 on every point evaluated. On the planar quadrotor they are not: its 1192-step chain is
 chaotic (a one-ulp change of W changes Algorithm 1's choices some 500 steps later and flips the
-verdict), so there the answer is a scan, see paper_figs/quadrotor_disturbance.md.
+verdict), so there the answer is a scan, see docs/results/quadrotor_disturbance.md.
 
 Bracketing. s = 0 first (a backend that fails with W = 0 has no largest s), then ``s_max``;
 while no good s > 0 is known, s steps down by ``DECADE`` (to ``s_min``); then geometric

@@ -86,3 +86,8 @@ def test_the_figure_has_the_papers_artists(figs, tmp_path):
                       "nominal trajectory", "closed-loop trajectory"]
     assert len(ax.patches) == len(problem.spec.unsafe) + 1  # obstacles and the target
     assert len(ax.collections) == 2 and len(ax.lines) == 2  # tube and sets; nominal and rollout
+
+
+def test_paper_figs_holds_exactly_what_setreps_figs_makes():
+    committed = {p.name for p in (STUDIES.parent / "paper_figs").iterdir()}
+    assert set(FILES) <= committed <= set(FILES) | set(OPTIONAL_FILES)
