@@ -297,13 +297,23 @@ def _replan(system, spec, meta):
     return plan_nominal(system, spec, meta["planner"], meta["seed"], **opts)
 
 
+def _assert_replans_to(committed, again, twice):
+    """The recorded seed and options give the committed trajectory again: bit for bit on one
+    machine (the planner is deterministic), and to rounding on another (numpy's SIMD sin/cos
+    differ in the last bits between CPUs: 6e-14 after 1192 quadrotor steps on two of ours)."""
+    assert np.array_equal(again.x, twice.x) and np.array_equal(again.u, twice.u)
+    assert again.N == committed.N
+    np.testing.assert_allclose(again.x, committed.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(again.u, committed.u, rtol=0, atol=1e-9)
+
+
 def test_committed_dubins_trajectory(dubins_system, dubins_study):
     traj = NominalTrajectory.load(dubins_study.nominal["file"])
     traj.validate(dubins_system, dubins_study.spec)
     assert traj.meta["planner"] == "rrt" and traj.N == traj.meta["N"]
     assert abs(traj.N - 260) <= 10  # the paper's N = 260
-    again = _replan(dubins_system, dubins_study.spec, traj.meta)
-    assert np.array_equal(again.x, traj.x) and np.array_equal(again.u, traj.u)
+    _assert_replans_to(traj, _replan(dubins_system, dubins_study.spec, traj.meta),
+                       _replan(dubins_system, dubins_study.spec, traj.meta))
 
 
 def test_committed_quadrotor_trajectory(quad):
@@ -315,8 +325,7 @@ def test_committed_quadrotor_trajectory(quad):
     traj.validate(system, spec)
     assert traj.meta["planner"] == "closed_loop_rrt" and traj.N == traj.meta["N"]
     assert abs(traj.N - 1190) <= 30  # the paper's N = 1190
-    again = _replan(system, spec, traj.meta)
-    assert np.array_equal(again.x, traj.x) and np.array_equal(again.u, traj.u)
+    _assert_replans_to(traj, _replan(system, spec, traj.meta), _replan(system, spec, traj.meta))
 
 
 @pytest.mark.slow
