@@ -88,15 +88,23 @@ def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:
 
 
 def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
-    """Median milliseconds per controller evaluation over states sampled from Lambda_k."""
+    """Median milliseconds per controller evaluation over states sampled from Lambda_k.
+
+    The step-k solver (what does not depend on x: the LP of eq. 15 or its relaxation, built
+    once per k and re-solved with a warm start, as in rollouts, where every rollout at step k
+    shares it) is built before the call is timed; its median build time is in the detail."""
     ctl = study.controller
     controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
     rng = np.random.default_rng(seed)
     N = result.N
     ks = np.sort(rng.integers(0, N, size=states))  # by k, as rollouts visit them
     xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
-    times, base = [], []
-    for x, k in zip(xs, ks):
+    times, base, builds = [], [], []
+    for i, (x, k) in enumerate(zip(xs, ks)):
+        t0 = time.perf_counter()
+        controller.step_solver(int(k))
+        if i == 0 or k != ks[i - 1]:
+            builds.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         controller.solve(x, int(k))
         times.append(time.perf_counter() - t0)
@@ -110,7 +118,8 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
     ms = float(np.median(times)) * 1e3
     return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
                        float(np.median(base)) * 1e3 if base else None,
-                       f"{states} states, relaxation {ctl['relaxation']}, objective {ctl['objective']}")
+                       f"{states} states, relaxation {ctl['relaxation']}, objective {ctl['objective']}; "
+                       f"step solver built in {np.median(builds) * 1e3:.3g} ms (median over the k)")
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:
