@@ -6,8 +6,9 @@ backwards from Lambda_N = T_x,N with the H-polytope backend uncapped, one step o
 time (Algorithm 1, then the backend's reduction), and records per step the facets and vertices
 of Lambda_k, the step's seconds, the process's peak memory and the exact inscribed max-norm
 radius of Lambda_k about x~_k. It stops at the first step that has not finished after
-``step_budget`` seconds (a SIGALRM interrupts it), after ``total_budget`` seconds in all, or over the memory cap (a MemoryError under a soft address-space
-limit, not the machine's OOM killer). Each capped configuration then runs the same steps (or
+``step_budget`` seconds (a SIGALRM interrupts it), after ``total_budget`` seconds in all, or
+over the memory cap (a MemoryError under a soft address-space limit, not the machine's OOM
+killer). Each capped configuration then runs the same steps (or
 ``cap_steps``, if more, under the same budgets), so the loss of the cap is the ratio of the
 radii at the same k (each chain on its own candidate boxes: the cap changes Lambda_{k+1} and so
 Algorithm 1's choice), and its cost per step shows where the exact chain could not go.
@@ -28,10 +29,11 @@ from typing import Any, Iterable, Iterator
 import pandas as pd
 
 from .errors import EmptyBackwardSetError, StudyFileError
+from .problem import TrackingProblem
 from .recursion import optimized_boxes
 from .run import backward_options, build_problem, make_backend
 from .study import address_space_cap
-from .studyfile import load_study
+from .studyfile import Study, load_study
 
 #: (label, max_facets, max_vertices); (0, 0) is the exact pipeline.
 DEFAULT_CAPS: tuple[tuple[str, int, int], ...] = (("cap 200 facets / 400 vertices", 200, 400),
@@ -60,6 +62,7 @@ def _deadline(seconds: float) -> Iterator[None]:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
 
+
 COLUMNS = ["k", "steps_done", "facets", "vertices", "seconds", "candidates", "inscribed_radius", "peak_rss_mb"]
 
 
@@ -67,12 +70,10 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | None,
+def _chain(study: Study, problem: TrackingProblem, max_facets: int, max_vertices: int, steps: int | None,
            step_budget: float, total_budget: float, memory_limit_gb: float,
            progress: bool = False) -> tuple[list[dict[str, Any]], str]:
     """Eq. (14) for k = N-1, N-2, ...: one row per step, and why the chain stopped."""
-    study = load_study(study_name)
-    problem = build_problem(study)
     backend = make_backend(study, "hpolytope", max_facets=max_facets, max_vertices=max_vertices)
     sized = [0]  # candidates of Algorithm 1 built so far in this step (each one is sized)
     size = backend.size
@@ -101,8 +102,8 @@ def _chain(study_name: str, max_facets: int, max_vertices: int, steps: int | Non
             except EmptyBackwardSetError:
                 return rows, f"empty backward set at k={k}"
             seconds = time.perf_counter() - t0
-            rows.append({"k": k, "steps_done": problem.N - k, **backend.complexity(lam), "seconds": seconds, "candidates": sized[0],
-                         "inscribed_radius": backend.inscribed_radius(lam, problem.traj.x[k]),
+            rows.append({"k": k, "steps_done": problem.N - k, **backend.complexity(lam), "seconds": seconds,
+                         "candidates": sized[0], "inscribed_radius": backend.inscribed_radius(lam, problem.traj.x[k]),
                          "peak_rss_mb": _peak_rss_mb()})
             if progress:
                 print(f"[hpolytope {max_facets}/{max_vertices}] k={k}: {rows[-1]['facets']} facets, "
@@ -120,13 +121,15 @@ def exact_growth(study_name: str, *, steps: int | None = None, step_budget: floa
 
     Returns (one row per configuration and step, with ``radius_fraction_of_exact``; why each
     configuration stopped)."""
-    rows, reason = _chain(study_name, 0, 0, steps, step_budget, total_budget, memory_limit_gb, progress)
+    study = load_study(study_name)
+    problem = build_problem(study)  # shared by every chain: they differ only in the backend's cap
+    rows, reason = _chain(study, problem, 0, 0, steps, step_budget, total_budget, memory_limit_gb, progress)
     frames = [pd.DataFrame(rows, columns=COLUMNS).assign(configuration="exact")]
     stopped = {"exact": reason}
     done = max(len(rows), cap_steps)
     for label, facets, vertices in caps:
-        capped, why = _chain(study_name, facets, vertices, done, step_budget, total_budget, memory_limit_gb,
-                             progress)
+        capped, why = _chain(study, problem, facets, vertices, done, step_budget, total_budget,
+                             memory_limit_gb, progress)
         frames.append(pd.DataFrame(capped, columns=COLUMNS).assign(configuration=label))
         stopped[label] = why
     table = pd.concat(frames, ignore_index=True)
