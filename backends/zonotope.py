@@ -15,6 +15,7 @@ from math import comb
 from typing import Callable, Mapping
 
 import numpy as np
+from scipy.linalg import lapack
 
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, Tag
@@ -93,12 +94,30 @@ def inv_pinv_norm(G: np.ndarray, Gp: np.ndarray | None = None) -> float:
     return 1.0 / float(np.abs(Gp).sum(axis=1).max())
 
 
+@lru_cache(maxsize=64)
+def _upper_mask(n: int) -> np.ndarray:
+    return np.triu(np.ones((n, n)))
+
+
 def pseudo_inverse(G: np.ndarray) -> np.ndarray | None:
-    """G^+ for full-row-rank G, else None."""
-    u, s, vt = np.linalg.svd(G, full_matrices=False)
-    if s.size == 0 or s[-1] <= RANK_TOL * s[0]:
+    """G^+ = Q R^{-T} for full-row-rank G (n x p), from the Householder QR G^T = Q R (as
+    backward stable as an SVD, and a third of its cost on the per-candidate path of Algorithm
+    1); None if G is rank deficient: p < n, or cond_F(R) = ||R||_F ||R^{-1}||_F (between
+    cond_2(G) and n cond_2(G)) above 1/RANK_TOL."""
+    n, p = G.shape
+    if p < n or n == 0:
         return None
-    return (vt.T / s) @ u.T
+    qr, tau, _, _ = lapack.dgeqrf(G.T)
+    mask = _upper_mask(n)
+    R = qr[:n] * mask
+    r_inv, info = lapack.dtrtri(R)
+    if info != 0:  # a zero on the diagonal of R
+        return None
+    r_inv *= mask  # dtrtri leaves the strictly lower part of its input in place
+    if not (R * R).sum() * (r_inv * r_inv).sum() * RANK_TOL**2 < 1.0:  # also for inf and NaN
+        return None
+    q, _, _ = lapack.dorgqr(qr, tau)
+    return q @ r_inv.T
 
 
 # ---------------------------------------------------------------------------------------------
@@ -286,6 +305,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         # "lp": Algorithm 1 searches with Lemma 6 and re-evaluates its choice with the
         # LP-optimized generalized inverse of Remark 3
         self.refines_final = self.params["difference"] == "lp"
+        self._epsilon = float(self.params["epsilon"])
         self._lp = WarmStartLP("intersection LP of eq. (12)",
                                {"simplex_strategy": 4, "simplex_scale_strategy": 0})
 
@@ -310,13 +330,17 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
             raise ContractError(f"eq. (12) needs co-centred sets; the centres differ by {offset.max():.3g}")
         r = box.radius - offset  # Lemma 2: the box about s.c with this radius is inside `box`
-        G = s.G[:, np.abs(s.G).sum(axis=0) > 0]
+        abs_g = np.abs(s.G)
+        alive = abs_g.any(axis=0)
+        G = s.G
+        if not alive.all():
+            G, abs_g = G[:, alive], abs_g[:, alive]
         Gp = pseudo_inverse(G)
-        if Gp is None or (r <= 0).any():
+        if Gp is None or r.min() <= 0:
             return None
         n, p = G.shape
-        abs_g, abs_gp = np.abs(G), np.abs(Gp)
-        alpha_min = min(float(self.params["epsilon"]) * r.min() / abs_g.sum(axis=1).max(), 1.0)
+        abs_gp = np.abs(Gp)
+        alpha_min = min(self._epsilon * r.min() / abs_g.sum(axis=1).max(), 1.0)
         # eq. (11) in the variables (eta, xi / r): every row and column is O(1), also for the
         # thin sets of long horizons (then no scaling is needed and primal simplex is fastest)
         cost = np.full(p + n, -1.0)
@@ -336,8 +360,11 @@ class ZonotopeBackend(SetBackend[Zonotope]):
                      float(((abs_g @ v[:p] + v[p:]) / r).max()))
         theta = min(1.0, 1.0 / excess) if excess > 0 else 1.0
         eta, xi = theta * v[:p], theta * v[p:]
-        keep_xi = xi > 0
-        return Zonotope._computed(s.c, np.hstack([G * eta, np.diag(xi)[:, keep_xi]]))
+        rows = np.flatnonzero(xi > 0)
+        out = np.zeros((n, p + rows.size))
+        np.multiply(G, eta, out=out[:, :p])
+        out[rows, p + np.arange(rows.size)] = xi[rows]
+        return Zonotope._computed(s.c, out)
 
     def reduce(self, s: Zonotope) -> Zonotope:
         G = s.G[:, np.abs(s.G).sum(axis=0) > 0]

@@ -38,26 +38,28 @@ class Linearization:
     rounding_A: np.ndarray
     rounding_B: np.ndarray
 
-    def error_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
+    def error_radius(self, k: int | np.ndarray, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """e(T_x, T_u) of eq. (8), batched over K candidate boxes: rx (K, n), ru (K, m) -> (K, n).
 
-        All candidates of Algorithm 1 go through one interval evaluation. The quadratic form
+        ``k`` is one step for all boxes, or one step per box (an int array of shape (K,)), so
+        candidates of several steps go through one interval evaluation. The quadratic form
         is rounded upward (a sum of non-negative terms, inflated by its error bound).
         """
         rx = np.atleast_2d(rx)
         ru = np.atleast_2d(ru)
-        z = np.concatenate([np.broadcast_to(self.traj.x[k], rx.shape),
-                            np.broadcast_to(self.traj.u[k], ru.shape)], axis=1)
+        ks = np.broadcast_to(np.asarray(k, dtype=np.intp), (rx.shape[0],))
+        z = np.concatenate([self.traj.x[ks], self.traj.u[ks]], axis=1)
         r = np.concatenate([rx, ru], axis=1)
         # the corners rounded outward: H_bar must bound the Hessian on all of z + [[-r, r]]
         hbar = self.system.hessian_bounds(np.nextafter(z - r, -np.inf), np.nextafter(z + r, np.inf))
         e = 0.5 * np.einsum("kp,kipq,kq->ki", r, hbar, r)
         # the float A_k, B_k, c_k are not the exact eq. (7) values: add their rounding bounds
-        e = e + self.rounding_const[k] + rx @ self.rounding_A[k].T + ru @ self.rounding_B[k].T
+        e = (e + self.rounding_const[ks] + np.einsum("kij,kj->ki", self.rounding_A[ks], rx)
+             + np.einsum("kij,kj->ki", self.rounding_B[ks], ru))
         d = r.shape[1]
         return np.nextafter(e * (1.0 + 2.0 * (d * d + 4) * _EPS), np.inf)
 
-    def disturbance_radius(self, k: int, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
+    def disturbance_radius(self, k: int | np.ndarray, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. 8), batched like ``error_radius``."""
         e = self.error_radius(k, rx, ru)
         total = self.w + e

@@ -33,6 +33,7 @@ MODEL_TOL = 1e-9
 #: HiGHS's default feasibility tolerances (the retry of ``HighsModel.solve``).
 DEFAULT_TOL = 1e-7
 INF = highspy.kHighsInf
+assert INF == np.inf, "setreps passes infinite bounds to HiGHS as IEEE infinity"
 
 _state = threading.local()
 _ENGINES = ("highspy", "linprog")
@@ -71,6 +72,9 @@ def new_highs() -> highspy.Highs:
         h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("presolve", "off")
+    # one thread: with HiGHS's task pool (threads = 0) every run of these small LPs pays about
+    # 50 us of scheduling, more than the few simplex iterations of a warm-started re-solve
+    h.setOptionValue("threads", 1)
     return h
 
 
@@ -172,13 +176,12 @@ def _one_shot_highs() -> highspy.Highs:
 def _pass(h: highspy.Highs, cost, lb, ub, row_lower, row_upper, start, index, value) -> None:
     """Load a column-wise LP into ``h`` (the array form of passModel: no HighsLp object)."""
     cost = np.asarray(cost, float)
+    # kHighsInf is IEEE infinity, so infinite bounds pass as they are
     status = h.passModel(
         cost.size, len(row_lower), len(value), 1, 1, 0.0, cost,
-        np.where(np.isinf(lb), -INF, lb).astype(float), np.where(np.isinf(ub), INF, ub).astype(float),
-        np.where(np.isinf(row_lower), -INF, row_lower).astype(float),
-        np.where(np.isinf(row_upper), INF, row_upper).astype(float),
-        np.asarray(start, np.int32), np.asarray(index, np.int32), np.asarray(value, float),
-        np.zeros(cost.size, np.int32))
+        np.asarray(lb, float), np.asarray(ub, float), np.asarray(row_lower, float),
+        np.asarray(row_upper, float), np.asarray(start, np.int32), np.asarray(index, np.int32),
+        np.asarray(value, float), np.zeros(cost.size, np.int32))
     if status == highspy.HighsStatus.kError:  # kWarning: e.g. tiny entries dropped
         raise SolverError(f"HiGHS refused the model ({status})", status=str(status))
 
@@ -249,14 +252,12 @@ class HighsModel:
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         self.h.changeRowsBounds(rows.size, rows.astype(np.int32),
-                                np.where(np.isinf(lower), -INF, lower),
-                                np.where(np.isinf(upper), INF, upper))
+                                np.asarray(lower, float), np.asarray(upper, float))
         self.rl[rows], self.ru[rows] = lower, upper
 
     def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         self.h.changeColsBounds(cols.size, cols.astype(np.int32),
-                                np.where(np.isinf(lower), -INF, lower),
-                                np.where(np.isinf(upper), INF, upper))
+                                np.asarray(lower, float), np.asarray(upper, float))
         self.lb[cols], self.ub[cols] = lower, upper
 
     def set_cost(self, cost: np.ndarray) -> None:

@@ -28,9 +28,10 @@ from .boxes import Box
 from .errors import EmptyBackwardSetError, ShapeError, StudyFileError
 from .problem import TrackingProblem
 
-#: Candidate boxes of Algorithm 1 whose error boxes are computed per interval evaluation (at
-#: least; the chunk adapts to how many candidates the previous step needed).
-CANDIDATE_CHUNK = 16
+#: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block.
+CANDIDATE_BLOCK = 64
+#: Entries of the Hessian bounds H_bar (float64) one batched interval evaluation may hold.
+PREFETCH_ENTRIES = 2**21
 
 
 @dataclass(frozen=True)
@@ -124,54 +125,106 @@ def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference, 
     return backend.intersect_box(pre, box, final=final), phi
 
 
-def _leading_empty(problem: TrackingProblem, k: int, difference, radii: np.ndarray,
-                   chunk: int) -> tuple[int, np.ndarray]:
-    """(i0, w_bar of candidates i0, i0+1, ... already computed): i0 leading candidates have an
-    empty difference (i0 = 0 if the backend offers no batched ``empty`` test). Under the
-    running maximum they would all be accepted with size 0, so skipping them does not change
-    Algorithm 1's choice."""
-    n = problem.system.n
+class CandidateErrorBoxes:
+    """w_bar = w + e(T_x, T_u) (eq. 8, Lemma 5) of the candidate boxes of Algorithm 1.
+
+    The candidates of a step do not depend on Lambda_{k+1} (they are delta_sc^i times the tube
+    radii), so the first ``block`` candidates of many steps (k, k-1, ..., as the recursion goes)
+    go through one batched interval evaluation, as many as fit ``PREFETCH_ENTRIES``; a step that
+    needs more candidates gets them ``block`` at a time. ``steps=1`` evaluates one step at a
+    time (a single call of Algorithm 1).
+    """
+
+    def __init__(self, problem: TrackingProblem, factors: np.ndarray, *, block: int = CANDIDATE_BLOCK,
+                 steps: int | None = None) -> None:
+        self.lin = problem.lin
+        self.n = problem.system.n
+        self.factors = factors
+        self.r0 = np.concatenate([problem.tubes.x_radius[:-1], problem.tubes.u_radius], axis=1)
+        self.block = max(1, min(int(block), len(factors)))
+        d = self.r0.shape[1]
+        fit = PREFETCH_ENTRIES // (self.block * self.n * d * d)
+        self.steps = max(1, fit if steps is None else min(int(steps), fit))
+        self._rows: dict[int, np.ndarray] = {}
+
+    def radii(self, k: int) -> np.ndarray:
+        """(N_sc,max + 1, n + m): row i is [r_x; r_u] of candidate i at step k."""
+        return self.factors * self.r0[k]
+
+    def _evaluate(self, ks: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        return self.lin.disturbance_radius(ks, radii[:, :self.n], radii[:, self.n:])
+
+    def _prefetch(self, k: int) -> None:
+        ks = np.arange(k, max(k - self.steps, -1), -1)
+        radii = self.factors[None, :self.block] * self.r0[ks][:, None, :]
+        w_bar = self._evaluate(np.repeat(ks, self.block), radii.reshape(-1, radii.shape[-1]))
+        for j, step in enumerate(ks.tolist()):
+            self._rows[step] = w_bar[j * self.block:(j + 1) * self.block]
+
+    def rows(self, k: int, count: int) -> np.ndarray:
+        """w_bar of candidates 0, 1, ... of step k: at least ``count`` rows (fewer only if there
+        are fewer candidates)."""
+        if k not in self._rows:
+            self._prefetch(k)
+        have = self._rows[k]
+        if len(have) < min(count, len(self.factors)):
+            hi = min(max(count, len(have) + self.block), len(self.factors))
+            more = self._evaluate(np.full(hi - len(have), k), self.radii(k)[len(have):hi])
+            have = self._rows[k] = np.vstack([have, more])
+        return have
+
+    def release(self, k: int) -> None:
+        """Forget step k (the recursion has passed it)."""
+        self._rows.pop(k, None)
+
+
+def _leading_empty(errors: CandidateErrorBoxes, k: int, difference, count: int) -> int:
+    """i0: the number of leading candidates (of ``count``) whose difference is empty (0 if the
+    backend offers no batched ``empty`` test). Under the running maximum they would all be
+    accepted with size 0, so skipping them does not change Algorithm 1's choice."""
     empty = getattr(difference, "empty", None)
     if empty is None:
-        return 0, np.empty((0, n))
-    block = max(chunk, 64)
-    for lo in range(0, len(radii), block):
-        part = radii[lo:lo + block]
-        w_bar = problem.lin.disturbance_radius(k, part[:, :n], part[:, n:])
+        return 0
+    lo = 0
+    while lo < count:
+        w_bar = errors.rows(k, lo + errors.block)[lo:lo + errors.block]
         flags = empty(w_bar)
         if not flags.all():
-            first = int(np.argmin(flags))
-            return lo + first, w_bar[first:]
-    return len(radii), np.empty((0, n))
+            return lo + int(np.argmin(flags))
+        lo += len(w_bar)
+    return count
 
 
 def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambda_next,
-                    factors: np.ndarray, chunk: int = CANDIDATE_CHUNK):
+                    factors: np.ndarray, errors: CandidateErrorBoxes | None = None):
     """Algorithm 1 (OptimizedBoxes_k), with the running maximum m.
 
     As printed, Algorithm 1 never updates m, so every candidate would be compared with the
     unscaled box; the text asks for a local maximum, so m is the largest size so far (as in
     the authors' follow-up code). Candidates whose set is empty have size 0 and scaling goes
-    on. Error boxes of the candidates are computed in chunks by one batched interval
-    evaluation each; backend.difference(Lambda_{k+1}) is prepared once for all candidates.
+    on. Error boxes of the candidates come from ``errors`` (batched interval evaluations,
+    shared across steps by ``backward_recursion``); backend.difference(Lambda_{k+1}) is
+    prepared once for all candidates.
 
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size).
     """
     n = problem.system.n
-    r0 = np.concatenate([problem.tubes.x_radius[k], problem.tubes.u_radius[k]])
-    radii = factors * r0
+    if errors is None:
+        errors = CandidateErrorBoxes(problem, factors, steps=1)
+    radii = errors.radii(k)
+    count = len(radii)
     difference = backend.difference(lambda_next)
     best = (-1, None, None, None)
     m = -np.inf
     evaluated = 0
-    start, w_bar = _leading_empty(problem, k, difference, radii, chunk)
+    start = _leading_empty(errors, k, difference, count)
     if start:
         best, m, evaluated = (start - 1, None, None, None), 0.0, start
-    for i in range(start, len(radii)):
-        if i >= len(w_bar) + start:
-            block = radii[i:i + chunk]
-            w_bar = np.vstack([w_bar, problem.lin.disturbance_radius(k, block[:, :n], block[:, n:])])
-        wb = w_bar[i - start]
+    w_bar = errors.rows(k, start + 1)
+    for i in range(start, count):
+        if i >= len(w_bar):
+            w_bar = errors.rows(k, i + 1)
+        wb = w_bar[i]
         rset, phi = one_step(backend, problem, k, difference, radii[i, :n], radii[i, n:], wb)
         evaluated += 1
         s = backend.size(rset) if rset is not None else 0.0
@@ -191,7 +244,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
                                         wb, final=True)
         if refined is not None:
             rset, phi = refined, refined_phi
-    return i, rset, phi, wb, radii[i].copy(), evaluated, m  # a copy: a view would keep all radii alive
+    # copies: views would keep all radii and error boxes of the step alive
+    return i, rset, phi, wb.copy(), radii[i].copy(), evaluated, m
 
 
 def backward_recursion(problem: TrackingProblem, backend: SetBackend,
@@ -215,12 +269,12 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
 
         iterator = tqdm(iterator, total=N, desc=f"BRS [{backend.name}]", unit="step", leave=False)
     start = time.perf_counter()
-    chunk = CANDIDATE_CHUNK
+    errors = CandidateErrorBoxes(problem, factors)
     for k in iterator:
         t0 = time.perf_counter()
         i, rset, phi_k, wb, radii, evaluated, size = optimized_boxes(backend, problem, k, sets[k + 1],
-                                                                     factors, chunk)
-        chunk = max(CANDIDATE_CHUNK, evaluated + evaluated // 4)
+                                                                     factors, errors)
+        errors.release(k)
         reduced = backend.reduce(rset)
         sets[k], phi[k] = reduced, phi_k
         steps[k] = StepRecord(
