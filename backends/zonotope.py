@@ -69,7 +69,7 @@ class Zonotope:
         return Zonotope._computed(M @ self.c + t, M @ self.G)
 
     def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "Zonotope":
-        return Zonotope._computed(self.c + center, np.hstack([self.G, generators]))
+        return Zonotope._computed(self.c + center, np.concatenate([self.G, generators], axis=1))
 
     def hull_radius(self) -> np.ndarray:
         return np.abs(self.G).sum(axis=1)
@@ -108,13 +108,12 @@ def pseudo_inverse(G: np.ndarray) -> np.ndarray | None:
     if p < n or n == 0:
         return None
     qr, tau, _, _ = lapack.dgeqrf(G.T)
-    mask = _upper_mask(n)
-    R = qr[:n] * mask
-    r_inv, info = lapack.dtrtri(R)
+    r_inv, info = lapack.dtrtri(qr[:n])  # reads the upper triangle R only
     if info != 0:  # a zero on the diagonal of R
         return None
-    r_inv *= mask  # dtrtri leaves the strictly lower part of its input in place
-    if not (R * R).sum() * (r_inv * r_inv).sum() * RANK_TOL**2 < 1.0:  # also for inf and NaN
+    r_inv *= _upper_mask(n)  # dtrtri leaves the strictly lower part of its input in place
+    # ||R||_F = ||G||_F (Q is orthonormal); the test is also False for inf and NaN
+    if not np.vdot(G, G) * np.vdot(r_inv, r_inv) * RANK_TOL**2 < 1.0:
         return None
     q, _, _ = lapack.dorgqr(qr, tau)
     return q @ r_inv.T

@@ -139,10 +139,9 @@ class Replay:
         with t = -A_k^{-1}(c_k + B_k u_k) and G_u = A_k^{-1} B_k diag(ru), as in
         ``setreps.recursion.one_step``."""
         lin, traj = self.problem.lin, self.problem.traj
-        A_inv, B = lin.A_inv[step.k], lin.B[step.k]
-        t = -A_inv @ (lin.c[step.k] + B @ traj.u[step.k])
+        A_inv, t, a_inv_b = lin.preimage(step.k)
         box = Box._of(traj.x[step.k] - step.rx, traj.x[step.k] + step.rx)
-        return A_inv, t, (A_inv @ B) * step.ru, box
+        return A_inv, t, a_inv_b * step.ru, box
 
 
 def replay_data(steps: int = STEPS, study: str = "dubins") -> Replay:

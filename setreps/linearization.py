@@ -9,6 +9,7 @@ H_bar_i bounds |Hess[F_i]| entrywise over T_x x T_u by interval arithmetic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -37,6 +38,18 @@ class Linearization:
     rounding_const: np.ndarray
     rounding_A: np.ndarray
     rounding_B: np.ndarray
+
+    @cached_property
+    def _preimage_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        u = self.traj.u
+        t = -np.einsum("kij,kj->ki", self.A_inv, self.c + np.einsum("kij,kj->ki", self.B, u))
+        return t, self.A_inv @ self.B
+
+    def preimage(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A_k^{-1}, t_k, A_k^{-1} B_k) of eq. (13): A_k^{-1}(Phi + Psi) = A_k^{-1} Phi + t_k +
+        A_k^{-1} B_k [[-r_u, r_u]] with t_k = -A_k^{-1}(c_k + B_k u~_k) (computed once for all k)."""
+        t, a_inv_b = self._preimage_terms
+        return self.A_inv[k], t[k], a_inv_b[k]
 
     def error_radius(self, k: int | np.ndarray, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
         """e(T_x, T_u) of eq. (8), batched over K candidate boxes: rx (K, n), ru (K, m) -> (K, n).

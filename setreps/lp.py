@@ -213,7 +213,7 @@ def _run(h: highspy.Highs, where: str, ncols: int) -> LPResult:
                           status=h.modelStatusToString(model_status))
     if status != "optimal":
         return LPResult(status)
-    x = np.asarray(h.getSolution().col_value[:ncols], dtype=float)
+    x = np.asarray(h.allVariableValues()[:ncols], dtype=float)
     return LPResult("optimal", x, float(h.getObjectiveValue()))
 
 

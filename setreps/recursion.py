@@ -117,10 +117,9 @@ def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference, 
     phi = difference(w_bar, final=final)
     if phi is None:
         return None, None
-    A_inv, B = lin.A_inv[k], lin.B[k]
-    t = -A_inv @ (lin.c[k] + B @ traj.u[k])
+    A_inv, t, a_inv_b = lin.preimage(k)
     pre = backend.affine_map(phi, A_inv, t)
-    pre = backend.minkowski_sum(pre, np.zeros(problem.system.n), (A_inv @ B) * ru)
+    pre = backend.minkowski_sum(pre, np.zeros(problem.system.n), a_inv_b * ru)
     box = Box._of(traj.x[k] - rx, traj.x[k] + rx)
     return backend.intersect_box(pre, box, final=final), phi
 
