@@ -87,39 +87,49 @@ def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:
             b_eq=rl[eq], bounds=bounds, method="highs-ds")
 
 
-def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
-    """Median milliseconds per controller evaluation over states sampled from Lambda_k.
+#: States per step in the controller benchmark: rollouts in lockstep share each step-k solver.
+STATES_PER_STEP = 20
 
-    The step-k solver (what does not depend on x: the LP of eq. 15 or its relaxation, built
-    once per k and re-solved with a warm start, as in rollouts, where every rollout at step k
-    shares it) is built before the call is timed; its median build time is in the detail."""
+
+def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
+    """Median milliseconds per controller evaluation, as in a batch of rollouts.
+
+    ``states`` states are sampled from Lambda_k at ``states // STATES_PER_STEP`` random steps k,
+    STATES_PER_STEP per step: rollouts advance k in lockstep and every rollout at step k
+    shares the step-k solver (what does not depend on x: the LP of eq. 15 or its relaxation,
+    built once per k and re-solved from the previous basis). The solver is built before the
+    calls are timed; its build time, and the first (cold-basis) call of each step apart from
+    the warm ones, are in the detail."""
     ctl = study.controller
     controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
     rng = np.random.default_rng(seed)
-    N = result.N
-    ks = np.sort(rng.integers(0, N, size=states))  # by k, as rollouts visit them
+    per_step = min(STATES_PER_STEP, states)
+    ks = np.repeat(np.sort(rng.choice(result.N, size=max(1, states // per_step), replace=False)), per_step)
     xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
     times, base, builds = [], [], []
-    for i, (x, k) in enumerate(zip(xs, ks)):
+    for x, k in zip(xs, ks):
         t0 = time.perf_counter()
         controller.step_solver(int(k))
-        if i == 0 or k != ks[i - 1]:
+        if len(times) % per_step == 0:
             builds.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         controller.solve(x, int(k))
         times.append(time.perf_counter() - t0)
-    if hasattr(controller.step_solver(0), "lp_data"):
+    if hasattr(controller.step_solver(int(ks[0])), "lp_data"):
         for x, k in zip(xs, ks):
             solver = controller.step_solver(int(k))
             y, M = controller._dynamics(x, int(k), controller.relaxation != "affine")
             t0 = time.perf_counter()
             _linprog_step(solver, y, M)
             base.append(time.perf_counter() - t0)
-    ms = float(np.median(times)) * 1e3
+    calls = np.array(times).reshape(-1, per_step) * 1e3
+    ms = float(np.median(calls))
     return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
                        float(np.median(base)) * 1e3 if base else None,
-                       f"{states} states, relaxation {ctl['relaxation']}, objective {ctl['objective']}; "
-                       f"step solver built in {np.median(builds) * 1e3:.3g} ms (median over the k)")
+                       f"{len(calls)} steps x {per_step} states, relaxation {ctl['relaxation']}, objective "
+                       f"{ctl['objective']}; median of the first call per step (cold basis) "
+                       f"{np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
+                       f"mean of all {calls.mean():.3g} ms; step solver built in {np.median(builds) * 1e3:.3g} ms")
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:

@@ -136,6 +136,7 @@ class LinearStepSolver:
         self._rows_M = np.repeat(np.arange(n), m)
         self._cols_M = np.tile(self.iu, n)
         self._dyn_rows = np.arange(n)
+        self._get(False)  # the model every solve uses is built with the solver (once per k)
 
     def _get(self, gauge: bool) -> _Model:
         gauge = gauge or self.objective == "interior"
@@ -159,11 +160,10 @@ class LinearStepSolver:
         return mdl, rhs, Ms
 
     def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
-        u, z, lam, s = v[self.iu], v[self.iz], v[self.il], v[self.is_]
-        viol = float(np.abs(z - Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
-        with np.errstate(invalid="ignore"):
-            viol = max(viol, float(np.nanmax(np.r_[mdl.lb - v, v - mdl.ub])))
-        zl = np.r_[z, lam]
+        u, s = v[self.iu], v[self.is_]
+        zl = v[self.m:self.m + self.n + self.q]  # (z, lam)
+        viol = float(np.abs(zl[:self.n] - Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
+        viol = max(viol, float(np.maximum(mdl.lb - v, v - mdl.ub).max()))  # v is finite: no NaN
         if self.e.size:
             viol = max(viol, float(np.abs(self.eq @ zl - self.e).max()))
         if mdl.p0.size:
