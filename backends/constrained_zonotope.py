@@ -94,10 +94,7 @@ PRIMAL_SIMPLEX = 4
 
 def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsModel:
     """A ``HighsModel`` with MODEL_OPTIONS, its matrix cleaned as HiGHS would (``_for_highs``)."""
-    model = HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where)
-    for key, value in MODEL_OPTIONS.items():
-        model.h.setOptionValue(key, value)
-    return model
+    return HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
 
 
 def solve_model(model: HighsModel) -> LPResult:
@@ -694,8 +691,11 @@ class _HullModels:
         # objectives scaled to unit max-norm (HiGHS's tolerances are absolute; thin sets)
         norms = np.abs(C).max(axis=1) if q else np.zeros(n)
         self.cost_scale = np.where(norms > 0, norms, 1.0)
-        self.models = [[new_model(-s * C[i] / self.cost_scale[i], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
-                                  where="constrained zonotope hull LP") for s in self.signs] for i in range(n)]
+        costs = [[-s * C[i] / self.cost_scale[i] for s in self.signs] for i in range(n)]
+        first = new_model(costs[0][0], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
+                          where="constrained zonotope hull LP") if n else None
+        self.models = [[first if (i, j) == (0, 0) else first.with_cost(cost) for j, cost in enumerate(row)]
+                       for i, row in enumerate(costs)]
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)

@@ -15,9 +15,11 @@ result is never turned into a set without that check.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import threading
+import weakref
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -56,9 +58,24 @@ def current_engine() -> str:
     return getattr(_state, "engine", "highspy")
 
 
+#: HiGHS instances kept for reuse (``new_highs`` / ``recycle_on_release``): constructing one
+#: costs about 0.2 ms, more than re-solving a small LP, and Algorithm 1 builds models per step.
+POOL_SIZE = 64
+_POOL: collections.deque = collections.deque()
+
+
 def new_highs() -> highspy.Highs:
-    """A silent HiGHS instance (the one-time banner of the library goes to /dev/null)."""
-    if not getattr(new_highs, "_bannered", False):
+    """A silent, single-threaded HiGHS instance: a pooled one (its model cleared, its options
+    reset to HiGHS's defaults) if any, else a new one (the one-time banner of the library goes
+    to /dev/null)."""
+    try:
+        h = _POOL.pop()
+    except IndexError:
+        h = None
+    if h is not None:
+        h.clearModel()
+        h.resetOptions()
+    elif not getattr(new_highs, "_bannered", False):
         saved = os.dup(1)
         try:
             with open(os.devnull, "w") as null:
@@ -76,6 +93,16 @@ def new_highs() -> highspy.Highs:
     # 50 us of scheduling, more than the few simplex iterations of a warm-started re-solve
     h.setOptionValue("threads", 1)
     return h
+
+
+def _recycle(h: highspy.Highs) -> None:
+    if len(_POOL) < POOL_SIZE:
+        _POOL.append(h)
+
+
+def recycle_on_release(owner: object, h: highspy.Highs) -> None:
+    """Give ``h`` back to the pool of ``new_highs`` when ``owner`` (its only user) is freed."""
+    weakref.finalize(owner, _recycle, h).atexit = False
 
 
 def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -233,22 +260,37 @@ class HighsModel:
     def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP",
                  options: dict[str, object] | None = None) -> None:
         self.where = where
-        self.h = new_highs()
         self.options = {**self.DEFAULT_OPTIONS, **(options or {})}
-        for key, value in self.options.items():
-            self.h.setOptionValue(key, value)
-        cost = np.asarray(cost, float)
-        self.ncols = cost.size
-        self._cost = cost.copy()
         self.A = np.array(A, dtype=float)
         self.rl, self.ru = np.array(row_lower, float), np.array(row_upper, float)
         self.lb, self.ub = np.array(lb, float), np.array(ub, float)
-        _pass(self.h, cost, self.lb, self.ub, self.rl, self.ru, *dense_to_csc(self.A))
+        self._load(cost, dense_to_csc(self.A))
+
+    def _load(self, cost, csc: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        self.h = new_highs()
+        recycle_on_release(self, self.h)
+        for key, value in self.options.items():
+            self.h.setOptionValue(key, value)
+        self._cost = np.array(cost, dtype=float)
+        self.ncols = self._cost.size
+        self._csc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = csc
+        _pass(self.h, self._cost, self.lb, self.ub, self.rl, self.ru, *csc)
+
+    def with_cost(self, cost) -> "HighsModel":
+        """A new model with this one's rows, bounds and options and another objective (the
+        column form of the matrix is shared, not rebuilt)."""
+        other = object.__new__(type(self))
+        other.where, other.options = self.where, self.options
+        other.A = self.A.copy()
+        other.rl, other.ru, other.lb, other.ub = self.rl.copy(), self.ru.copy(), self.lb.copy(), self.ub.copy()
+        other._load(cost, self._csc if self._csc is not None else dense_to_csc(self.A))
+        return other
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
         for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
             self.h.changeCoeff(r, c, v)
         self.A[rows, cols] = values
+        self._csc = None
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         self.h.changeRowsBounds(rows.size, rows.astype(np.int32),
@@ -286,8 +328,12 @@ class HighsModel:
         """The current LP in a fresh HiGHS instance with default options (presolve included)."""
         h = new_highs()
         h.setOptionValue("presolve", "on")
-        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *dense_to_csc(self.A))
-        return _run(h, self.where, self.ncols)
+        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru,
+              *(self._csc if self._csc is not None else dense_to_csc(self.A)))
+        try:
+            return _run(h, self.where, self.ncols)
+        finally:
+            _recycle(h)
 
     def polish(self) -> np.ndarray | None:
         """The vertex of the current optimal basis, recomputed in double precision: nonbasic
@@ -341,6 +387,7 @@ class WarmStartLP:
                             np.r_[row_upper[ub_rows], -row_lower[lo_rows]], lb=lb, ub=ub, where=self.where)
         if self.h is None:
             self.h = new_highs()
+            recycle_on_release(self, self.h)
             for key, option in self.options.items():
                 self.h.setOptionValue(key, option)
         shape = (cost.size, row_lower.size)
