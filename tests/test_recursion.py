@@ -104,3 +104,45 @@ def test_options_are_checked():
         BackwardOptions(10, [1, 1, 2, 1, 1]).factors(5)
     f = BackwardOptions(3, [1, 0.5]).factors(2)
     np.testing.assert_allclose(f, [[1, 1], [1, 0.5], [1, 0.25], [1, 0.125]])
+
+
+def test_candidate_error_boxes_prefetch_matches_per_step(dubins_study):
+    """The error boxes of Algorithm 1's candidates, prefetched for many steps at once and
+    extended on demand past the first block, are those of a per-step evaluation."""
+    from setreps.recursion import CandidateErrorBoxes
+    from setreps.run import build_problem
+
+    problem = build_problem(dubins_study)
+    n = problem.system.n
+    factors = OPTS.factors(n + problem.system.m)
+    errors = CandidateErrorBoxes(problem, factors, block=8)
+    assert errors.steps > 1
+    k = problem.N - 1
+    rows = errors.rows(k, 20)  # a prefetched block of 8, extended to at least 20
+    assert len(rows) >= 20
+    radii = factors[:len(rows)] * errors.r0[k]
+    direct = problem.lin.disturbance_radius(k, radii[:, :n], radii[:, n:])
+    np.testing.assert_allclose(rows, direct, rtol=1e-14, atol=0)
+    below = errors.rows(k - 3, 1)  # prefetched with step k
+    radii = factors[:len(below)] * errors.r0[k - 3]
+    np.testing.assert_allclose(below, problem.lin.disturbance_radius(k - 3, radii[:, :n], radii[:, n:]),
+                               rtol=1e-14, atol=0)
+    errors.release(k)
+    assert k not in errors._rows
+
+
+def test_prefetched_and_per_step_algorithm1_agree(ext_problem):
+    """optimized_boxes with the recursion's prefetch and with one step at a time choose the
+    same candidate and the same set."""
+    from setreps.recursion import CandidateErrorBoxes
+
+    be = ZonotopeBackend(epsilon=0.1, order=30)
+    factors = OPTS.factors(ext_problem.system.n + ext_problem.system.m)
+    k = ext_problem.N - 1
+    lam = be.from_box(ext_problem.tubes.state_box(ext_problem.N))
+    shared = CandidateErrorBoxes(ext_problem, factors)
+    i1, r1, _, w1, *_ = optimized_boxes(be, ext_problem, k, lam, factors, shared)
+    i2, r2, _, w2, *_ = optimized_boxes(be, ext_problem, k, lam, factors)
+    assert i1 == i2
+    np.testing.assert_allclose(w1, w2, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(r1.G, r2.G, rtol=1e-9, atol=1e-15)

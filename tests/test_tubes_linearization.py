@@ -303,3 +303,17 @@ def test_ill_conditioned_jacobian_is_singular():
     with pytest.raises(SingularJacobianError, match="A_0") as info:
         linearize(system, traj, spec)
     assert info.value.step == 0
+
+
+def test_error_radius_one_step_per_box(problem):
+    """Boxes of several steps in one call (``k`` an array) give what each step gives alone."""
+    lin, tubes = problem.lin, problem.tubes
+    rng = np.random.default_rng(8)
+    ks = rng.integers(0, problem.N, size=12)
+    s = rng.uniform(0.01, 1, (12, 1))
+    rx, ru = s * tubes.x_radius[ks], s * tubes.u_radius[ks]
+    e = lin.disturbance_radius(ks, rx, ru)
+    for j, k in enumerate(ks):
+        alone = lin.disturbance_radius(int(k), rx[j], ru[j])[0]
+        np.testing.assert_allclose(e[j], alone, rtol=1e-14, atol=0)
+        assert np.all(e[j] >= 0)

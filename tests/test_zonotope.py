@@ -208,3 +208,23 @@ def test_lp_optimized_difference_remark3_is_inner_and_tighter():
         norms = np.linalg.norm(z.G, axis=0)
         gains.append(norms @ np.linalg.norm(lp.G, axis=0) / (norms @ np.linalg.norm(lemma6.G, axis=0)))
     assert min(gains) >= 1 - 1e-9 and np.mean(gains) > 1.001
+
+
+def test_pseudo_inverse_by_qr():
+    """G^+ from the QR of G^T: the Moore-Penrose inverse for full row rank (also thin and
+    ill-conditioned G), None for p < n and for rank-deficient G."""
+    rng = np.random.default_rng(11)
+    for n, p, cond in [(2, 2, 1.0), (3, 40, 10.0), (6, 130, 1e6), (3, 5, 1e8)]:
+        U = np.linalg.qr(rng.normal(size=(n, n)))[0]
+        V = np.linalg.qr(rng.normal(size=(p, n)))[0]
+        G = U @ np.diag(np.logspace(0, -np.log10(cond), n)) @ V.T
+        gp = pseudo_inverse(G)
+        assert gp is not None and gp.shape == (p, n)
+        np.testing.assert_allclose(G @ gp, np.eye(n), atol=1e-14 * cond * p)
+        np.testing.assert_allclose(gp, np.linalg.pinv(G), rtol=0, atol=1e-12 * cond * np.abs(gp).max())
+    assert pseudo_inverse(rng.normal(size=(3, 2))) is None
+    G = rng.normal(size=(3, 10))
+    G[2] = G[0] + G[1]  # rank 2
+    assert pseudo_inverse(G) is None
+    assert pseudo_inverse(np.zeros((2, 4))) is None
+    assert inv_pinv_norm(np.zeros((2, 4))) == 0.0
