@@ -146,9 +146,9 @@ class CandidateErrorBoxes:
         self.steps = max(1, fit if steps is None else min(int(steps), fit))
         self._rows: dict[int, np.ndarray] = {}
 
-    def radii(self, k: int) -> np.ndarray:
-        """(N_sc,max + 1, n + m): row i is [r_x; r_u] of candidate i at step k."""
-        return self.factors * self.r0[k]
+    def radii(self, k: int, lo: int = 0, hi: int | None = None) -> np.ndarray:
+        """(hi - lo, n + m): row i is [r_x; r_u] of candidate lo + i at step k (all by default)."""
+        return self.factors[lo:hi] * self.r0[k]
 
     def _evaluate(self, ks: np.ndarray, radii: np.ndarray) -> np.ndarray:
         return self.lin.disturbance_radius(ks, radii[:, :self.n], radii[:, self.n:])
@@ -168,7 +168,7 @@ class CandidateErrorBoxes:
         have = self._rows[k]
         if len(have) < min(count, len(self.factors)):
             hi = min(max(count, len(have) + self.block), len(self.factors))
-            more = self._evaluate(np.full(hi - len(have), k), self.radii(k)[len(have):hi])
+            more = self._evaluate(np.full(hi - len(have), k), self.radii(k, len(have), hi))
             have = self._rows[k] = np.vstack([have, more])
         return have
 
@@ -210,41 +210,40 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     n = problem.system.n
     if errors is None:
         errors = CandidateErrorBoxes(problem, factors, steps=1)
-    radii = errors.radii(k)
-    count = len(radii)
+    count = len(factors)
     difference = backend.difference(lambda_next)
-    best = (-1, None, None, None)
+    best = (-1, None, None, None, None)
     m = -np.inf
     evaluated = 0
     start = _leading_empty(errors, k, difference, count)
     if start:
-        best, m, evaluated = (start - 1, None, None, None), 0.0, start
+        best, m, evaluated = (start - 1, None, None, None, None), 0.0, start
     w_bar = errors.rows(k, start + 1)
     for i in range(start, count):
         if i >= len(w_bar):
             w_bar = errors.rows(k, i + 1)
         wb = w_bar[i]
-        rset, phi = one_step(backend, problem, k, difference, radii[i, :n], radii[i, n:], wb)
+        radii = errors.radii(k, i, i + 1)[0]
+        rset, phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb)
         evaluated += 1
         s = backend.size(rset) if rset is not None else 0.0
         if s >= m:
             m = s
-            best = (i, rset, phi, wb)
+            best = (i, rset, phi, wb, radii)
         else:
             break
-    i, rset, phi, wb = best
+    i, rset, phi, wb, radii = best
     if rset is None or m <= 0:
         raise EmptyBackwardSetError(
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "
             f"(backend {backend.name!r}, {evaluated} candidates tried; the linearization error "
             "and disturbance exceed what Lambda_{k+1} can absorb)", step=k)
     if backend.refines_final:
-        refined, refined_phi = one_step(backend, problem, k, difference, radii[i, :n], radii[i, n:],
-                                        wb, final=True)
+        refined, refined_phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb, final=True)
         if refined is not None:
             rset, phi = refined, refined_phi
-    # copies: views would keep all radii and error boxes of the step alive
-    return i, rset, phi, wb.copy(), radii[i].copy(), evaluated, m
+    # a copy: a view would keep all error boxes of the step alive
+    return i, rset, phi, wb.copy(), radii, evaluated, m
 
 
 def backward_recursion(problem: TrackingProblem, backend: SetBackend,
