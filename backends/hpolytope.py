@@ -311,7 +311,7 @@ def _lp_hull_radius(P: HPolytope) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def _scaled(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def scaled_rows(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(c, d, A, b) with P = {c + d * z : A z <= b}, rows of A of unit norm."""
     c = P.centre()
     d = P.scale_hint()
@@ -452,7 +452,7 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
     facet iff at least n vertices lie on it and its vertex set is not a proper subset of
     another row's (the vertex set of a lower-dimensional face is).
     """
-    c, d, A, b = _scaled(P)
+    c, d, A, b = scaled_rows(P)
     n = P.dim
     if b.min() <= THIN_REL * b.max():
         raise PolytopeComputationError(
@@ -506,7 +506,7 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
     c, d = P.centre(), P.scale_hint()
     Zp = (points - c) / d
     Zv = (vr.vertices - c) / d
-    _, _, A, b = _scaled(P)
+    _, _, A, b = scaled_rows(P)
     rho = float(np.min(b / np.abs(A).sum(axis=1)))  # inscribed radius about c, scaled
     tree = cKDTree(Zp)
     dist = tree.query(Zv, p=np.inf)[0]

@@ -28,7 +28,7 @@ from setreps.problem import TrackingProblem
 from setreps.recursion import StepRecord, one_step
 
 from .hpolytope import (HPolytope, HPolytopeBackend, PolytopeComputationError, VRep, certify, hull_of_points,
-                         pull_factor)
+                         pull_factor, qhull_vertices, scaled_rows)
 
 #: Redundancy removal is kept only if its certificate needs no shrink beyond this (scaled):
 #: it is meant to be exact, and near-duplicate rows can make vertices ill-conditioned.
@@ -105,6 +105,16 @@ def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
     return HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
 
 
+def _rough_vertices(Q: HPolytope) -> np.ndarray:
+    """Q's vertices as qhull's halfspace intersection gives them (neither checked nor
+    polished, possibly repeated); the full enumeration if qhull fails."""
+    c, d, A, b = scaled_rows(Q)
+    try:
+        return c + qhull_vertices(A, b) * d
+    except PolytopeComputationError:
+        return Q.vertices
+
+
 def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     """At most ``max_facets`` rows: cutting planes from P's own facets, then a homothety into P.
 
@@ -112,7 +122,11 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     Q0 with the largest gauge in P, the facet of P attaining it is added with its mirror
     (the sets are symmetric about c). Every row is valid for P, so Q0 contains P; with g the
     largest gauge in P of a vertex of Q0, Q = c + (Q0 - c) / g lies in P (P is convex and
-    contains c). The size of Algorithm 1 shrinks by the factor 1 / g at most."""
+    contains c). The size of Algorithm 1 shrinks by the factor 1 / g at most.
+
+    The choice of the next facet needs only Q0's vertices (qhull's raw intersections,
+    ``_rough_vertices``); g, on which the guarantee rests, is taken from the full, checked
+    enumeration of the final Q0."""
     n = P.dim
     if max_facets < 2 * n:
         raise StudyFileError(f"hpolytope max_facets must be at least 2n = {2 * n} (the interval hull)")
@@ -126,13 +140,13 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     while True:
         Q0 = HPolytope(np.vstack([np.eye(n), -np.eye(n), H[chosen]]),
                        np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
-        gauges = ((Q0.vertices - c) @ H.T) / slack
+        gauges = ((_rough_vertices(Q0) - c) @ H.T) / slack
         j = np.unravel_index(np.argmax(gauges), gauges.shape)
-        g = float(gauges[j])
         new = [r for r in dict.fromkeys([int(j[1]), int(mirror[j[1]])]) if r not in chosen]
-        if g <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:
+        if gauges[j] <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:
             break
         chosen += new
+    g = float((((Q0.vertices - c) @ H.T) / slack).max())
     theta = 1.0 / max(g, 1.0)
     Q = HPolytope(Q0.H, Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)
     vr = Q0.vrep
