@@ -65,15 +65,14 @@ _POOL: collections.deque = collections.deque()
 
 
 def new_highs() -> highspy.Highs:
-    """A silent, single-threaded HiGHS instance: a pooled one (its model cleared, its options
-    reset to HiGHS's defaults) if any, else a new one (the one-time banner of the library goes
+    """A silent, single-threaded HiGHS instance: a pooled one (its options reset to HiGHS's
+    defaults) if any, else a new one (the one-time banner of the library goes
     to /dev/null)."""
     try:
         h = _POOL.pop()
     except IndexError:
         h = None
     if h is not None:
-        h.clearModel()
         h.resetOptions()
     elif not getattr(new_highs, "_bannered", False):
         saved = os.dup(1)
@@ -97,6 +96,7 @@ def new_highs() -> highspy.Highs:
 
 def _recycle(h: highspy.Highs) -> None:
     if len(_POOL) < POOL_SIZE:
+        h.clearModel()  # a pooled instance holds no model
         _POOL.append(h)
 
 
