@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from math import comb
 from typing import Callable, Mapping
 
@@ -56,6 +56,18 @@ class Zonotope:
         object.__setattr__(z, "c", c)
         object.__setattr__(z, "G", G)
         return z
+
+    def validated(self) -> "Zonotope":
+        """This zonotope with its arrays checked as the constructor checks them (``_computed``
+        skips that); what it has cached (G^+) is kept."""
+        self.__post_init__()
+        return self
+
+    @cached_property
+    def pinv(self) -> np.ndarray | None:
+        """G^+ (``pseudo_inverse``), computed once per set: Algorithm 1 needs it for the size of
+        the chosen R_k and again for Lemma 6 on the same Lambda_k one step later."""
+        return pseudo_inverse(self.G)
 
     @property
     def dim(self) -> int:
@@ -244,7 +256,7 @@ class Lemma6Difference:
 
     def __init__(self, minuend: Zonotope, optimize: bool = False) -> None:
         self.c, self.G = minuend.c, minuend.G
-        Gp = pseudo_inverse(minuend.G)
+        Gp = minuend.pinv
         self.Gp = Gp
         self.abs_gp = None if Gp is None else np.abs(Gp)
         self.optimize = optimize
@@ -366,14 +378,17 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         return Zonotope._computed(s.c, out)
 
     def reduce(self, s: Zonotope) -> Zonotope:
-        G = s.G[:, np.abs(s.G).sum(axis=0) > 0]
+        alive = np.abs(s.G).sum(axis=0) > 0
         limit = int(np.floor(float(self.params["order"]) * s.dim))
+        if alive.all() and s.num_generators <= limit:
+            return s.validated()  # unchanged: its G^+ (from Algorithm 1's size) carries over
+        G = s.G[:, alive]
         if G.shape[1] <= limit:
             return Zonotope(s.c, G)
         return Zonotope(s.c, REDUCTIONS[self.params["reduction"]](G, limit))
 
     def size(self, s: Zonotope) -> float:
-        return inv_pinv_norm(s.G)
+        return 0.0 if s.pinv is None else inv_pinv_norm(s.G, s.pinv)
 
     # -- geometry ------------------------------------------------------------------------------
     def contains(self, s: Zonotope, x: np.ndarray, tol: float = 1e-9) -> bool:
@@ -386,7 +401,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
     def inscribed_radius(self, s: Zonotope, x: np.ndarray) -> float:
         """1/||G^+||_inf about the centre (footnote 5); about another point x, that radius
         minus the gauge-scaled offset ||G^+ (x - c)||_inf / ||G^+||_inf (still certified)."""
-        Gp = pseudo_inverse(s.G)
+        Gp = s.pinv
         if Gp is None:
             return 0.0
         norm = float(np.abs(Gp).sum(axis=1).max())
