@@ -15,7 +15,6 @@ from math import comb
 from typing import Callable, Mapping
 
 import numpy as np
-from scipy.linalg import lapack
 
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, Tag
@@ -23,6 +22,8 @@ from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge, zonotope_polygon
 from setreps.lp import WarmStartLP, solve_lp
+
+from . import zonotope_kernels as kernels
 
 #: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
 #: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
@@ -103,32 +104,16 @@ def inv_pinv_norm(G: np.ndarray, Gp: np.ndarray | None = None) -> float:
         Gp = pseudo_inverse(G)
         if Gp is None:
             return 0.0
-    return 1.0 / float(np.abs(Gp).sum(axis=1).max())
-
-
-@lru_cache(maxsize=64)
-def _upper_mask(n: int) -> np.ndarray:
-    return np.triu(np.ones((n, n)))
+    return 1.0 / kernels.inf_norm(Gp)
 
 
 def pseudo_inverse(G: np.ndarray) -> np.ndarray | None:
     """G^+ = Q R^{-T} for full-row-rank G (n x p), from the Householder QR G^T = Q R (as
-    backward stable as an SVD, and a third of its cost on the per-candidate path of Algorithm
-    1); None if G is rank deficient: p < n, or cond_F(R) = ||R||_F ||R^{-1}||_F (between
-    cond_2(G) and n cond_2(G)) above 1/RANK_TOL."""
-    n, p = G.shape
-    if p < n or n == 0:
-        return None
-    qr, tau, _, _ = lapack.dgeqrf(G.T)
-    r_inv, info = lapack.dtrtri(qr[:n])  # reads the upper triangle R only
-    if info != 0:  # a zero on the diagonal of R
-        return None
-    r_inv *= _upper_mask(n)  # dtrtri leaves the strictly lower part of its input in place
-    # ||R||_F = ||G||_F (Q is orthonormal); the test is also False for inf and NaN
-    if not np.vdot(G, G) * np.vdot(r_inv, r_inv) * RANK_TOL**2 < 1.0:
-        return None
-    q, _, _ = lapack.dorgqr(qr, tau)
-    return q @ r_inv.T
+    backward stable as an SVD, and a fraction of its cost on the per-candidate path of
+    Algorithm 1); None if G is rank deficient: p < n, or cond_F(R) = ||R||_F ||R^{-1}||_F
+    (between cond_2(G) and n cond_2(G)) above 1/RANK_TOL (``zonotope_kernels.pinv_qr``)."""
+    Gp, ok = kernels.pinv_qr(np.asarray(G, dtype=float), RANK_TOL)
+    return Gp if ok else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -180,7 +165,7 @@ def reduce_merge(G: np.ndarray, limit: int) -> np.ndarray:
     return merged
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=256)
 def _eq11_pattern(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
     """Column starts and row indices of the eq. (11) matrix (they depend on the shape only)."""
     eta_index = np.hstack([np.arange(p)[:, None], np.broadcast_to(p + np.arange(n), (p, n))])
@@ -189,17 +174,14 @@ def _eq11_pattern(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
     return start.astype(np.int32), np.concatenate([eta_index.ravel(), xi_index.ravel()]).astype(np.int32)
 
 
-def _eq11_columns(abs_g: np.ndarray, abs_gp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Column-wise matrix [[I_p, abs_gp], [abs_g, I_n]] of eq. (11) (called with the rows and
-    columns of xi scaled by 1/r: abs_g = |G| / r, abs_gp = |G^+| r)."""
-    n, p = abs_g.shape
-    start, index = _eq11_pattern(n, p)
-    value = np.empty(index.size)
-    value[:p * (n + 1)].reshape(p, n + 1)[:, 0] = 1.0
-    value[:p * (n + 1)].reshape(p, n + 1)[:, 1:] = abs_g.T
-    value[p * (n + 1):].reshape(n, p + 1)[:, :p] = abs_gp.T
-    value[p * (n + 1):].reshape(n, p + 1)[:, p] = 1.0
-    return start, index, value
+@lru_cache(maxsize=256)
+def _eq11_constants(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper column bounds (+inf), row lower bounds (-inf) and row upper bounds (1) of eq. (11)
+    in its scaled variables (read-only: shared by every LP of that size)."""
+    arrays = (np.full(size, np.inf), np.full(size, -np.inf), np.ones(size))
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
@@ -336,46 +318,25 @@ class ZonotopeBackend(SetBackend[Zonotope]):
 
     def intersect_box(self, s: Zonotope, box: Box, *, final: bool = False) -> Zonotope | None:
         """Lemma 7 / eq. (12): x + G diag(eta*) B_p + [[-xi*, xi*]] with (eta*, xi*) maximizing
-        sum(eta) + sum(xi) s.t. eq. (11) and eta >= alpha_min."""
-        offset = np.abs(s.c - box.center)
-        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
-            raise ContractError(f"eq. (12) needs co-centred sets; the centres differ by {offset.max():.3g}")
-        r = box.radius - offset  # Lemma 2: the box about s.c with this radius is inside `box`
-        abs_g = np.abs(s.G)
-        alive = abs_g.any(axis=0)
-        G = s.G
-        if not alive.all():
-            G, abs_g = G[:, alive], abs_g[:, alive]
-        Gp = pseudo_inverse(G)
-        if Gp is None or r.min() <= 0:
+        sum(eta) + sum(xi) s.t. eq. (11) and eta >= alpha_min.
+
+        eq. (11) is solved in the variables (eta, xi / r): every row and column is then O(1),
+        also for the thin sets of long horizons (no scaling is needed and primal simplex is
+        fastest). The box used is the one about s.c inside ``box`` (Lemma 2), and the LP's
+        point is scaled so that eq. (11) holds exactly (``zonotope_kernels``)."""
+        status, offset, G, Gp, r, cost, lower, value = kernels.eq11_setup(
+            s.c, s.G, box.lo, box.hi, self._epsilon, CENTER_TOL, RANK_TOL)
+        if status == kernels.NOT_COCENTRED:
+            raise ContractError(f"eq. (12) needs co-centred sets; the centres differ by {offset:.3g}")
+        if status == kernels.EMPTY:
             return None
         n, p = G.shape
-        abs_gp = np.abs(Gp)
-        alpha_min = min(self._epsilon * r.min() / abs_g.sum(axis=1).max(), 1.0)
-        # eq. (11) in the variables (eta, xi / r): every row and column is O(1), also for the
-        # thin sets of long horizons (then no scaling is needed and primal simplex is fastest)
-        cost = np.full(p + n, -1.0)
-        cost[p:] = -r
-        lower = np.zeros(p + n)
-        lower[:p] = alpha_min
-        inf = np.full(p + n, np.inf)
-        res = self._lp.solve(cost, lower, inf, -inf, np.ones(p + n),
-                             *_eq11_columns(abs_g / r[:, None], abs_gp * r))
+        upper, row_lower, row_upper = _eq11_constants(p + n)
+        res = self._lp.solve(cost, lower, upper, row_lower, row_upper, *_eq11_pattern(n, p), value)
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
-        v = np.maximum(res.x, 0.0)
-        v[p:] *= r
-        # exact feasibility of (11): scale (eta, xi) down by the largest row excess
-        excess = max(float((v[:p] + abs_gp @ v[p:]).max()),
-                     float(((abs_g @ v[:p] + v[p:]) / r).max()))
-        theta = min(1.0, 1.0 / excess) if excess > 0 else 1.0
-        eta, xi = theta * v[:p], theta * v[p:]
-        rows = np.flatnonzero(xi > 0)
-        out = np.zeros((n, p + rows.size))
-        np.multiply(G, eta, out=out[:, :p])
-        out[rows, p + np.arange(rows.size)] = xi[rows]
-        return Zonotope._computed(s.c, out)
+        return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r))
 
     def reduce(self, s: Zonotope) -> Zonotope:
         alive = np.abs(s.G).sum(axis=0) > 0

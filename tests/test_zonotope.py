@@ -228,3 +228,11 @@ def test_pseudo_inverse_by_qr():
     assert pseudo_inverse(G) is None
     assert pseudo_inverse(np.zeros((2, 4))) is None
     assert inv_pinv_norm(np.zeros((2, 4))) == 0.0
+    # the compiled kernel takes any layout, read-only or not (validated sets are read-only)
+    G = rng.normal(size=(12, 4))
+    want = np.linalg.pinv(G.T)
+    for view in (G.T, np.ascontiguousarray(G.T), G.T[:, ::1], Zonotope(np.zeros(4), G.T).G):
+        np.testing.assert_allclose(pseudo_inverse(view), want, atol=1e-13)
+    strided = rng.normal(size=(4, 24))[:, ::2]
+    np.testing.assert_allclose(pseudo_inverse(strided), np.linalg.pinv(strided), atol=1e-13)
+    assert inv_pinv_norm(G.T) == pytest.approx(1.0 / np.abs(want).sum(axis=1).max(), rel=1e-12)

@@ -1,0 +1,171 @@
+"""Compiled kernels of the zonotope backend's per-candidate path (Algorithm 1).
+
+Each candidate box of Algorithm 1 costs one eq. (12) LP and, around it, a pseudo-inverse,
+the assembly of eq. (11) and the exact-feasibility correction of its solution: a few dozen
+small array operations whose NumPy call overhead (microseconds each) exceeded their
+arithmetic. The kernels below do that arithmetic in one compiled call each (Numba, cached on
+disk after the first run); ``backends.zonotope`` keeps the mathematics in its docstrings and
+calls these. Sizes are small (n <= ~10 rows), so plain loops are used where LAPACK would
+only add call overhead; the QR factorization itself is LAPACK's (through ``np.linalg.qr``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, types
+
+# One compiled signature per kernel (any layout, read-only or not: the arrays of validated sets
+# are read-only), compiled when this module is first imported and cached on disk after that.
+_M = types.Array(types.float64, 2, "A", readonly=True)
+_V = types.Array(types.float64, 1, "A", readonly=True)
+_F = types.float64
+
+#: Status codes of ``eq11_setup``.
+OK, NOT_COCENTRED, EMPTY = 0, 1, 2
+
+
+@njit((_M, _F), cache=True)
+def pinv_qr(G: np.ndarray, rank_tol: float) -> tuple[np.ndarray, bool]:
+    """(G^+, True) = (Q R^{-T}, True) from the Householder QR G^T = Q R, for full-row-rank G
+    (n x p); (empty, False) if p < n, R has a zero on its diagonal, or cond_F(R) =
+    ||G||_F ||R^{-1}||_F exceeds 1/rank_tol (cond_F(R) lies between cond_2(G) and n cond_2(G))."""
+    n, p = G.shape
+    if p < n or n == 0:
+        return np.empty((0, 0)), False
+    q, r = np.linalg.qr(G.T)  # q (p, n), r (n, n)
+    for j in range(n):
+        if r[j, j] == 0.0:
+            return np.empty((0, 0)), False
+    r_inv = np.zeros((n, n))  # back substitution, column by column: R r_inv[:, j] = e_j
+    for j in range(n):
+        r_inv[j, j] = 1.0 / r[j, j]
+        for i in range(j - 1, -1, -1):
+            s = 0.0
+            for l in range(i + 1, j + 1):
+                s += r[i, l] * r_inv[l, j]
+            r_inv[i, j] = -s / r[i, i]
+    # the test is also False for inf and NaN
+    if not np.sum(G * G) * np.sum(r_inv * r_inv) * rank_tol * rank_tol < 1.0:
+        return np.empty((0, 0)), False
+    gp = np.zeros((p, n))  # Q R^{-T}: gp[l, i] = sum_{j >= i} q[l, j] r_inv[i, j]
+    for l in range(p):
+        for i in range(n):
+            s = 0.0
+            for j in range(i, n):
+                s += q[l, j] * r_inv[i, j]
+            gp[l, i] = s
+    return gp, True
+
+
+@njit((_M,), cache=True)
+def inf_norm(M: np.ndarray) -> float:
+    """||M||_inf: the largest absolute row sum."""
+    best = 0.0
+    for i in range(M.shape[0]):
+        s = 0.0
+        for j in range(M.shape[1]):
+            s += abs(M[i, j])
+        best = max(best, s)
+    return best
+
+
+@njit((_V, _M, _V, _V, _F, _F, _F), cache=True)
+def eq11_setup(c: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray, epsilon: float,
+               center_tol: float, rank_tol: float):
+    """The data of the eq. (12) LP for Z = <c, G> and the box [[lo, hi]] (Lemma 7).
+
+    Returns (status, offset, Ga, Gp, r, cost, lower, value): ``status`` is OK, NOT_COCENTRED
+    (``offset`` = the largest centre offset) or EMPTY (G^+ does not exist or the box is
+    empty); Ga = G without its zero columns, Gp = Ga^+, r = the radius of the box about c
+    inside [[lo, hi]] (Lemma 2); the LP is in the variables (eta, xi / r): minimize ``cost``
+    s.t. lower <= v, M v <= 1 with M = [[I_p, |Gp| r], [|Ga| / r, I_n]] (eq. 11), whose
+    column-wise values are ``value`` in the pattern of ``eq11_pattern``.
+    """
+    n, p_all = G.shape
+    offset = 0.0
+    scale = 0.0
+    r = np.empty(n)
+    for i in range(n):
+        d = abs(c[i] - (lo[i] + hi[i]) / 2.0)
+        offset = max(offset, d)
+        scale = max(scale, abs(c[i]))
+        r[i] = (hi[i] - lo[i]) / 2.0 - d
+    if offset > center_tol * (1.0 + scale):
+        return NOT_COCENTRED, offset, np.empty((0, 0)), np.empty((0, 0)), r, np.empty(0), np.empty(0), np.empty(0)
+    alive = np.zeros(p_all, np.bool_)
+    for j in range(p_all):
+        for i in range(n):
+            if G[i, j] != 0.0:
+                alive[j] = True
+                break
+    Ga = G[:, alive]  # a contiguous copy
+    n, p = Ga.shape
+    gp, ok = pinv_qr(Ga, rank_tol)
+    if not ok or r.min() <= 0.0:
+        return EMPTY, offset, Ga, gp, r, np.empty(0), np.empty(0), np.empty(0)
+    hull = 0.0
+    for i in range(n):
+        s = 0.0
+        for j in range(p):
+            s += abs(Ga[i, j])
+        hull = max(hull, s)
+    alpha_min = min(epsilon * r.min() / hull, 1.0)
+    cost = np.empty(p + n)
+    lower = np.empty(p + n)
+    cost[:p] = -1.0
+    lower[:p] = alpha_min
+    cost[p:] = -r
+    lower[p:] = 0.0
+    # column j < p (eta_j): row j (1), rows p..p+n-1 (|Ga[:, j]| / r); column p + i (xi_i / r):
+    # rows 0..p-1 (|Gp[:, i]| r_i), row p + i (1)
+    value = np.empty(p * (n + 1) + n * (p + 1))
+    for j in range(p):
+        base = j * (n + 1)
+        value[base] = 1.0
+        for i in range(n):
+            value[base + 1 + i] = abs(Ga[i, j]) / r[i]
+    for i in range(n):
+        base = p * (n + 1) + i * (p + 1)
+        for j in range(p):
+            value[base + j] = abs(gp[j, i]) * r[i]
+        value[base + p] = 1.0
+    return OK, offset, Ga, gp, r, cost, lower, value
+
+
+@njit((_M, _M, _V, _V), cache=True)
+def eq11_finish(Ga: np.ndarray, gp: np.ndarray, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The generators [Ga diag(eta), diag(xi)] (zero xi columns left out) of Lemma 7's
+    x + Ga diag(eta) B_p + [[-xi, xi]] from the LP solution x = (eta, xi / r), after scaling
+    (eta, xi) by theta = min(1, 1 / largest row excess of eq. 11) so that eq. (11) holds in
+    floating point, not only up to the solver's tolerance."""
+    n, p = Ga.shape
+    v = np.maximum(x, 0.0)
+    for i in range(n):
+        v[p + i] *= r[i]
+    excess = 0.0
+    for j in range(p):
+        s = v[j]
+        for i in range(n):
+            s += abs(gp[j, i]) * v[p + i]
+        excess = max(excess, s)
+    for i in range(n):
+        s = v[p + i]
+        for j in range(p):
+            s += abs(Ga[i, j]) * v[j]
+        excess = max(excess, s / r[i])
+    theta = min(1.0, 1.0 / excess) if excess > 0.0 else 1.0
+    rows = 0
+    for i in range(n):
+        if theta * v[p + i] > 0.0:
+            rows += 1
+    out = np.zeros((n, p + rows))
+    for i in range(n):
+        for j in range(p):
+            out[i, j] = Ga[i, j] * (theta * v[j])
+    col = p
+    for i in range(n):
+        xi = theta * v[p + i]
+        if xi > 0.0:
+            out[i, col] = xi
+            col += 1
+    return out
