@@ -100,6 +100,16 @@ def test_intersection_needs_cocentred_sets():
         ZonotopeBackend().intersect_box(z, Box([0, 0], [2, 2]))
 
 
+def test_intersection_drops_zero_generators_and_reports_empty_cases():
+    be = ZonotopeBackend()
+    z = Zonotope(np.zeros(2), np.array([[1.0, 0.0, 0.5], [0.0, 0.0, 1.0]]))
+    out = be.intersect_box(z, Box([-1, -1], [1, 1]))
+    assert out is not None and np.abs(out.G).sum(axis=0).min() > 0  # the zero column is gone
+    assert be.intersect_box(z, Box([-1, 0], [1, 0])) is None  # a flat box
+    assert be.intersect_box(Zonotope(np.zeros(2), np.array([[1.0, 2.0], [1.0, 2.0]])),
+                            Box([-1, -1], [1, 1])) is None  # rank-deficient generators
+
+
 @pytest.mark.parametrize("method", sorted(REDUCTIONS))
 def test_reductions_are_inner(method):
     be = ZonotopeBackend(order=2, reduction=method)
