@@ -32,6 +32,9 @@ RANK_TOL = 1e-10
 DEAD_GENERATOR = 1e-12
 #: Co-centredness required by Lemma 7 (relative); the box is shrunk by any residual offset.
 CENTER_TOL = 1e-9
+#: Primal and dual feasibility tolerance (eq. 11 in its O(1) scaled variables) for keeping
+#: the previous optimal basis of the eq. (12) LP (``zonotope_kernels.eq11_basis_solution``).
+BASIS_TOL = 1e-9
 #: Largest C(p, n) for which ``volume`` evaluates the exact determinant sum.
 MAX_VOLUME_SUBSETS = 200_000
 
@@ -301,6 +304,8 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         self._epsilon = float(self.params["epsilon"])
         self._lp = WarmStartLP("intersection LP of eq. (12)",
                                {"simplex_strategy": 4, "simplex_scale_strategy": 0})
+        #: eq. (12) LPs solved by HiGHS, and answered by the previous optimal basis
+        self.lp_counts = {"solved": 0, "basis_kept": 0}
 
     # -- recursion operators -------------------------------------------------------------------
     def from_box(self, box: Box) -> Zonotope:
@@ -331,11 +336,18 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         if status == kernels.EMPTY:
             return None
         n, p = G.shape
+        basis = self._lp.basis_status((p + n, p + n))
+        if basis is not None:  # the previous optimal basis, if still optimal, gives the vertex
+            kept, x = kernels.eq11_basis_solution(G, Gp, r, lower[0], *basis, BASIS_TOL)
+            if kept:
+                self.lp_counts["basis_kept"] += 1
+                return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, x, r))
         upper, row_lower, row_upper = _eq11_constants(p + n)
         res = self._lp.solve(cost, lower, upper, row_lower, row_upper, *_eq11_pattern(n, p), value)
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
+        self.lp_counts["solved"] += 1
         return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r))
 
     def reduce(self, s: Zonotope) -> Zonotope:

@@ -169,3 +169,150 @@ def eq11_finish(Ga: np.ndarray, gp: np.ndarray, x: np.ndarray, r: np.ndarray) ->
             out[i, col] = xi
             col += 1
     return out
+
+
+@njit((_M, _M, _V, _F, types.Array(types.boolean, 1, "A", readonly=True),
+       types.Array(types.boolean, 1, "A", readonly=True), _F), cache=True)
+def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min: float,
+                        col_basic: np.ndarray, row_tight: np.ndarray, tol: float):
+    """(True, x) if the basis (col_basic, row_tight) is optimal for the eq. (12) LP of
+    ``eq11_setup``, with x its vertex; (False, empty) otherwise. The LP, in v = (eta, xi / r):
+
+        min -1^T eta - r^T xi'  s.t.  eta + P xi' <= 1,  Q eta + xi' <= 1,  eta >= alpha_min,
+        xi' >= 0,  with P = |Ga^+| diag(r), Q = diag(r)^{-1} |Ga|.
+
+    A certificate check, not a solver: the candidates of Algorithm 1 give LPs whose previous
+    optimal basis is usually still optimal (the simplex then needs no iteration). Fixing the
+    nonbasic columns at their bounds and the tight rows at 1, eliminating the eta_j of rows
+    that are tight with eta_j basic leaves a system K of size at most n + (degenerate rows)
+    for the primal values (K u = .) and the row duals (K^T w = .). The basis is accepted only
+    if, evaluated on the original rows, the point is primal feasible and the tight rows hold
+    (within tol), and the duals are non-negative with non-negative reduced costs and zero
+    reduced costs on the basic columns (within tol): then it is optimal by LP duality.
+    """
+    n, p = Ga.shape
+    none = np.empty(0)
+    basic_eta = col_basic[:p]
+    basic_xi = col_basic[p:]
+    tight_eta = row_tight[:p]
+    tight_xi = row_tight[p:]
+    J1 = np.flatnonzero(basic_eta & tight_eta)
+    J2 = np.flatnonzero(basic_eta & ~tight_eta)
+    J4 = np.flatnonzero(~basic_eta & tight_eta)
+    Ib = np.flatnonzero(basic_xi)
+    Tn = np.flatnonzero(tight_xi)
+    s = J2.size + Ib.size
+    if s != J4.size + Tn.size or s > 3 * n + 3:
+        return False, none
+    P = np.empty((p, n))
+    for j in range(p):
+        for i in range(n):
+            P[j, i] = abs(gp[j, i]) * r[i]
+    Q = np.empty((n, p))
+    for i in range(n):
+        for j in range(p):
+            Q[i, j] = abs(Ga[i, j]) / r[i]
+    # K: rows (Tn, J4), columns (Ib, J2)
+    K = np.zeros((s, s))
+    rhs_p = np.empty(s)
+    rhs_d = np.empty(s)
+    for a in range(Tn.size):
+        i = Tn[a]
+        for b in range(Ib.size):
+            l = Ib[b]
+            acc = 1.0 if i == l else 0.0
+            for j in J1:
+                acc -= Q[i, j] * P[j, l]
+            K[a, b] = acc
+        for b in range(J2.size):
+            K[a, Ib.size + b] = Q[i, J2[b]]
+        acc = 1.0  # eta_j = 1 - P_j xi' on J1, unknown on J2, alpha_min when nonbasic
+        for j in range(p):
+            if not basic_eta[j]:
+                acc -= Q[i, j] * alpha_min
+            elif tight_eta[j]:
+                acc -= Q[i, j]
+        rhs_p[a] = acc
+    for a in range(J4.size):
+        for b in range(Ib.size):
+            K[Tn.size + a, b] = P[J4[a], Ib[b]]
+        rhs_p[Tn.size + a] = 1.0 - alpha_min
+    for b in range(Ib.size):
+        l = Ib[b]
+        acc = r[l]
+        for j in J1:
+            acc -= P[j, l]
+        rhs_d[b] = acc
+    for b in range(J2.size):
+        rhs_d[Ib.size + b] = 1.0
+    if s > 0:
+        if abs(np.linalg.det(K)) < 1e-12:
+            return False, none
+        u = np.linalg.solve(K, rhs_p)
+        w = np.linalg.solve(K.T.copy(), rhs_d)
+    else:
+        u = np.empty(0)
+        w = np.empty(0)
+    # primal point
+    v = np.empty(p + n)
+    v[:p] = alpha_min
+    v[p:] = 0.0
+    for b in range(Ib.size):
+        v[p + Ib[b]] = u[b]
+    for b in range(J2.size):
+        v[J2[b]] = u[Ib.size + b]
+    for j in J1:
+        acc = 1.0
+        for i in range(n):
+            acc -= P[j, i] * v[p + i]
+        v[j] = acc
+    for j in range(p):
+        if v[j] < alpha_min - tol:
+            return False, none
+    for i in range(n):
+        if v[p + i] < -tol:
+            return False, none
+    for j in range(p):  # eta rows: activity <= 1, = 1 where tight
+        act = v[j]
+        for i in range(n):
+            act += P[j, i] * v[p + i]
+        if act > 1.0 + tol or (tight_eta[j] and act < 1.0 - tol):
+            return False, none
+    for i in range(n):  # xi rows
+        act = v[p + i]
+        for j in range(p):
+            act += Q[i, j] * v[j]
+        if act > 1.0 + tol or (tight_xi[i] and act < 1.0 - tol):
+            return False, none
+    # duals: y (eta rows), z (xi rows), zero on rows that are not tight
+    z = np.zeros(n)
+    y = np.zeros(p)
+    for a in range(Tn.size):
+        z[Tn[a]] = w[a]
+    for a in range(J4.size):
+        y[J4[a]] = w[Tn.size + a]
+    for j in J1:
+        acc = 1.0
+        for i in range(n):
+            acc -= Q[i, j] * z[i]
+        y[j] = acc
+    for i in range(n):
+        if z[i] < -tol:
+            return False, none
+    for j in range(p):
+        if y[j] < -tol:
+            return False, none
+    # reduced costs c + A^T (y, z): >= 0 on every column, = 0 on the basic ones
+    for j in range(p):
+        d = -1.0 + y[j]
+        for i in range(n):
+            d += Q[i, j] * z[i]
+        if d < -tol or (basic_eta[j] and d > tol):
+            return False, none
+    for i in range(n):
+        d = -r[i] + z[i]
+        for j in range(p):
+            d += P[j, i] * y[j]
+        if d < -tol * max(1.0, r[i]) or (basic_xi[i] and d > tol * max(1.0, r[i])):
+            return False, none
+    return True, v

@@ -67,8 +67,12 @@ def bench_brs(study_name: str, backend: str, repeats: int, baseline: bool, label
         with lp_engine("linprog"):
             base, _, _ = _timed(lambda: backward_recursion(problem, make_backend(study, backend, **options), opts), 1)
     size = be.inscribed_radius(result.sets[0], problem.traj.x[0])
-    return Measurement(label or f"{study_name} {backend} BRS", wall, cpu, base,
-                       f"N={problem.N}, inscribed radius of Lambda_0 {size:.4g}"), result
+    detail = f"N={problem.N}, inscribed radius of Lambda_0 {size:.4g}"
+    counts = getattr(be, "lp_counts", None)
+    if counts:
+        detail += (f"; eq. (12) LPs per run: {counts['solved'] / repeats:.0f} solved by HiGHS, "
+                   f"{counts['basis_kept'] / repeats:.0f} answered by the previous optimal basis")
+    return Measurement(label or f"{study_name} {backend} BRS", wall, cpu, base, detail), result
 
 
 def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:

@@ -371,6 +371,7 @@ class WarmStartLP:
         self.h: highspy.Highs | None = None
         self._basis = None
         self._shape: tuple[int, int] | None = None
+        self._status: tuple[np.ndarray, np.ndarray] | None = None
 
     def solve(self, cost, lb, ub, row_lower, row_upper, start, index, value) -> LPResult:
         """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise).
@@ -395,6 +396,29 @@ class WarmStartLP:
         if self._basis is not None and shape == self._shape:
             self.h.setBasis(self._basis)
         result = _run(self.h, self.where, cost.size)
+        self._status = None
         if result.optimal:
             self._basis, self._shape = self.h.getBasis(), shape
         return result
+
+    def basis_status(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(basic columns, rows at a bound) of the last optimal basis as boolean arrays, if it
+        belongs to an LP with ``shape`` = (columns, rows); None otherwise (also before the
+        first solve and under ``lp_engine("linprog")``). For callers that can check a basis
+        against new data themselves before re-solving."""
+        if self._basis is None or shape != self._shape:
+            return None
+        if self._status is None:
+            if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+                return None  # the last solve failed: HiGHS no longer holds that basis
+            # HighsBasis.col_status is a list of enum objects (slow to read); this is an array
+            # of basic variables: column j as j, the slack of row i as -1 - i
+            status, basic = self.h.getBasicVariables()
+            if status != highspy.HighsStatus.kOk:
+                return None
+            cols = np.zeros(shape[0], bool)
+            cols[basic[basic >= 0]] = True
+            rows = np.ones(shape[1], bool)
+            rows[-1 - basic[basic < 0]] = False
+            self._status = (cols, rows)
+        return self._status

@@ -246,3 +246,40 @@ def test_pseudo_inverse_by_qr():
     strided = rng.normal(size=(4, 24))[:, ::2]
     np.testing.assert_allclose(pseudo_inverse(strided), np.linalg.pinv(strided), atol=1e-13)
     assert inv_pinv_norm(G.T) == pytest.approx(1.0 / np.abs(want).sum(axis=1).max(), rel=1e-12)
+
+
+def test_eq12_previous_basis_is_kept_only_when_optimal():
+    """The certificate check of the previous optimal basis (``eq11_basis_solution``): on LPs
+    near the last one solved, an accepted basis gives a feasible point with HiGHS's optimal
+    value of eq. (12); on LPs far from it the basis is rejected (and HiGHS solves)."""
+    from backends import zonotope_kernels as kernels
+    from backends.zonotope import BASIS_TOL, CENTER_TOL, RANK_TOL
+    from setreps.lp import solve_lp
+
+    rng = np.random.default_rng(8)
+    kept = rejected = 0
+    for _ in range(80):
+        n = int(rng.choice([2, 3, 6]))
+        p = int(rng.integers(n, 6 * n))
+        G = rng.normal(size=(n, p))
+        r0 = np.abs(G).sum(axis=1) * rng.uniform(0.3, 1.2, size=n)
+        be = ZonotopeBackend()
+        be.intersect_box(Zonotope(np.zeros(n), G), Box(-r0, r0))
+        spread = float(rng.choice([1e-3, 0.3]))  # near the solved LP, or far from it
+        G2 = G * rng.uniform(1 - spread, 1 + spread, size=p)
+        r2 = r0 * rng.uniform(1 - spread, 1 + spread, size=n)
+        status, _, Ga, Gp, r, cost, lower, _ = kernels.eq11_setup(np.zeros(n), G2, -r2, r2, 0.2,
+                                                                 CENTER_TOL, RANK_TOL)
+        assert status == kernels.OK
+        ok, x = kernels.eq11_basis_solution(Ga, Gp, r, lower[0], *be._lp.basis_status((p + n, p + n)),
+                                            BASIS_TOL)
+        M = np.block([[np.eye(p), np.abs(Gp) * r], [np.abs(Ga) / r[:, None], np.eye(n)]])
+        ref = solve_lp(cost, M, np.ones(p + n), lb=lower)
+        assert ref.optimal
+        if ok:
+            kept += 1
+            assert np.all(M @ x <= 1 + 1e-8) and np.all(x >= lower - 1e-8)
+            assert cost @ x <= ref.objective + 1e-7 * (1 + abs(ref.objective))
+        else:
+            rejected += 1
+    assert kept >= 10 and rejected >= 10
