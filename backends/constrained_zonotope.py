@@ -39,7 +39,7 @@ from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
-from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult, solve_lp
+from setreps.lp import FEASIBILITY_TOL, BasisMemory, HighsModel, LPResult, solve_lp
 
 #: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
 #: [G; A] is then not of full row rank and the closed-form difference does not apply.
@@ -576,6 +576,7 @@ class CZStepSolver:
         lb = np.r_[input_box.lo, -np.ones(q), 0.0]
         ub = np.r_[input_box.hi, np.ones(q), np.inf]
         self.model = new_model(cost, A, lo, hi, lb, ub, where="CZ controller LP")
+        self._bases = BasisMemory()  # warm starts from the nearest state solved at this step
         self._M: np.ndarray | None = None
         self._rows_M = np.repeat(np.arange(n), m)
         self._cols_M = np.tile(self.iu, n)
@@ -583,13 +584,14 @@ class CZStepSolver:
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
-    def _load(self, y: np.ndarray, M: np.ndarray) -> None:
+    def _load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         M = np.asarray(M, float)
         if self._M is None or not np.array_equal(M, self._M):
             self._M = M.copy()
             self.model.set_coefficients(self._rows_M, self._cols_M, (-M / self.d[:, None]).ravel())
         rhs = (np.asarray(y, float) - self.target.c) / self.d
         self.model.set_row_bounds(self._dyn, rhs, rhs)
+        return rhs
 
     def _violation(self, v: np.ndarray, y: np.ndarray) -> float:
         u, lam = v[self.iu], v[self.il]
@@ -603,12 +605,14 @@ class CZStepSolver:
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         y = np.asarray(y, float)
-        self._load(y, M)
+        rhs = self._load(y, M)
+        self._bases.recall(self.model.h, rhs)
         res = solve_model(self.model)
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
+        self._bases.store(self.model.h, rhs)
         v = res.x
         if self._violation(v, y) > FEASIBILITY_TOL:
             polished = self.model.polish()

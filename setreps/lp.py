@@ -358,6 +358,43 @@ class HighsModel:
         return x
 
 
+#: Optimal bases a ``BasisMemory`` keeps (the most recent ones).
+BASIS_MEMORY = 256
+
+
+class BasisMemory:
+    """The optimal bases of one persistent model's LPs, keyed by a parameter vector (e.g. the
+    scaled state): ``recall`` starts the next solve from the basis of the nearest key (max
+    norm) instead of the last one. Rollouts in lockstep bring step k's controller LP many
+    different states in turn; the last basis is then far, the nearest one often optimal or a
+    few pivots away (measured on the Dubins CZ controller: median 33 -> 13 simplex
+    iterations). Any basis is a valid start: only the solve's speed depends on it."""
+
+    def __init__(self, capacity: int = BASIS_MEMORY) -> None:
+        self.capacity = int(capacity)
+        self._keys: np.ndarray | None = None
+        self._bases: list = []
+        self._next = 0
+
+    def recall(self, h: highspy.Highs, key: np.ndarray) -> None:
+        """Give ``h`` the stored basis whose key is nearest to ``key`` (none stored: no-op)."""
+        if self._bases:
+            dist = np.abs(self._keys[:len(self._bases)] - key).max(axis=1)
+            h.setBasis(self._bases[int(np.argmin(dist))])
+
+    def store(self, h: highspy.Highs, key: np.ndarray) -> None:
+        """Keep ``h``'s current (optimal) basis under ``key``, replacing the oldest when full."""
+        if self._keys is None:
+            self._keys = np.empty((self.capacity, key.size))
+        if len(self._bases) < self.capacity:
+            i = len(self._bases)
+            self._bases.append(h.getBasis())
+        else:
+            i, self._next = self._next, (self._next + 1) % self.capacity
+            self._bases[i] = h.getBasis()
+        self._keys[i] = key
+
+
 class WarmStartLP:
     """A sequence of LPs of the same shape (given column-wise), each solved from the previous
     optimal basis: the candidates of Algorithm 1 and consecutive steps give similar LPs.
@@ -372,6 +409,7 @@ class WarmStartLP:
         self._basis = None
         self._shape: tuple[int, int] | None = None
         self._status: tuple[np.ndarray, np.ndarray] | None = None
+        self._holds_basis = False
 
     def solve(self, cost, lb, ub, row_lower, row_upper, start, index, value) -> LPResult:
         """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise).
@@ -396,7 +434,7 @@ class WarmStartLP:
         if self._basis is not None and shape == self._shape:
             self.h.setBasis(self._basis)
         result = _run(self.h, self.where, cost.size)
-        self._status = None
+        self._status, self._holds_basis = None, result.optimal
         if result.optimal:
             self._basis, self._shape = self.h.getBasis(), shape
         return result
@@ -409,7 +447,7 @@ class WarmStartLP:
         if self._basis is None or shape != self._shape:
             return None
         if self._status is None:
-            if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            if not self._holds_basis:
                 return None  # the last solve failed: HiGHS no longer holds that basis
             # HighsBasis.col_status is a list of enum objects (slow to read); this is an array
             # of basic variables: column j as j, the slack of row i as -1 - i

@@ -14,8 +14,8 @@ coordinates HiGHS's absolute feasibility tolerance (1e-7) is relative to the set
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
 min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of
-M (when they change) and the n right-hand sides are updated; HiGHS re-solves from the last
-basis.
+M (when they change) and the n right-hand sides are updated; HiGHS re-solves from the basis
+of the nearest state solved before (``setreps.lp.BasisMemory``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 from .backend import LinearEncoding, StepSolution
 from .boxes import Box
 from .errors import SolverError, StudyFileError
-from .lp import FEASIBILITY_TOL, HighsModel
+from .lp import FEASIBILITY_TOL, BasisMemory, HighsModel
 
 OBJECTIVES = ("inf", "tracking", "interior")
 #: Hull radii below this (relative to the largest) are floored, so the scaling stays finite.
@@ -98,6 +98,7 @@ class _Model:
         self.pr, self.p0, self.p1 = pr, p0, p1
         self.lb, self.ub = lb, ub
         self.model = HighsModel(o.cost, A, lo, hi, lb, ub, where="controller LP")
+        self.bases = BasisMemory()  # warm starts of ``solve`` from the nearest state solved
         self.M: np.ndarray | None = None
 
 
@@ -206,9 +207,11 @@ class LinearStepSolver:
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
         mdl, rhs, Ms = self._load(y, M)
+        mdl.bases.recall(mdl.model.h, rhs)
         v = self._solve(mdl, rhs, Ms, "controller LP")
         if v is None:
             return None
+        mdl.bases.store(mdl.model.h, rhs)
         return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:

@@ -44,3 +44,35 @@ def test_with_cost_shares_rows_and_solves_its_own_objective():
     assert m.ru[1] == 6.0  # bounds are the copy's own
     np.testing.assert_allclose(other.solve().x[0], 1.0, atol=1e-9)
     np.testing.assert_allclose(m.solve().x, [1.6, 1.2], atol=1e-9)
+
+
+def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
+    """Warm starts from the nearest stored state: the solve starts from that LP's optimal
+    basis (no pivot needed when it is still optimal), gives the same optimum as a cold solve,
+    and the memory holds the most recent ``capacity`` bases."""
+    m = _model()
+    rows = np.array([0, 1])
+    memory = lp.BasisMemory(capacity=2)
+    optimum = {}
+    for key, rhs in ((0.0, (4.0, 6.0)), (1.0, (4.0, 30.0))):  # two LPs with different optimal bases
+        m.set_row_bounds(rows, np.full(2, -np.inf), np.array(rhs))
+        optimum[key] = m.solve().objective
+        memory.store(m.h, np.array([key]))
+    # back to the first LP with the basis of the second one in HiGHS: a pivot is needed ...
+    other = _model()
+    other.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 30.0)))
+    other.solve()
+    other.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
+    other.solve()
+    assert other.h.getInfo().simplex_iteration_count > 0
+    # ... and none from the recalled basis of the nearest key
+    m.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
+    memory.recall(m.h, np.array([0.1]))
+    res = m.solve()
+    assert m.h.getInfo().simplex_iteration_count == 0
+    assert abs(res.objective - optimum[0.0]) <= 1e-12
+    cold = _model().solve()
+    assert abs(cold.objective - res.objective) <= 1e-12
+    # capacity 2: a third key replaces the oldest (key 0)
+    memory.store(m.h, np.array([5.0]))
+    assert sorted(memory._keys[:, 0].tolist()) == [1.0, 5.0]
