@@ -29,6 +29,7 @@ always feasible (the Vinod difference cannot turn the set empty through its cons
 from __future__ import annotations
 
 import weakref
+from collections import Counter
 from typing import Any, Mapping
 
 import numpy as np
@@ -97,16 +98,17 @@ def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsMode
     return HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
 
 
-def solve_model(model: HighsModel) -> LPResult:
-    """``model.solve()``, retried from a cleared basis and then at HiGHS's default
-    tolerances if HiGHS ends with a status other than optimal/infeasible/unbounded (numerical
-    trouble in a warm start). Where a result matters it is certified by duality separately."""
+def solve_model(model: HighsModel, start: np.ndarray | None = None) -> LPResult:
+    """``model.solve_warm(start)``, retried by HiGHS from a cleared basis and then at HiGHS's
+    default tolerances if HiGHS ends with a status other than optimal/infeasible/unbounded
+    (numerical trouble in a warm start). Where a result matters it is certified by duality
+    separately."""
     try:
-        return model.solve()
+        return model.solve_warm(start)
     except SolverError:
         model.h.clearSolver()
     try:
-        return model.solve()
+        return model.solve_warm(None)
     except SolverError:
         model.h.clearSolver()
     h = model.h
@@ -116,7 +118,7 @@ def solve_model(model: HighsModel) -> LPResult:
     h.setOptionValue(keys[1], max(RETRY_TOL, saved[1]))
     h.setOptionValue(keys[2], 1 if saved[2] != 1 else PRIMAL_SIMPLEX)  # the other simplex variant
     try:
-        return model.solve()
+        return model.solve_warm(None)
     finally:
         for key, value in zip(keys, saved):
             h.setOptionValue(key, int(value) if key == "simplex_strategy" else value)
@@ -584,6 +586,11 @@ class CZStepSolver:
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
+    @property
+    def dense_counts(self) -> Counter[str]:
+        """Outcomes of the compiled dual simplex over this solver's LPs (``HighsModel.solve_warm``)."""
+        return self.model.dense_counts
+
     def _load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         M = np.asarray(M, float)
         if self._M is None or not np.array_equal(M, self._M):
@@ -606,13 +613,12 @@ class CZStepSolver:
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         y = np.asarray(y, float)
         rhs = self._load(y, M)
-        self._bases.recall(self.model.h, rhs)
-        res = solve_model(self.model)
+        res = solve_model(self.model, self._bases.recall(rhs))
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
-        self._bases.store(self.model.h, rhs)
+        self._bases.store(rhs, res.basis)
         v = res.x
         if self._violation(v, y) > FEASIBILITY_TOL:
             polished = self.model.polish()

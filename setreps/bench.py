@@ -14,6 +14,7 @@ import platform
 import resource
 import statistics
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -111,6 +112,7 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
     ks = np.repeat(np.sort(rng.choice(result.N, size=max(1, states // per_step), replace=False)), per_step)
     xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
     times, base, builds = [], [], []
+    compiled: Counter[str] = Counter()
     for x, k in zip(xs, ks):
         t0 = time.perf_counter()
         controller.step_solver(int(k))
@@ -119,6 +121,8 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
         t0 = time.perf_counter()
         controller.solve(x, int(k))
         times.append(time.perf_counter() - t0)
+        if len(times) % per_step == 0:  # the step's solver is still cached: read its counts
+            compiled.update(getattr(controller.step_solver(int(k)), "dense_counts", {}))
     if hasattr(controller.step_solver(int(ks[0])), "lp_data"):
         for x, k in zip(xs, ks):
             solver = controller.step_solver(int(k))
@@ -133,7 +137,9 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
                        f"{len(calls)} steps x {per_step} states, relaxation {ctl['relaxation']}, objective "
                        f"{ctl['objective']}; median of the first call per step (cold basis) "
                        f"{np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
-                       f"mean of all {calls.mean():.3g} ms; step solver built in {np.median(builds) * 1e3:.3g} ms")
+                       f"mean of all {calls.mean():.3g} ms; step solver built in {np.median(builds) * 1e3:.3g} ms; "
+                       f"warm LPs answered by the compiled dual simplex: {compiled['optimal']} of "
+                       f"{sum(compiled.values())}")
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:

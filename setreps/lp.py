@@ -26,6 +26,7 @@ from typing import Iterator
 import highspy
 import numpy as np
 
+from .dense_simplex import CODES, OPTIMAL, dual_simplex
 from .errors import SolverError
 
 #: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
@@ -34,7 +35,12 @@ FEASIBILITY_TOL = 1e-7
 MODEL_TOL = 1e-9
 #: HiGHS's default feasibility tolerances (the retry of ``HighsModel.solve``).
 DEFAULT_TOL = 1e-7
+#: LPs with at most this many rows go to the compiled dual simplex first (``solve_warm``).
+DENSE_MAX_ROWS = 128
+#: Dual simplex iterations the compiled path may take before HiGHS is asked instead.
+DENSE_MAX_ITER = 200
 INF = highspy.kHighsInf
+_BASIS_STATUS = [highspy.HighsBasisStatus(i) for i in range(5)]  # by code (dense_simplex.STATUS_*)
 assert INF == np.inf, "setreps passes infinite bounds to HiGHS as IEEE infinity"
 
 _state = threading.local()
@@ -117,11 +123,13 @@ def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @dataclass(frozen=True)
 class LPResult:
     """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
-    only when optimal."""
+    only when optimal; ``basis`` (a status array, see ``setreps.dense_simplex``) where the
+    solve reports it (``HighsModel.solve_warm``)."""
 
     status: str
     x: np.ndarray | None = None
     objective: float | None = None
+    basis: np.ndarray | None = None
 
     @property
     def optimal(self) -> bool:
@@ -274,6 +282,13 @@ class HighsModel:
         self._cost = np.array(cost, dtype=float)
         self.ncols = self._cost.size
         self._csc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = csc
+        self._last_basis: np.ndarray | None = None
+        self._dirty_A = np.zeros(self.A.shape, bool)
+        self._dirty_rows = np.zeros(self.rl.size, bool)
+        self._dirty_cols = np.zeros(self.ncols, bool)
+        self._dirty_cost = False
+        self.dense = self.A.shape[0] <= DENSE_MAX_ROWS
+        self.dense_counts: collections.Counter[str] = collections.Counter()
         _pass(self.h, self._cost, self.lb, self.ub, self.rl, self.ru, *csc)
 
     def with_cost(self, cost) -> "HighsModel":
@@ -287,29 +302,50 @@ class HighsModel:
         return other
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
-        for r, c, v in zip(rows.tolist(), cols.tolist(), values.tolist()):
-            self.h.changeCoeff(r, c, v)
         self.A[rows, cols] = values
+        self._dirty_A[rows, cols] = True
         self._csc = None
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        self.h.changeRowsBounds(rows.size, rows.astype(np.int32),
-                                np.asarray(lower, float), np.asarray(upper, float))
         self.rl[rows], self.ru[rows] = lower, upper
+        self._dirty_rows[rows] = True
 
     def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        self.h.changeColsBounds(cols.size, cols.astype(np.int32),
-                                np.asarray(lower, float), np.asarray(upper, float))
         self.lb[cols], self.ub[cols] = lower, upper
+        self._dirty_cols[cols] = True
 
     def set_cost(self, cost: np.ndarray) -> None:
         self._cost = np.array(cost, dtype=float)
-        self.h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), self._cost)
+        self._dirty_cost = True
+
+    def sync(self) -> None:
+        """Pass the changes made since the last HiGHS call to HiGHS. The setters change only
+        the dense copy (the compiled path of ``solve_warm`` reads it); HiGHS gets them here,
+        before it is used."""
+        h = self.h
+        if self._dirty_A.any():
+            rows, cols = np.nonzero(self._dirty_A)
+            for r, c, v in zip(rows.tolist(), cols.tolist(), self.A[rows, cols].tolist()):
+                h.changeCoeff(r, c, v)
+            self._dirty_A[:] = False
+        if self._dirty_rows.any():
+            rows = np.flatnonzero(self._dirty_rows).astype(np.int32)
+            h.changeRowsBounds(rows.size, rows, self.rl[rows], self.ru[rows])
+            self._dirty_rows[:] = False
+        if self._dirty_cols.any():
+            cols = np.flatnonzero(self._dirty_cols).astype(np.int32)
+            h.changeColsBounds(cols.size, cols, self.lb[cols], self.ub[cols])
+            self._dirty_cols[:] = False
+        if self._dirty_cost:
+            h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), self._cost)
+            self._dirty_cost = False
 
     def solve(self) -> LPResult:
         """Solve from the current basis. If HiGHS gives up (status unknown: seen on degenerate
         LPs, e.g. a state exactly at the target's centre), retry at its default tolerances,
         then cold from scratch with HiGHS's default options, before reporting a SolverError."""
+        self._last_basis = None
+        self.sync()
         try:
             return _run(self.h, self.where, self.ncols)
         except SolverError:
@@ -335,14 +371,56 @@ class HighsModel:
         finally:
             _recycle(h)
 
-    def polish(self) -> np.ndarray | None:
-        """The vertex of the current optimal basis, recomputed in double precision: nonbasic
-        columns at their bounds, nonbasic rows at theirs, the basic columns from the square
-        system of those rows (HiGHS's own point can miss ill-scaled rows by more than its
-        tolerance). None if the basis does not give a square non-singular system."""
+    def basis_status(self) -> np.ndarray:
+        """HiGHS's current basis as one status per column, then per row (``dense_simplex``)."""
+        self.sync()
         basis = self.h.getBasis()
-        cs = np.array([int(v) for v in basis.col_status])
-        rs = np.array([int(v) for v in basis.row_status])
+        return np.array([int(v) for v in basis.col_status] + [int(v) for v in basis.row_status], np.int8)
+
+    def set_basis_status(self, status: np.ndarray) -> None:
+        """Start HiGHS's next solve from a basis given as by ``basis_status``."""
+        basis = highspy.HighsBasis()
+        kinds = [_BASIS_STATUS[v] for v in status.tolist()]
+        basis.col_status, basis.row_status = kinds[:self.ncols], kinds[self.ncols:]
+        basis.valid = True
+        self.sync()
+        self.h.setBasis(basis)
+
+    def solve_warm(self, start) -> LPResult:
+        """Solve from the basis ``start`` (None: HiGHS's current basis), which is what an earlier
+        ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
+        DENSE_MAX_ROWS rows is solved by the compiled dual simplex of ``setreps.dense_simplex``
+        when the start is dual feasible and by HiGHS otherwise, and its bases are status
+        arrays; a larger one goes to HiGHS, and its bases are HiGHS's own objects (no
+        conversion per solve). ``dense_counts`` counts the compiled path's outcomes by code."""
+        if start is not None and self.dense:
+            code, x, status, _ = dual_simplex(self._cost, self.A, self.rl, self.ru, self.lb, self.ub,
+                                              start, DENSE_MAX_ITER, MODEL_TOL)
+            self.dense_counts[CODES[code]] += 1
+            if code == OPTIMAL:
+                self._last_basis = status
+                return LPResult("optimal", x, float(self._cost @ x), basis=status)
+            self.set_basis_status(start)
+        elif start is not None:
+            self.sync()
+            self.h.setBasis(start)
+        res = self.solve()
+        if not res.optimal:
+            return res
+        return LPResult(res.status, res.x, res.objective,
+                        basis=self.basis_status() if self.dense else self.h.getBasis())
+
+    def polish(self) -> np.ndarray | None:
+        """The vertex of the last optimal basis (HiGHS's, or the compiled path's), recomputed
+        in double precision: nonbasic columns at their bounds, nonbasic rows at theirs, the
+        basic columns from the square system of those rows (HiGHS's own point can miss
+        ill-scaled rows by more than its tolerance). None if the basis does not give a square
+        non-singular system."""
+        if self._last_basis is None:
+            status = self.basis_status()
+        else:
+            status = self._last_basis
+        cs, rs = status[:self.ncols].astype(int), status[self.ncols:].astype(int)
         basic = cs == 1
         x = np.where(cs == 2, self.ub, np.where(cs == 0, self.lb, 0.0))
         x = np.where(np.isfinite(x), x, 0.0)
@@ -363,12 +441,13 @@ BASIS_MEMORY = 256
 
 
 class BasisMemory:
-    """The optimal bases of one persistent model's LPs, keyed by a parameter vector (e.g. the
-    scaled state): ``recall`` starts the next solve from the basis of the nearest key (max
-    norm) instead of the last one. Rollouts in lockstep bring step k's controller LP many
-    different states in turn; the last basis is then far, the nearest one often optimal or a
-    few pivots away (measured on the Dubins CZ controller: median 33 -> 13 simplex
-    iterations). Any basis is a valid start: only the solve's speed depends on it."""
+    """The optimal bases of one persistent model's LPs (``LPResult.basis``),
+    keyed by a parameter vector (e.g. the scaled state): ``recall`` gives the basis of the
+    nearest key (max norm) to start the next solve from, instead of the last one. Rollouts in
+    lockstep bring step k's controller LP many different states in turn; the last basis is
+    then far, the nearest one often optimal or a few pivots away (measured on the Dubins CZ
+    controller: median 33 -> 13 simplex iterations). Any basis is a valid start: only the
+    solve's speed depends on it."""
 
     def __init__(self, capacity: int = BASIS_MEMORY) -> None:
         self.capacity = int(capacity)
@@ -376,22 +455,23 @@ class BasisMemory:
         self._bases: list = []
         self._next = 0
 
-    def recall(self, h: highspy.Highs, key: np.ndarray) -> None:
-        """Give ``h`` the stored basis whose key is nearest to ``key`` (none stored: no-op)."""
-        if self._bases:
-            dist = np.abs(self._keys[:len(self._bases)] - key).max(axis=1)
-            h.setBasis(self._bases[int(np.argmin(dist))])
+    def recall(self, key: np.ndarray):
+        """The stored basis whose key is nearest to ``key`` (None if none is stored)."""
+        if not self._bases:
+            return None
+        dist = np.abs(self._keys[:len(self._bases)] - key).max(axis=1)
+        return self._bases[int(np.argmin(dist))]
 
-    def store(self, h: highspy.Highs, key: np.ndarray) -> None:
-        """Keep ``h``'s current (optimal) basis under ``key``, replacing the oldest when full."""
+    def store(self, key: np.ndarray, basis) -> None:
+        """Keep ``basis`` under ``key``, replacing the oldest when full."""
         if self._keys is None:
             self._keys = np.empty((self.capacity, key.size))
         if len(self._bases) < self.capacity:
             i = len(self._bases)
-            self._bases.append(h.getBasis())
+            self._bases.append(basis)
         else:
             i, self._next = self._next, (self._next + 1) % self.capacity
-            self._bases[i] = h.getBasis()
+            self._bases[i] = basis
         self._keys[i] = key
 
 

@@ -14,11 +14,14 @@ coordinates HiGHS's absolute feasibility tolerance (1e-7) is relative to the set
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
 min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of
-M (when they change) and the n right-hand sides are updated; HiGHS re-solves from the basis
-of the nearest state solved before (``setreps.lp.BasisMemory``).
+M (when they change) and the n right-hand sides are updated, and the LP is re-solved from the
+basis of the nearest state solved before (``setreps.lp.BasisMemory``): by the compiled dual
+simplex of ``setreps.dense_simplex`` when that basis is dual feasible, else by HiGHS.
 """
 
 from __future__ import annotations
+
+from collections import Counter
 
 import numpy as np
 
@@ -150,6 +153,11 @@ class LinearStepSolver:
         """The model ``solve`` uses."""
         return self._get(False).model
 
+    @property
+    def dense_counts(self) -> Counter[str]:
+        """Outcomes of the compiled dual simplex over this solver's LPs (``HighsModel.solve_warm``)."""
+        return sum((m.model.dense_counts for m in self._models.values()), Counter())
+
     def _load(self, y: np.ndarray, M: np.ndarray, gauge: bool = False) -> tuple[_Model, np.ndarray, np.ndarray]:
         mdl = self._get(gauge)
         Ms = np.asarray(M, float) / self.d[:, None]
@@ -194,24 +202,25 @@ class LinearStepSolver:
         return {"cost": self.cost, "A": m.A.copy(), "row_lower": m.rl.copy(), "row_upper": m.ru.copy(),
                 "lb": m.lb.copy(), "ub": m.ub.copy()}
 
-    def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str) -> np.ndarray | None:
-        res = mdl.model.solve()
+    def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str,
+               start: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The checked minimiser (None if infeasible) and its basis, solved from ``start``."""
+        res = mdl.model.solve_warm(start)
         if res.status == "infeasible":
-            return None
+            return None, None
         if not res.optimal:
             raise SolverError(f"{what}: {res.status}", status=res.status)
-        return self._checked(mdl, res.x, rhs, Ms)
+        return self._checked(mdl, res.x, rhs, Ms), res.basis
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
         mdl, rhs, Ms = self._load(y, M)
-        mdl.bases.recall(mdl.model.h, rhs)
-        v = self._solve(mdl, rhs, Ms, "controller LP")
+        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.bases.recall(rhs))
         if v is None:
             return None
-        mdl.bases.store(mdl.model.h, rhs)
+        mdl.bases.store(rhs, basis)
         return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
@@ -224,7 +233,7 @@ class LinearStepSolver:
         mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([np.inf]))
         mdl.ub[self.is_] = np.inf
         try:
-            v = self._solve(mdl, rhs, Ms, "controller gauge LP")
+            v = self._solve(mdl, rhs, Ms, "controller gauge LP")[0]
             return np.inf if v is None else float(v[self.is_])
         finally:
             mdl.ub[self.is_] = 1.0
@@ -238,7 +247,7 @@ class LinearStepSolver:
         mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([s_max]))
         mdl.ub[self.is_] = s_max
         try:
-            v = self._solve(mdl, rhs, Ms, "controller LP")
+            v = self._solve(mdl, rhs, Ms, "controller LP")[0]
             return None if v is None else StepSolution(v[self.iu].copy(), float(v[self.is_]))
         finally:
             mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))

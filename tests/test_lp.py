@@ -7,6 +7,7 @@ import gc
 import numpy as np
 
 from setreps import lp
+from setreps.dense_simplex import OPTIMAL, dual_simplex
 from setreps.lp import HighsModel, new_highs
 
 
@@ -56,23 +57,23 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     optimum = {}
     for key, rhs in ((0.0, (4.0, 6.0)), (1.0, (4.0, 30.0))):  # two LPs with different optimal bases
         m.set_row_bounds(rows, np.full(2, -np.inf), np.array(rhs))
-        optimum[key] = m.solve().objective
-        memory.store(m.h, np.array([key]))
-    # back to the first LP with the basis of the second one in HiGHS: a pivot is needed ...
-    other = _model()
-    other.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 30.0)))
-    other.solve()
-    other.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
-    other.solve()
-    assert other.h.getInfo().simplex_iteration_count > 0
-    # ... and none from the recalled basis of the nearest key
+        res = m.solve_warm(None)
+        optimum[key] = res.objective
+        memory.store(np.array([key]), res.basis)
+    assert not np.array_equal(memory.recall(np.array([0.1])), memory.recall(np.array([0.9])))
+    # back to the first LP from the basis of the second one: a pivot is needed ...
     m.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
-    memory.recall(m.h, np.array([0.1]))
-    res = m.solve()
-    assert m.h.getInfo().simplex_iteration_count == 0
+    start = memory.recall(np.array([0.9]))
+    assert dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)[3] > 0
+    # ... and none from the recalled basis of the nearest key
+    start = memory.recall(np.array([0.1]))
+    code, x, _, pivots = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)
+    assert code == OPTIMAL and pivots == 0
+    res = m.solve_warm(start)
     assert abs(res.objective - optimum[0.0]) <= 1e-12
+    assert m.dense_counts["optimal"] == 1  # the compiled path answered
     cold = _model().solve()
     assert abs(cold.objective - res.objective) <= 1e-12
     # capacity 2: a third key replaces the oldest (key 0)
-    memory.store(m.h, np.array([5.0]))
+    memory.store(np.array([5.0]), res.basis)
     assert sorted(memory._keys[:, 0].tolist()) == [1.0, 5.0]

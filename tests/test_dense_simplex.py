@@ -1,0 +1,127 @@
+"""The compiled dual simplex (setreps.dense_simplex): on random LPs it agrees with HiGHS
+whenever it answers, and it answers nothing it cannot certify."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from setreps import dense_simplex as ds
+from setreps.lp import HighsModel
+
+
+def _random_lp(rng: np.random.Generator, rows: int, cols: int):
+    """A feasible, bounded LP of the controller's form: rows normalized, some equality rows,
+    free and bounded columns, a point x0 inside."""
+    A = rng.normal(size=(rows, cols))
+    A /= np.abs(A).max(axis=1, keepdims=True)
+    x0 = rng.uniform(-0.5, 0.5, cols)
+    act = A @ x0
+    rl = act - rng.uniform(0.1, 1.0, rows)
+    ru = act + rng.uniform(0.1, 1.0, rows)
+    eq = rng.random(rows) < 0.3
+    rl[eq] = ru[eq] = act[eq]
+    rl[rng.random(rows) < 0.3] = -np.inf
+    lb, ub = np.full(cols, -1.0), np.full(cols, 1.0)
+    free = rng.random(cols) < 0.2
+    lb[free], ub[free] = -np.inf, np.inf
+    # keep it bounded: every free column is also boxed by a pair of rows
+    extra = np.flatnonzero(free)
+    E = np.zeros((extra.size, cols))
+    E[np.arange(extra.size), extra] = 1.0
+    A = np.vstack([A, E])
+    rl, ru = np.r_[rl, np.full(extra.size, -2.0)], np.r_[ru, np.full(extra.size, 2.0)]
+    return rng.normal(size=cols), A, rl, ru, lb, ub
+
+
+def _feasibility(A, rl, ru, lb, ub, x) -> float:
+    act = A @ x
+    return float(max(np.max(rl - act), np.max(act - ru), np.max(lb - x), np.max(x - ub)))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_from_a_nearby_optimal_basis_it_matches_highs(seed):
+    """Solve an LP with HiGHS, move its row bounds (the controller's change of state), and
+    re-solve from the old basis: when the kernel says optimal, its point is feasible and its
+    objective is HiGHS's cold optimum; otherwise it gives a code, never a point."""
+    rng = np.random.default_rng(seed)
+    c, A, rl, ru, lb, ub = _random_lp(rng, int(rng.integers(3, 12)), int(rng.integers(4, 25)))
+    m = HighsModel(c, A, rl, ru, lb, ub, where="test LP")
+    first = m.solve_warm(None)
+    assert first.optimal
+    # the optimal basis of the same LP: optimal with no pivot, the same point
+    code, x, _, pivots = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, first.basis, 200, 1e-9)
+    assert code == ds.OPTIMAL and pivots == 0
+    assert abs(c @ x - first.objective) <= 1e-8 * (1 + abs(first.objective))
+    shift = rng.normal(scale=0.2 if seed % 2 else 1.0, size=A.shape[0])  # near, and far
+    rows = np.arange(A.shape[0])
+    m.set_row_bounds(rows, rl + shift, ru + shift)
+    code, x, status, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, first.basis, 200, 1e-9)
+    cold = HighsModel(c, A, rl + shift, ru + shift, lb, ub, where="test LP").solve()
+    if code == ds.OPTIMAL:
+        assert cold.optimal
+        assert _feasibility(A, rl + shift, ru + shift, lb, ub, x) <= 1e-9
+        assert abs(c @ x - cold.objective) <= 1e-7 * (1 + abs(cold.objective))
+        assert np.count_nonzero(status == ds.STATUS_BASIC) == A.shape[0]
+    else:
+        assert code in (ds.NO_ENTERING, ds.NOT_DUAL_FEASIBLE, ds.ITERATION_LIMIT, ds.SINGULAR)
+        if code == ds.NO_ENTERING:  # the dual ray: HiGHS finds no feasible point either
+            assert cold.status == "infeasible"
+    # through the model, the answer is HiGHS's either way
+    res = m.solve_warm(first.basis)
+    assert res.status == cold.status
+    if res.optimal:
+        assert abs(res.objective - cold.objective) <= 1e-7 * (1 + abs(cold.objective))
+
+
+def test_a_basis_that_is_not_dual_feasible_is_refused():
+    """max x + y from the slack basis (x, y at their lower bounds): improving directions exist,
+    so the dual simplex may not start there."""
+    A = np.array([[1.0, 2.0], [3.0, 1.0]])
+    status = np.array([0, 0, 1, 1], np.int8)
+    code = ds.dual_simplex(np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]),
+                           np.zeros(2), np.full(2, 10.0), status, 50, 1e-9)[0]
+    assert code == ds.NOT_DUAL_FEASIBLE
+
+
+def test_an_infeasible_lp_gets_no_point():
+    """x + y >= 3 with x, y in [0, 1], min x + y from x, y at their lower bounds: the row
+    has no entering column (a dual ray), and the kernel says so instead of answering."""
+    A = np.array([[1.0, 1.0]])
+    status = np.array([0, 0, 1], np.int8)
+    code = ds.dual_simplex(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2),
+                           status, 50, 1e-9)[0]
+    assert code == ds.NO_ENTERING
+    m = HighsModel(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2), where="test LP")
+    assert m.solve_warm(status).status == "infeasible"  # HiGHS decides
+
+
+@pytest.mark.parametrize("status", [np.array([1, 1, 1], np.int8), np.array([0, 0], np.int8),
+                                    np.array([3, 0, 1], np.int8), np.array([4, 0, 1], np.int8)])
+def test_malformed_bases_are_reported(status):
+    """Too many basics, a wrong length, a bounded column marked free, HiGHS's 'nonbasic'."""
+    code = ds.dual_simplex(np.ones(2), np.array([[1.0, 1.0]]), np.array([0.5]), np.array([np.inf]),
+                           np.zeros(2), np.ones(2), status, 50, 1e-9)[0]
+    assert code == ds.BAD_BASIS
+
+
+def test_a_singular_basis_is_reported():
+    """Two basic columns that are parallel."""
+    A = np.array([[1.0, 2.0], [2.0, 4.0]])
+    status = np.array([1, 1, 0, 0], np.int8)
+    code = ds.dual_simplex(np.zeros(2), A, np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), status, 50, 1e-9)[0]
+    assert code == ds.SINGULAR
+
+
+def test_polish_uses_the_basis_of_the_last_answer():
+    """After the compiled path answered, ``polish`` recomputes that answer's vertex, not the
+    one of HiGHS's older basis."""
+    A = np.array([[1.0, 2.0], [3.0, 1.0]])
+    m = HighsModel(np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]), np.zeros(2),
+                   np.full(2, 10.0), where="test LP")
+    start = m.solve_warm(None).basis
+    m.set_row_bounds(np.array([0, 1]), np.full(2, -np.inf), np.array([4.0, 30.0]))
+    res = m.solve_warm(start)
+    assert m.dense_counts["optimal"] == 1
+    np.testing.assert_allclose(m.polish(), res.x, atol=1e-12)
+    np.testing.assert_allclose(res.x, [4.0, 0.0], atol=1e-12)  # x + 2y <= 4 binds alone
