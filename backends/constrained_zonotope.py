@@ -542,7 +542,8 @@ class CZStepSolver:
     needs 2q more rows for |lam| <= s). The dynamics rows are divided by the target's hull
     radius d, so that HiGHS's absolute tolerance is relative to the set's size (thin sets).
     Every returned input is checked on the exact data (else HiGHS's basis is polished in
-    double precision, else SolverError). ``gauge`` (only needed when no input exists) goes to the
+    double precision, else SolverError), by the compiled path of ``HighsModel.solve_warm`` on
+    these rows or here. ``gauge`` (only needed when no input exists) goes to the
     generic LP of ``setreps.tracking_lp``, built on first use. The reported gauge is max |lam|,
     an upper bound of the target's gauge at x+."""
 
@@ -580,9 +581,8 @@ class CZStepSolver:
         self.model = new_model(cost, A, lo, hi, lb, ub, where="CZ controller LP")
         self._bases = BasisMemory()  # warm starts from the nearest state solved at this step
         self._M: np.ndarray | None = None
-        self._rows_M = np.repeat(np.arange(n), m)
-        self._cols_M = np.tile(self.iu, n)
-        self._dyn = np.arange(n)
+        self._dyn = slice(0, n)  # the dynamics rows; M sits in their u columns (the first m)
+        self._u = slice(0, m)
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
@@ -595,7 +595,7 @@ class CZStepSolver:
         M = np.asarray(M, float)
         if self._M is None or not np.array_equal(M, self._M):
             self._M = M.copy()
-            self.model.set_coefficients(self._rows_M, self._cols_M, (-M / self.d[:, None]).ravel())
+            self.model.set_block(self._dyn, self._u, -M / self.d[:, None])
         rhs = (np.asarray(y, float) - self.target.c) / self.d
         self.model.set_row_bounds(self._dyn, rhs, rhs)
         return rhs
@@ -620,7 +620,7 @@ class CZStepSolver:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
         self._bases.store(rhs, res.basis)
         v = res.x
-        if self._violation(v, y) > FEASIBILITY_TOL:
+        if not res.certified and self._violation(v, y) > FEASIBILITY_TOL:
             polished = self.model.polish()
             if polished is None or self._violation(polished, y) > FEASIBILITY_TOL:
                 raise SolverError(f"CZ controller LP: solution violates its constraints by "

@@ -49,7 +49,7 @@ def _inverse(B: np.ndarray) -> tuple[bool, np.ndarray]:
         Binv = np.linalg.inv(B)
     except Exception:  # noqa: BLE001 (numba raises a bare LinAlgError for a singular matrix)
         return False, np.empty((n, n))
-    return bool(np.all(np.isfinite(Binv))), Binv
+    return bool(np.all(np.isfinite(Binv))), np.ascontiguousarray(Binv)
 
 
 @njit(cache=True)
@@ -108,7 +108,7 @@ def _refresh(At, basic, st, lo, hi, cost, x, d, tol):
     for k in range(nr):
         x[basic[k]] = xB[k]
         cB[k] = cost[basic[k]]
-    y = Binv.T @ cB
+    y = cB @ Binv  # B^T y = c_B
     if not (_accurate(B, xB, rhs) and _accurate(B.T.copy(), y, cB)):
         return SINGULAR, Binv
     d[:nv] = cost[:nv] - At @ y  # d_j = c_j - K_j^T y
@@ -259,3 +259,17 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol):
     for i in range(act.size):
         viol = max(viol, rl[i] - act[i], act[i] - ru[i])
     return (OPTIMAL if viol <= tol else RESIDUAL), v, st, it
+
+
+@njit(cache=True)
+def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
+    """The index of the row among the first ``count`` rows of ``keys`` nearest to ``key`` in
+    the max norm (the recall of ``setreps.lp.BasisMemory``)."""
+    best, best_dist = 0, np.inf
+    for i in range(count):
+        dist = 0.0
+        for j in range(key.size):
+            dist = max(dist, abs(keys[i, j] - key[j]))
+        if dist < best_dist:
+            best, best_dist = i, dist
+    return best

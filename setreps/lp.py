@@ -26,7 +26,7 @@ from typing import Iterator
 import highspy
 import numpy as np
 
-from .dense_simplex import CODES, OPTIMAL, dual_simplex
+from .dense_simplex import CODES, OPTIMAL, dual_simplex, nearest_row
 from .errors import SolverError
 
 #: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
@@ -35,7 +35,10 @@ FEASIBILITY_TOL = 1e-7
 MODEL_TOL = 1e-9
 #: HiGHS's default feasibility tolerances (the retry of ``HighsModel.solve``).
 DEFAULT_TOL = 1e-7
-#: LPs with at most this many rows go to the compiled dual simplex first (``solve_warm``).
+#: LPs with at most this many rows, and no more rows than columns, go to the compiled dual
+#: simplex first (``solve_warm``). Its dense B^{-1} does not exploit a basis of mostly slack
+#: columns, so on a tall LP HiGHS is faster (measured on the H-polytope controller, 100 rows
+#: and 7 columns: 0.65 ms against HiGHS's 0.33 ms).
 DENSE_MAX_ROWS = 128
 #: Dual simplex iterations the compiled path may take before HiGHS is asked instead.
 DENSE_MAX_ITER = 200
@@ -123,13 +126,15 @@ def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @dataclass(frozen=True)
 class LPResult:
     """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
-    only when optimal; ``basis`` (a status array, see ``setreps.dense_simplex``) where the
-    solve reports it (``HighsModel.solve_warm``)."""
+    only when optimal; ``basis`` where the solve reports it (``HighsModel.solve_warm``);
+    ``certified`` if ``x`` was checked against every row and bound of the LP at MODEL_TOL
+    (the compiled path's answers), so that callers need not check the same rows again."""
 
     status: str
     x: np.ndarray | None = None
     objective: float | None = None
     basis: np.ndarray | None = None
+    certified: bool = False
 
     @property
     def optimal(self) -> bool:
@@ -287,7 +292,7 @@ class HighsModel:
         self._dirty_rows = np.zeros(self.rl.size, bool)
         self._dirty_cols = np.zeros(self.ncols, bool)
         self._dirty_cost = False
-        self.dense = self.A.shape[0] <= DENSE_MAX_ROWS
+        self.dense = self.A.shape[0] <= min(DENSE_MAX_ROWS, self.ncols)
         self.dense_counts: collections.Counter[str] = collections.Counter()
         _pass(self.h, self._cost, self.lb, self.ub, self.rl, self.ru, *csc)
 
@@ -306,7 +311,13 @@ class HighsModel:
         self._dirty_A[rows, cols] = True
         self._csc = None
 
-    def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+    def set_block(self, rows: slice, cols: slice, values: np.ndarray) -> None:
+        """A[rows, cols] = values for a block of the matrix (slices: no index arrays)."""
+        self.A[rows, cols] = values
+        self._dirty_A[rows, cols] = True
+        self._csc = None
+
+    def set_row_bounds(self, rows: np.ndarray | slice, lower: np.ndarray, upper: np.ndarray) -> None:
         self.rl[rows], self.ru[rows] = lower, upper
         self._dirty_rows[rows] = True
 
@@ -390,8 +401,8 @@ class HighsModel:
         """Solve from the basis ``start`` (None: HiGHS's current basis), which is what an earlier
         ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
         DENSE_MAX_ROWS rows is solved by the compiled dual simplex of ``setreps.dense_simplex``
-        when the start is dual feasible and by HiGHS otherwise, and its bases are status
-        arrays; a larger one goes to HiGHS, and its bases are HiGHS's own objects (no
+        (and no more rows than columns) when the start is dual feasible and by HiGHS
+        otherwise, and its bases are status arrays; a larger one goes to HiGHS, and its bases are HiGHS's own objects (no
         conversion per solve). ``dense_counts`` counts the compiled path's outcomes by code."""
         if start is not None and self.dense:
             code, x, status, _ = dual_simplex(self._cost, self.A, self.rl, self.ru, self.lb, self.ub,
@@ -399,7 +410,7 @@ class HighsModel:
             self.dense_counts[CODES[code]] += 1
             if code == OPTIMAL:
                 self._last_basis = status
-                return LPResult("optimal", x, float(self._cost @ x), basis=status)
+                return LPResult("optimal", x, float(self._cost @ x), basis=status, certified=True)
             self.set_basis_status(start)
         elif start is not None:
             self.sync()
@@ -459,8 +470,7 @@ class BasisMemory:
         """The stored basis whose key is nearest to ``key`` (None if none is stored)."""
         if not self._bases:
             return None
-        dist = np.abs(self._keys[:len(self._bases)] - key).max(axis=1)
-        return self._bases[int(np.argmin(dist))]
+        return self._bases[nearest_row(self._keys, len(self._bases), key)]
 
     def store(self, key: np.ndarray, basis) -> None:
         """Keep ``basis`` under ``key``, replacing the oldest when full."""

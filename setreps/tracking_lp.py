@@ -137,9 +137,8 @@ class LinearStepSolver:
         self.cost = np.zeros(m + n + q + 2)
         self.cost[self.is_ if objective == "interior" else self.it] = 1.0
         self._models: dict[bool, _Model] = {}
-        self._rows_M = np.repeat(np.arange(n), m)
-        self._cols_M = np.tile(self.iu, n)
-        self._dyn_rows = np.arange(n)
+        self._dyn = slice(0, n)  # the dynamics rows; M sits in their u columns (the first m)
+        self._u = slice(0, m)
         self._get(False)  # the model every solve uses is built with the solver (once per k)
 
     def _get(self, gauge: bool) -> _Model:
@@ -163,9 +162,9 @@ class LinearStepSolver:
         Ms = np.asarray(M, float) / self.d[:, None]
         if mdl.M is None or not np.array_equal(M, mdl.M):
             mdl.M = np.array(M, dtype=float)
-            mdl.model.set_coefficients(self._rows_M, self._cols_M, -Ms.ravel())
+            mdl.model.set_block(self._dyn, self._u, -Ms)
         rhs = (np.asarray(y, float) - self.c) / self.d
-        mdl.model.set_row_bounds(self._dyn_rows, rhs, rhs)
+        mdl.model.set_row_bounds(self._dyn, rhs, rhs)
         return mdl, rhs, Ms
 
     def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
@@ -210,6 +209,8 @@ class LinearStepSolver:
             return None, None
         if not res.optimal:
             raise SolverError(f"{what}: {res.status}", status=res.status)
+        if res.certified:  # checked on this model's rows and bounds at MODEL_TOL already
+            return res.x, res.basis
         return self._checked(mdl, res.x, rhs, Ms), res.basis
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:

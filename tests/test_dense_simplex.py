@@ -49,14 +49,15 @@ def test_from_a_nearby_optimal_basis_it_matches_highs(seed):
     m = HighsModel(c, A, rl, ru, lb, ub, where="test LP")
     first = m.solve_warm(None)
     assert first.optimal
+    start = m.basis_status()  # (a tall model keeps HiGHS's own basis objects in first.basis)
     # the optimal basis of the same LP: optimal with no pivot, the same point
-    code, x, _, pivots = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, first.basis, 200, 1e-9)
+    code, x, _, pivots = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
     assert code == ds.OPTIMAL and pivots == 0
     assert abs(c @ x - first.objective) <= 1e-8 * (1 + abs(first.objective))
     shift = rng.normal(scale=0.2 if seed % 2 else 1.0, size=A.shape[0])  # near, and far
     rows = np.arange(A.shape[0])
     m.set_row_bounds(rows, rl + shift, ru + shift)
-    code, x, status, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, first.basis, 200, 1e-9)
+    code, x, status, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
     cold = HighsModel(c, A, rl + shift, ru + shift, lb, ub, where="test LP").solve()
     if code == ds.OPTIMAL:
         assert cold.optimal
