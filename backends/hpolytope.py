@@ -110,19 +110,19 @@ class PolytopeComputationError(ComputationError):
 class VRep:
     """Vertices of an HPolytope with their incidence (rows of H, in order).
 
-    ``incidence[i, j]``: vertex j lies on row i (scaled slack <= INCIDENCE_TOL); ``keep``: the
-    rows that are facets (redundant rows are False); ``facets``: the number of distinct
-    facets (near-identical rows count once).
+    ``incidence[i, j]`` (a dense boolean array: tens to hundreds of rows and vertices): vertex
+    j lies on row i (scaled slack <= INCIDENCE_TOL); ``keep``: the rows that are facets
+    (redundant rows are False); ``facets``: the number of distinct facets (near-identical rows
+    count once).
     """
 
     vertices: np.ndarray
-    incidence: sparse.csr_matrix
+    incidence: np.ndarray
     keep: np.ndarray
 
     @cached_property
     def facets(self) -> int:
-        inc = self.incidence
-        return len({tuple(inc.indices[inc.indptr[i]:inc.indptr[i + 1]]) for i in np.flatnonzero(self.keep)})
+        return len(np.unique(self.incidence[self.keep], axis=0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -330,6 +330,13 @@ def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
     return np.flatnonzero(~drop)
 
 
+def _shared_vertices(incidence: np.ndarray) -> np.ndarray:
+    """[i, j]: the number of vertices rows i and j share, as a BLAS product in float32
+    (exact for counts below 2^24)."""
+    X = incidence.astype(np.float32)
+    return X @ X.T
+
+
 def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Indices of the rows to keep when near-identical rows (unit normals and offsets within
     ROW_MERGE, scaled) are merged: the tightest row of each cluster. Dropping a looser
@@ -475,15 +482,13 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
     Z, slack = _polish(Z[_unique_points(Z, VERTEX_MERGE)], A, b)
     unique = _unique_points(Z, VERTEX_MERGE)
     Z, slack = Z[unique], slack[:, unique]
-    near = sparse.csr_matrix(slack <= INCIDENCE_TOL, dtype=np.int32)
+    near = slack <= INCIDENCE_TOL
     # loose incidence: keeping a redundant row or a spurious ridge is harmless, missing one not
-    count = np.asarray(near.sum(axis=1)).ravel()
+    count = near.sum(axis=1)
     candidate = count >= n
-    common = (near @ near.T).tocoo()
-    proper_subset = ((common.data == count[common.row]) & (count[common.col] > count[common.row])
-                     & candidate[common.col])
-    keep = candidate.copy()
-    keep[common.row[proper_subset]] = False
+    common = _shared_vertices(near)
+    proper_subset = (common == count[:, None]) & (count[None, :] > count[:, None]) & candidate[None, :]
+    keep = candidate & ~proper_subset.any(axis=1)
     V = c + Z * d
     V.setflags(write=False)
     return VRep(V, near, keep)
@@ -647,7 +652,7 @@ def hull_of_points(points: np.ndarray, centre: np.ndarray) -> HPolytope:
     V = points[hull.vertices]
     V = c + (V - c) * pull_factor(P, V)[:, None]
     slack = b[:, None] - A @ ((V - c) / d).T
-    P._cache["vrep"] = VRep(V, sparse.csr_matrix(slack <= INCIDENCE_TOL, dtype=np.int32), np.ones(len(b), bool))
+    P._cache["vrep"] = VRep(V, slack <= INCIDENCE_TOL, np.ones(len(b), bool))
     return P
 
 
@@ -664,9 +669,8 @@ def _fourier_motzkin(P: HPolytope, vr: VRep, g: np.ndarray, rows: np.ndarray) ->
     b = H @ g
     b[np.abs(b) <= ZERO_ROW * np.linalg.norm(g)] = 0.0  # rounding of 0: tighter rows (inner)
     incidence = vr.incidence[rows]
-    common = (incidence @ incidence.T).tocoo()
-    pair = (common.data >= P.dim - 1) & (b[common.row] > 0) & (b[common.col] < 0)
-    i, j = common.row[pair], common.col[pair]
+    common = _shared_vertices(incidence)
+    i, j = np.nonzero((common >= max(P.dim - 1, 1)) & (b[:, None] > 0) & (b[None, :] < 0))
     wi, wj = -b[j], b[i]
     H_pair = wi[:, None] * H[i] + wj[:, None] * H[j]
     norms = np.linalg.norm(H_pair, axis=1)  # > 0: adjacent facets are never antiparallel

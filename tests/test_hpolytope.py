@@ -9,7 +9,6 @@ from itertools import combinations, product
 
 import numpy as np
 import pytest
-from scipy import sparse
 from scipy.optimize import linprog
 
 from backends.hpolytope import (ROBUST, VERIFY_TOL, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
@@ -332,7 +331,7 @@ def test_certificate_catches_a_missing_facet_and_the_sum_recovers():
     # a vertex enumeration that lost every ridge: the Minkowski sum must redo it, not go outer
     P = recursion_shaped(rng, 3, 1)
     vr = P.vrep
-    P._cache["vrep"] = VRep(vr.vertices, sparse.csr_matrix(vr.incidence.shape, dtype=np.int32), vr.keep)
+    P._cache["vrep"] = VRep(vr.vertices, np.zeros(vr.incidence.shape, bool), vr.keep)
     g = 0.3 * P.hull_radius() * rng.normal(size=3)
     R = add_segment(P, g)
     ref = brute_vertices(P.H, P.h)
