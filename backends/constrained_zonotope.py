@@ -98,17 +98,17 @@ def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsMode
     return HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
 
 
-def solve_model(model: HighsModel, start: np.ndarray | None = None) -> LPResult:
-    """``model.solve_warm(start)``, retried by HiGHS from a cleared basis and then at HiGHS's
-    default tolerances if HiGHS ends with a status other than optimal/infeasible/unbounded
-    (numerical trouble in a warm start). Where a result matters it is certified by duality
-    separately."""
+def solve_model(model: HighsModel, start=None, *, want_basis: bool = False) -> LPResult:
+    """``model.solve_warm(start, want_basis=...)``, retried by HiGHS from a cleared basis and
+    then at HiGHS's default tolerances if HiGHS ends with a status other than
+    optimal/infeasible/unbounded (numerical trouble in a warm start). Where a result matters
+    it is certified by duality separately."""
     try:
-        return model.solve_warm(start)
+        return model.solve_warm(start, want_basis=want_basis)
     except SolverError:
         model.h.clearSolver()
     try:
-        return model.solve_warm(None)
+        return model.solve_warm(None, want_basis=want_basis)
     except SolverError:
         model.h.clearSolver()
     h = model.h
@@ -118,7 +118,7 @@ def solve_model(model: HighsModel, start: np.ndarray | None = None) -> LPResult:
     h.setOptionValue(keys[1], max(RETRY_TOL, saved[1]))
     h.setOptionValue(keys[2], 1 if saved[2] != 1 else PRIMAL_SIMPLEX)  # the other simplex variant
     try:
-        return model.solve_warm(None)
+        return model.solve_warm(None, want_basis=want_basis)
     finally:
         for key, value in zip(keys, saved):
             h.setOptionValue(key, int(value) if key == "simplex_strategy" else value)
@@ -613,7 +613,7 @@ class CZStepSolver:
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         y = np.asarray(y, float)
         rhs = self._load(y, M)
-        res = solve_model(self.model, self._bases.recall(rhs))
+        res = solve_model(self.model, self._bases.recall(rhs), want_basis=True)
         if res.status == "infeasible":
             return None
         if not res.optimal:
@@ -710,6 +710,7 @@ class _HullModels:
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)
         self._fresh = True
+        self._starts: dict[HighsModel, object] = {}  # each model's last optimal basis
 
     def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True):
         """For S = {C y : A_eq y = b, |C y| <= r, |y| <= ub}: (lo, hi, reach), where lo, hi are
@@ -734,16 +735,18 @@ class _HullModels:
                     # same rows and bounds, another objective: start from the first model's
                     # optimal basis (primal feasible) instead of a cold start
                     model.h.setBasis(first.h.getBasis())
-                res = solve_model(model)
+                # from the model's own last basis (only bounds changed: still dual feasible)
+                res = solve_model(model, self._starts.get(model), want_basis=True)
                 if res.status == "infeasible":
                     return None
                 if not res.optimal:
                     raise SolverError(f"constrained zonotope hull LP: {res.status}", status=res.status)
+                self._starts[model] = res.basis
                 first = model if first is None else first
                 val = -res.objective * self.cost_scale[i]
                 vals.append(val)
                 if val < r[i] * (1.0 - ACTIVE_TOL):
-                    bounds.append(self._certificate(model, sign * self.C[i], ub, r, self.cost_scale[i]))
+                    bounds.append(self._certificate(model, res, sign * self.C[i], ub, r, self.cost_scale[i]))
                 else:
                     bounds.append(np.inf)
             hi[i] = vals[0]
@@ -753,12 +756,12 @@ class _HullModels:
             self._fresh = False
         return lo, hi, reach
 
-    def _certificate(self, model: HighsModel, g: np.ndarray, ub: np.ndarray, r: np.ndarray,
-                     scale: float) -> float:
+    def _certificate(self, model: HighsModel, res: LPResult, g: np.ndarray, ub: np.ndarray,
+                     r: np.ndarray, scale: float) -> float:
         """max g^T y over S <= sum_j ub_j |g_j - (R^T y)_j| + y_eq^T b + sum_i |y_box,i| r_i for
         any multipliers y of the rows R = [A_eq; C] (the solver's row duals, sign-flipped and
         scaled back by the objective's scale)."""
-        y = -np.asarray(model.h.getSolution().row_dual, float) * scale
+        y = -model.row_dual(res) * scale
         z = g - self.rows_exact.T @ y
         bound = float(ub @ np.abs(z) + y[:self.nc] @ self.b + np.abs(y[self.nc:]) @ r)
         return bound + HULL_SLACK * (abs(bound) + float(np.abs(g) @ ub))

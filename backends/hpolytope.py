@@ -122,7 +122,7 @@ class VRep:
 
     @cached_property
     def facets(self) -> int:
-        return len(np.unique(self.incidence[self.keep], axis=0))
+        return len({row.tobytes() for row in np.packbits(self.incidence[self.keep], axis=1)})
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +170,19 @@ class HPolytope:
             if np.any(s <= 0):
                 raise InputError(f"H-polytope: scale must be positive, got {s}")
             object.__setattr__(self, "scale", s)
+
+    def with_offsets(self, h: np.ndarray, c: np.ndarray | None, scale: np.ndarray | None) -> "HPolytope":
+        """{x : H x <= h} with this polytope's rows (already validated: unit, finite, nonzero)
+        and new offsets, without the checks of the constructor: for the operators whose
+        offsets are finite by construction (a translation by a finite vector, the
+        Kolmanovsky-Gilbert difference, a homothety about an interior point) and whose centre
+        is interior by construction."""
+        out = object.__new__(HPolytope)
+        h = np.asarray(h, float)
+        h.setflags(write=False)
+        for name, value in (("H", self.H), ("h", h), ("c", c), ("scale", scale), ("_cache", {})):
+            object.__setattr__(out, name, value)
+        return out
 
     @property
     def dim(self) -> int:
@@ -246,8 +259,8 @@ class HPolytope:
         return float(np.max(num / denom))
 
     def translate(self, t: np.ndarray) -> "HPolytope":
-        t = np.asarray(t, float)
-        out = HPolytope(self.H, self.h + self.H @ t, None if self.c is None else self.c + t, self.scale)
+        t = finite_array(t, "translation t", (self.dim,))
+        out = self.with_offsets(self.h + self.H @ t, None if self.c is None else self.c + t, self.scale)
         if self.has_vertices():
             vr = self.vrep
             out._cache["vrep"] = VRep(vr.vertices + t, vr.incidence, vr.keep)
@@ -539,7 +552,7 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
             "the points the set must be the hull of (a facet was missed)")
     if theta >= 1.0:
         return P
-    out = HPolytope(P.H, P.H @ c + theta * P.slack(c), P.c, P.scale)
+    out = P.with_offsets(P.H @ c + theta * P.slack(c), P.c, P.scale)
     out._cache["vrep"] = VRep(c + theta * (vr.vertices - c), vr.incidence, vr.keep)
     out._cache["excess"] = excess
     return out
@@ -808,7 +821,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                 slack = slack0 - absH @ w
                 if slack.min() <= THIN_REL * slack0.max():
                     return None
-                return HPolytope(H, h_new, c, scale)
+                return minuend.with_offsets(h_new, c, scale)
             try:
                 out = HPolytope(H, h_new, None, scale)
                 out.centre()

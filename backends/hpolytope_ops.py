@@ -148,7 +148,7 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
         chosen += new
     g = float((((Q0.vertices - c) @ H.T) / slack).max())
     theta = 1.0 / max(g, 1.0)
-    Q = HPolytope(Q0.H, Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)
+    Q = Q0.with_offsets(Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)
     vr = Q0.vrep
     Q._cache["vrep"] = VRep(c + theta * (vr.vertices - c), vr.incidence, vr.keep)
     return Q

@@ -121,10 +121,10 @@ def _refresh(At, basic, st, lo, hi, cost, x, d, tol):
 @njit(cache=True)
 def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, lb: np.ndarray,
                  ub: np.ndarray, status: np.ndarray, max_iter: int, tol: float):
-    """(code, v, status, pivots): the bounded dual simplex from ``status`` (see module
+    """(code, v, status, pivots, y): the bounded dual simplex from ``status`` (see module
     docstring). ``tol`` is the primal and dual feasibility tolerance (absolute: the callers'
-    rows are normalized). ``v`` and the optimal ``status`` are meaningful only when code is
-    OPTIMAL. B^{-1}, the point and the reduced costs are updated by each pivot (one pass over
+    rows are normalized). ``v``, the optimal ``status`` and the row duals ``y`` (HiGHS's
+    convention: the reduced costs are c - A^T y) are meaningful only when code is OPTIMAL. B^{-1}, the point and the reduced costs are updated by each pivot (one pass over
     the matrix per pivot) and recomputed from scratch every REFRESH pivots (see the module
     docstring for when optimality is accepted)."""
     nr, nv = A.shape
@@ -139,19 +139,19 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
     d = np.zeros(total)
     basic = np.empty(nr, np.int64)
     if st.size != total:
-        return BAD_BASIS, x[:nv].copy(), st, 0
+        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
     count = 0
     for j in range(total):
         if st[j] == STATUS_BASIC:
             if count == nr:
-                return BAD_BASIS, x[:nv].copy(), st, 0
+                return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
             basic[count] = j
             count += 1
     if count != nr:
-        return BAD_BASIS, x[:nv].copy(), st, 0
+        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
     code, Binv = _refresh(At, basic, st, lo, hi, cost, x, d, tol)
     if code != OPTIMAL:
-        return code, x[:nv].copy(), st, 0
+        return code, x[:nv].copy(), st, 0, np.zeros(nr)
     pivots = 0
     since_refresh = 0
     alpha = np.zeros(total)
@@ -166,17 +166,20 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
             if infeas > worst:
                 worst, r = infeas, k
         if r < 0 and (since_refresh == 0 or _dual_feasible(st, lo, hi, d, tol)):
-            out = _certified(A, rl, ru, lb, ub, x, nv, st, pivots, tol)
+            cB = np.empty(nr)
+            for k in range(nr):
+                cB[k] = cost[basic[k]]
+            out = _certified(A, rl, ru, lb, ub, x, nv, st, pivots, tol, cB @ Binv)
             if out[0] == OPTIMAL or since_refresh == 0:
                 return out
         if r < 0 or since_refresh >= REFRESH:
             code, Binv = _refresh(At, basic, st, lo, hi, cost, x, d, tol)  # accept on fresh data
             if code != OPTIMAL:
-                return code, x[:nv].copy(), st, pivots
+                return code, x[:nv].copy(), st, pivots, np.zeros(nr)
             since_refresh = 0
             continue
         if pivots == max_iter:
-            return ITERATION_LIMIT, x[:nv].copy(), st, pivots
+            return ITERATION_LIMIT, x[:nv].copy(), st, pivots, np.zeros(nr)
         rho = Binv[r].copy()
         leaving = basic[r]
         rise = x[leaving] < lo[leaving]  # x_r must rise to its lower bound (else fall to its upper)
@@ -197,7 +200,7 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
             move[j] = want
             theta_max = min(theta_max, (max(d[j] * want, 0.0) + 0.5 * tol) / abs(a))
         if theta_max == np.inf:
-            return NO_ENTERING, x[:nv].copy(), st, pivots
+            return NO_ENTERING, x[:nv].copy(), st, pivots, np.zeros(nr)
         # pass 2: among the columns within that step, the largest pivot
         q = -1
         for j in range(total):
@@ -248,9 +251,9 @@ def _dual_feasible(st: np.ndarray, lo: np.ndarray, hi: np.ndarray, d: np.ndarray
 
 
 @njit(cache=True)
-def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol):
+def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
     """OPTIMAL with the point if v = x[:nv] satisfies its bounds and rows within tol (in
-    double precision, from v alone); RESIDUAL otherwise."""
+    double precision, from v alone); RESIDUAL otherwise. ``y``: the row duals, passed on."""
     v = x[:nv].copy()
     viol = 0.0
     for j in range(nv):
@@ -258,7 +261,7 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol):
     act = A @ v
     for i in range(act.size):
         viol = max(viol, rl[i] - act[i], act[i] - ru[i])
-    return (OPTIMAL if viol <= tol else RESIDUAL), v, st, it
+    return (OPTIMAL if viol <= tol else RESIDUAL), v, st, it, y
 
 
 @njit(cache=True)

@@ -128,13 +128,15 @@ class LPResult:
     """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
     only when optimal; ``basis`` where the solve reports it (``HighsModel.solve_warm``);
     ``certified`` if ``x`` was checked against every row and bound of the LP at MODEL_TOL
-    (the compiled path's answers), so that callers need not check the same rows again."""
+    (the compiled path's answers), so that callers need not check the same rows again;
+    ``row_dual`` the compiled path's row duals (``HighsModel.row_dual`` gives them either way)."""
 
     status: str
     x: np.ndarray | None = None
     objective: float | None = None
     basis: np.ndarray | None = None
     certified: bool = False
+    row_dual: np.ndarray | None = None
 
     @property
     def optimal(self) -> bool:
@@ -397,29 +399,38 @@ class HighsModel:
         self.sync()
         self.h.setBasis(basis)
 
-    def solve_warm(self, start) -> LPResult:
+    def solve_warm(self, start, *, want_basis: bool = False) -> LPResult:
         """Solve from the basis ``start`` (None: HiGHS's current basis), which is what an earlier
         ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
-        DENSE_MAX_ROWS rows is solved by the compiled dual simplex of ``setreps.dense_simplex``
-        (and no more rows than columns) when the start is dual feasible and by HiGHS
-        otherwise, and its bases are status arrays; a larger one goes to HiGHS, and its bases are HiGHS's own objects (no
-        conversion per solve). ``dense_counts`` counts the compiled path's outcomes by code."""
+        DENSE_MAX_ROWS rows (and no more rows than columns) is solved by the compiled dual
+        simplex of ``setreps.dense_simplex`` when the start is dual feasible and by HiGHS
+        otherwise, and its bases are status arrays; a larger one goes to HiGHS, and its bases
+        are HiGHS's own objects (no conversion per solve). The result carries its optimal basis
+        if the compiled path answered or ``want_basis`` (reading HiGHS's costs a conversion).
+        ``dense_counts`` counts the compiled path's outcomes by code."""
         if start is not None and self.dense:
-            code, x, status, _ = dual_simplex(self._cost, self.A, self.rl, self.ru, self.lb, self.ub,
-                                              start, DENSE_MAX_ITER, MODEL_TOL)
+            code, x, status, _, y = dual_simplex(self._cost, self.A, self.rl, self.ru, self.lb, self.ub,
+                                                 start, DENSE_MAX_ITER, MODEL_TOL)
             self.dense_counts[CODES[code]] += 1
             if code == OPTIMAL:
                 self._last_basis = status
-                return LPResult("optimal", x, float(self._cost @ x), basis=status, certified=True)
+                return LPResult("optimal", x, float(self._cost @ x), basis=status, certified=True, row_dual=y)
             self.set_basis_status(start)
         elif start is not None:
             self.sync()
             self.h.setBasis(start)
         res = self.solve()
-        if not res.optimal:
+        if not (res.optimal and want_basis):
             return res
         return LPResult(res.status, res.x, res.objective,
                         basis=self.basis_status() if self.dense else self.h.getBasis())
+
+    def row_dual(self, res: LPResult) -> np.ndarray:
+        """The row duals of ``res``, the last optimal solve of this model (HiGHS's convention:
+        the reduced costs are c - A^T y): the compiled path's, else HiGHS's."""
+        if res.row_dual is not None:
+            return res.row_dual
+        return np.asarray(self.h.getSolution().row_dual, float)
 
     def polish(self) -> np.ndarray | None:
         """The vertex of the last optimal basis (HiGHS's, or the compiled path's), recomputed

@@ -204,7 +204,7 @@ class LinearStepSolver:
     def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str,
                start: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The checked minimiser (None if infeasible) and its basis, solved from ``start``."""
-        res = mdl.model.solve_warm(start)
+        res = mdl.model.solve_warm(start, want_basis=True)
         if res.status == "infeasible":
             return None, None
         if not res.optimal:

@@ -34,6 +34,18 @@ def _random_lp(rng: np.random.Generator, rows: int, cols: int):
     return rng.normal(size=cols), A, rl, ru, lb, ub
 
 
+def _lagrangian_bound(c, A, rl, ru, lb, ub, y) -> float:
+    """min over the bounds of c^T x - y^T (A x - w), w in [rl, ru]: a lower bound of the LP
+    for any y (-inf where a reduced cost or a dual points at an infinite bound)."""
+    d = c - A.T @ y
+    d[np.abs(d) <= 1e-9] = 0.0
+    yy = np.where(np.abs(y) <= 1e-9, 0.0, y)
+    with np.errstate(invalid="ignore"):
+        cols = np.where(d > 0, d * lb, np.where(d < 0, d * ub, 0.0))
+        rows = np.where(yy > 0, yy * rl, np.where(yy < 0, yy * ru, 0.0))
+    return float(cols.sum() + rows.sum())
+
+
 def _feasibility(A, rl, ru, lb, ub, x) -> float:
     act = A @ x
     return float(max(np.max(rl - act), np.max(act - ru), np.max(lb - x), np.max(x - ub)))
@@ -47,23 +59,26 @@ def test_from_a_nearby_optimal_basis_it_matches_highs(seed):
     rng = np.random.default_rng(seed)
     c, A, rl, ru, lb, ub = _random_lp(rng, int(rng.integers(3, 12)), int(rng.integers(4, 25)))
     m = HighsModel(c, A, rl, ru, lb, ub, where="test LP")
-    first = m.solve_warm(None)
+    first = m.solve_warm(None, want_basis=True)
     assert first.optimal
     start = m.basis_status()  # (a tall model keeps HiGHS's own basis objects in first.basis)
     # the optimal basis of the same LP: optimal with no pivot, the same point
-    code, x, _, pivots = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
+    code, x, _, pivots, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
     assert code == ds.OPTIMAL and pivots == 0
     assert abs(c @ x - first.objective) <= 1e-8 * (1 + abs(first.objective))
     shift = rng.normal(scale=0.2 if seed % 2 else 1.0, size=A.shape[0])  # near, and far
     rows = np.arange(A.shape[0])
     m.set_row_bounds(rows, rl + shift, ru + shift)
-    code, x, status, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
+    code, x, status, _, y = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
     cold = HighsModel(c, A, rl + shift, ru + shift, lb, ub, where="test LP").solve()
     if code == ds.OPTIMAL:
         assert cold.optimal
         assert _feasibility(A, rl + shift, ru + shift, lb, ub, x) <= 1e-9
         assert abs(c @ x - cold.objective) <= 1e-7 * (1 + abs(cold.objective))
         assert np.count_nonzero(status == ds.STATUS_BASIC) == A.shape[0]
+        # the row duals certify the optimum: the Lagrangian bound at y equals c^T x
+        bound = _lagrangian_bound(c, A, rl + shift, ru + shift, lb, ub, y)
+        assert abs(bound - c @ x) <= 1e-7 * (1 + abs(cold.objective))
     else:
         assert code in (ds.NO_ENTERING, ds.NOT_DUAL_FEASIBLE, ds.ITERATION_LIMIT, ds.SINGULAR)
         if code == ds.NO_ENTERING:  # the dual ray: HiGHS finds no feasible point either
@@ -120,7 +135,7 @@ def test_polish_uses_the_basis_of_the_last_answer():
     A = np.array([[1.0, 2.0], [3.0, 1.0]])
     m = HighsModel(np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]), np.zeros(2),
                    np.full(2, 10.0), where="test LP")
-    start = m.solve_warm(None).basis
+    start = m.solve_warm(None, want_basis=True).basis
     m.set_row_bounds(np.array([0, 1]), np.full(2, -np.inf), np.array([4.0, 30.0]))
     res = m.solve_warm(start)
     assert m.dense_counts["optimal"] == 1

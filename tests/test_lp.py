@@ -57,7 +57,7 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     optimum = {}
     for key, rhs in ((0.0, (4.0, 6.0)), (1.0, (4.0, 30.0))):  # two LPs with different optimal bases
         m.set_row_bounds(rows, np.full(2, -np.inf), np.array(rhs))
-        res = m.solve_warm(None)
+        res = m.solve_warm(None, want_basis=True)
         optimum[key] = res.objective
         memory.store(np.array([key]), res.basis)
     assert not np.array_equal(memory.recall(np.array([0.1])), memory.recall(np.array([0.9])))
@@ -67,7 +67,7 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     assert dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)[3] > 0
     # ... and none from the recalled basis of the nearest key
     start = memory.recall(np.array([0.1]))
-    code, x, _, pivots = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)
+    code, x, _, pivots, _ = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)
     assert code == OPTIMAL and pivots == 0
     res = m.solve_warm(start)
     assert abs(res.objective - optimum[0.0]) <= 1e-12
