@@ -161,7 +161,7 @@ def replay_data(steps: int = STEPS, study: str = "dubins") -> Replay:
     sets = [backend.from_box(problem.tubes.state_box(problem.N))]
     records = []
     for k in range(problem.N - 1, problem.N - 1 - int(steps), -1):
-        _, rset, _, wb, radii, _, _ = optimized_boxes(backend, problem, k, sets[-1], factors)
+        _, rset, _, wb, radii, *_ = optimized_boxes(backend, problem, k, sets[-1], factors)
         sets.append(backend.reduce(rset))
         records.append(ReplayStep(k, radii[:n], radii[n:], np.asarray(wb, float)))
     return Replay(problem, backend, records, sets)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from itertools import product
 
 import numpy as np
+from scipy import sparse
 from scipy.spatial import ConvexHull, QhullError
 
 from .backend import LinearEncoding
@@ -80,26 +81,20 @@ def exact_inscribed_radius(enc: LinearEncoding, x: np.ndarray, *, symmetric: boo
         signs = signs[signs[:, 0] > 0]
     V = len(signs)
     nv = 1 + V * q
-    eq_rows, eq_rhs, ub_rows, ub_rhs = [], [], [], []
-    for j, sigma in enumerate(signs):
-        block = slice(1 + j * q, 1 + (j + 1) * q)
-        if enc.e.size:
-            row = np.zeros((Ex.shape[0], nv))
-            row[:, 0] = Ex @ sigma
-            row[:, block] = El
-            eq_rows.append(row)
-            eq_rhs.append(enc.e - Ex @ x)
-        if enc.p0.size:
-            row = np.zeros((Px.shape[0], nv))
-            row[:, 0] = Px @ sigma
-            row[:, block] = Pl
-            ub_rows.append(row)
-            ub_rhs.append(enc.p0 + enc.p1 - Px @ x)
+
+    def rows(X: np.ndarray, L: np.ndarray):
+        """[X sigma_j, 0 .. L .. 0] for every vertex j: block diagonal, so sparse (a CZ with
+        hundreds of factors would make the dense matrix hundreds of MB)."""
+        return sparse.hstack([sparse.csc_matrix((signs @ X.T).reshape(-1, 1)),
+                              sparse.block_diag([sparse.csc_matrix(L)] * V)], format="csc")
+
+    A_eq = rows(Ex, El) if enc.e.size else None
+    b_eq = np.tile(enc.e - Ex @ x, V) if enc.e.size else None
+    A_ub = rows(Px, Pl) if enc.p0.size else None
+    b_ub = np.tile(enc.p0 + enc.p1 - Px @ x, V) if enc.p0.size else None
     cost = np.zeros(nv)
     cost[0] = -1.0
-    res = solve_lp(cost,
-                   np.vstack(ub_rows) if ub_rows else None, np.concatenate(ub_rhs) if ub_rhs else None,
-                   np.vstack(eq_rows) if eq_rows else None, np.concatenate(eq_rhs) if eq_rhs else None,
+    res = solve_lp(cost, A_ub, b_ub, A_eq, b_eq,
                    lb=np.r_[0.0, np.full(V * q, -np.inf)], ub=np.inf, where="inscribed box LP")
     if res.status == "infeasible":
         return 0.0

@@ -25,6 +25,7 @@ from typing import Iterator
 
 import highspy
 import numpy as np
+from scipy import sparse
 
 from .dense_simplex import CODES, OPTIMAL, dual_simplex, nearest_row
 from .errors import SolverError
@@ -143,11 +144,18 @@ class LPResult:
         return self.status == "optimal"
 
 
+def _matrix(A, nv: int):
+    """A as a float array, or as given if it is a scipy.sparse matrix; (0, nv) if None."""
+    if A is None:
+        return np.zeros((0, nv))
+    return A if sparse.issparse(A) else np.asarray(A, float)
+
+
 def _stack(cost: np.ndarray, A_ub, b_ub, A_eq, b_eq):
     nv = cost.size
-    A_ub = np.zeros((0, nv)) if A_ub is None else np.asarray(A_ub, float)
+    A_ub = _matrix(A_ub, nv)
     b_ub = np.zeros(0) if b_ub is None else np.asarray(b_ub, float)
-    A_eq = np.zeros((0, nv)) if A_eq is None else np.asarray(A_eq, float)
+    A_eq = _matrix(A_eq, nv)
     b_eq = np.zeros(0) if b_eq is None else np.asarray(b_eq, float)
     return A_ub, b_ub, A_eq, b_eq
 
@@ -176,7 +184,8 @@ def solve_lp(
     *,
     where: str = "LP",
 ) -> LPResult:
-    """min cost^T x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub (dense data)."""
+    """min cost^T x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub (dense arrays, or
+    scipy.sparse matrices for large structured LPs)."""
     cost = np.asarray(cost, dtype=float)
     nv = cost.size
     A_ub, b_ub, A_eq, b_eq = _stack(cost, A_ub, b_ub, A_eq, b_eq)
@@ -230,10 +239,15 @@ def _pass(h: highspy.Highs, cost, lb, ub, row_lower, row_upper, start, index, va
 
 def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
     h = _one_shot_highs()
-    A = np.vstack([A_ub, A_eq])
     rl = np.r_[np.full(b_ub.size, -INF), b_eq]
     ru = np.r_[b_ub, b_eq]
-    _pass(h, cost, lb, ub, rl, ru, *dense_to_csc(A))
+    if sparse.issparse(A_ub) or sparse.issparse(A_eq):
+        A = sparse.vstack([A_ub, A_eq], format="csc")
+        A.sum_duplicates()
+        csc = (A.indptr, A.indices, A.data)
+    else:
+        csc = dense_to_csc(np.vstack([A_ub, A_eq]))
+    _pass(h, cost, lb, ub, rl, ru, *csc)
     return _run(h, where, cost.size)
 
 

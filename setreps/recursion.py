@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import OrderedDict
+from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -25,13 +27,15 @@ import numpy as np
 
 from .backend import SetBackend, check_contract
 from .boxes import Box
-from .errors import EmptyBackwardSetError, ShapeError, StudyFileError
+from .errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError
 from .problem import TrackingProblem
 
 #: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block.
 CANDIDATE_BLOCK = 64
 #: Entries of the Hessian bounds H_bar (float64) one batched interval evaluation may hold.
 PREFETCH_ENTRIES = 2**21
+#: Controller targets Phi_k a ``ControllerTargets`` keeps computed (rollouts advance in lockstep).
+TARGET_CACHE = 8
 
 
 @dataclass(frozen=True)
@@ -68,17 +72,58 @@ class StepRecord:
     complexity: dict[str, int]
     complexity_unreduced: dict[str, int]
     seconds: float
+    final: bool = False  # Phi_k came from the backend's final (refined) difference
+
+
+class ControllerTargets(SequenceABC):
+    """Phi_k = Lambda_{k+1} minus W(T_x,k, T_u,k) for k = 0..N-1, the targets of eq. (15),
+    computed when first asked for: the same operator call Algorithm 1 made (the difference of
+    the reduced Lambda_{k+1} by the recorded w_bar, final or not as recorded), so the same set.
+    The last TARGET_CACHE are kept. Keeping all would double the chain's memory (98 MB more
+    for the unreduced Dubins CZ chain). An entry can be replaced (``phi[k] = S``, e.g. a test
+    that breaks a target on purpose)."""
+
+    def __init__(self, backend: SetBackend, sets: list[Any], steps: list[StepRecord]) -> None:
+        self.backend, self.sets, self.steps = backend, sets, steps
+        self._cache: OrderedDict[int, Any] = OrderedDict()
+        self._replaced: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def __getitem__(self, k):  # type: ignore[override]
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        k = int(k) + (len(self) if int(k) < 0 else 0)
+        if not 0 <= k < len(self):
+            raise IndexError(f"controller target Phi_{k}: k outside [0, {len(self) - 1}]")
+        if k in self._replaced:
+            return self._replaced[k]
+        if k not in self._cache:
+            rec = self.steps[k]
+            phi = self.backend.difference(self.sets[k + 1])(rec.w_bar, final=rec.final)
+            if phi is None:
+                raise ContractError(f"{self.backend.name}: the difference of Lambda_{k + 1} by the recorded "
+                                    f"w_bar is empty now, but it was not in the recursion (not deterministic)")
+            self._cache[k] = phi
+            if len(self._cache) > TARGET_CACHE:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(k)
+        return self._cache[k]
+
+    def __setitem__(self, k: int, value: Any) -> None:
+        self._replaced[int(k)] = value
 
 
 @dataclass
 class BackwardResult:
     """Lambda_0..Lambda_N, with per-step records; ``phi[k]`` = Lambda_{k+1} minus W(T_x,k, T_u,k)
-    (the target set of the controller of eq. 15)."""
+    (the target set of the controller of eq. 15: ``ControllerTargets``, or a list)."""
 
     backend: SetBackend
     problem: TrackingProblem
     sets: list[Any]
-    phi: list[Any]
+    phi: Sequence[Any]
     steps: list[StepRecord]
     seconds: float
     meta: dict[str, Any] = field(default_factory=dict)
@@ -205,7 +250,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     shared across steps by ``backward_recursion``); backend.difference(Lambda_{k+1}) is
     prepared once for all candidates.
 
-    Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size).
+    Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
+    whether R_k and Phi come from the final refinement).
     """
     n = problem.system.n
     if errors is None:
@@ -238,12 +284,13 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "
             f"(backend {backend.name!r}, {evaluated} candidates tried; the linearization error "
             "and disturbance exceed what Lambda_{k+1} can absorb)", step=k)
+    final = False
     if backend.refines_final:
         refined, refined_phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb, final=True)
         if refined is not None:
-            rset, phi = refined, refined_phi
+            rset, phi, final = refined, refined_phi, True
     # a copy: a view would keep all error boxes of the step alive
-    return i, rset, phi, wb.copy(), radii, evaluated, m
+    return i, rset, phi, wb.copy(), radii, evaluated, m, final
 
 
 def backward_recursion(problem: TrackingProblem, backend: SetBackend,
@@ -257,7 +304,6 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
     factors = options.factors(n + problem.system.m)
     N = problem.N
     sets: list[Any] = [None] * (N + 1)
-    phi: list[Any] = [None] * N
     steps: list[StepRecord] = [None] * N  # type: ignore[list-item]
     sets[N] = backend.from_box(problem.tubes.state_box(N))
     show = options.progress if options.progress is not None else sys.stderr.isatty()
@@ -270,14 +316,15 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
     errors = CandidateErrorBoxes(problem, factors)
     for k in iterator:
         t0 = time.perf_counter()
-        i, rset, phi_k, wb, radii, evaluated, size = optimized_boxes(backend, problem, k, sets[k + 1],
-                                                                     factors, errors)
+        i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(backend, problem, k, sets[k + 1],
+                                                                       factors, errors)
         errors.release(k)
         reduced = backend.reduce(rset)
-        sets[k], phi[k] = reduced, phi_k
+        sets[k] = reduced
         steps[k] = StepRecord(
             k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,
             size=float(size),
             complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
-            seconds=time.perf_counter() - t0)
-    return BackwardResult(backend, problem, sets, phi, steps, time.perf_counter() - start)
+            seconds=time.perf_counter() - t0, final=final)
+    return BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
+                          time.perf_counter() - start)

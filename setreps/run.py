@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import platform
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -211,20 +212,30 @@ def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
 
 def save_sets(result: BackwardResult, path: Path) -> None:
     """Every Lambda_k as the backend's arrays, keyed ``k{k}_{name}``, the eq. (15) targets Phi_k
-    (``phi{k}_{name}``) and the chosen boxes."""
-    arrays: dict[str, np.ndarray] = {}
-    for k, s in enumerate(result.sets):
-        for key, value in result.backend.to_arrays(s).items():
-            arrays[f"k{k}_{key}"] = np.asarray(value)
-    for k, s in enumerate(result.phi):  # the controller targets of eq. (15)
-        for key, value in result.backend.to_arrays(s).items():
-            arrays[f"phi{k}_{key}"] = np.asarray(value)
-    arrays["rx"] = result.rx()
-    arrays["ru"] = result.ru()
-    arrays["w_bar"] = result.w_bar()
-    arrays["x_nominal"] = result.problem.traj.x
-    arrays["u_nominal"] = result.problem.traj.u
-    np.savez_compressed(path, backend=np.array(result.backend.name), N=np.array(result.N), **arrays)
+    (``phi{k}_{name}``) and the chosen boxes, in an ``np.load``-able .npz written one array at
+    a time (the targets are computed on demand, ``ControllerTargets``: they never all exist
+    at once)."""
+    be = result.backend
+
+    def arrays():
+        yield "backend", np.array(be.name)
+        yield "N", np.array(result.N)
+        for k, s in enumerate(result.sets):
+            for key, value in be.to_arrays(s).items():
+                yield f"k{k}_{key}", value
+        for k in range(result.N):  # the controller targets of eq. (15)
+            for key, value in be.to_arrays(result.phi[k]).items():
+                yield f"phi{k}_{key}", value
+        yield "rx", result.rx()
+        yield "ru", result.ru()
+        yield "w_bar", result.w_bar()
+        yield "x_nominal", result.problem.traj.x
+        yield "u_nominal", result.problem.traj.u
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        for key, value in arrays():
+            with zf.open(f"{key}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asarray(value), allow_pickle=False)
 
 
 def redraw_figure(run_dir: str | Path, path: str | Path, title: str | None = None):

@@ -521,7 +521,7 @@ def inner_and_exact_tail(backend, problem, steps: int):
     out = [(N, inner, exact)]
     for k in range(N - 1, N - 1 - steps, -1):
         try:
-            _, rset, _, wb, radii, _, _ = optimized_boxes(backend, problem, k, inner, factors)
+            _, rset, _, wb, radii, *_ = optimized_boxes(backend, problem, k, inner, factors)
         except EmptyBackwardSetError:
             break
         inner = backend.reduce(rset)
@@ -613,7 +613,7 @@ def test_quadrotor_capped_steps_stay_inner_and_within_budget():
     S = be.from_box(prob.tubes.state_box(prob.N))
     with address_space_cap(6 * 2**30):
         for k in range(prob.N - 1, -1, -1):
-            _, R, _, _, _, _, _ = optimized_boxes(be, prob, k, S, factors)
+            _, R, *_ = optimized_boxes(be, prob, k, S, factors)
             S = be.reduce(R)
             assert S.vrep.facets <= 24
             assert inside(R, S.vertices, 1e-9).all()

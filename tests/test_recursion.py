@@ -68,7 +68,7 @@ def test_algorithm1_keeps_a_running_maximum(ext_problem):
     be = Scripted(epsilon=0.1)
     factors = OPTS.factors(5)
     lam = be.from_box(ext_problem.tubes.state_box(ext_problem.N))
-    i, *_rest, evaluated, size = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
+    i, *_rest, evaluated, size, _final = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
     assert (i, evaluated, size) == (3, 5, 3.0)
 
 
@@ -146,3 +146,21 @@ def test_prefetched_and_per_step_algorithm1_agree(ext_problem):
     assert i1 == i2
     np.testing.assert_allclose(w1, w2, rtol=1e-14, atol=0)
     np.testing.assert_allclose(r1.G, r2.G, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("difference", ["lemma6", "lp"])
+def test_controller_targets_are_the_sets_algorithm1_computed(ext_problem, difference):
+    """phi[k] is recomputed on demand (ControllerTargets): it must be the very set Algorithm 1
+    built R_k from, the refined one where the backend refines its final choice."""
+    be = ZonotopeBackend(epsilon=0.1, order=30, difference=difference)
+    result = backward_recursion(ext_problem, be, OPTS)
+    factors = OPTS.factors(ext_problem.system.n + ext_problem.system.m)
+    for k in (0, 17, result.N - 1):
+        _, _, phi, *_, final = optimized_boxes(be, ext_problem, k, result.sets[k + 1], factors)
+        assert final == result.steps[k].final == be.refines_final
+        target = result.phi[k]
+        np.testing.assert_array_equal(target.c, phi.c)
+        np.testing.assert_array_equal(target.G, phi.G)
+    assert len(result.phi) == result.N and result.phi[-1] is result.phi[result.N - 1]
+    with pytest.raises(IndexError):
+        result.phi[result.N]
