@@ -124,8 +124,9 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
     """(code, v, status, pivots, y): the bounded dual simplex from ``status`` (see module
     docstring). ``tol`` is the primal and dual feasibility tolerance (absolute: the callers'
     rows are normalized). ``v``, the optimal ``status`` and the row duals ``y`` (HiGHS's
-    convention: the reduced costs are c - A^T y) are meaningful only when code is OPTIMAL. B^{-1}, the point and the reduced costs are updated by each pivot (one pass over
-    the matrix per pivot) and recomputed from scratch every REFRESH pivots (see the module
+    convention: the reduced costs are c - A^T y) are meaningful only when code is OPTIMAL.
+    B^{-1}, the point and the reduced costs are updated by each pivot (one pass over the
+    matrix per pivot) and recomputed from scratch every REFRESH pivots (see the module
     docstring for when optimality is accepted)."""
     nr, nv = A.shape
     At = np.ascontiguousarray(A.T)
