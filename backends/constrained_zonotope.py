@@ -709,7 +709,6 @@ class _HullModels:
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)
-        self._fresh = True
         self._starts: dict[HighsModel, object] = {}  # each model's last optimal basis
 
     def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True):
@@ -731,12 +730,13 @@ class _HullModels:
             for sign, model in zip(self.signs, models):
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
-                if self._fresh and first is not None:
-                    # same rows and bounds, another objective: start from the first model's
-                    # optimal basis (primal feasible) instead of a cold start
-                    model.h.setBasis(first.h.getBasis())
-                # from the model's own last basis (only bounds changed: still dual feasible)
-                res = solve_model(model, self._starts.get(model), want_basis=True)
+                # from the model's own last basis (only bounds changed: still dual feasible);
+                # on its first solve, from the first model's of this call (same rows and
+                # bounds, another objective: primal feasible) instead of a cold start
+                start = self._starts.get(model)
+                if start is None and first is not None:
+                    start = self._starts[first]
+                res = solve_model(model, start, want_basis=True)
                 if res.status == "infeasible":
                     return None
                 if not res.optimal:
@@ -752,8 +752,6 @@ class _HullModels:
             hi[i] = vals[0]
             lo[i] = -vals[0] if self.symmetric else -vals[1]
             reach[i] = min(r[i], max(bounds))
-        if first is not None:
-            self._fresh = False
         return lo, hi, reach
 
     def _certificate(self, model: HighsModel, res: LPResult, g: np.ndarray, ub: np.ndarray,

@@ -190,25 +190,25 @@ def load_run(run_dir: str | Path) -> LoadedRun:
 
 def run_controller(run: LoadedRun):
     """The run's controller (eq. 15 or the relaxation of its study), rebuilt from the loaded
-    sets: a ``BackwardResult`` with the saved boxes; phi_k = Lambda_{k+1} minus W(T_x,k, T_u,k)
-    is re-derived with the backend's difference, as the recursion's last evaluation did."""
+    sets: a ``BackwardResult`` with the saved boxes, whose targets phi_k = Lambda_{k+1} minus
+    W(T_x,k, T_u,k) are re-derived on demand with the backend's difference, as the recursion's
+    last evaluation did (``ControllerTargets``). Each is checked non-empty here first."""
     from .controller import TrackingController
     from .problem import prepare_problem
-    from .recursion import BackwardResult, StepRecord
+    from .recursion import BackwardResult, ControllerTargets, StepRecord
 
     study, be = run.study, run.backend
     problem = prepare_problem(study.system, study.spec, run.traj, float(study.backward["alpha"]))
-    phi, steps = [], []
-    for k in range(run.N):
-        p = be.difference(run.sets[k + 1])(run.w_bar[k], final=be.refines_final)
-        if p is None:
+    sets = list(run.sets)
+    steps = [StepRecord(k=k, candidate=-1, candidates_evaluated=0, rx=run.rx[k], ru=run.ru[k],
+                        w_bar=run.w_bar[k], size=float("nan"), complexity={}, complexity_unreduced={},
+                        seconds=0.0, final=be.refines_final) for k in range(run.N)]
+    for k, rec in enumerate(steps):
+        if be.difference(sets[k + 1])(rec.w_bar, final=rec.final) is None:
             raise InputError(f"certify: Lambda_{k + 1} minus W(T_x,{k}, T_u,{k}) is empty; the saved "
                              "chain cannot come from Theorem 8")
-        phi.append(p)
-        steps.append(StepRecord(k=k, candidate=-1, candidates_evaluated=0, rx=run.rx[k], ru=run.ru[k],
-                                w_bar=run.w_bar[k], size=float("nan"),
-                                complexity={}, complexity_unreduced={}, seconds=0.0))
-    result = BackwardResult(be, problem, list(run.sets), phi, steps, 0.0, {"loaded_from": str(run.run_dir)})
+    result = BackwardResult(be, problem, sets, ControllerTargets(be, sets, steps), steps, 0.0,
+                            {"loaded_from": str(run.run_dir)})
     ctl = study.controller
     return TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
 

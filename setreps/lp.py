@@ -135,7 +135,7 @@ class LPResult:
     status: str
     x: np.ndarray | None = None
     objective: float | None = None
-    basis: np.ndarray | None = None
+    basis: object | None = None  # a status array (dense models) or a highspy.HighsBasis
     certified: bool = False
     row_dual: np.ndarray | None = None
 
@@ -452,10 +452,7 @@ class HighsModel:
         basic columns from the square system of those rows (HiGHS's own point can miss
         ill-scaled rows by more than its tolerance). None if the basis does not give a square
         non-singular system."""
-        if self._last_basis is None:
-            status = self.basis_status()
-        else:
-            status = self._last_basis
+        status = self.basis_status() if self._last_basis is None else self._last_basis
         cs, rs = status[:self.ncols].astype(int), status[self.ncols:].astype(int)
         basic = cs == 1
         x = np.where(cs == 2, self.ub, np.where(cs == 0, self.lb, 0.0))

@@ -202,7 +202,7 @@ class LinearStepSolver:
                 "lb": m.lb.copy(), "ub": m.ub.copy()}
 
     def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str,
-               start: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
+               start: object | None = None) -> tuple[np.ndarray | None, object | None]:
         """The checked minimiser (None if infeasible) and its basis, solved from ``start``."""
         res = mdl.model.solve_warm(start, want_basis=True)
         if res.status == "infeasible":
