@@ -8,12 +8,16 @@ in HiGHS's encoding (``STATUS_*``), so a basis moves freely between HiGHS and th
 The kernel is a fast path, never the last word. It starts from a given basis that must be
 dual feasible (the optimal basis of a nearby LP with the same costs: the controller LP of the
 nearest state solved before at the same step, ``setreps.lp.BasisMemory``), runs at most
-``max_iter`` pivots of the bounded dual simplex (leaving row: largest primal infeasibility;
-entering column: Harris's two-pass ratio test), and answers only "optimal": a start that is
-not dual feasible, a singular basis, a row with no entering candidate (the LP may be
-infeasible) or the pivot limit return their code and the caller asks HiGHS. The LPs have
-tens of rows, so B^{-1} is kept dense and updated by each pivot (recomputed every REFRESH
-pivots); the optimal point is returned only after its primal feasibility is checked here on
+``max_iter`` pivots of the bounded dual simplex (leaving row: dual steepest edge, with the
+exact weights ||e_r^T B^{-1}||^2 of the explicit inverse; entering column: Harris's two-pass
+ratio test), and answers only "optimal": a start that is not dual feasible, a singular basis,
+a row with no entering candidate (the LP may be infeasible) or the pivot limit return their
+code and the caller asks HiGHS. The LPs have tens of rows, so B^{-1} is kept dense and
+updated by each pivot (recomputed every REFRESH updates). The inverse of the optimal basis is
+returned with it, so that the next solve from that basis skips the O(m^3) inversion (the
+largest cost of a call that needs few pivots): columns of A changed in between (the
+controller's input columns, which depend on x) are put back by column replacements, and the
+inverse is used only after it solves the basis's two systems to INVERSE_TOL. The optimal point is returned only after its primal feasibility is checked here on
 the point itself (A v against the row and column bounds, in double precision) and its dual
 feasibility on the reduced costs (recomputed from a fresh inverse if the point fails). The
 callers check the point against their constraints again.
@@ -38,12 +42,15 @@ INVERSE_TOL = 1e-9
 REFRESH = 64
 #: Smallest |alpha_rj| accepted as a pivot in the ratio test.
 PIVOT_TOL = 1e-9
+#: ``dual_simplex`` arguments for a start without a stored inverse, and no changed columns.
+NO_INVERSE = np.zeros((0, 0))
+NO_COLUMNS = np.zeros(0, np.int64)
 
 
 @njit(cache=True)
 def _inverse(B: np.ndarray) -> tuple[bool, np.ndarray]:
     """(ok, B^{-1}) by LAPACK; not ok if B is singular (its accuracy is checked by the
-    residuals of the solutions computed with it, in ``_refresh``)."""
+    residuals of the solutions computed with it, in ``_point_and_duals``)."""
     n = B.shape[0]
     try:
         Binv = np.linalg.inv(B)
@@ -53,83 +60,136 @@ def _inverse(B: np.ndarray) -> tuple[bool, np.ndarray]:
 
 
 @njit(cache=True)
-def _accurate(B: np.ndarray, z: np.ndarray, b: np.ndarray) -> bool:
-    """|B z - b| <= INVERSE_TOL (1 + |b|) entrywise, in the max norm."""
-    return bool(np.abs(B @ z - b).max() <= INVERSE_TOL * (1.0 + np.abs(b).max())) if b.size else True
-
-
-@njit(cache=True)
-def _basis_matrix(At: np.ndarray, basic: np.ndarray) -> np.ndarray:
+def _basis_matrix(A: np.ndarray, basic: np.ndarray) -> np.ndarray:
     """The columns ``basic`` of K = [A, -I]."""
-    nv, nr = At.shape
+    nr, nv = A.shape
     B = np.zeros((nr, nr))
     for k in range(nr):
         j = basic[k]
         if j < nv:
-            B[:, k] = At[j]
+            B[:, k] = A[:, j]
         else:
             B[j - nv, k] = -1.0
     return B
 
 
 @njit(cache=True)
-def _refresh(At, basic, st, lo, hi, cost, x, d, tol):
+def _refresh(A, basic, st, lo, hi, cost, x, d, tol):
     """A fresh B^{-1}, the basic solution x and the reduced costs d of the basis, in place;
     the code is OPTIMAL if the basis is dual feasible (fixed variables may have any sign)."""
-    nv, nr = At.shape
-    total = nv + nr
-    B = _basis_matrix(At, basic)
+    B = _basis_matrix(A, basic)
     ok, Binv = _inverse(B)
     if not ok:
         return SINGULAR, Binv
-    rhs = np.zeros(nr)  # x_B = -B^{-1} N x_N
-    for j in range(total):
+    return _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol), Binv
+
+
+@njit(cache=True)
+def _resume(A, basic, st, lo, hi, cost, x, d, tol, Binv0, age, volatile):
+    """(code, B^{-1}, age) as ``_refresh`` gives them, from ``Binv0``: the inverse of this
+    basis after ``age`` product-form updates, when the columns ``volatile`` of A may have held
+    other values. Each basic volatile column is put back in place by a column replacement
+    (the product-form update of a pivot, B^{-1} <- E B^{-1}), and the inverse is accepted only
+    if it solves both systems of the basis to INVERSE_TOL. It is recomputed (age 0) if it has
+    no rows, if it would be older than REFRESH updates, if a replacement is near singular or
+    if it fails that check."""
+    nr = basic.size
+    if Binv0.shape[0] != nr or Binv0.shape[1] != nr or age + volatile.size > REFRESH:
+        code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
+        return code, Binv, 0
+    Binv = Binv0.copy()
+    for j in volatile:
+        if st[j] != STATUS_BASIC:
+            continue
+        k = 0
+        while basic[k] != j:
+            k += 1
+        w = Binv @ np.ascontiguousarray(A[:, j])
+        if abs(w[k]) <= PIVOT_TOL * max(1.0, np.abs(w).max()):
+            code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
+            return code, Binv, 0
+        _replace(Binv, w, k)
+        age += 1
+    code = _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol)
+    if code == SINGULAR:
+        code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
+        return code, Binv, 0
+    return code, Binv, age
+
+
+@njit(cache=True)
+def _replace(Binv: np.ndarray, w: np.ndarray, r: int) -> None:
+    """B^{-1} <- E B^{-1} in place, for B with its column r replaced by a column a whose
+    w = B^{-1} a (the product-form update of a pivot on w[r])."""
+    nr = w.size
+    for col in range(nr):
+        Binv[r, col] /= w[r]
+    for i in range(nr):
+        if i != r and w[i] != 0.0:
+            f = w[i]
+            for col in range(nr):
+                Binv[i, col] -= f * Binv[r, col]
+
+
+@njit(cache=True)
+def _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol):
+    """The basic solution x and the reduced costs d of the basis B (columns ``basic`` of
+    [A, -I]) from its inverse Binv, in place. SINGULAR if Binv does not solve B x_B = rhs and
+    B^T y = c_B to INVERSE_TOL (checked as K x = 0 and d_B = 0, without forming B), BAD_BASIS if a nonbasic status is not at a finite bound (or
+    free at zero), else OPTIMAL or NOT_DUAL_FEASIBLE by the signs of d."""
+    nr, nv = A.shape
+    total = nv + nr
+    for j in range(total):  # x_N: at their bounds (or free at zero)
         s = st[j]
         if s == STATUS_BASIC:
-            continue
-        if s == STATUS_LOWER:
+            x[j] = 0.0
+        elif s == STATUS_LOWER:
             x[j] = lo[j]
         elif s == STATUS_UPPER:
             x[j] = hi[j]
         elif s == STATUS_ZERO and lo[j] == -np.inf and hi[j] == np.inf:
             x[j] = 0.0
         else:
-            return BAD_BASIS, Binv
+            return BAD_BASIS
         if not np.isfinite(x[j]):
-            return BAD_BASIS, Binv
-        if x[j] != 0.0:
-            if j < nv:
-                for i in range(nr):
-                    rhs[i] -= At[j, i] * x[j]
-            else:
-                rhs[j - nv] += x[j]
+            return BAD_BASIS
+    rhs = x[nv:] - A @ x[:nv]  # x_B = -B^{-1} N x_N, K = [A, -I]
     xB = Binv @ rhs
     cB = np.empty(nr)
     for k in range(nr):
         x[basic[k]] = xB[k]
         cB[k] = cost[basic[k]]
     y = cB @ Binv  # B^T y = c_B
-    if not (_accurate(B, xB, rhs) and _accurate(B.T.copy(), y, cB)):
-        return SINGULAR, Binv
-    d[:nv] = cost[:nv] - At @ y  # d_j = c_j - K_j^T y
+    d[:nv] = cost[:nv] - y @ A  # d_j = c_j - K_j^T y
     d[nv:] = y
+    # the residuals of both systems: K x = 0 (B x_B = rhs), and d_B = c_B - B^T y = 0
+    scale = 1.0 + np.abs(rhs).max() if nr else 1.0
+    if np.abs(A @ x[:nv] - x[nv:]).max() > INVERSE_TOL * scale:
+        return SINGULAR
+    scale = 1.0 + np.abs(cB).max() if nr else 1.0
     for k in range(nr):
+        if abs(d[basic[k]]) > INVERSE_TOL * scale:
+            return SINGULAR
         d[basic[k]] = 0.0
-    return (OPTIMAL if _dual_feasible(st, lo, hi, d, tol) else NOT_DUAL_FEASIBLE), Binv
+    return OPTIMAL if _dual_feasible(st, lo, hi, d, tol) else NOT_DUAL_FEASIBLE
 
 
 @njit(cache=True)
 def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, lb: np.ndarray,
-                 ub: np.ndarray, status: np.ndarray, max_iter: int, tol: float):
-    """(code, v, status, pivots, y): the bounded dual simplex from ``status`` (see module
-    docstring). ``tol`` is the primal and dual feasibility tolerance (absolute: the callers'
-    rows are normalized). ``v``, the optimal ``status`` and the row duals ``y`` (HiGHS's
-    convention: the reduced costs are c - A^T y) are meaningful only when code is OPTIMAL.
-    B^{-1}, the point and the reduced costs are updated by each pivot (one pass over the
-    matrix per pivot) and recomputed from scratch every REFRESH pivots (see the module
-    docstring for when optimality is accepted)."""
+                 ub: np.ndarray, status: np.ndarray, max_iter: int, tol: float, inverse: np.ndarray,
+                 age: int, volatile: np.ndarray):
+    """(code, v, status, pivots, y, inverse, age): the bounded dual simplex from ``status``
+    (see module docstring). ``tol`` is the primal and dual feasibility tolerance (absolute:
+    the callers' rows are normalized). ``inverse`` is B^{-1} of the start (what an earlier
+    call returned for it, ``age`` updates old; no rows: none) and ``volatile`` lists the
+    columns of A that may have changed since (see ``_resume``). ``v``, the optimal ``status``,
+    the row duals ``y`` (HiGHS's convention: the reduced costs are c - A^T y) and the optimal
+    basis's inverse and its age are meaningful only when code is OPTIMAL. B^{-1}, the point
+    and the reduced costs are updated by each pivot (one pass over the matrix per pivot) and
+    recomputed from scratch every REFRESH updates (see the module docstring for when
+    optimality is accepted)."""
     nr, nv = A.shape
-    At = np.ascontiguousarray(A.T)
+    A = np.ascontiguousarray(A)
     total = nv + nr
     lo = np.concatenate((lb, rl))
     hi = np.concatenate((ub, ru))
@@ -139,75 +199,63 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
     x = np.zeros(total)
     d = np.zeros(total)
     basic = np.empty(nr, np.int64)
+    none = np.zeros((0, 0))
     if st.size != total:
-        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
+        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr), none, 0
     count = 0
     for j in range(total):
         if st[j] == STATUS_BASIC:
             if count == nr:
-                return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
+                return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr), none, 0
             basic[count] = j
             count += 1
     if count != nr:
-        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr)
-    code, Binv = _refresh(At, basic, st, lo, hi, cost, x, d, tol)
+        return BAD_BASIS, x[:nv].copy(), st, 0, np.zeros(nr), none, 0
+    code, Binv, since_refresh = _resume(A, basic, st, lo, hi, cost, x, d, tol, inverse, age, volatile)
     if code != OPTIMAL:
-        return code, x[:nv].copy(), st, 0, np.zeros(nr)
+        return code, x[:nv].copy(), st, 0, np.zeros(nr), none, 0
     pivots = 0
-    since_refresh = 0
     alpha = np.zeros(total)
     move = np.zeros(total)
     while True:
-        # leaving row: the largest primal infeasibility
+        # leaving row: dual steepest edge, the largest infeas_k^2 / ||e_k^T B^{-1}||^2
         r = -1
-        worst = tol
+        worst = 0.0
         for k in range(nr):
             j = basic[k]
             infeas = max(lo[j] - x[j], x[j] - hi[j])
-            if infeas > worst:
-                worst, r = infeas, k
+            if infeas > tol:
+                weight = 0.0
+                for col in range(nr):
+                    weight += Binv[k, col] * Binv[k, col]
+                score = infeas * infeas / weight
+                if score > worst:
+                    worst, r = score, k
         if r < 0 and (since_refresh == 0 or _dual_feasible(st, lo, hi, d, tol)):
             cB = np.empty(nr)
             for k in range(nr):
                 cB[k] = cost[basic[k]]
             out = _certified(A, rl, ru, lb, ub, x, nv, st, pivots, tol, cB @ Binv)
-            if out[0] == OPTIMAL or since_refresh == 0:
-                return out
+            if out[0] == OPTIMAL or since_refresh == 0:  # B^{-1}'s rows in the order of the statuses
+                return out[0], out[1], out[2], out[3], out[4], Binv[np.argsort(basic)], since_refresh
         if r < 0 or since_refresh >= REFRESH:
-            code, Binv = _refresh(At, basic, st, lo, hi, cost, x, d, tol)  # accept on fresh data
+            code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)  # accept on fresh data
             if code != OPTIMAL:
-                return code, x[:nv].copy(), st, pivots, np.zeros(nr)
+                return code, x[:nv].copy(), st, pivots, np.zeros(nr), none, 0
             since_refresh = 0
             continue
         if pivots == max_iter:
-            return ITERATION_LIMIT, x[:nv].copy(), st, pivots, np.zeros(nr)
+            return ITERATION_LIMIT, x[:nv].copy(), st, pivots, np.zeros(nr), none, 0
         rho = Binv[r].copy()
         leaving = basic[r]
         rise = x[leaving] < lo[leaving]  # x_r must rise to its lower bound (else fall to its upper)
         bound = lo[leaving] if rise else hi[leaving]
-        # Harris pass 1: the largest dual step that keeps every reduced cost within tol/2 of its
-        # sign; x_r changes by -alpha_j per unit move of the nonbasic x_j
-        theta_max = np.inf
-        alpha[:nv] = At @ rho  # alpha_j = K_j^T rho, K = [A, -I]
+        alpha[:nv] = rho @ A  # alpha_j = K_j^T rho, K = [A, -I]
         alpha[nv:] = -rho
-        for j in range(total):
-            move[j] = 0.0
-            a = alpha[j]
-            if st[j] == STATUS_BASIC or lo[j] == hi[j] or abs(a) <= PIVOT_TOL:
-                continue
-            want = 1.0 if (a < 0.0) == rise else -1.0  # the move of x_j that helps x_r
-            if (st[j] == STATUS_LOWER and want < 0.0) or (st[j] == STATUS_UPPER and want > 0.0):
-                continue
-            move[j] = want
-            theta_max = min(theta_max, (max(d[j] * want, 0.0) + 0.5 * tol) / abs(a))
-        if theta_max == np.inf:
-            return NO_ENTERING, x[:nv].copy(), st, pivots, np.zeros(nr)
-        # pass 2: among the columns within that step, the largest pivot
-        q = -1
-        for j in range(total):
-            if move[j] != 0.0 and max(d[j] * move[j], 0.0) / abs(alpha[j]) <= theta_max:
-                if q < 0 or abs(alpha[j]) > abs(alpha[q]):
-                    q = j
+        q = _entering(alpha, st, lo, hi, d, move, rise, abs(x[leaving] - bound), tol)
+        if q < 0:
+            return NO_ENTERING, x[:nv].copy(), st, pivots, np.zeros(nr), none, 0
+        _flip(A, Binv, basic, st, lo, hi, x, move)
         # dual update: d_j -= theta alpha_j, the leaving variable's reduced cost is -theta
         theta = d[q] / alpha[q]
         for j in range(total):
@@ -215,7 +263,7 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
                 d[j] -= theta * alpha[j]
         # primal update: x_q moves by t so that x_r reaches its bound; x_B changes by -w t
         if q < nv:
-            w = Binv @ At[q]
+            w = Binv @ np.ascontiguousarray(A[:, q])
         else:
             w = -Binv[:, q - nv]
         t = (x[leaving] - bound) / w[r]
@@ -224,19 +272,83 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
         x[q] += t
         x[leaving] = bound
         d[q], d[leaving] = 0.0, -theta
-        # B^{-1} <- E B^{-1} (product-form update)
-        for col in range(nr):
-            Binv[r, col] /= w[r]
-        for i in range(nr):
-            if i != r and w[i] != 0.0:
-                f = w[i]
-                for col in range(nr):
-                    Binv[i, col] -= f * Binv[r, col]
+        _replace(Binv, w, r)
         st[leaving] = STATUS_LOWER if rise else STATUS_UPPER
         st[q] = STATUS_BASIC
         basic[r] = q
         pivots += 1
         since_refresh += 1
+
+
+@njit(cache=True)
+def _entering(alpha, st, lo, hi, d, move, rise, slope, tol) -> int:
+    """The entering column of the pivot on the leaving row whose pivot row is ``alpha``, by
+    the bound-flipping ratio test with Harris's tolerance: the breakpoints of the dual
+    objective along the ray are passed in groups (pass 1 of Harris: the largest dual step
+    that keeps the group's reduced costs within tol/2 of their sign), and a group is passed
+    whole, its boxed columns flipped to their other bound, while the slope (the leaving
+    variable's infeasibility ``slope`` less |alpha_j| (hi_j - lo_j) per passed column) stays
+    positive; in the group where it would not, the entering column is the one of largest
+    |alpha_j| (pass 2). On return move[j] is +-1 for the columns to flip, 0 elsewhere; -1 if
+    no column can enter (the LP may be infeasible)."""
+    total = st.size
+    for j in range(total):  # candidates: 2 (rising helps) or -2 (falling helps), else 0
+        move[j] = 0.0
+        a = alpha[j]
+        if st[j] == STATUS_BASIC or lo[j] == hi[j] or abs(a) <= PIVOT_TOL:
+            continue
+        want = 1.0 if (a < 0.0) == rise else -1.0  # the move of x_j that helps x_r
+        if (st[j] == STATUS_LOWER and want < 0.0) or (st[j] == STATUS_UPPER and want > 0.0):
+            continue
+        move[j] = 2.0 * want
+    while True:
+        theta_max = np.inf
+        for j in range(total):
+            if abs(move[j]) == 2.0:
+                theta_max = min(theta_max, (max(d[j] * move[j] / 2.0, 0.0) + 0.5 * tol) / abs(alpha[j]))
+        if theta_max == np.inf:
+            return -1
+        drop, q = 0.0, -1
+        for j in range(total):
+            if abs(move[j]) == 2.0 and max(d[j] * move[j] / 2.0, 0.0) / abs(alpha[j]) <= theta_max:
+                drop += abs(alpha[j]) * (hi[j] - lo[j])
+                if q < 0 or abs(alpha[j]) > abs(alpha[q]):
+                    q = j
+        if not slope - drop > tol:
+            for j in range(total):
+                move[j] = move[j] if abs(move[j]) == 1.0 else 0.0
+            return q
+        slope -= drop
+        for j in range(total):  # the group is passed: flip it
+            if abs(move[j]) == 2.0 and max(d[j] * move[j] / 2.0, 0.0) / abs(alpha[j]) <= theta_max:
+                move[j] /= 2.0
+
+
+@njit(cache=True)
+def _flip(A, Binv, basic, st, lo, hi, x, move) -> None:
+    """Move the columns with move[j] != 0 to their other bound, and the basic variables with
+    them (x_B -= B^{-1} K_j dx_j, K = [A, -I])."""
+    nr, nv = A.shape
+    shift = np.zeros(nr)
+    flipped = False
+    for j in range(st.size):
+        if move[j] == 0.0:
+            continue
+        flipped = True
+        if st[j] == STATUS_LOWER:
+            dx, st[j] = hi[j] - lo[j], STATUS_UPPER
+        else:
+            dx, st[j] = lo[j] - hi[j], STATUS_LOWER
+        x[j] += dx
+        if j < nv:
+            for i in range(nr):
+                shift[i] += A[i, j] * dx
+        else:
+            shift[j - nv] -= dx
+    if flipped:
+        dxB = Binv @ shift
+        for k in range(nr):
+            x[basic[k]] -= dxB[k]
 
 
 @njit(cache=True)

@@ -27,7 +27,7 @@ import highspy
 import numpy as np
 from scipy import sparse
 
-from .dense_simplex import CODES, OPTIMAL, dual_simplex, nearest_row
+from .dense_simplex import CODES, NO_INVERSE, OPTIMAL, dual_simplex, nearest_row
 from .errors import SolverError
 
 #: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
@@ -125,6 +125,22 @@ def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
+class DenseBasis:
+    """An optimal basis of the compiled path (``HighsModel.solve_warm``): the status array
+    (``dense_simplex.STATUS_*``, columns then rows), and B^{-1} with its age in product-form
+    updates, valid for the model ``owner`` (another model's inverse is not used)."""
+
+    status: np.ndarray
+    inverse: np.ndarray
+    age: int
+    owner: object
+
+    @property
+    def nbytes(self) -> int:
+        return self.status.nbytes + self.inverse.nbytes
+
+
+@dataclass(frozen=True)
 class LPResult:
     """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
     only when optimal; ``basis`` where the solve reports it (``HighsModel.solve_warm``);
@@ -135,7 +151,7 @@ class LPResult:
     status: str
     x: np.ndarray | None = None
     objective: float | None = None
-    basis: object | None = None  # a status array (dense models) or a highspy.HighsBasis
+    basis: object | None = None  # a DenseBasis or status array (dense models), or a highspy.HighsBasis
     certified: bool = False
     row_dual: np.ndarray | None = None
 
@@ -309,6 +325,9 @@ class HighsModel:
         self._dirty_cols = np.zeros(self.ncols, bool)
         self._dirty_cost = False
         self.dense = self.A.shape[0] <= min(DENSE_MAX_ROWS, self.ncols)
+        self._is_volatile = np.zeros(self.ncols, bool)  # columns changed since built (``_changed``)
+        self._volatile = np.zeros(0, np.int64)
+        self._owner = object()  # marks the inverses of this model's DenseBasis results
         self.dense_counts: collections.Counter[str] = collections.Counter()
         _pass(self.h, self._cost, self.lb, self.ub, self.rl, self.ru, *csc)
 
@@ -325,13 +344,21 @@ class HighsModel:
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
         self.A[rows, cols] = values
         self._dirty_A[rows, cols] = True
-        self._csc = None
+        self._changed(cols)
 
     def set_block(self, rows: slice, cols: slice, values: np.ndarray) -> None:
         """A[rows, cols] = values for a block of the matrix (slices: no index arrays)."""
         self.A[rows, cols] = values
         self._dirty_A[rows, cols] = True
+        self._changed(cols)
+
+    def _changed(self, cols) -> None:
+        """Columns whose coefficients have changed since the model was built: a stored
+        inverse (``DenseBasis``) is brought up to date in them before it is used."""
         self._csc = None
+        if not self._is_volatile[cols].all():
+            self._is_volatile[cols] = True
+            self._volatile = np.flatnonzero(self._is_volatile)
 
     def set_row_bounds(self, rows: np.ndarray | slice, lower: np.ndarray, upper: np.ndarray) -> None:
         self.rl[rows], self.ru[rows] = lower, upper
@@ -418,18 +445,23 @@ class HighsModel:
         ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
         DENSE_MAX_ROWS rows (and no more rows than columns) is solved by the compiled dual
         simplex of ``setreps.dense_simplex`` when the start is dual feasible and by HiGHS
-        otherwise, and its bases are status arrays; a larger one goes to HiGHS, and its bases
+        otherwise, and its bases are status arrays (``DenseBasis`` from the compiled path, which
+        keeps B^{-1} for the next start from it); a larger one goes to HiGHS, and its bases
         are HiGHS's own objects (no conversion per solve). The result carries its optimal basis
         if the compiled path answered or ``want_basis`` (reading HiGHS's costs a conversion).
         ``dense_counts`` counts the compiled path's outcomes by code."""
         if start is not None and self.dense:
-            code, x, status, _, y = dual_simplex(self._cost, self.A, self.rl, self.ru, self.lb, self.ub,
-                                                 start, DENSE_MAX_ITER, MODEL_TOL)
+            own = isinstance(start, DenseBasis) and start.owner is self._owner
+            status = start.status if isinstance(start, DenseBasis) else start
+            code, x, status, _, y, inverse, age = dual_simplex(
+                self._cost, self.A, self.rl, self.ru, self.lb, self.ub, status, DENSE_MAX_ITER, MODEL_TOL,
+                start.inverse if own else NO_INVERSE, start.age if own else 0, self._volatile)
             self.dense_counts[CODES[code]] += 1
             if code == OPTIMAL:
                 self._last_basis = status
-                return LPResult("optimal", x, float(self._cost @ x), basis=status, certified=True, row_dual=y)
-            self.set_basis_status(start)
+                return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
+                                basis=DenseBasis(status, inverse, age, self._owner))
+            self.set_basis_status(start.status if isinstance(start, DenseBasis) else start)
         elif start is not None:
             self.sync()
             self.h.setBasis(start)
@@ -471,6 +503,8 @@ class HighsModel:
 
 #: Optimal bases a ``BasisMemory`` keeps (the most recent ones).
 BASIS_MEMORY = 256
+#: Bytes of stored bases (with their inverses) a ``BasisMemory`` may hold.
+MEMORY_BYTES = 8 << 20
 
 
 class BasisMemory:
@@ -480,7 +514,8 @@ class BasisMemory:
     lockstep bring step k's controller LP many different states in turn; the last basis is
     then far, the nearest one often optimal or a few pivots away (measured on the Dubins CZ
     controller: median 33 -> 13 simplex iterations). Any basis is a valid start: only the
-    solve's speed depends on it."""
+    solve's speed depends on it. Bases that carry an inverse (``DenseBasis``) are kept within
+    MEMORY_BYTES: the capacity is cut at the first store if they are large."""
 
     def __init__(self, capacity: int = BASIS_MEMORY) -> None:
         self.capacity = int(capacity)
@@ -497,6 +532,9 @@ class BasisMemory:
     def store(self, key: np.ndarray, basis) -> None:
         """Keep ``basis`` under ``key``, replacing the oldest when full."""
         if self._keys is None:
+            size = getattr(basis, "nbytes", 0)
+            if size:
+                self.capacity = max(1, min(self.capacity, MEMORY_BYTES // size))
             self._keys = np.empty((self.capacity, key.size))
         if len(self._bases) < self.capacity:
             i = len(self._bases)

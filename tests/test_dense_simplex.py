@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from setreps import dense_simplex as ds
-from setreps.lp import HighsModel
+from setreps.lp import DenseBasis, HighsModel
+
+NO_START = (ds.NO_INVERSE, 0, ds.NO_COLUMNS)  # no stored inverse, no changed columns
 
 
 def _random_lp(rng: np.random.Generator, rows: int, cols: int):
@@ -63,13 +65,13 @@ def test_from_a_nearby_optimal_basis_it_matches_highs(seed):
     assert first.optimal
     start = m.basis_status()  # (a tall model keeps HiGHS's own basis objects in first.basis)
     # the optimal basis of the same LP: optimal with no pivot, the same point
-    code, x, _, pivots, _ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
+    code, x, _, pivots, *_ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9, *NO_START)
     assert code == ds.OPTIMAL and pivots == 0
     assert abs(c @ x - first.objective) <= 1e-8 * (1 + abs(first.objective))
     shift = rng.normal(scale=0.2 if seed % 2 else 1.0, size=A.shape[0])  # near, and far
     rows = np.arange(A.shape[0])
     m.set_row_bounds(rows, rl + shift, ru + shift)
-    code, x, status, _, y = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9)
+    code, x, status, _, y, *_ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9, *NO_START)
     cold = HighsModel(c, A, rl + shift, ru + shift, lb, ub, where="test LP").solve()
     if code == ds.OPTIMAL:
         assert cold.optimal
@@ -96,7 +98,7 @@ def test_a_basis_that_is_not_dual_feasible_is_refused():
     A = np.array([[1.0, 2.0], [3.0, 1.0]])
     status = np.array([0, 0, 1, 1], np.int8)
     code = ds.dual_simplex(np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]),
-                           np.zeros(2), np.full(2, 10.0), status, 50, 1e-9)[0]
+                           np.zeros(2), np.full(2, 10.0), status, 50, 1e-9, *NO_START)[0]
     assert code == ds.NOT_DUAL_FEASIBLE
 
 
@@ -106,7 +108,7 @@ def test_an_infeasible_lp_gets_no_point():
     A = np.array([[1.0, 1.0]])
     status = np.array([0, 0, 1], np.int8)
     code = ds.dual_simplex(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2),
-                           status, 50, 1e-9)[0]
+                           status, 50, 1e-9, *NO_START)[0]
     assert code == ds.NO_ENTERING
     m = HighsModel(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2), where="test LP")
     assert m.solve_warm(status).status == "infeasible"  # HiGHS decides
@@ -117,7 +119,7 @@ def test_an_infeasible_lp_gets_no_point():
 def test_malformed_bases_are_reported(status):
     """Too many basics, a wrong length, a bounded column marked free, HiGHS's 'nonbasic'."""
     code = ds.dual_simplex(np.ones(2), np.array([[1.0, 1.0]]), np.array([0.5]), np.array([np.inf]),
-                           np.zeros(2), np.ones(2), status, 50, 1e-9)[0]
+                           np.zeros(2), np.ones(2), status, 50, 1e-9, *NO_START)[0]
     assert code == ds.BAD_BASIS
 
 
@@ -125,7 +127,7 @@ def test_a_singular_basis_is_reported():
     """Two basic columns that are parallel."""
     A = np.array([[1.0, 2.0], [2.0, 4.0]])
     status = np.array([1, 1, 0, 0], np.int8)
-    code = ds.dual_simplex(np.zeros(2), A, np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), status, 50, 1e-9)[0]
+    code = ds.dual_simplex(np.zeros(2), A, np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), status, 50, 1e-9, *NO_START)[0]
     assert code == ds.SINGULAR
 
 
@@ -141,3 +143,48 @@ def test_polish_uses_the_basis_of_the_last_answer():
     assert m.dense_counts["optimal"] == 1
     np.testing.assert_allclose(m.polish(), res.x, atol=1e-12)
     np.testing.assert_allclose(res.x, [4.0, 0.0], atol=1e-12)  # x + 2y <= 4 binds alone
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_stored_inverse_is_brought_up_to_date_in_changed_columns(seed):
+    """The controller's pattern: re-solve from the optimal basis of the previous state after
+    its input columns changed (``set_block``) and its rows moved. Starting from the returned
+    ``DenseBasis`` (B^{-1} kept, the changed columns replaced) gives what a start from the bare
+    status gives (the inverse recomputed) and what HiGHS gives cold; an inverse that does not
+    belong to the basis is recomputed, not used."""
+    rng = np.random.default_rng(100 + seed)
+    rows = int(rng.integers(3, 10))
+    c, A, rl, ru, lb, ub = _random_lp(rng, rows, int(rng.integers(2 * rows, 26)))
+    m = HighsModel(c, A, rl, ru, lb, ub, where="test LP")
+    assert m.dense  # no more rows than columns: the compiled path's model
+    start = m.solve_warm(None, want_basis=True).basis
+    again = m.solve_warm(start)  # the compiled path: its basis carries the inverse
+    assert m.dense_counts["optimal"] == 1 and isinstance(again.basis, DenseBasis)
+    basis = again.basis
+    np.testing.assert_allclose(basis.inverse @ _basis_columns(m.A, basis.status), np.eye(A.shape[0]), atol=1e-9)
+    block = A[:, :2] * (1 + 0.1 * rng.normal(size=(A.shape[0], 2)))
+    m.set_block(slice(0, A.shape[0]), slice(0, 2), block)
+    shift = rng.normal(scale=0.1, size=A.shape[0])
+    m.set_row_bounds(np.arange(A.shape[0]), rl + shift, ru + shift)
+    args = (m._cost, m.A, m.rl, m.ru, m.lb, m.ub, basis.status, 200, 1e-9)
+    kept = ds.dual_simplex(*args, basis.inverse, basis.age, m._volatile)
+    fresh = ds.dual_simplex(*args, *NO_START)
+    wrong = ds.dual_simplex(*args, np.eye(A.shape[0]), 0, ds.NO_COLUMNS)
+    A2 = A.copy()
+    A2[:, :2] = block
+    cold = HighsModel(c, A2, rl + shift, ru + shift, lb, ub, where="test LP").solve()
+    if kept[0] == ds.OPTIMAL:  # the kept inverse was used: its age counts the two replacements
+        replaced = np.count_nonzero(basis.status[:2] == ds.STATUS_BASIC)
+        assert kept[6] == basis.age + replaced + kept[3]
+    for code, x, status, _, _, inverse, _ in (kept, fresh, wrong):
+        assert code == fresh[0]
+        if code == ds.OPTIMAL:
+            assert _feasibility(A2, rl + shift, ru + shift, lb, ub, x) <= 1e-9
+            assert abs(c @ x - cold.objective) <= 1e-7 * (1 + abs(cold.objective))
+            np.testing.assert_allclose(inverse @ _basis_columns(A2, status), np.eye(A.shape[0]), atol=1e-8)
+
+
+def _basis_columns(A: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """The basic columns of [A, -I], in the order of the statuses."""
+    K = np.hstack([A, -np.eye(A.shape[0])])
+    return K[:, status == ds.STATUS_BASIC]

@@ -7,8 +7,10 @@ import gc
 import numpy as np
 
 from setreps import lp
-from setreps.dense_simplex import OPTIMAL, dual_simplex
+from setreps.dense_simplex import NO_COLUMNS, NO_INVERSE, OPTIMAL, dual_simplex
 from setreps.lp import HighsModel, new_highs
+
+NO_START = (NO_INVERSE, 0, NO_COLUMNS)  # no stored inverse, no changed columns
 
 
 def _model(cost=(-1.0, -1.0)):
@@ -64,10 +66,10 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     # back to the first LP from the basis of the second one: a pivot is needed ...
     m.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
     start = memory.recall(np.array([0.9]))
-    assert dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)[3] > 0
+    assert dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9, *NO_START)[3] > 0
     # ... and none from the recalled basis of the nearest key
     start = memory.recall(np.array([0.1]))
-    code, x, _, pivots, _ = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9)
+    code, x, _, pivots, *_ = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9, *NO_START)
     assert code == OPTIMAL and pivots == 0
     res = m.solve_warm(start)
     assert abs(res.objective - optimum[0.0]) <= 1e-12
