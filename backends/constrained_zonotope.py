@@ -731,9 +731,12 @@ class _HullModels:
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
                 # from the model's own last basis (only bounds changed: still dual feasible);
-                # on its first solve, from the first model's of this call (same rows and
-                # bounds, another objective: primal feasible) instead of a cold start
+                # on its first solve, from its dual feasible slack basis (the compiled path),
+                # else from the first model's of this call (same rows and bounds, another
+                # objective: primal feasible, for HiGHS) instead of a cold start
                 start = self._starts.get(model)
+                if start is None:
+                    start = model.slack_basis()
                 if start is None and first is not None:
                     start = self._starts[first]
                 res = solve_model(model, start, want_basis=True)

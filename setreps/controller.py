@@ -34,8 +34,10 @@ from .tracking_lp import OBJECTIVES
 
 RELAXATIONS = ("eq15", "hull", "affine")
 INPUT_SETS = ("tube", "U")
-#: Step solvers kept alive at once (see ``TrackingController.step_solver``).
-SOLVER_CACHE = 8
+#: Step solvers kept alive at once (see ``TrackingController.step_solver``): step k's and its
+#: fallback, which is what rollouts in lockstep use (a solver of the unreduced Dubins CZ chain
+#: holds 7.5 MB).
+SOLVER_CACHE = 2
 #: A next state whose gauge in the target is at most 1 + GAUGE_TOL counts as inside: the
 #: LP's feasibility tolerance is 1e-7 (HiGHS default), so this is "inside up to precision".
 GAUGE_TOL = 1e-7

@@ -27,8 +27,10 @@ import highspy
 import numpy as np
 from scipy import sparse
 
-from .dense_simplex import CODES, NO_INVERSE, OPTIMAL, dual_simplex, nearest_row
+from .dense_simplex import (CODES, NO_INVERSE, OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, STATUS_ZERO,
+                            dual_simplex, nearest_row)
 from .errors import SolverError
+from .memory import release_free_memory
 
 #: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
 FEASIBILITY_TOL = 1e-7
@@ -41,6 +43,9 @@ DEFAULT_TOL = 1e-7
 #: columns, so on a tall LP HiGHS is faster (measured on the H-polytope controller, 100 rows
 #: and 7 columns: 0.65 ms against HiGHS's 0.33 ms).
 DENSE_MAX_ROWS = 128
+#: A one-shot LP with more nonzeros is cleared from the reused HiGHS instance after its solve
+#: and its memory given back (the exact inscribed box of an unreduced CZ: 40 MB).
+LARGE_LP_NONZEROS = 100_000
 #: Dual simplex iterations the compiled path may take before HiGHS is asked instead.
 DENSE_MAX_ITER = 200
 INF = highspy.kHighsInf
@@ -264,7 +269,12 @@ def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
     else:
         csc = dense_to_csc(np.vstack([A_ub, A_eq]))
     _pass(h, cost, lb, ub, rl, ru, *csc)
-    return _run(h, where, cost.size)
+    try:
+        return _run(h, where, cost.size)
+    finally:
+        if csc[2].size > LARGE_LP_NONZEROS:  # not kept loaded in the reused instance
+            h.clearModel()
+            release_free_memory()
 
 
 _STATUS = {
@@ -309,16 +319,13 @@ class HighsModel:
         self.A = np.array(A, dtype=float)
         self.rl, self.ru = np.array(row_lower, float), np.array(row_upper, float)
         self.lb, self.ub = np.array(lb, float), np.array(ub, float)
-        self._load(cost, dense_to_csc(self.A))
+        self._load(cost, None)
 
-    def _load(self, cost, csc: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-        self.h = new_highs()
-        recycle_on_release(self, self.h)
-        for key, value in self.options.items():
-            self.h.setOptionValue(key, value)
+    def _load(self, cost, csc: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+        self._h: highspy.Highs | None = None
         self._cost = np.array(cost, dtype=float)
         self.ncols = self._cost.size
-        self._csc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = csc
+        self._csc = csc  # the column form of the current A (None: not computed, or A changed)
         self._last_basis: np.ndarray | None = None
         self._dirty_A = np.zeros(self.A.shape, bool)
         self._dirty_rows = np.zeros(self.rl.size, bool)
@@ -329,16 +336,36 @@ class HighsModel:
         self._volatile = np.zeros(0, np.int64)
         self._owner = object()  # marks the inverses of this model's DenseBasis results
         self.dense_counts: collections.Counter[str] = collections.Counter()
-        _pass(self.h, self._cost, self.lb, self.ub, self.rl, self.ru, *csc)
+
+    @property
+    def h(self) -> highspy.Highs:
+        """The HiGHS instance, made on first use and loaded with the model as it is then (a
+        model whose LPs the compiled path answers never needs one)."""
+        if self._h is None:
+            h = new_highs()
+            recycle_on_release(self, h)
+            for key, value in self.options.items():
+                h.setOptionValue(key, value)
+            _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
+            self._dirty_A[:] = self._dirty_rows[:] = self._dirty_cols[:] = False
+            self._dirty_cost = False
+            self._h = h
+        return self._h
+
+    def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The column form (start, index, value) of the current matrix, computed once per change."""
+        if self._csc is None:
+            self._csc = dense_to_csc(self.A)
+        return self._csc
 
     def with_cost(self, cost) -> "HighsModel":
         """A new model with this one's rows, bounds and options and another objective (the
-        column form of the matrix is shared, not rebuilt)."""
+        column form of the matrix is shared if it was computed)."""
         other = object.__new__(type(self))
         other.where, other.options = self.where, self.options
         other.A = self.A.copy()
         other.rl, other.ru, other.lb, other.ub = self.rl.copy(), self.ru.copy(), self.lb.copy(), self.ub.copy()
-        other._load(cost, self._csc if self._csc is not None else dense_to_csc(self.A))
+        other._load(cost, self._csc)
         return other
 
     def set_coefficients(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
@@ -376,7 +403,9 @@ class HighsModel:
         """Pass the changes made since the last HiGHS call to HiGHS. The setters change only
         the dense copy (the compiled path of ``solve_warm`` reads it); HiGHS gets them here,
         before it is used."""
-        h = self.h
+        if self._h is None:  # made with the current data when first used
+            return
+        h = self._h
         if self._dirty_A.any():
             rows, cols = np.nonzero(self._dirty_A)
             for r, c, v in zip(rows.tolist(), cols.tolist(), self.A[rows, cols].tolist()):
@@ -418,8 +447,7 @@ class HighsModel:
         """The current LP in a fresh HiGHS instance with default options (presolve included)."""
         h = new_highs()
         h.setOptionValue("presolve", "on")
-        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru,
-              *(self._csc if self._csc is not None else dense_to_csc(self.A)))
+        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
         try:
             return _run(h, self.where, self.ncols)
         finally:
@@ -470,6 +498,25 @@ class HighsModel:
             return res
         return LPResult(res.status, res.x, res.objective,
                         basis=self.basis_status() if self.dense else self.h.getBasis())
+
+    def slack_basis(self) -> DenseBasis | None:
+        """A cold start for the compiled path: every row's slack basic (B = -I, its own
+        inverse) and every column at the bound its cost prefers (lower if c_j > 0, upper if
+        c_j < 0; with c_j = 0 at a finite bound, or at zero if free), so every reduced cost has
+        the sign of optimality: the basis is dual feasible, and the dual simplex needs no phase 1. None if
+        a column's preferred bound is infinite or the model is not the compiled path's."""
+        if not self.dense:
+            return None
+        c, lb, ub = self._cost, self.lb, self.ub
+        status = np.full(self.ncols + self.rl.size, STATUS_BASIC, np.int8)
+        cols = status[:self.ncols]
+        cols[:] = STATUS_LOWER
+        cols[(c < 0) | ((c == 0) & (lb == -np.inf))] = STATUS_UPPER
+        cols[(c == 0) & (lb == -np.inf) & (ub == np.inf)] = STATUS_ZERO
+        at = np.where(cols == STATUS_UPPER, ub, lb)
+        if np.isinf(at[cols != STATUS_ZERO]).any():
+            return None
+        return DenseBasis(status, -np.eye(self.rl.size), 0, self._owner)
 
     def row_dual(self, res: LPResult) -> np.ndarray:
         """The row duals of ``res``, the last optimal solve of this model (HiGHS's convention:

@@ -29,6 +29,7 @@ from .backend import SetBackend, check_contract
 from .boxes import Box
 from .errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError
 from .problem import TrackingProblem
+from .memory import release_free_memory
 
 #: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block.
 CANDIDATE_BLOCK = 64
@@ -36,6 +37,8 @@ CANDIDATE_BLOCK = 64
 PREFETCH_ENTRIES = 2**21
 #: Controller targets Phi_k a ``ControllerTargets`` keeps computed (rollouts advance in lockstep).
 TARGET_CACHE = 8
+#: Steps of the recursion between two returns of freed memory to the OS (``setreps.memory``).
+RELEASE_EVERY = 32
 
 
 @dataclass(frozen=True)
@@ -326,5 +329,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
             size=float(size),
             complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
             seconds=time.perf_counter() - t0, final=final)
+        if k % RELEASE_EVERY == 0:
+            release_free_memory()
     return BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
                           time.perf_counter() - start)

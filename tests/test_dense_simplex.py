@@ -188,3 +188,43 @@ def _basis_columns(A: np.ndarray, status: np.ndarray) -> np.ndarray:
     """The basic columns of [A, -I], in the order of the statuses."""
     K = np.hstack([A, -np.eye(A.shape[0])])
     return K[:, status == ds.STATUS_BASIC]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_slack_basis_is_a_cold_start_of_the_compiled_path(seed):
+    """Boxed columns (the hull LPs of Algorithm 1's candidates): from the slack basis with
+    every column at its cost's preferred bound, the kernel reaches HiGHS's optimum, and a
+    model the compiled path answers never builds a HiGHS instance."""
+    rng = np.random.default_rng(200 + seed)
+    rows = int(rng.integers(2, 10))
+    cols = int(rng.integers(2 * rows, 30))
+    A = rng.normal(size=(rows, cols))
+    A /= np.abs(A).max(axis=1, keepdims=True)
+    x0 = rng.uniform(-0.5, 0.5, cols)
+    rl, ru = A @ x0 - rng.uniform(0, 0.5, rows), A @ x0 + rng.uniform(0, 0.5, rows)
+    eq = rng.random(rows) < 0.5
+    rl[eq] = ru[eq] = (A @ x0)[eq]
+    c = rng.normal(size=cols)
+    c[rng.random(cols) < 0.2] = 0.0
+    m = HighsModel(c, A, rl, ru, -np.ones(cols), np.ones(cols), where="test LP")
+    start = m.slack_basis()
+    assert start is not None and m._h is None
+    res = m.solve_warm(start)
+    cold = HighsModel(c, A, rl, ru, -np.ones(cols), np.ones(cols), where="test LP").solve()
+    assert res.optimal and abs(res.objective - cold.objective) <= 1e-7 * (1 + abs(cold.objective))
+    assert m.dense_counts["optimal"] == 1 and res.certified and m._h is None
+    assert _feasibility(A, rl, ru, -np.ones(cols), np.ones(cols), res.x) <= 1e-9
+
+
+def test_the_slack_basis_needs_finite_preferred_bounds():
+    """A column whose cost pulls it to an infinite bound has no dual feasible slack start; a
+    free column of zero cost sits at zero."""
+    A = np.array([[1.0, 1.0, 1.0]])
+    m = HighsModel(np.array([1.0, 0.0, -1.0]), A, np.array([0.0]), np.array([1.0]),
+                   np.array([0.0, -np.inf, -np.inf]), np.array([1.0, np.inf, 2.0]), where="test LP")
+    np.testing.assert_array_equal(m.slack_basis().status, [ds.STATUS_LOWER, ds.STATUS_ZERO, ds.STATUS_UPPER,
+                                                           ds.STATUS_BASIC])
+    m.set_cost(np.array([-1.0, 0.0, -1.0]))  # column 0 now prefers its upper bound 1: fine
+    assert m.slack_basis() is not None
+    m.set_cost(np.array([1.0, 1.0, -1.0]))  # column 1 would go to -inf
+    assert m.slack_basis() is None
