@@ -138,7 +138,7 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
                        f"{ctl['objective']}; median of the first call per step (cold basis) "
                        f"{np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
                        f"mean of all {calls.mean():.3g} ms; step solver built in {np.median(builds) * 1e3:.3g} ms; "
-                       f"warm LPs answered by the compiled dual simplex: {compiled['optimal']} of "
+                       f"LPs answered by the compiled dual simplex (the first of each step from a slack basis): {compiled['optimal']} of "
                        f"{sum(compiled.values())}")
 
 

@@ -218,7 +218,8 @@ class LinearStepSolver:
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
         mdl, rhs, Ms = self._load(y, M)
-        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.bases.recall(rhs))
+        start = mdl.bases.recall(rhs)  # the nearest state's optimal basis, else a cold slack start
+        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.model.slack_basis() if start is None else start)
         if v is None:
             return None
         mdl.bases.store(rhs, basis)

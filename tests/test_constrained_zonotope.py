@@ -528,11 +528,13 @@ def test_controller_lp_reaches_cz_targets(rng, objective):
         box = Box(-np.ones(2), np.ones(2))
         solver = be.step_solver(cz, box, objective, np.zeros(2))
         oracle = HRep(cz_points(cz))
-        for target in be.sample(cz, rng_i, 5):
+        for i, target in enumerate(be.sample(cz, rng_i, 5)):
             M = rng_i.normal(size=(n, 2))
             u0 = rng_i.uniform(-1, 1, 2)
             y = target - M @ u0
             sol = solver.solve(y, M)
+            if i == 0 and objective != "interior":  # the compiled path, from the slack basis
+                assert solver.dense_counts == {"optimal": 1}
             assert sol is not None and sol.gauge <= 1 + 1e-7
             assert box.contains(sol.u, tol=1e-9)
             assert oracle.contains(y + M @ sol.u)

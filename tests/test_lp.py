@@ -79,3 +79,27 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     # capacity 2: a third key replaces the oldest (key 0)
     memory.store(np.array([5.0]), res.basis)
     assert sorted(memory._keys[:, 0].tolist()) == [1.0, 5.0]
+
+
+def test_freed_memory_is_returned_where_the_c_library_can():
+    """``malloc_trim`` is asked on glibc (the Linux machines this runs on), and nowhere else."""
+    import platform
+
+    from setreps.memory import release_free_memory
+
+    assert release_free_memory() is (platform.libc_ver()[0] == "glibc")
+
+
+def test_a_large_one_shot_lp_is_not_left_loaded():
+    """After a one-shot LP above LARGE_LP_NONZEROS, the reused HiGHS instance holds no model
+    (an unreduced CZ's exact inscribed-box LP would otherwise keep 40 MB); a small one stays."""
+    from scipy import sparse
+
+    n = 400
+    A = sparse.random(n, n, density=0.7, random_state=1, format="csc") + sparse.eye(n, format="csc")
+    assert A.nnz > lp.LARGE_LP_NONZEROS
+    res = lp.solve_lp(-np.ones(n), A, np.full(n, 10.0), lb=0.0, ub=1.0, where="large test LP")
+    assert res.optimal
+    assert lp._one_shot_highs().getNumCol() == 0
+    lp.solve_lp(-np.ones(2), np.eye(2), np.ones(2), lb=0.0, ub=1.0, where="small test LP")
+    assert lp._one_shot_highs().getNumCol() == 2
