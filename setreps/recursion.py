@@ -38,7 +38,7 @@ PREFETCH_ENTRIES = 2**21
 #: Controller targets Phi_k a ``ControllerTargets`` keeps computed (rollouts advance in lockstep).
 TARGET_CACHE = 8
 #: Steps of the recursion between two returns of freed memory to the OS (``setreps.memory``).
-RELEASE_EVERY = 32
+RELEASE_EVERY = 4
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ import pandas as pd
 from .backend import SetBackend
 from .controller import TrackingController
 from .errors import ComputationError, StudyFileError
+from .memory import release_free_memory
 from .problem import TrackingProblem, prepare_problem
 from .recursion import BackwardOptions, BackwardResult, backward_recursion
 from .registry import accepted_options, get_backend, load_class
@@ -183,6 +184,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
                          and summary["infeasible"] == 0)
     run = RunResult(study, be, problem, result, controller, report, summary, steps, error)
     if out is not None:
+        release_free_memory()  # the rollouts' freed LP models, before the figure's allocations
         write_outputs(run, Path(out), figure=figure)
     return run
 
