@@ -560,7 +560,7 @@ class CZStepSolver:
         self.d = np.maximum(radius, 1e-12 * max(float(radius.max()), 1e-300))
         width = np.abs(target.A).max(axis=1) if nc else np.zeros(0)
         self.w = np.where(width > 0, width, 1.0)
-        self.iu, self.il, self.it = np.arange(m), m + np.arange(q), m + q
+        self.iu, self.il, self.it = slice(0, m), slice(m, m + q), m + q  # u, lam, t
         nv = m + q + 1
         rows = n + nc + 2 * m
         A = np.zeros((rows, nv))
@@ -582,7 +582,6 @@ class CZStepSolver:
         self._bases = BasisMemory()  # warm starts from the nearest state solved at this step
         self._M: np.ndarray | None = None
         self._dyn = slice(0, n)  # the dynamics rows; M sits in their u columns (the first m)
-        self._u = slice(0, m)
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
@@ -595,7 +594,7 @@ class CZStepSolver:
         M = np.asarray(M, float)
         if self._M is None or not np.array_equal(M, self._M):
             self._M = M.copy()
-            self.model.set_block(self._dyn, self._u, -M / self.d[:, None])
+            self.model.set_block(self._dyn, self.iu, -M / self.d[:, None])
         rhs = (np.asarray(y, float) - self.target.c) / self.d
         self.model.set_row_bounds(self._dyn, rhs, rhs)
         return rhs
@@ -627,8 +626,7 @@ class CZStepSolver:
                 raise SolverError(f"CZ controller LP: solution violates its constraints by "
                                   f"{self._violation(v, y):.3g}", status="residual")
             v = polished
-        lam = v[self.il]
-        return StepSolution(v[self.iu].copy(), float(np.abs(lam).max()) if self.q else 0.0)
+        return StepSolution(v[self.iu].copy(), float(np.abs(v[self.il]).max()) if self.q else 0.0)
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         if self._generic is None:
