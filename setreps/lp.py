@@ -129,11 +129,12 @@ def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return start, index, Mt[mask]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DenseBasis:
     """An optimal basis of the compiled path (``HighsModel.solve_warm``): the status array
     (``dense_simplex.STATUS_*``, columns then rows), and B^{-1} with its age in product-form
-    updates, valid for the model ``owner`` (another model's inverse is not used)."""
+    updates, valid for the model ``owner`` (another model's inverse is not used). Compared by
+    identity (the arrays have no single truth value)."""
 
     status: np.ndarray
     inverse: np.ndarray
