@@ -612,8 +612,7 @@ class CZStepSolver:
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         y = np.asarray(y, float)
         rhs = self._load(y, M)
-        start = self._bases.recall(rhs)  # the nearest state's optimal basis, else a cold slack start
-        res = solve_model(self.model, self.model.slack_basis() if start is None else start, want_basis=True)
+        res = solve_model(self.model, self._bases.start(rhs, self.model), want_basis=True)
         if res.status == "infeasible":
             return None
         if not res.optimal:

@@ -17,10 +17,11 @@ updated by each pivot (recomputed every REFRESH updates). The inverse of the opt
 returned with it, so that the next solve from that basis skips the O(m^3) inversion (the
 largest cost of a call that needs few pivots): columns of A changed in between (the
 controller's input columns, which depend on x) are put back by column replacements, and the
-inverse is used only after it solves the basis's two systems to INVERSE_TOL. The optimal point is returned only after its primal feasibility is checked here on
-the point itself (A v against the row and column bounds, in double precision) and its dual
-feasibility on the reduced costs (recomputed from a fresh inverse if the point fails). The
-callers check the point against their constraints again.
+inverse is used only after it solves the basis's two systems to INVERSE_TOL. The optimal
+point is returned only after its primal feasibility is checked here on the point itself (A v
+against the row and column bounds, in double precision) and its dual feasibility on the
+reduced costs (recomputed from a fresh inverse if the point fails). The callers check the
+point against their constraints again.
 """
 
 from __future__ import annotations
@@ -94,27 +95,27 @@ def _resume(A, basic, st, lo, hi, cost, x, d, tol, Binv0, age, volatile):
     no rows, if it would be older than REFRESH updates, if a replacement is near singular or
     if it fails that check."""
     nr = basic.size
-    if Binv0.shape[0] != nr or Binv0.shape[1] != nr or age + volatile.size > REFRESH:
-        code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
-        return code, Binv, 0
-    Binv = Binv0.copy()
-    for j in volatile:
-        if st[j] != STATUS_BASIC:
-            continue
-        k = 0
-        while basic[k] != j:
-            k += 1
-        w = Binv @ np.ascontiguousarray(A[:, j])
-        if abs(w[k]) <= PIVOT_TOL * max(1.0, np.abs(w).max()):
-            code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
-            return code, Binv, 0
-        _replace(Binv, w, k)
-        age += 1
-    code = _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol)
-    if code == SINGULAR:
-        code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
-        return code, Binv, 0
-    return code, Binv, age
+    if Binv0.shape[0] == nr and Binv0.shape[1] == nr and age + volatile.size <= REFRESH:
+        Binv = Binv0.copy()
+        usable = True
+        for j in volatile:
+            if st[j] != STATUS_BASIC:
+                continue
+            k = 0
+            while basic[k] != j:
+                k += 1
+            w = Binv @ np.ascontiguousarray(A[:, j])
+            if abs(w[k]) <= PIVOT_TOL * max(1.0, np.abs(w).max()):
+                usable = False
+                break
+            _replace(Binv, w, k)
+            age += 1
+        if usable:
+            code = _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol)
+            if code != SINGULAR:
+                return code, Binv, age
+    code, Binv = _refresh(A, basic, st, lo, hi, cost, x, d, tol)
+    return code, Binv, 0
 
 
 @njit(cache=True)
@@ -135,8 +136,8 @@ def _replace(Binv: np.ndarray, w: np.ndarray, r: int) -> None:
 def _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol):
     """The basic solution x and the reduced costs d of the basis B (columns ``basic`` of
     [A, -I]) from its inverse Binv, in place. SINGULAR if Binv does not solve B x_B = rhs and
-    B^T y = c_B to INVERSE_TOL (checked as K x = 0 and d_B = 0, without forming B), BAD_BASIS if a nonbasic status is not at a finite bound (or
-    free at zero), else OPTIMAL or NOT_DUAL_FEASIBLE by the signs of d."""
+    B^T y = c_B to INVERSE_TOL (checked as K x = 0 and d_B = 0, without forming B), BAD_BASIS
+    if a nonbasic status is not at a finite bound (or free at zero), else OPTIMAL or NOT_DUAL_FEASIBLE by the signs of d."""
     nr, nv = A.shape
     total = nv + nr
     for j in range(total):  # x_N: at their bounds (or free at zero)
@@ -289,39 +290,43 @@ def _entering(alpha, st, lo, hi, d, move, rise, slope, tol) -> int:
     whole, its boxed columns flipped to their other bound, while the slope (the leaving
     variable's infeasibility ``slope`` less |alpha_j| (hi_j - lo_j) per passed column) stays
     positive; in the group where it would not, the entering column is the one of largest
-    |alpha_j| (pass 2). On return move[j] is +-1 for the columns to flip, 0 elsewhere; -1 if
-    no column can enter (the LP may be infeasible)."""
+    |alpha_j| (pass 2). On return move[j] is +-1 (the direction of the move) for the columns
+    to flip, 0 elsewhere; -1 if no column can enter (the LP may be infeasible)."""
     total = st.size
-    for j in range(total):  # candidates: 2 (rising helps) or -2 (falling helps), else 0
+    ratio = np.full(total, np.inf)  # |d_j| / |alpha_j| of the candidates still ahead of the step
+    for j in range(total):  # candidates: move[j] = the move of x_j that helps x_r
         move[j] = 0.0
         a = alpha[j]
         if st[j] == STATUS_BASIC or lo[j] == hi[j] or abs(a) <= PIVOT_TOL:
             continue
-        want = 1.0 if (a < 0.0) == rise else -1.0  # the move of x_j that helps x_r
+        want = 1.0 if (a < 0.0) == rise else -1.0
         if (st[j] == STATUS_LOWER and want < 0.0) or (st[j] == STATUS_UPPER and want > 0.0):
             continue
-        move[j] = 2.0 * want
+        move[j] = want
+        ratio[j] = max(d[j] * want, 0.0) / abs(a)
+    passed = np.zeros(total, np.bool_)
     while True:
         theta_max = np.inf
         for j in range(total):
-            if abs(move[j]) == 2.0:
-                theta_max = min(theta_max, (max(d[j] * move[j] / 2.0, 0.0) + 0.5 * tol) / abs(alpha[j]))
+            if ratio[j] < np.inf:
+                theta_max = min(theta_max, (max(d[j] * move[j], 0.0) + 0.5 * tol) / abs(alpha[j]))
         if theta_max == np.inf:
             return -1
         drop, q = 0.0, -1
         for j in range(total):
-            if abs(move[j]) == 2.0 and max(d[j] * move[j] / 2.0, 0.0) / abs(alpha[j]) <= theta_max:
+            if ratio[j] <= theta_max:
                 drop += abs(alpha[j]) * (hi[j] - lo[j])
                 if q < 0 or abs(alpha[j]) > abs(alpha[q]):
                     q = j
         if not slope - drop > tol:
             for j in range(total):
-                move[j] = move[j] if abs(move[j]) == 1.0 else 0.0
+                if not passed[j]:
+                    move[j] = 0.0
             return q
         slope -= drop
-        for j in range(total):  # the group is passed: flip it
-            if abs(move[j]) == 2.0 and max(d[j] * move[j] / 2.0, 0.0) / abs(alpha[j]) <= theta_max:
-                move[j] /= 2.0
+        for j in range(total):  # the group is passed: its columns flip
+            if ratio[j] <= theta_max:
+                passed[j], ratio[j] = True, np.inf
 
 
 @njit(cache=True)

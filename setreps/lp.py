@@ -480,17 +480,17 @@ class HighsModel:
         if the compiled path answered or ``want_basis`` (reading HiGHS's costs a conversion).
         ``dense_counts`` counts the compiled path's outcomes by code."""
         if start is not None and self.dense:
-            own = isinstance(start, DenseBasis) and start.owner is self._owner
-            status = start.status if isinstance(start, DenseBasis) else start
+            kept = start if isinstance(start, DenseBasis) and start.owner is self._owner else None
+            first = start.status if isinstance(start, DenseBasis) else start
             code, x, status, _, y, inverse, age = dual_simplex(
-                self._cost, self.A, self.rl, self.ru, self.lb, self.ub, status, DENSE_MAX_ITER, MODEL_TOL,
-                start.inverse if own else NO_INVERSE, start.age if own else 0, self._volatile)
+                self._cost, self.A, self.rl, self.ru, self.lb, self.ub, first, DENSE_MAX_ITER, MODEL_TOL,
+                NO_INVERSE if kept is None else kept.inverse, 0 if kept is None else kept.age, self._volatile)
             self.dense_counts[CODES[code]] += 1
             if code == OPTIMAL:
                 self._last_basis = status
                 return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
                                 basis=DenseBasis(status, inverse, age, self._owner))
-            self.set_basis_status(start.status if isinstance(start, DenseBasis) else start)
+            self.set_basis_status(first)
         elif start is not None:
             self.sync()
             self.h.setBasis(start)
@@ -504,8 +504,9 @@ class HighsModel:
         """A cold start for the compiled path: every row's slack basic (B = -I, its own
         inverse) and every column at the bound its cost prefers (lower if c_j > 0, upper if
         c_j < 0; with c_j = 0 at a finite bound, or at zero if free), so every reduced cost has
-        the sign of optimality: the basis is dual feasible, and the dual simplex needs no phase 1. None if
-        a column's preferred bound is infinite or the model is not the compiled path's."""
+        the sign of optimality: the basis is dual feasible, and the dual simplex needs no phase
+        1. None if a column's preferred bound is infinite or the model is not the compiled
+        path's."""
         if not self.dense:
             return None
         c, lb, ub = self._cost, self.lb, self.ub
@@ -576,6 +577,13 @@ class BasisMemory:
         if not self._bases:
             return None
         return self._bases[nearest_row(self._keys, len(self._bases), key)]
+
+    def start(self, key: np.ndarray, model: HighsModel):
+        """The basis to solve ``model``'s LP for ``key`` from: the nearest stored one, else (an
+        empty memory: the first LP) the model's slack basis, a cold start of the compiled path
+        (None where there is none: HiGHS then starts from its own basis)."""
+        basis = self.recall(key)
+        return model.slack_basis() if basis is None else basis
 
     def store(self, key: np.ndarray, basis) -> None:
         """Keep ``basis`` under ``key``, replacing the oldest when full."""

@@ -218,8 +218,7 @@ class LinearStepSolver:
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
         mdl, rhs, Ms = self._load(y, M)
-        start = mdl.bases.recall(rhs)  # the nearest state's optimal basis, else a cold slack start
-        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.model.slack_basis() if start is None else start)
+        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.bases.start(rhs, mdl.model))
         if v is None:
             return None
         mdl.bases.store(rhs, basis)
