@@ -40,7 +40,8 @@ from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
-from setreps.lp import FEASIBILITY_TOL, BasisMemory, HighsModel, LPResult, solve_lp
+from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult, solve_lp
+from setreps.next_state_lp import NextStateLP
 
 #: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
 #: [G; A] is then not of full row rank and the closed-form difference does not apply.
@@ -98,13 +99,13 @@ def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsMode
     return HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
 
 
-def solve_model(model: HighsModel, start=None, *, want_basis: bool = False) -> LPResult:
-    """``model.solve_warm(start, want_basis=...)``, retried by HiGHS from a cleared basis and
-    then at HiGHS's default tolerances if HiGHS ends with a status other than
-    optimal/infeasible/unbounded (numerical trouble in a warm start). Where a result matters
-    it is certified by duality separately."""
+def solve_model(model: HighsModel, start=None, *, want_basis: bool = False, compiled: bool = True) -> LPResult:
+    """``model.solve_warm(start, want_basis=..., compiled=...)``, retried by HiGHS from a
+    cleared basis and then at HiGHS's default tolerances if HiGHS ends with a status other
+    than optimal/infeasible/unbounded (numerical trouble in a warm start). Where a result
+    matters it is certified by duality separately."""
     try:
-        return model.solve_warm(start, want_basis=want_basis)
+        return model.solve_warm(start, want_basis=want_basis, compiled=compiled)
     except SolverError:
         model.h.clearSolver()
     try:
@@ -579,9 +580,7 @@ class CZStepSolver:
         lb = np.r_[input_box.lo, -np.ones(q), 0.0]
         ub = np.r_[input_box.hi, np.ones(q), np.inf]
         self.model = new_model(cost, A, lo, hi, lb, ub, where="CZ controller LP")
-        self._bases = BasisMemory()  # warm starts from the nearest state solved at this step
-        self._M: np.ndarray | None = None
-        self._dyn = slice(0, n)  # the dynamics rows; M sits in their u columns (the first m)
+        self._lp = NextStateLP(self.model, n, m, target.c, self.d, fallback=_highs_with_retries)
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
@@ -590,19 +589,10 @@ class CZStepSolver:
         """Outcomes of the compiled dual simplex over this solver's LPs (``HighsModel.solve_warm``)."""
         return self.model.dense_counts
 
-    def _load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
-        M = np.asarray(M, float)
-        if self._M is None or not np.array_equal(M, self._M):
-            self._M = M.copy()
-            self.model.set_block(self._dyn, self.iu, -M / self.d[:, None])
-        rhs = (np.asarray(y, float) - self.target.c) / self.d
-        self.model.set_row_bounds(self._dyn, rhs, rhs)
-        return rhs
-
-    def _violation(self, v: np.ndarray, y: np.ndarray) -> float:
+    def _violation(self, v: np.ndarray, y: np.ndarray, M: np.ndarray) -> float:
         u, lam = v[self.iu], v[self.il]
         t = self.target
-        viol = float(np.max(np.abs(t.G @ lam - self._M @ u - (y - t.c)) / self.d))
+        viol = float(np.max(np.abs(t.G @ lam - M @ u - (y - t.c)) / self.d))
         if self.nc:
             viol = max(viol, float(np.max(np.abs(t.A @ lam - t.b) / self.w)))
         viol = max(viol, float(np.max(np.abs(lam))) - self._s_max if self.q else 0.0,
@@ -610,20 +600,18 @@ class CZStepSolver:
         return viol
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
-        y = np.asarray(y, float)
-        rhs = self._load(y, M)
-        res = solve_model(self.model, self._bases.start(rhs, self.model), want_basis=True)
+        y, M = np.asarray(y, float), np.asarray(M, float)
+        res = self._lp.solve(y, M)
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
-        self._bases.store(rhs, res.basis)
         v = res.x
-        if not res.certified and self._violation(v, y) > FEASIBILITY_TOL:
+        if not res.certified and self._violation(v, y, M) > FEASIBILITY_TOL:
             polished = self.model.polish()
-            if polished is None or self._violation(polished, y) > FEASIBILITY_TOL:
+            if polished is None or self._violation(polished, y, M) > FEASIBILITY_TOL:
                 raise SolverError(f"CZ controller LP: solution violates its constraints by "
-                                  f"{self._violation(v, y):.3g}", status="residual")
+                                  f"{self._violation(v, y, M):.3g}", status="residual")
             v = polished
         return StepSolution(v[self.iu].copy(), float(np.abs(v[self.il]).max()) if self.q else 0.0)
 
@@ -644,6 +632,11 @@ class CZStepSolver:
         finally:
             self.model.set_col_bounds(self.il, -np.ones(self.q), np.ones(self.q))
             self._s_max = 1.0
+
+
+def _highs_with_retries(model: HighsModel, start: object) -> LPResult:
+    """The controller LP by HiGHS from ``start`` (the compiled path did not answer)."""
+    return solve_model(model, start, want_basis=True, compiled=False)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -33,9 +33,9 @@ from numba import njit
 #: upper bound, nonbasic and free at zero.
 STATUS_LOWER, STATUS_BASIC, STATUS_UPPER, STATUS_ZERO = 0, 1, 2, 3
 #: Result codes of ``dual_simplex``.
-OPTIMAL, NOT_DUAL_FEASIBLE, SINGULAR, NO_ENTERING, ITERATION_LIMIT, BAD_BASIS, RESIDUAL = range(7)
+OPTIMAL, NOT_DUAL_FEASIBLE, SINGULAR, NO_ENTERING, ITERATION_LIMIT, BAD_BASIS, RESIDUAL, NO_START = range(8)
 CODES = ("optimal", "not dual feasible", "singular basis", "no entering column", "iteration limit",
-         "bad basis", "residual")
+         "bad basis", "residual", "no start")
 #: A basis whose inverse solves B x_B = rhs or B^T y = c_B with a larger (relative) residual
 #: counts as singular.
 INVERSE_TOL = 1e-9
@@ -394,3 +394,41 @@ def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
         if dist < best_dist:
             best, best_dist = i, dist
     return best
+
+
+@njit(cache=True)
+def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, count, slot,
+                     slack, max_iter, tol, volatile):
+    """(code, v, start, key): one controller LP of eq. (15) in one compiled call
+    (``setreps.next_state_lp``). The next state x+ = y + M u is written into the first n rows,
+    in the target's coordinates (A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled
+    state key = diag(scale)^{-1} (y - center)); the LP is solved by ``dual_simplex`` from the
+    stored basis whose key is nearest (index ``start``; -1: the slack basis ``slack``, when
+    ``count`` is 0) with its stored inverse (``ages[i]`` < 0: none); an optimal basis is
+    stored in row ``slot`` (key, status, B^{-1} and its age). NO_START if nothing is stored
+    and there is no slack basis (``slack`` empty)."""
+    n, m = M.shape
+    key = np.empty(n)
+    for i in range(n):
+        key[i] = (y[i] - center[i]) / scale[i]
+        rl[i] = key[i]
+        ru[i] = key[i]
+        for j in range(m):
+            A[i, j] = -M[i, j] / scale[i]
+    nr = A.shape[0]
+    if count > 0:
+        start = nearest_row(keys, count, key)
+        status = statuses[start]
+        inverse = inverses[start] if ages[start] >= 0 else np.zeros((0, 0))
+        age = max(ages[start], 0)
+    elif slack.size > 0:
+        start, status, inverse, age = -1, slack, -np.eye(nr), 0
+    else:
+        return NO_START, np.zeros(A.shape[1]), -1, key
+    code, v, st, _, _, Binv, age = dual_simplex(c, A, rl, ru, lb, ub, status, max_iter, tol, inverse, age, volatile)
+    if code == OPTIMAL:
+        keys[slot] = key
+        statuses[slot] = st
+        inverses[slot] = Binv
+        ages[slot] = age
+    return code, v, start, key

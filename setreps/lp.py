@@ -333,6 +333,7 @@ class HighsModel:
         self._dirty_cols = np.zeros(self.ncols, bool)
         self._dirty_cost = False
         self.dense = self.A.shape[0] <= min(DENSE_MAX_ROWS, self.ncols)
+        self._written: tuple[int, int] | None = None  # a block the compiled path wrote (``written``)
         self._is_volatile = np.zeros(self.ncols, bool)  # columns changed since built (``_changed``)
         self._volatile = np.zeros(0, np.int64)
         self._owner = object()  # marks the inverses of this model's DenseBasis results
@@ -349,7 +350,7 @@ class HighsModel:
                 h.setOptionValue(key, value)
             _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
             self._dirty_A[:] = self._dirty_rows[:] = self._dirty_cols[:] = False
-            self._dirty_cost = False
+            self._dirty_cost, self._written = False, None
             self._h = h
         return self._h
 
@@ -380,6 +381,21 @@ class HighsModel:
         self._dirty_A[rows, cols] = True
         self._changed(cols)
 
+    def dense_data(self) -> tuple[np.ndarray, ...]:
+        """(cost, A, row_lower, row_upper, lb, ub, volatile columns): the dense copy the
+        compiled path reads, and may write in place (then ``written`` is called)."""
+        return self._cost, self.A, self.rl, self.ru, self.lb, self.ub, self._volatile
+
+    def written(self, rows: int, cols: int, status: np.ndarray | None) -> None:
+        """The compiled path changed A[:rows, :cols] and the bounds of the first ``rows`` rows
+        in place (``setreps.next_state_lp``), and ended at the optimal basis ``status`` (None:
+        it did not): HiGHS gets them at its next use; the columns are volatile from now on."""
+        self._csc = None
+        self._written = (rows, cols)
+        self._last_basis = status
+        if not self._is_volatile[:cols].all():
+            self._changed(slice(0, cols))
+
     def _changed(self, cols) -> None:
         """Columns whose coefficients have changed since the model was built: a stored
         inverse (``DenseBasis``) is brought up to date in them before it is used."""
@@ -407,6 +423,11 @@ class HighsModel:
         if self._h is None:  # made with the current data when first used
             return
         h = self._h
+        if self._written is not None:
+            rows, cols = self._written
+            self._dirty_A[:rows, :cols] = True
+            self._dirty_rows[:rows] = True
+            self._written = None
         if self._dirty_A.any():
             rows, cols = np.nonzero(self._dirty_A)
             for r, c, v in zip(rows.tolist(), cols.tolist(), self.A[rows, cols].tolist()):
@@ -469,7 +490,7 @@ class HighsModel:
         self.sync()
         self.h.setBasis(basis)
 
-    def solve_warm(self, start, *, want_basis: bool = False) -> LPResult:
+    def solve_warm(self, start, *, want_basis: bool = False, compiled: bool = True) -> LPResult:
         """Solve from the basis ``start`` (None: HiGHS's current basis), which is what an earlier
         ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
         DENSE_MAX_ROWS rows (and no more rows than columns) is solved by the compiled dual
@@ -478,8 +499,9 @@ class HighsModel:
         keeps B^{-1} for the next start from it); a larger one goes to HiGHS, and its bases
         are HiGHS's own objects (no conversion per solve). The result carries its optimal basis
         if the compiled path answered or ``want_basis`` (reading HiGHS's costs a conversion).
-        ``dense_counts`` counts the compiled path's outcomes by code."""
-        if start is not None and self.dense:
+        ``dense_counts`` counts the compiled path's outcomes by code; ``compiled=False`` goes
+        to HiGHS directly (the compiled path has already failed from this start)."""
+        if start is not None and self.dense and compiled:
             kept = start if isinstance(start, DenseBasis) and start.owner is self._owner else None
             first = start.status if isinstance(start, DenseBasis) else start
             code, x, status, _, y, inverse, age = dual_simplex(
@@ -491,6 +513,8 @@ class HighsModel:
                 return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
                                 basis=DenseBasis(status, inverse, age, self._owner))
             self.set_basis_status(first)
+        elif start is not None and self.dense:
+            self.set_basis_status(start.status if isinstance(start, DenseBasis) else start)
         elif start is not None:
             self.sync()
             self.h.setBasis(start)

@@ -28,7 +28,8 @@ import numpy as np
 from .backend import LinearEncoding, StepSolution
 from .boxes import Box
 from .errors import SolverError, StudyFileError
-from .lp import FEASIBILITY_TOL, BasisMemory, HighsModel
+from .lp import FEASIBILITY_TOL, HighsModel, LPResult
+from .next_state_lp import NextStateLP
 
 OBJECTIVES = ("inf", "tracking", "interior")
 #: Hull radii below this (relative to the largest) are floored, so the scaling stays finite.
@@ -101,8 +102,7 @@ class _Model:
         self.pr, self.p0, self.p1 = pr, p0, p1
         self.lb, self.ub = lb, ub
         self.model = HighsModel(o.cost, A, lo, hi, lb, ub, where="controller LP")
-        self.bases = BasisMemory()  # warm starts of ``solve`` from the nearest state solved
-        self.M: np.ndarray | None = None
+        self.lp = NextStateLP(self.model, n, m, o.c, o.d)  # the dynamics rows, warm starts of ``solve``
 
 
 class LinearStepSolver:
@@ -137,8 +137,6 @@ class LinearStepSolver:
         self.cost = np.zeros(m + n + q + 2)
         self.cost[self.is_ if objective == "interior" else self.it] = 1.0
         self._models: dict[bool, _Model] = {}
-        self._dyn = slice(0, n)  # the dynamics rows; M sits in their u columns (the first m)
-        self._u = slice(0, m)
         self._get(False)  # the model every solve uses is built with the solver (once per k)
 
     def _get(self, gauge: bool) -> _Model:
@@ -156,16 +154,6 @@ class LinearStepSolver:
     def dense_counts(self) -> Counter[str]:
         """Outcomes of the compiled dual simplex over this solver's LPs (``HighsModel.solve_warm``)."""
         return sum((m.model.dense_counts for m in self._models.values()), Counter())
-
-    def _load(self, y: np.ndarray, M: np.ndarray, gauge: bool = False) -> tuple[_Model, np.ndarray, np.ndarray]:
-        mdl = self._get(gauge)
-        Ms = np.asarray(M, float) / self.d[:, None]
-        if mdl.M is None or not np.array_equal(M, mdl.M):
-            mdl.M = np.array(M, dtype=float)
-            mdl.model.set_block(self._dyn, self._u, -Ms)
-        rhs = (np.asarray(y, float) - self.c) / self.d
-        mdl.model.set_row_bounds(self._dyn, rhs, rhs)
-        return mdl, rhs, Ms
 
     def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
         u, s = v[self.iu], v[self.is_]
@@ -196,37 +184,41 @@ class LinearStepSolver:
     def lp_data(self, y: np.ndarray, M: np.ndarray) -> dict[str, np.ndarray]:
         """The LP for next state y + M u as dense arrays (cost, A, row and column bounds), e.g.
         for a baseline solver in the benchmarks."""
-        mdl = self._load(y, M)[0]
+        mdl = self._get(False)
+        mdl.lp.load(y, M)
         m = mdl.model
         return {"cost": self.cost, "A": m.A.copy(), "row_lower": m.rl.copy(), "row_upper": m.ru.copy(),
                 "lb": m.lb.copy(), "ub": m.ub.copy()}
 
-    def _solve(self, mdl: _Model, rhs: np.ndarray, Ms: np.ndarray, what: str,
-               start: object | None = None) -> tuple[np.ndarray | None, object | None]:
-        """The checked minimiser (None if infeasible) and its basis, solved from ``start``."""
-        res = mdl.model.solve_warm(start, want_basis=True)
+    def _result(self, mdl: _Model, res: LPResult, what: str, y: np.ndarray, M: np.ndarray) -> np.ndarray | None:
+        """The checked minimiser of ``res`` (None if infeasible)."""
         if res.status == "infeasible":
-            return None, None
+            return None
         if not res.optimal:
             raise SolverError(f"{what}: {res.status}", status=res.status)
         if res.certified:  # checked on this model's rows and bounds at MODEL_TOL already
-            return res.x, res.basis
-        return self._checked(mdl, res.x, rhs, Ms), res.basis
+            return res.x
+        rhs = (np.asarray(y, float) - self.c) / self.d
+        return self._checked(mdl, res.x, rhs, np.asarray(M, float) / self.d[:, None])
+
+    def _solve(self, mdl: _Model, y: np.ndarray, M: np.ndarray, what: str) -> np.ndarray | None:
+        """The checked minimiser (None if infeasible), solved by HiGHS from its current basis."""
+        mdl.lp.load(y, M)
+        return self._result(mdl, mdl.model.solve_warm(None), what, y, M)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
-        mdl, rhs, Ms = self._load(y, M)
-        v, basis = self._solve(mdl, rhs, Ms, "controller LP", mdl.bases.start(rhs, mdl.model))
+        mdl = self._get(False)
+        v = self._result(mdl, mdl.lp.solve(y, M), "controller LP", y, M)
         if v is None:
             return None
-        mdl.bases.store(rhs, basis)
         return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         """min s with s unbounded above: > 1 means no input reaches the target."""
-        mdl, rhs, Ms = self._load(y, M, gauge=True)
+        mdl = self._get(True)
         idx = np.array([self.is_])
         gauge_cost = np.zeros_like(self.cost)
         gauge_cost[self.is_] = 1.0
@@ -234,7 +226,7 @@ class LinearStepSolver:
         mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([np.inf]))
         mdl.ub[self.is_] = np.inf
         try:
-            v = self._solve(mdl, rhs, Ms, "controller gauge LP")[0]
+            v = self._solve(mdl, y, M, "controller gauge LP")
             return np.inf if v is None else float(v[self.is_])
         finally:
             mdl.ub[self.is_] = 1.0
@@ -243,12 +235,12 @@ class LinearStepSolver:
 
     def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
         """As ``solve`` with the target scaled by s_max about its centre (tolerance handling)."""
-        mdl, rhs, Ms = self._load(y, M, gauge=True)
+        mdl = self._get(True)
         idx = np.array([self.is_])
         mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([s_max]))
         mdl.ub[self.is_] = s_max
         try:
-            v = self._solve(mdl, rhs, Ms, "controller LP")[0]
+            v = self._solve(mdl, y, M, "controller LP")
             return None if v is None else StepSolution(v[self.iu].copy(), float(v[self.is_]))
         finally:
             mdl.model.set_col_bounds(idx, np.array([0.0]), np.array([1.0]))

@@ -1,0 +1,105 @@
+"""The dynamics rows of the controller LPs of eq. (15), and their warm start from the nearest state.
+
+Both controller LPs (``setreps.tracking_lp`` for a polyhedral target, ``CZStepSolver`` of
+``backends.constrained_zonotope`` for a CZ) put the next state x+ = y + M u (y = f0(x),
+M = f1(x) in the affine-in-control relaxation; y = A_k x + c_k, M = B_k in eq. 15 itself) into
+their first n rows, in the target's coordinates x+ = c + diag(d) (...):
+
+    (target rows) - diag(d)^{-1} M u = diag(d)^{-1} (y - c),      u the first m columns.
+
+From one state to the next only these n*m coefficients and n right-hand sides change.
+``NextStateLP`` writes them and solves the LP from the optimal basis of the nearest state
+solved before (max norm on the scaled state): rollouts in lockstep bring step k's LP many
+states in turn, and the nearest one's basis is often optimal or a few pivots away. For a model
+of the compiled path (``HighsModel.dense``) write, recall, dual simplex (with the stored
+B^{-1}) and store are one compiled call (``dense_simplex.solve_next_state``), and the stored
+bases live in arrays; where it does not answer, and for larger models, HiGHS solves from the
+recalled basis. Any basis is a valid start: only the speed depends on it.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .dense_simplex import CODES, OPTIMAL, solve_next_state
+from .lp import BASIS_MEMORY, DENSE_MAX_ITER, MEMORY_BYTES, MODEL_TOL, BasisMemory, HighsModel, LPResult
+
+#: How HiGHS solves the model from a basis when the compiled path does not answer (a caller
+#: may pass one with retries, e.g. ``backends.constrained_zonotope.solve_model``).
+Fallback = Callable[[HighsModel, object], LPResult]
+
+
+def _highs(model: HighsModel, start: object) -> LPResult:
+    return model.solve_warm(start, want_basis=True, compiled=False)
+
+
+class NextStateLP:
+    """The controller LP ``model`` (see module docstring) with n dynamics rows, m input
+    columns, the target's centre ``center`` and hull radius ``scale`` (positive), and the
+    optimal bases of the states solved so far (at most BASIS_MEMORY, and MEMORY_BYTES of
+    inverses; the oldest is replaced)."""
+
+    def __init__(self, model: HighsModel, n: int, m: int, center: np.ndarray, scale: np.ndarray,
+                 fallback: Fallback = _highs) -> None:
+        self.model, self.n, self.m = model, int(n), int(m)
+        self.center = np.ascontiguousarray(center, dtype=float)
+        self.scale = np.ascontiguousarray(scale, dtype=float)
+        self.fallback = fallback
+        rows, total = model.A.shape[0], model.ncols + model.A.shape[0]
+        if model.dense:
+            capacity = max(1, min(BASIS_MEMORY, MEMORY_BYTES // (8 * rows * rows + total)))
+            self._keys = np.empty((capacity, self.n))  # untouched pages cost no memory
+            self._status = np.empty((capacity, total), np.int8)
+            self._inverse = np.empty((capacity, rows, rows))
+            self._age = np.empty(capacity, np.int64)  # -1: a status from HiGHS, no inverse
+            slack = model.slack_basis()
+            self._slack = np.zeros(0, np.int8) if slack is None else slack.status
+            self._count = self._slot = 0
+        else:
+            self._bases = BasisMemory()
+
+    @property
+    def capacity(self) -> int:
+        return self._age.size if self.model.dense else self._bases.capacity
+
+    def load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """Write the dynamics rows for (y, M) through the model's setters; the scaled state."""
+        rhs = (np.asarray(y, float) - self.center) / self.scale
+        self.model.set_block(slice(0, self.n), slice(0, self.m), -np.asarray(M, float) / self.scale[:, None])
+        self.model.set_row_bounds(slice(0, self.n), rhs, rhs)
+        return rhs
+
+    def solve(self, y: np.ndarray, M: np.ndarray) -> LPResult:
+        """The LP for next state y + M u, from the basis of the nearest state solved before;
+        its optimal basis is kept. Compiled answers are certified on the model's rows and
+        bounds (``LPResult.certified``); HiGHS's are not."""
+        model = self.model
+        if not model.dense:
+            rhs = self.load(y, M)
+            res = self.fallback(model, self._bases.recall(rhs))
+            if res.optimal:
+                self._bases.store(rhs, res.basis)
+            return res
+        cost, A, rl, ru, lb, ub, volatile = model.dense_data()
+        code, v, start, key = solve_next_state(
+            cost, A, rl, ru, lb, ub, np.asarray(M, float), np.asarray(y, float), self.center, self.scale,
+            self._keys, self._status, self._inverse, self._age, self._count, self._slot, self._slack,
+            DENSE_MAX_ITER, MODEL_TOL, volatile)
+        model.dense_counts[CODES[code]] += 1
+        if code == OPTIMAL:
+            model.written(self.n, self.m, self._status[self._slot])
+            self._advance()
+            return LPResult("optimal", v, float(cost @ v), certified=True)
+        model.written(self.n, self.m, None)
+        first = None if start < 0 and self._slack.size == 0 else (self._status[start] if start >= 0 else self._slack)
+        res = self.fallback(model, first)
+        if res.optimal:
+            self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1
+            self._advance()
+        return res
+
+    def _advance(self) -> None:
+        self._count = min(self._count + 1, self._age.size)
+        self._slot = (self._slot + 1) % self._age.size
