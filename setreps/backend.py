@@ -19,7 +19,7 @@ from __future__ import annotations
 import abc
 import enum
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Generic, Mapping, Protocol, TypeVar
+from typing import Any, Callable, ClassVar, Generic, Mapping, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -81,10 +81,10 @@ class LinearEncoding:
         return self.El.shape[1] if self.El.size else self.Pl.shape[1]
 
 
-@dataclass(frozen=True)
-class StepSolution:
+class StepSolution(NamedTuple):
     """A control u, whose next state lies in the target, and that next state's gauge in the
-    target where the solver computed it (the interior objective; NaN otherwise)."""
+    target where the solver computed it (the interior objective; NaN otherwise). A named
+    tuple: one is made per controller call."""
 
     u: np.ndarray
     gauge: float

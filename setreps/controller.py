@@ -22,7 +22,7 @@ is. It never returns an input it could not certify.
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,9 +43,9 @@ SOLVER_CACHE = 2
 GAUGE_TOL = 1e-7
 
 
-@dataclass(frozen=True)
-class ControlOutcome:
-    """The input, the gauge of the next state in the target, and how it was obtained."""
+class ControlOutcome(NamedTuple):
+    """The input, the gauge of the next state in the target, and how it was obtained (a named
+    tuple: one is made per call)."""
 
     u: np.ndarray
     gauge: float

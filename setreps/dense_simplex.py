@@ -40,7 +40,7 @@ CODES = ("optimal", "not dual feasible", "singular basis", "no entering column",
 #: counts as singular.
 INVERSE_TOL = 1e-9
 #: Pivots between two fresh inverses (in between, B^{-1} is updated by each pivot).
-REFRESH = 64
+REFRESH = 256
 #: Smallest |alpha_rj| accepted as a pivot in the ratio test.
 PIVOT_TOL = 1e-9
 #: ``dual_simplex`` arguments for a start without a stored inverse, and no changed columns.
@@ -397,16 +397,18 @@ def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, count, slot,
-                     slack, max_iter, tol, volatile):
-    """(code, v, start, key): one controller LP of eq. (15) in one compiled call
+def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, blocks, count,
+                     slot, slack, max_iter, tol, volatile):
+    """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
     (``setreps.next_state_lp``). The next state x+ = y + M u is written into the first n rows,
     in the target's coordinates (A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled
     state key = diag(scale)^{-1} (y - center)); the LP is solved by ``dual_simplex`` from the
     stored basis whose key is nearest (index ``start``; -1: the slack basis ``slack``, when
     ``count`` is 0) with its stored inverse (``ages[i]`` < 0: none); an optimal basis is
-    stored in row ``slot`` (key, status, B^{-1} and its age). NO_START if nothing is stored
-    and there is no slack basis (``slack`` empty)."""
+    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
+    to). Of the ``volatile`` columns, those of the block whose entries equal the stored
+    block's are not replaced in the stored inverse (only this call writes them); the others
+    are. NO_START if nothing is stored and there is no slack basis (``slack`` empty)."""
     n, m = M.shape
     key = np.empty(n)
     for i in range(n):
@@ -416,19 +418,32 @@ def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, 
         for j in range(m):
             A[i, j] = -M[i, j] / scale[i]
     nr = A.shape[0]
+    changed = volatile
     if count > 0:
         start = nearest_row(keys, count, key)
         status = statuses[start]
         inverse = inverses[start] if ages[start] >= 0 else np.zeros((0, 0))
         age = max(ages[start], 0)
+        changed = np.empty(volatile.size, np.int64)
+        size = 0
+        for j in volatile:
+            same = j < m
+            for i in range(n if same else 0):
+                same = same and A[i, j] == blocks[start, i, j]
+            if not same:
+                changed[size] = j
+                size += 1
+        changed = changed[:size]
     elif slack.size > 0:
         start, status, inverse, age = -1, slack, -np.eye(nr), 0
     else:
-        return NO_START, np.zeros(A.shape[1]), -1, key
-    code, v, st, _, _, Binv, age = dual_simplex(c, A, rl, ru, lb, ub, status, max_iter, tol, inverse, age, volatile)
-    if code == OPTIMAL:
-        keys[slot] = key
-        statuses[slot] = st
-        inverses[slot] = Binv
-        ages[slot] = age
-    return code, v, start, key
+        return NO_START, np.zeros(A.shape[1]), np.nan, -1, key
+    code, v, st, _, _, Binv, age = dual_simplex(c, A, rl, ru, lb, ub, status, max_iter, tol, inverse, age, changed)
+    if code != OPTIMAL:
+        return code, v, np.nan, start, key
+    keys[slot] = key
+    statuses[slot] = st
+    inverses[slot] = Binv
+    ages[slot] = age
+    blocks[slot] = A[:n, :m]
+    return code, v, c @ v, start, key

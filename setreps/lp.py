@@ -21,7 +21,7 @@ import os
 import threading
 import weakref
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 import highspy
 import numpy as np
@@ -146,8 +146,7 @@ class DenseBasis:
         return self.status.nbytes + self.inverse.nbytes
 
 
-@dataclass(frozen=True)
-class LPResult:
+class LPResult(NamedTuple):
     """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
     only when optimal; ``basis`` where the solve reports it (``HighsModel.solve_warm``);
     ``certified`` if ``x`` was checked against every row and bound of the LP at MODEL_TOL
@@ -391,10 +390,10 @@ class HighsModel:
         in place (``setreps.next_state_lp``), and ended at the optimal basis ``status`` (None:
         it did not): HiGHS gets them at its next use; the columns are volatile from now on."""
         self._csc = None
+        if self._written != (rows, cols):
+            self._changed(slice(0, cols))
         self._written = (rows, cols)
         self._last_basis = status
-        if not self._is_volatile[:cols].all():
-            self._changed(slice(0, cols))
 
     def _changed(self, cols) -> None:
         """Columns whose coefficients have changed since the model was built: a stored

@@ -54,6 +54,7 @@ class NextStateLP:
             self._status = np.empty((capacity, total), np.int8)
             self._inverse = np.empty((capacity, rows, rows))
             self._age = np.empty(capacity, np.int64)  # -1: a status from HiGHS, no inverse
+            self._block = np.empty((capacity, self.n, self.m))  # A[:n, :m] of each stored basis
             slack = model.slack_basis()
             self._slack = np.zeros(0, np.int8) if slack is None else slack.status
             self._count = self._slot = 0
@@ -83,20 +84,21 @@ class NextStateLP:
                 self._bases.store(rhs, res.basis)
             return res
         cost, A, rl, ru, lb, ub, volatile = model.dense_data()
-        code, v, start, key = solve_next_state(
+        code, v, objective, start, key = solve_next_state(
             cost, A, rl, ru, lb, ub, np.asarray(M, float), np.asarray(y, float), self.center, self.scale,
-            self._keys, self._status, self._inverse, self._age, self._count, self._slot, self._slack,
+            self._keys, self._status, self._inverse, self._age, self._block, self._count, self._slot, self._slack,
             DENSE_MAX_ITER, MODEL_TOL, volatile)
         model.dense_counts[CODES[code]] += 1
         if code == OPTIMAL:
             model.written(self.n, self.m, self._status[self._slot])
             self._advance()
-            return LPResult("optimal", v, float(cost @ v), certified=True)
+            return LPResult("optimal", v, objective, certified=True)
         model.written(self.n, self.m, None)
         first = None if start < 0 and self._slack.size == 0 else (self._status[start] if start >= 0 else self._slack)
         res = self.fallback(model, first)
         if res.optimal:
             self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1
+            self._block[self._slot] = A[:self.n, :self.m]
             self._advance()
         return res
 

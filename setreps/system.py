@@ -185,7 +185,7 @@ class System:
 
     def f0_f1_point(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(f0(x), f1(x)) at one point, through the ``math`` module."""
-        vals = np.array(self._affine_parts[2](*x), dtype=float)
+        vals = np.array(self._affine_parts[2](*np.asarray(x, float).tolist()), dtype=float)  # floats: fastest in math
         return vals[: self.n], vals[self.n :].reshape(self.n, self.m)
 
     # -- Lemma 5 -------------------------------------------------------------------------------
