@@ -7,7 +7,7 @@ in HiGHS's encoding (``STATUS_*``), so a basis moves freely between HiGHS and th
 
 The kernel is a fast path, never the last word. It starts from a given basis that must be
 dual feasible (the optimal basis of a nearby LP with the same costs: the controller LP of the
-nearest state solved before at the same step, ``setreps.lp.BasisMemory``), runs at most
+nearest state solved before at the same step, ``setreps.next_state_lp``), runs at most
 ``max_iter`` pivots of the bounded dual simplex (leaving row: dual steepest edge, with the
 exact weights ||e_r^T B^{-1}||^2 of the explicit inverse; entering column: Harris's two-pass
 ratio test), and answers only "optimal": a start that is not dual feasible, a singular basis,
@@ -385,7 +385,8 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
 @njit(cache=True)
 def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
     """The index of the row among the first ``count`` rows of ``keys`` nearest to ``key`` in
-    the max norm (the recall of ``setreps.lp.BasisMemory``)."""
+    the max norm (the recall of the stored bases: ``setreps.lp.BasisMemory``,
+    ``solve_next_state``)."""
     best, best_dist = 0, np.inf
     for i in range(count):
         dist = 0.0

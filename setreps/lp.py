@@ -28,7 +28,7 @@ import numpy as np
 from scipy import sparse
 
 from .dense_simplex import (CODES, NO_INVERSE, OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, STATUS_ZERO,
-                            dual_simplex, nearest_row)
+                            dual_simplex)
 from .errors import SolverError
 from .memory import release_free_memory
 
@@ -140,10 +140,6 @@ class DenseBasis:
     inverse: np.ndarray
     age: int
     owner: object
-
-    @property
-    def nbytes(self) -> int:
-        return self.status.nbytes + self.inverse.nbytes
 
 
 class LPResult(NamedTuple):
@@ -571,57 +567,6 @@ class HighsModel:
         except np.linalg.LinAlgError:
             return None
         return x
-
-
-#: Optimal bases a ``BasisMemory`` keeps (the most recent ones).
-BASIS_MEMORY = 256
-#: Bytes of stored bases (with their inverses) a ``BasisMemory`` may hold.
-MEMORY_BYTES = 8 << 20
-
-
-class BasisMemory:
-    """The optimal bases of one persistent model's LPs (``LPResult.basis``),
-    keyed by a parameter vector (e.g. the scaled state): ``recall`` gives the basis of the
-    nearest key (max norm) to start the next solve from, instead of the last one. Rollouts in
-    lockstep bring step k's controller LP many different states in turn; the last basis is
-    then far, the nearest one often optimal or a few pivots away (measured on the Dubins CZ
-    controller: median 33 -> 13 simplex iterations). Any basis is a valid start: only the
-    solve's speed depends on it. Bases that carry an inverse (``DenseBasis``) are kept within
-    MEMORY_BYTES: the capacity is cut at the first store if they are large."""
-
-    def __init__(self, capacity: int = BASIS_MEMORY) -> None:
-        self.capacity = int(capacity)
-        self._keys: np.ndarray | None = None
-        self._bases: list = []
-        self._next = 0
-
-    def recall(self, key: np.ndarray):
-        """The stored basis whose key is nearest to ``key`` (None if none is stored)."""
-        if not self._bases:
-            return None
-        return self._bases[nearest_row(self._keys, len(self._bases), key)]
-
-    def start(self, key: np.ndarray, model: HighsModel):
-        """The basis to solve ``model``'s LP for ``key`` from: the nearest stored one, else (an
-        empty memory: the first LP) the model's slack basis, a cold start of the compiled path
-        (None where there is none: HiGHS then starts from its own basis)."""
-        basis = self.recall(key)
-        return model.slack_basis() if basis is None else basis
-
-    def store(self, key: np.ndarray, basis) -> None:
-        """Keep ``basis`` under ``key``, replacing the oldest when full."""
-        if self._keys is None:
-            size = getattr(basis, "nbytes", 0)
-            if size:
-                self.capacity = max(1, min(self.capacity, MEMORY_BYTES // size))
-            self._keys = np.empty((self.capacity, key.size))
-        if len(self._bases) < self.capacity:
-            i = len(self._bases)
-            self._bases.append(basis)
-        else:
-            i, self._next = self._next, (self._next + 1) % self.capacity
-            self._bases[i] = basis
-        self._keys[i] = key
 
 
 class WarmStartLP:

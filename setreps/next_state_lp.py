@@ -23,8 +23,13 @@ from typing import Callable
 
 import numpy as np
 
-from .dense_simplex import CODES, OPTIMAL, solve_next_state
-from .lp import BASIS_MEMORY, DENSE_MAX_ITER, MEMORY_BYTES, MODEL_TOL, BasisMemory, HighsModel, LPResult
+from .dense_simplex import CODES, OPTIMAL, nearest_row, solve_next_state
+from .lp import DENSE_MAX_ITER, MODEL_TOL, HighsModel, LPResult
+
+#: Optimal bases kept per LP (the most recent ones) ...
+BASIS_MEMORY = 256
+#: ... and at most this many bytes of them (with their inverses, on the compiled path).
+MEMORY_BYTES = 8 << 20
 
 #: How HiGHS solves the model from a basis when the compiled path does not answer (a caller
 #: may pass one with retries, e.g. ``backends.constrained_zonotope.solve_model``).
@@ -33,6 +38,35 @@ Fallback = Callable[[HighsModel, object], LPResult]
 
 def _highs(model: HighsModel, start: object) -> LPResult:
     return model.solve_warm(start, want_basis=True, compiled=False)
+
+
+class BasisMemory:
+    """HiGHS's optimal bases (``LPResult.basis``) of a model too large for the compiled path,
+    keyed by the scaled state: ``recall`` gives the basis of the nearest key (max norm)."""
+
+    def __init__(self, capacity: int = BASIS_MEMORY) -> None:
+        self.capacity = int(capacity)
+        self._keys: np.ndarray | None = None
+        self._bases: list = []
+        self._next = 0
+
+    def recall(self, key: np.ndarray):
+        """The stored basis whose key is nearest to ``key`` (None if none is stored)."""
+        if not self._bases:
+            return None
+        return self._bases[nearest_row(self._keys, len(self._bases), key)]
+
+    def store(self, key: np.ndarray, basis) -> None:
+        """Keep ``basis`` under ``key``, replacing the oldest when full."""
+        if self._keys is None:
+            self._keys = np.empty((self.capacity, key.size))
+        if len(self._bases) < self.capacity:
+            i = len(self._bases)
+            self._bases.append(basis)
+        else:
+            i, self._next = self._next, (self._next + 1) % self.capacity
+            self._bases[i] = basis
+        self._keys[i] = key
 
 
 class NextStateLP:

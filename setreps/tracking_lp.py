@@ -14,9 +14,9 @@ coordinates HiGHS's absolute feasibility tolerance (1e-7) is relative to the set
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
 min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of
-M (when they change) and the n right-hand sides are updated, and the LP is re-solved from the
-basis of the nearest state solved before (``setreps.lp.BasisMemory``): by the compiled dual
-simplex of ``setreps.dense_simplex`` when that basis is dual feasible, else by HiGHS.
+M and the n right-hand sides change, and the LP is re-solved from the basis of the nearest
+state solved before (``setreps.next_state_lp.NextStateLP``): in one compiled call when that
+basis is dual feasible, else by HiGHS.
 """
 
 from __future__ import annotations

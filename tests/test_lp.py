@@ -8,6 +8,7 @@ import numpy as np
 
 from setreps import lp
 from setreps.dense_simplex import NO_COLUMNS, NO_INVERSE, OPTIMAL, dual_simplex
+from setreps.next_state_lp import BasisMemory
 from setreps.lp import HighsModel, new_highs
 
 NO_START = (NO_INVERSE, 0, NO_COLUMNS)  # no stored inverse, no changed columns
@@ -55,7 +56,7 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     and the memory holds the most recent ``capacity`` bases."""
     m = _model()
     rows = np.array([0, 1])
-    memory = lp.BasisMemory(capacity=2)
+    memory = BasisMemory(capacity=2)
     optimum = {}
     for key, rhs in ((0.0, (4.0, 6.0)), (1.0, (4.0, 30.0))):  # two LPs with different optimal bases
         m.set_row_bounds(rows, np.full(2, -np.inf), np.array(rhs))

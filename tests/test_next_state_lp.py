@@ -117,3 +117,24 @@ def test_without_a_slack_start_the_first_state_goes_to_highs():
     assert model.dense_counts == {"no start": 1}
     _check_against_cold(lp.solve(y, M), cost, A, rows_lo, rows_hi, lb, ub)
     assert model.dense_counts["optimal"] == 1
+
+
+def test_the_stored_bases_are_the_latest_ones(monkeypatch):
+    """With room for two bases, a third state replaces the oldest; the recall is from the
+    nearest of those kept."""
+    monkeypatch.setattr(next_state_lp, "BASIS_MEMORY", 2)
+    rng = np.random.default_rng(5)
+    n, m = 2, 1
+    cost, A0, rl, ru, lb, ub = _family(rng, n, m, 6, 16)
+    model = HighsModel(cost, A0, rl, ru, lb, ub, where="test LP")
+    lp = NextStateLP(model, n, m, np.zeros(n), np.ones(n))
+    assert lp.capacity == 2
+    M = rng.normal(size=(n, m))
+    keys = []
+    for _ in range(3):
+        y, A, key = _state(rng, A0, ru, n, m, np.zeros(n), np.ones(n), M)
+        assert lp.solve(y, M).optimal
+        keys.append(key)
+    assert model.dense_counts["optimal"] == 3
+    kept = sorted(map(tuple, lp._keys[:lp._count].tolist()))
+    assert kept == sorted(map(tuple, (keys[1], keys[2])))
