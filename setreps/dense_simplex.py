@@ -434,7 +434,7 @@ def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, 
             if not same:
                 changed[size] = j
                 size += 1
-        changed = changed[:size]
+        changed = changed[:size].copy()  # a C-contiguous array, as ``volatile`` (one signature)
     elif slack.size > 0:
         start, status, inverse, age = -1, slack, -np.eye(nr), 0
     else:

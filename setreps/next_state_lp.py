@@ -36,6 +36,13 @@ MEMORY_BYTES = 8 << 20
 Fallback = Callable[[HighsModel, object], LPResult]
 
 
+def _plain(a: np.ndarray) -> np.ndarray:
+    """``a`` as a writable C-contiguous float array (one compiled signature for every caller)."""
+    a = np.asarray(a, float)
+    flags = a.flags
+    return a if flags.writeable and flags.c_contiguous else a.copy()
+
+
 def _highs(model: HighsModel, start: object) -> LPResult:
     return model.solve_warm(start, want_basis=True, compiled=False)
 
@@ -78,8 +85,8 @@ class NextStateLP:
     def __init__(self, model: HighsModel, n: int, m: int, center: np.ndarray, scale: np.ndarray,
                  fallback: Fallback = _highs) -> None:
         self.model, self.n, self.m = model, int(n), int(m)
-        self.center = np.ascontiguousarray(center, dtype=float)
-        self.scale = np.ascontiguousarray(scale, dtype=float)
+        self.center = np.array(center, dtype=float)  # own writable copies: one compiled signature
+        self.scale = np.array(scale, dtype=float)
         self.fallback = fallback
         rows, total = model.A.shape[0], model.ncols + model.A.shape[0]
         if model.dense:
@@ -119,7 +126,7 @@ class NextStateLP:
             return res
         cost, A, rl, ru, lb, ub, volatile = model.dense_data()
         code, v, objective, start, key = solve_next_state(
-            cost, A, rl, ru, lb, ub, np.asarray(M, float), np.asarray(y, float), self.center, self.scale,
+            cost, A, rl, ru, lb, ub, _plain(M), _plain(y), self.center, self.scale,
             self._keys, self._status, self._inverse, self._age, self._block, self._count, self._slot, self._slack,
             DENSE_MAX_ITER, MODEL_TOL, volatile)
         model.dense_counts[CODES[code]] += 1
