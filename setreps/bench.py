@@ -92,26 +92,23 @@ def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:
             b_eq=rl[eq], bounds=bounds, method="highs-ds")
 
 
-#: States per step in the controller benchmark: rollouts in lockstep share each step-k solver.
-STATES_PER_STEP = 20
+#: A smaller lockstep batch, also reported (states per step): with fewer rollouts each
+#: step's solver has fewer solved states to start from, and each call starts farther away.
+SMALL_BATCH = 20
+#: Calls of the controller LP sent to ``linprog`` for the baseline (the first ones).
+BASELINE_CALLS = 200
 
 
-def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
-    """Median milliseconds per controller evaluation, as in a batch of rollouts.
-
-    ``states`` states are sampled from Lambda_k at ``states // STATES_PER_STEP`` random steps k,
-    STATES_PER_STEP per step: rollouts advance k in lockstep and every rollout at step k
-    shares the step-k solver (what does not depend on x: the LP of eq. 15 or its relaxation,
-    built once per k and re-solved from the previous basis). The solver is built before the
-    calls are timed; its build time, and the first (cold-basis) call of each step apart from
-    the warm ones, are in the detail."""
+def _controller_calls(result, study, steps: int, per_step: int, seed: int):
+    """Per-call milliseconds (steps x per_step), solver build times, the compiled path's
+    outcomes, and the controller with the states and steps it was called at."""
     ctl = study.controller
     controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
     rng = np.random.default_rng(seed)
-    per_step = min(STATES_PER_STEP, states)
-    ks = np.repeat(np.sort(rng.choice(result.N, size=max(1, states // per_step), replace=False)), per_step)
-    xs = [result.backend.sample(result.sets[k], rng, 1)[0] for k in ks]
-    times, base, builds = [], [], []
+    chosen = np.sort(rng.choice(result.N, size=min(steps, result.N), replace=False))
+    ks = np.repeat(chosen, per_step)
+    xs = [x for k in chosen for x in result.backend.sample(result.sets[k], rng, per_step)]
+    times, builds = [], []
     compiled: Counter[str] = Counter()
     for x, k in zip(xs, ks):
         t0 = time.perf_counter()
@@ -123,23 +120,43 @@ def bench_controller(result, study, states: int, seed: int = 0) -> Measurement:
         times.append(time.perf_counter() - t0)
         if len(times) % per_step == 0:  # the step's solver is still cached: read its counts
             compiled.update(getattr(controller.step_solver(int(k)), "dense_counts", {}))
+    return np.array(times).reshape(-1, per_step) * 1e3, builds, compiled, controller, xs, ks
+
+
+def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int | None = SMALL_BATCH) -> Measurement:
+    """Median milliseconds per controller evaluation, as in the study's closed-loop run.
+
+    The study's rollouts go in lockstep and share each step-k solver (what does not depend on
+    x: the LP of eq. 15 or its relaxation, built once per k, re-solved from the basis of the
+    nearest state solved before at that step). So ``steps`` random steps k are taken, and at
+    each as many states sampled from Lambda_k as the study has rollouts; the solver is built
+    before the calls are timed (its build time, and the first, cold-basis call of each step
+    apart from the others, are in the detail). The same with ``small_batch`` states per step
+    goes in the detail too."""
+    per_step = int(study.simulation["rollouts"])
+    calls, builds, compiled, controller, xs, ks = _controller_calls(result, study, steps, per_step, seed)
+    base = []
     if hasattr(controller.step_solver(int(ks[0])), "lp_data"):
-        for x, k in zip(xs, ks):
+        for x, k in list(zip(xs, ks))[:BASELINE_CALLS]:
             solver = controller.step_solver(int(k))
             y, M = controller._dynamics(x, int(k), controller.relaxation != "affine")
             t0 = time.perf_counter()
             _linprog_step(solver, y, M)
             base.append(time.perf_counter() - t0)
-    calls = np.array(times).reshape(-1, per_step) * 1e3
     ms = float(np.median(calls))
+    smaller = ""
+    if small_batch:
+        few = _controller_calls(result, study, steps, small_batch, seed)[0]
+        smaller = f"; with {small_batch} states per step: median {np.median(few):.3g} ms"
+    ctl = study.controller
     return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
                        float(np.median(base)) * 1e3 if base else None,
-                       f"{len(calls)} steps x {per_step} states, relaxation {ctl['relaxation']}, objective "
-                       f"{ctl['objective']}; median of the first call per step (cold basis) "
-                       f"{np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
-                       f"mean of all {calls.mean():.3g} ms; step solver built in {np.median(builds) * 1e3:.3g} ms; "
-                       f"LPs answered by the compiled dual simplex (the first of each step from a slack basis): {compiled['optimal']} of "
-                       f"{sum(compiled.values())}")
+                       f"{len(calls)} steps x {per_step} states (the study's rollouts), relaxation "
+                       f"{ctl['relaxation']}, objective {ctl['objective']}; median of the first call per step "
+                       f"(cold basis) {np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
+                       f"mean of all {calls.mean():.3g} ms{smaller}; step solver built in "
+                       f"{np.median(builds) * 1e3:.3g} ms; LPs answered by the compiled dual simplex (the first "
+                       f"of each step from a slack basis): {compiled['optimal']} of {sum(compiled.values())}")
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:
@@ -164,22 +181,22 @@ def bench_planner(study_name: str, repeats: int) -> Measurement:
 def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.DataFrame:
     """All workloads (``quick``: Dubins only, one repeat, fewer controller states)."""
     repeats = 1 if quick else 3
-    states = 50 if quick else 500
+    steps = 2 if quick else 25
     rows: list[Measurement] = []
     m, dub = bench_brs("dubins", "zonotope", repeats, baseline=True)
-    rows += [m, bench_controller(dub, load_study("dubins"), states), bench_tubes("dubins", repeats),
-             bench_planner("dubins", repeats)]
+    rows += [m, bench_controller(dub, load_study("dubins"), steps, small_batch=None if quick else SMALL_BATCH),
+             bench_tubes("dubins", repeats), bench_planner("dubins", repeats)]
     if not quick:
         for label, opts in (("dubins CZ BRS, no reduction", {}),
                             ("dubins CZ BRS, inner reduction", {"max_generators": 200, "max_constraints": 60})):
             m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
             rows.append(m)
-        rows.append(bench_controller(cz, load_study("dubins"), states))
+        rows.append(bench_controller(cz, load_study("dubins"), steps))
         for backend in ("hpolytope", "ellipsoid"):
             m, res = bench_brs("dubins", backend, 1, baseline=False)
-            rows += [m, bench_controller(res, load_study("dubins"), states)]
+            rows += [m, bench_controller(res, load_study("dubins"), steps)]
         m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
-        rows += [m, bench_controller(quad, load_study("quadrotor"), states), bench_tubes("quadrotor", repeats),
+        rows += [m, bench_controller(quad, load_study("quadrotor"), steps), bench_tubes("quadrotor", repeats),
                  bench_planner("quadrotor", repeats)]
         from .bench_zonoopt import bench_zonoopt, zonoopt_available
 
