@@ -119,17 +119,55 @@ def _resume(A, basic, st, lo, hi, cost, x, d, tol, Binv0, age, volatile):
 
 
 @njit(cache=True)
+def _row_times(rho: np.ndarray, A: np.ndarray, out: np.ndarray) -> None:
+    """out[:nv] = rho @ A, over the nonzeros of rho (a row of B^{-1}: about a third of its
+    entries are nonzero on the controller LPs)."""
+    nr, nv = A.shape
+    for j in range(nv):
+        out[j] = 0.0
+    for i in range(nr):
+        f = rho[i]
+        if f != 0.0:
+            for j in range(nv):
+                out[j] += f * A[i, j]
+
+
+@njit(cache=True)
+def _inverse_times(Binv: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """B^{-1} a, over the nonzeros of a (a column of A)."""
+    nr = a.size
+    idx = np.empty(nr, np.int64)
+    count = 0
+    for i in range(nr):
+        if a[i] != 0.0:
+            idx[count] = i
+            count += 1
+    w = np.empty(nr)
+    for k in range(nr):
+        acc = 0.0
+        for t in range(count):
+            acc += Binv[k, idx[t]] * a[idx[t]]
+        w[k] = acc
+    return w
+
+
+@njit(cache=True)
 def _replace(Binv: np.ndarray, w: np.ndarray, r: int) -> None:
     """B^{-1} <- E B^{-1} in place, for B with its column r replaced by a column a whose
-    w = B^{-1} a (the product-form update of a pivot on w[r])."""
+    w = B^{-1} a (the product-form update of a pivot on w[r]), over the nonzeros of row r."""
     nr = w.size
+    cols = np.empty(nr, np.int64)
+    count = 0
     for col in range(nr):
-        Binv[r, col] /= w[r]
+        if Binv[r, col] != 0.0:
+            Binv[r, col] /= w[r]
+            cols[count] = col
+            count += 1
     for i in range(nr):
         if i != r and w[i] != 0.0:
             f = w[i]
-            for col in range(nr):
-                Binv[i, col] -= f * Binv[r, col]
+            for t in range(count):
+                Binv[i, cols[t]] -= f * Binv[r, cols[t]]
 
 
 @njit(cache=True)
@@ -251,7 +289,7 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
         leaving = basic[r]
         rise = x[leaving] < lo[leaving]  # x_r must rise to its lower bound (else fall to its upper)
         bound = lo[leaving] if rise else hi[leaving]
-        alpha[:nv] = rho @ A  # alpha_j = K_j^T rho, K = [A, -I]
+        _row_times(rho, A, alpha)  # alpha_j = K_j^T rho, K = [A, -I]
         alpha[nv:] = -rho
         q = _entering(alpha, st, lo, hi, d, move, rise, abs(x[leaving] - bound), tol)
         if q < 0:
@@ -264,7 +302,7 @@ def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, l
                 d[j] -= theta * alpha[j]
         # primal update: x_q moves by t so that x_r reaches its bound; x_B changes by -w t
         if q < nv:
-            w = Binv @ np.ascontiguousarray(A[:, q])
+            w = _inverse_times(Binv, np.ascontiguousarray(A[:, q]))
         else:
             w = -Binv[:, q - nv]
         t = (x[leaving] - bound) / w[r]
