@@ -29,7 +29,7 @@ from .lp import DENSE_MAX_ITER, MODEL_TOL, HighsModel, LPResult
 #: Optimal bases kept per LP (the most recent ones) ...
 BASIS_MEMORY = 256
 #: ... and at most this many bytes of them (with their inverses, on the compiled path).
-MEMORY_BYTES = 8 << 20
+MEMORY_BYTES = 4 << 20
 
 #: How HiGHS solves the model from a basis when the compiled path does not answer (a caller
 #: may pass one with retries, e.g. ``backends.constrained_zonotope.solve_model``).
