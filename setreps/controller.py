@@ -29,6 +29,7 @@ import numpy as np
 from .backend import StepSolver
 from .boxes import Box
 from .errors import ControllerInfeasibleError, NotAffineInControlError, StateOutsideSetError, StudyFileError
+from .memory import release_free_memory
 from .recursion import BackwardResult
 from .tracking_lp import OBJECTIVES
 
@@ -106,6 +107,7 @@ class TrackingController:
         self._cache[key] = solver
         if len(self._cache) > SOLVER_CACHE:
             self._cache.popitem(last=False)
+            release_free_memory()  # the dropped solver's pages (0.5 ms, once per step of the rollouts)
         return solver
 
     def _w_bar(self, k: int) -> np.ndarray:
