@@ -423,7 +423,7 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
 @njit(cache=True)
 def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
     """The index of the row among the first ``count`` rows of ``keys`` nearest to ``key`` in
-    the max norm (the recall of the stored bases: ``setreps.lp.BasisMemory``,
+    the max norm (the recall of the stored bases: ``setreps.next_state_lp.BasisMemory``,
     ``solve_next_state``)."""
     best, best_dist = 0, np.inf
     for i in range(count):
