@@ -20,7 +20,7 @@ from setreps.boxes import Box
 from setreps.errors import (ComputationError, ContractError, InputError, NonFiniteError, ShapeError,
                             StudyFileError)
 from setreps.geometry import exact_inscribed_radius, gauge
-from tests.conftest import EXTERNAL, external_study, needs_external
+from tests.conftest import external_study, needs_external
 from tests.oracles import box_vertices, zonotope_hrep
 
 CASES = 150
