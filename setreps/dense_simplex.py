@@ -436,18 +436,10 @@ def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, blocks, count,
-                     slot, slack, max_iter, tol, volatile):
-    """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
-    (``setreps.next_state_lp``). The next state x+ = y + M u is written into the first n rows,
-    in the target's coordinates (A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled
-    state key = diag(scale)^{-1} (y - center)); the LP is solved by ``dual_simplex`` from the
-    stored basis whose key is nearest (index ``start``; -1: the slack basis ``slack``, when
-    ``count`` is 0) with its stored inverse (``ages[i]`` < 0: none); an optimal basis is
-    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
-    to). Of the ``volatile`` columns, those of the block whose entries equal the stored
-    block's are not replaced in the stored inverse (only this call writes them); the others
-    are. NO_START if nothing is stored and there is no slack basis (``slack`` empty)."""
+def write_next_state(A, rl, ru, M, y, center, scale) -> np.ndarray:
+    """Write x+ = y + M u into the first n rows of a controller LP, in the target's
+    coordinates: A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled state
+    key = diag(scale)^{-1} (y - center), which is returned."""
     n, m = M.shape
     key = np.empty(n)
     for i in range(n):
@@ -456,6 +448,23 @@ def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, 
         ru[i] = key[i]
         for j in range(m):
             A[i, j] = -M[i, j] / scale[i]
+    return key
+
+
+@njit(cache=True)
+def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, blocks, count,
+                     slot, slack, max_iter, tol, volatile):
+    """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
+    (``setreps.next_state_lp``). The next state x+ = y + M u is written into the first n rows
+    (``write_next_state``, which gives the scaled state ``key``); the LP is solved by ``dual_simplex`` from the
+    stored basis whose key is nearest (index ``start``; -1: the slack basis ``slack``, when
+    ``count`` is 0) with its stored inverse (``ages[i]`` < 0: none); an optimal basis is
+    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
+    to). Of the ``volatile`` columns, those of the block whose entries equal the stored
+    block's are not replaced in the stored inverse (only this call writes them); the others
+    are. NO_START if nothing is stored and there is no slack basis (``slack`` empty)."""
+    n, m = M.shape
+    key = write_next_state(A, rl, ru, M, y, center, scale)
     nr = A.shape[0]
     changed = volatile
     if count > 0:
@@ -466,9 +475,12 @@ def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, 
         changed = np.empty(volatile.size, np.int64)
         size = 0
         for j in volatile:
-            same = j < m
-            for i in range(n if same else 0):
-                same = same and A[i, j] == blocks[start, i, j]
+            same = j < m  # a column of the block: compare it with the stored one
+            if same:
+                for i in range(n):
+                    if A[i, j] != blocks[start, i, j]:
+                        same = False
+                        break
             if not same:
                 changed[size] = j
                 size += 1

@@ -496,20 +496,19 @@ class HighsModel:
         if the compiled path answered or ``want_basis`` (reading HiGHS's costs a conversion).
         ``dense_counts`` counts the compiled path's outcomes by code; ``compiled=False`` goes
         to HiGHS directly (the compiled path has already failed from this start)."""
-        if start is not None and self.dense and compiled:
-            kept = start if isinstance(start, DenseBasis) and start.owner is self._owner else None
+        if start is not None and self.dense:
             first = start.status if isinstance(start, DenseBasis) else start
-            code, x, status, _, y, inverse, age = dual_simplex(
-                self._cost, self.A, self.rl, self.ru, self.lb, self.ub, first, DENSE_MAX_ITER, MODEL_TOL,
-                NO_INVERSE if kept is None else kept.inverse, 0 if kept is None else kept.age, self._volatile)
-            self.dense_counts[CODES[code]] += 1
-            if code == OPTIMAL:
-                self._last_basis = status
-                return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
-                                basis=DenseBasis(status, inverse, age, self._owner))
+            if compiled:
+                kept = start if isinstance(start, DenseBasis) and start.owner is self._owner else None
+                code, x, status, _, y, inverse, age = dual_simplex(
+                    self._cost, self.A, self.rl, self.ru, self.lb, self.ub, first, DENSE_MAX_ITER, MODEL_TOL,
+                    NO_INVERSE if kept is None else kept.inverse, 0 if kept is None else kept.age, self._volatile)
+                self.dense_counts[CODES[code]] += 1
+                if code == OPTIMAL:
+                    self._last_basis = status
+                    return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
+                                    basis=DenseBasis(status, inverse, age, self._owner))
             self.set_basis_status(first)
-        elif start is not None and self.dense:
-            self.set_basis_status(start.status if isinstance(start, DenseBasis) else start)
         elif start is not None:
             self.sync()
             self.h.setBasis(start)

@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from .dense_simplex import CODES, OPTIMAL, nearest_row, solve_next_state
+from .dense_simplex import CODES, OPTIMAL, nearest_row, solve_next_state, write_next_state
 from .lp import DENSE_MAX_ITER, MODEL_TOL, HighsModel, LPResult
 
 #: Optimal bases kept per LP (the most recent ones) ...
@@ -107,11 +107,11 @@ class NextStateLP:
         return self._age.size if self.model.dense else self._bases.capacity
 
     def load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
-        """Write the dynamics rows for (y, M) through the model's setters; the scaled state."""
-        rhs = (np.asarray(y, float) - self.center) / self.scale
-        self.model.set_block(slice(0, self.n), slice(0, self.m), -np.asarray(M, float) / self.scale[:, None])
-        self.model.set_row_bounds(slice(0, self.n), rhs, rhs)
-        return rhs
+        """Write the dynamics rows for (y, M) (HiGHS gets them at its next use); the scaled state."""
+        _, A, rl, ru, *_ = self.model.dense_data()
+        key = write_next_state(A, rl, ru, _plain(M), _plain(y), self.center, self.scale)
+        self.model.written(self.n, self.m, None)
+        return key
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> LPResult:
         """The LP for next state y + M u, from the basis of the nearest state solved before;
@@ -135,7 +135,10 @@ class NextStateLP:
             self._advance()
             return LPResult("optimal", v, objective, certified=True)
         model.written(self.n, self.m, None)
-        first = None if start < 0 and self._slack.size == 0 else (self._status[start] if start >= 0 else self._slack)
+        if start >= 0:
+            first = self._status[start]
+        else:  # the slack basis, or none (then HiGHS starts from its own basis)
+            first = self._slack if self._slack.size else None
         res = self.fallback(model, first)
         if res.optimal:
             self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1

@@ -190,28 +190,29 @@ class LinearStepSolver:
         return {"cost": self.cost, "A": m.A.copy(), "row_lower": m.rl.copy(), "row_upper": m.ru.copy(),
                 "lb": m.lb.copy(), "ub": m.ub.copy()}
 
-    def _result(self, mdl: _Model, res: LPResult, what: str, y: np.ndarray, M: np.ndarray) -> np.ndarray | None:
-        """The checked minimiser of ``res`` (None if infeasible)."""
+    def _result(self, mdl: _Model, res: LPResult, what: str) -> np.ndarray | None:
+        """The checked minimiser of ``res`` (None if infeasible), on the dynamics rows as the
+        model holds them (scaled state, scaled M)."""
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"{what}: {res.status}", status=res.status)
         if res.certified:  # checked on this model's rows and bounds at MODEL_TOL already
             return res.x
-        rhs = (np.asarray(y, float) - self.c) / self.d
-        return self._checked(mdl, res.x, rhs, np.asarray(M, float) / self.d[:, None])
+        A, rl = mdl.model.A, mdl.model.rl
+        return self._checked(mdl, res.x, rl[:self.n], -A[:self.n, :self.m])
 
     def _solve(self, mdl: _Model, y: np.ndarray, M: np.ndarray, what: str) -> np.ndarray | None:
         """The checked minimiser (None if infeasible), solved by HiGHS from its current basis."""
         mdl.lp.load(y, M)
-        return self._result(mdl, mdl.model.solve_warm(None), what, y, M)
+        return self._result(mdl, mdl.model.solve_warm(None), what)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
         optimal vertex is recomputed in double precision and checked again."""
         mdl = self._get(False)
-        v = self._result(mdl, mdl.lp.solve(y, M), "controller LP", y, M)
+        v = self._result(mdl, mdl.lp.solve(y, M), "controller LP")
         if v is None:
             return None
         return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
