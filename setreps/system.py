@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import keyword
 from functools import cached_property
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import sympy as sp
@@ -29,6 +29,115 @@ def _check_names(names: Sequence[str], kind: str) -> None:
             raise ModelError(f"{kind} name {name!r} is not a valid identifier")
         if name.startswith("_"):
             raise ModelError(f"{kind} name {name!r} must not start with an underscore")
+
+
+#: Compiled interval code of expressions (``codegen.compile_interval``).
+IntervalFn = Callable[[Sequence[iv.Interval]], list[iv.Interval]]
+
+#: Points (per coordinate of z) at which the Hessian entries are probed: the first half in
+#: [0.1, 1.5] (inside the domains of sqrt and log), the rest in [-1.5, 1.5].
+ZERO_PROBES = 6
+#: Largest ``sympy.count_ops`` of an entry on which the symbolic zero test is tried; a larger
+#: entry that vanishes at every probe point is kept (a looser but still rigorous bound).
+ZERO_TEST_MAX_OPS = 400
+
+
+def _expand_denominators(e: sp.Expr) -> sp.Expr:
+    """``e`` with the sums under negative powers multiplied out where that shrinks them.
+
+    A denominator such as the determinant of a mass matrix, m11*m22 - m12**2, has terms that
+    cancel; multiplied out it is a short sum whose interval evaluation stays away from 0,
+    while the unexpanded form repeats each variable and its enclosure can contain 0."""
+
+    def shrink(a: sp.Pow) -> sp.Expr:
+        base = sp.expand(a.base)
+        return sp.Pow(base, a.exp) if sp.count_ops(base) < sp.count_ops(a.base) else a
+
+    return e.replace(lambda a: a.is_Pow and a.exp.is_negative and a.base.is_Add, shrink)
+
+
+def _hessian_candidates(jac: sp.Matrix, z: Sequence[sp.Symbol]
+                        ) -> tuple[list[tuple[int, int, int]], list[sp.Expr]]:
+    """The upper-triangular Hessian entries of F_i(z) = f_i(x, u) that sympy does not reduce
+    to 0 by itself, from the Jacobian ``jac`` = D_z f, each in a form for interval evaluation
+    (Lemma 5): common factors pulled out of sums (``sympy.factor_terms``), which never widens
+    an enclosure beyond rounding, since interval arithmetic is subdistributive:
+    A (B + C) is contained in A B + A C.
+    """
+    keys: list[tuple[int, int, int]] = []
+    exprs: list[sp.Expr] = []
+    for i in range(jac.rows):
+        for p in range(len(z)):
+            grad_p = jac[i, p]
+            depends = grad_p.free_symbols
+            for q in range(p, len(z)):
+                if z[q] not in depends:
+                    continue
+                entry = grad_p.diff(z[q])
+                if entry != 0:
+                    keys.append((i, p, q))
+                    exprs.append(sp.factor_terms(entry))
+    return keys, exprs
+
+
+def _nonzero_somewhere(hess: IntervalFn, d: int, count: int) -> np.ndarray:
+    """For each entry of the compiled interval Hessian ``hess``: is it proved non-zero?
+
+    Each probe point is a degenerate box; an enclosure of the value there that excludes 0
+    proves the entry is not identically zero. A probe where an entry is undefined (sqrt or log
+    off their domain, a pole) proves nothing.
+    """
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-1.5, 1.5, (ZERO_PROBES, d))
+    half = ZERO_PROBES // 2
+    points[:half] = rng.uniform(0.1, 1.5, (half, d))
+    proved = np.zeros(count, dtype=bool)
+    for point in points:
+        try:
+            with np.errstate(all="ignore"):
+                encs = hess([iv.Interval(np.array([v])) for v in point])
+        except ValueError:
+            continue
+        proved |= np.array([bool(e.lo[0] > 0 or e.hi[0] < 0) for e in encs])
+    return proved
+
+
+def _identically_zero(e: sp.Expr) -> bool:
+    """A cheap symbolic proof that ``e`` is identically zero: ``cancel`` (rational functions),
+    then trig and hyperbolic functions rewritten as exponentials, multiplied out and cancelled.
+    False means not proved (only tried on entries of at most ``ZERO_TEST_MAX_OPS`` operations)."""
+    if sp.count_ops(e) > ZERO_TEST_MAX_OPS:
+        return False
+    return sp.cancel(e) == 0 or sp.cancel(sp.expand(e.rewrite(sp.exp))) == 0
+
+
+def _hessian_code(jac: sp.Matrix, z: Sequence[sp.Symbol], name: str
+                  ) -> tuple[list[tuple[int, int, int]], list[sp.Expr], IntervalFn | None]:
+    """The structurally non-zero upper-triangular Hessian entries of F_i in z = (x, u), their
+    expressions and their interval code (the bound H_bar_i of Lemma 5).
+
+    An entry that sympy does not reduce to 0 is kept if a probe proves it non-zero
+    (``_nonzero_somewhere``) or if it is not proved identically zero (``_identically_zero``):
+    only entries proved zero are dropped, so the bound stays rigorous.
+    """
+    keys, exprs = _hessian_candidates(jac, z)
+    if not exprs:
+        return [], [], None
+
+    def compile_(entries: list[sp.Expr]) -> IntervalFn:
+        try:
+            return compile_interval(entries, z)
+        except ModelError as exc:
+            raise ModelError(f"{name}: the Hessian of f (Lemma 5): {exc}") from None
+
+    hess = compile_(exprs)
+    proved = _nonzero_somewhere(hess, len(z), len(exprs))
+    keep = [k for k, e in enumerate(exprs) if proved[k] or not _identically_zero(e)]
+    if len(keep) == len(exprs):
+        return keys, exprs, hess
+    keys = [keys[k] for k in keep]
+    exprs = [exprs[k] for k in keep]
+    return keys, exprs, compile_(exprs) if exprs else None
 
 
 class System:
@@ -73,30 +182,16 @@ class System:
                     f"{sorted(str(s) for s in stray)}"
                 )
         z = self.states + self.inputs
-        f_mat = sp.Matrix(self.f_exprs)
-        self.jac_x = f_mat.jacobian(self.states)
-        self.jac_u = f_mat.jacobian(self.inputs)
+        jac = sp.Matrix([_expand_denominators(e) for e in self.f_exprs]).jacobian(z)
+        self.jac_x = jac[:, : self.n]
+        self.jac_u = jac[:, self.n :]
         self._f = compile_numpy(self.f_exprs, z)
         self._jac = compile_numpy(list(self.jac_x) + list(self.jac_u), z)
         self._f_scalar = compile_scalar(self.f_exprs, z)
         self._jac_scalar = compile_scalar(list(self.jac_x) + list(self.jac_u), z)
 
-        # Hessians of F_i in z = (x, u): keep the structurally non-zero upper-triangular entries.
-        self.hessian_entries: list[tuple[int, int, int]] = []
-        hess_exprs: list[sp.Expr] = []
-        for i, e in enumerate(self.f_exprs):
-            h = sp.hessian(e, z)
-            for p in range(len(z)):
-                for q in range(p, len(z)):
-                    entry = sp.simplify(h[p, q])
-                    if entry != 0:
-                        self.hessian_entries.append((i, p, q))
-                        hess_exprs.append(entry)
+        self.hessian_entries, hess_exprs, self._hess_interval = _hessian_code(jac, z, name)
         self.hessian_exprs = tuple(hess_exprs)
-        try:
-            self._hess_interval = compile_interval(hess_exprs, z) if hess_exprs else None
-        except ModelError as exc:
-            raise ModelError(f"{name}: the Hessian of f (Lemma 5): {exc}") from None
 
     # -- construction from strings (study files) ------------------------------------------------
     @classmethod
@@ -160,18 +255,24 @@ class System:
     # -- affine-in-control structure --------------------------------------------------------------
     @cached_property
     def is_affine_in_control(self) -> bool:
-        """True if D_u f does not depend on u, i.e. f(x, u) = f0(x) + f1(x) u."""
-        return all(not (e.free_symbols & set(self.inputs)) for e in self.jac_u)
+        """True if D_u f does not depend on u, i.e. f(x, u) = f0(x) + f1(x) u.
+
+        D_u f is independent of u exactly when the u-u block of every Hessian Hess[F_i]
+        vanishes identically, which the zero test of the Hessian entries has decided (an entry
+        is dropped only when it is proved zero, so a doubtful case counts as not affine).
+        """
+        return all(p < self.n for _, p, _ in self.hessian_entries)
 
     @cached_property
     def _affine_parts(self):
+        """f0(x) = f(x, 0) and f1(x) = D_u f(x, 0), compiled (the split under eq. 15)."""
         if not self.is_affine_in_control:
             raise NotAffineInControlError(
                 f"{self.name} is not affine in control: D_u f depends on {self.inputs}"
             )
         zero_u = {u: 0 for u in self.inputs}
-        f0 = [sp.simplify(e.subs(zero_u)) for e in self.f_exprs]
-        f1 = list(self.jac_u)
+        f0 = [e.subs(zero_u) for e in self.f_exprs]
+        f1 = [e.subs(zero_u) for e in self.jac_u]
         args = self.states
         return (compile_numpy(f0, args), compile_numpy(f1, args),
                 compile_scalar(f0 + f1, args))

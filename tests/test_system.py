@@ -2,7 +2,10 @@
 bounds H_bar of Lemma 5, the affine-in-control split under eq. (15), and the model errors.
 
 Models: the paper's Dubins car (Section V-A, tau = 0.01) and planar quadrotor (eq. 17 with the
-misprint fixed: the last row updates x6; g = 9.81, m = 0.486, l = 0.25, J = 0.00383).
+misprint fixed: the last row updates x6; g = 9.81, m = 0.486, l = 0.25, J = 0.00383), and
+two larger ones whose Hessians sympy cannot simplify quickly: a two-link arm (rational
+dynamics: the inverse of its 2x2 mass matrix) and a 12-state quadrotor (ARCH-COMP style:
+roll, pitch, yaw with products of sin, cos and tan, 4 inputs).
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import pytest
 import sympy as sp
 from mpmath import mp
 
+from setreps import system as system_module
+from setreps.codegen import compile_interval
 from setreps.errors import (
     BoxError,
     ExpressionError,
@@ -22,6 +27,7 @@ from setreps.errors import (
     NotAffineInControlError,
     ShapeError,
 )
+from setreps.interval import Interval
 from setreps.system import System
 
 #: Random boxes for the Hessian-bound tests (default run and slow run).
@@ -47,12 +53,80 @@ QUAD_DYNAMICS = [
 ]
 
 
+#: The quadrotor's non-zero Hessian entries (i, p, q), z = (x1..x6, u1, u2), 0-based:
+#: x3 = 2, x4 = 3, x5 = 4, x6 = 5.
+QUAD_HESSIAN_ENTRIES = [(0, 2, 2), (0, 2, 3), (0, 2, 4), (1, 2, 2), (1, 2, 3), (1, 2, 4),
+                        (3, 2, 2), (3, 4, 5), (4, 2, 2), (4, 3, 5)]
+
+
 def quadrotor() -> System:
     return System.from_strings([f"x{i}" for i in range(1, 7)], ["u1", "u2"], QUAD_DYNAMICS,
                                QUAD_PARAMS, name="quadrotor")
 
 
 MODELS = {"dubins": dubins, "quadrotor": quadrotor}
+
+
+def arm_strings() -> tuple[list[str], list[str], list[str], dict[str, float]]:
+    """A two-link planar arm (states q1, q2, dq1, dq2; torques u1, u2), Euler-discretized:
+    ddq = M(q)^{-1} (u - C(q, dq) dq - G(q)) with the 2x2 inverse written out."""
+    m11 = "(m1*lc1**2 + m2*(l1**2 + lc2**2 + 2*l1*lc2*cos(x2)) + I1 + I2)"
+    m12 = "(m2*(lc2**2 + l1*lc2*cos(x2)) + I2)"
+    m22 = "(m2*lc2**2 + I2)"
+    h = "(m2*l1*lc2*sin(x2))"
+    r1 = f"(u1 + {h}*(2*x3*x4 + x4**2) - (m1*lc1 + m2*l1)*g*cos(x1) - m2*lc2*g*cos(x1 + x2))"
+    r2 = f"(u2 - {h}*x3**2 - m2*lc2*g*cos(x1 + x2))"
+    det = f"({m11}*{m22} - {m12}**2)"
+    dynamics = ["x1 + tau*x3", "x2 + tau*x4",
+                f"x3 + tau*({m22}*{r1} - {m12}*{r2})/{det}",
+                f"x4 + tau*({m11}*{r2} - {m12}*{r1})/{det}"]
+    params = {"tau": 0.01, "g": 9.81, "m1": 1.0, "m2": 1.0, "l1": 1.0, "lc1": 0.5, "lc2": 0.5,
+              "I1": 0.083, "I2": 0.083}
+    return ["x1", "x2", "x3", "x4"], ["u1", "u2"], dynamics, params
+
+
+def quad12_strings() -> tuple[list[str], list[str], list[str], dict[str, float]]:
+    """The 12-state quadrotor (positions x1..x3, velocities x4..x6, roll/pitch/yaw x7..x9,
+    body rates x10..x12; thrust u1 and torques u2..u4), Euler-discretized. Jx = Jy, so the
+    x10*x11 term of the yaw rate vanishes."""
+    rates = [
+        "cos(x8)*cos(x9)*x4 + (sin(x7)*sin(x8)*cos(x9) - cos(x7)*sin(x9))*x5"
+        " + (cos(x7)*sin(x8)*cos(x9) + sin(x7)*sin(x9))*x6",
+        "cos(x8)*sin(x9)*x4 + (sin(x7)*sin(x8)*sin(x9) + cos(x7)*cos(x9))*x5"
+        " + (cos(x7)*sin(x8)*sin(x9) - sin(x7)*cos(x9))*x6",
+        "sin(x8)*x4 - sin(x7)*cos(x8)*x5 - cos(x7)*cos(x8)*x6",
+        "x12*x5 - x11*x6 - g*sin(x8)",
+        "x10*x6 - x12*x4 + g*cos(x8)*sin(x7)",
+        "x11*x4 - x10*x5 + g*cos(x8)*cos(x7) - g - u1/m",
+        "x10 + sin(x7)*tan(x8)*x11 + cos(x7)*tan(x8)*x12",
+        "cos(x7)*x11 - sin(x7)*x12",
+        "sin(x7)/cos(x8)*x11 + cos(x7)/cos(x8)*x12",
+        "(Jy - Jz)/Jx*x11*x12 + u2/Jx",
+        "(Jz - Jx)/Jy*x10*x12 + u3/Jy",
+        "(Jx - Jy)/Jz*x10*x11 + u4/Jz",
+    ]
+    states = [f"x{i}" for i in range(1, 13)]
+    dynamics = [f"{x} + tau*({r})" for x, r in zip(states, rates)]
+    params = {"tau": 0.01, "g": 9.81, "m": 1.4, "Jx": 0.054, "Jy": 0.054, "Jz": 0.104}
+    return states, ["u1", "u2", "u3", "u4"], dynamics, params
+
+
+def arm() -> System:
+    states, inputs, dynamics, params = arm_strings()
+    return System.from_strings(states, inputs, dynamics, params, name="arm")
+
+
+def quad12() -> System:
+    states, inputs, dynamics, params = quad12_strings()
+    return System.from_strings(states, inputs, dynamics, params, name="quad12")
+
+
+#: Boxes of z = (x, u) for the larger models: (centre low, centre high, largest radius) per
+#: coordinate; the quadrotor's pitch x8 stays clear of the poles of tan and 1/cos at +-pi/2.
+LARGE_MODELS = {
+    "arm": (arm, [(-3, 3)] * 4 + [(-8, 8)] * 2, 1.0),
+    "quad12": (quad12, [(-3, 3)] * 7 + [(-0.8, 0.8)] + [(-3, 3)] * 4 + [(-5, 5)] * 4, 0.3),
+}
 
 
 @pytest.fixture(scope="module", params=sorted(MODELS))
@@ -150,9 +224,7 @@ def test_hessian_structure():
     assert sorted(d.hessian_entries) == [(0, 2, 2), (0, 2, 3), (1, 2, 2), (1, 2, 3)]
     assert d.hessian_variables == (2, 3)
     q = quadrotor()
-    # z = (x1..x6, u1, u2), 0-based: x3 = 2, x4 = 3, x5 = 4, x6 = 5
-    assert sorted(q.hessian_entries) == [(0, 2, 2), (0, 2, 3), (0, 2, 4), (1, 2, 2), (1, 2, 3),
-                                         (1, 2, 4), (3, 2, 2), (3, 4, 5), (4, 2, 2), (4, 3, 5)]
+    assert sorted(q.hessian_entries) == QUAD_HESSIAN_ENTRIES
     assert q.hessian_variables == (2, 3, 4, 5)
 
 
@@ -164,8 +236,19 @@ def random_z_boxes(rng: np.random.Generator, system: System, count: int):
     return c - r, c + r
 
 
-def run_hessian_enclosure(system: System, rng: np.random.Generator, boxes: int, points: int) -> None:
-    lo, hi = random_z_boxes(rng, system, boxes)
+def large_model_boxes(rng: np.random.Generator, name: str, count: int):
+    _, ranges, rmax = LARGE_MODELS[name]
+    c = np.stack([rng.uniform(a, b, count) for a, b in ranges], axis=1)
+    r = rmax * 10.0 ** rng.uniform(-6, 0, c.shape)
+    r[rng.uniform(size=c.shape) < 0.1] = 0.0
+    return c - r, c + r
+
+
+def run_hessian_enclosure(system: System, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray,
+                          points: int) -> None:
+    """H_bar of Lemma 5 on the boxes [lo, hi] encloses the exact Hessian (a sympy Hessian of f,
+    not the one System compiled) at sampled points, and at the corners in 200-bit arithmetic."""
+    boxes = lo.shape[0]
     hbar = system.hessian_bounds(lo, hi)
     d = system.n + system.m
     assert hbar.shape == (boxes, system.n, d, d)
@@ -201,13 +284,127 @@ def run_hessian_enclosure(system: System, rng: np.random.Generator, boxes: int, 
 
 
 def test_hessian_bounds_enclose_dense_samples(model):
-    run_hessian_enclosure(model, np.random.default_rng(3), BOXES, 64)
+    rng = np.random.default_rng(3)
+    run_hessian_enclosure(model, rng, *random_z_boxes(rng, model, BOXES), 64)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_hessian_bounds_enclose_dense_samples_long(name):
-    run_hessian_enclosure(MODELS[name](), np.random.default_rng(4), BOXES_SLOW, 128)
+    rng = np.random.default_rng(4)
+    system = MODELS[name]()
+    run_hessian_enclosure(system, rng, *random_z_boxes(rng, system, BOXES_SLOW), 128)
+
+
+@pytest.fixture(scope="module", params=sorted(LARGE_MODELS))
+def large_model(request) -> System:
+    return LARGE_MODELS[request.param][0]()
+
+
+def test_large_models_hessian_bounds_enclose_samples(large_model):
+    rng = np.random.default_rng(11)
+    run_hessian_enclosure(large_model, rng, *large_model_boxes(rng, large_model.name, 40), 16)
+
+
+def test_large_models_hessian_structure(large_model):
+    """The kept entries are exactly those where the exact Hessian is non-zero at some random
+    point: none that is not identically zero is dropped, and the zero ones are found."""
+    s = large_model
+    z = s.states + s.inputs
+    d = len(z)
+    fn = sp.lambdify(z, [list(sp.hessian(e, z)) for e in s.f_exprs], modules="numpy")
+    lo, hi = large_model_boxes(np.random.default_rng(12), s.name, 20)
+    vals = fn(*(0.5 * (lo + hi)).T)
+    nonzero = {(i, p, q) for i in range(s.n) for p in range(d) for q in range(p, d)
+               if np.any(np.abs(np.asarray(vals[i][p * d + q], dtype=float)) > 1e-12)}
+    assert set(s.hessian_entries) == nonzero
+    assert len(s.hessian_entries) == len(set(s.hessian_entries)) == len(s.hessian_exprs)
+    if s.name == "quad12":  # Jx = Jy: the yaw rate x12 has no x10*x11 term
+        assert (11, 9, 10) not in s.hessian_entries
+        assert (10, 9, 11) in s.hessian_entries
+    else:  # the arm's Hessians couple q2 with every coordinate; q1 only through gravity
+        assert {(i, p, q) for i, p, q in s.hessian_entries if p == 0} == {(2, 0, 0), (2, 0, 1),
+                                                                          (3, 0, 0), (3, 0, 1)}
+
+
+def test_large_models_affine_in_control(large_model):
+    s = large_model
+    assert s.is_affine_in_control
+    lo, hi = large_model_boxes(np.random.default_rng(13), s.name, 30)
+    x, u = lo[:, : s.n], lo[:, s.n :]
+    f0, f1 = s.f0_f1(x)
+    assert np.allclose(f0 + np.einsum("kij,kj->ki", f1, u), s.f(x, u), rtol=1e-12, atol=1e-12)
+    assert np.allclose(f1, s.jacobians(x, u)[1], rtol=1e-12, atol=1e-15)
+
+
+def simplified_reference(system: System) -> tuple[list[tuple[int, int, int]], list[sp.Expr]]:
+    """The Hessian entries that sp.simplify does not reduce to 0, simplified."""
+    z = system.states + system.inputs
+    keys, exprs = [], []
+    for i, e in enumerate(system.f_exprs):
+        h = sp.hessian(e, z)
+        for p in range(len(z)):
+            for q in range(p, len(z)):
+                entry = sp.simplify(h[p, q])
+                if entry != 0:
+                    keys.append((i, p, q))
+                    exprs.append(entry)
+    return keys, exprs
+
+
+def test_hessian_bounds_as_tight_as_simplified(model):
+    """For the paper's models, H_bar equals (to 1e-12) or improves on the interval evaluation
+    of the sp.simplify'd Hessian entries, on random boxes of all sizes."""
+    keys, exprs = simplified_reference(model)
+    assert sorted(model.hessian_entries) == sorted(keys)
+    z = model.states + model.inputs
+    reference = compile_interval(exprs, z)
+    lo, hi = random_z_boxes(np.random.default_rng(14), model, 400)
+    ours = model.hessian_bounds(lo, hi)
+    encs = reference([Interval(lo[:, j], hi[:, j]) for j in range(len(z))])
+    for (i, p, q), enc in zip(keys, encs):
+        assert np.all(ours[:, i, p, q] <= enc.mag * (1 + 1e-12)), (model.name, i, p, q)
+
+
+@pytest.mark.parametrize("dyn,dropped", [
+    # (tan(x2)*cos(x2) - sin(x2)) is 0; sympy keeps its derivatives
+    ("x1 + 0.01*u1*(tan(x2)*cos(x2) - sin(x2)) + 0.01*x2**2", [(0, 1, 2)]),
+    # (x2**2 - 1)/(x2 - 1) - x2 = 1: a rational cancellation
+    ("x1 + u1*((x2**2 - 1)/(x2 - 1) - x2) + x2**3", [(0, 1, 2)]),
+    # the same zero multiplies u1: affine in control once its derivatives are dropped
+    ("x1 + u1*(tan(u2)*cos(u2) - sin(u2)) + u2", [(0, 2, 3), (0, 3, 3)]),
+    # D_u f mentions u2 but does not depend on it
+    ("x1 + u1*(cosh(u2)**2 - sinh(u2)**2) + u2", []),
+])
+def test_hidden_zero_hessian_entries_are_dropped(dyn, dropped):
+    """z = (x1, x2, u1, u2): entries of f1 that sympy leaves as unreduced zeros are proved
+    zero and dropped; the others stay."""
+    s = System.from_strings(["x1", "x2"], ["u1", "u2"], [dyn, "x2 + u1"])
+    z = s.states + s.inputs
+    raw = {(0, p, q) for p in range(4) for q in range(p, 4) if sp.diff(s.f_exprs[0], z[p], z[q]) != 0}
+    assert set(dropped) <= raw
+    assert set(s.hessian_entries) == raw - set(dropped)
+    assert s.is_affine_in_control
+    x = np.array([[0.3, 0.7], [-0.4, 0.2]])
+    u = np.array([[1.5, -0.5], [0.2, 2.0]])
+    f0, f1 = s.f0_f1(x)
+    assert np.allclose(f0 + np.einsum("kij,kj->ki", f1, u), s.f(x, u), rtol=1e-13, atol=1e-13)
+
+
+def test_unproved_zero_entries_are_kept(monkeypatch):
+    """Without probes every entry goes to the symbolic test, which drops none of the
+    quadrotor's; with the symbolic test switched off a hidden zero stays (a rigorous, looser
+    bound) and the system counts as not affine in control."""
+    monkeypatch.setattr(system_module, "ZERO_PROBES", 0)
+    assert sorted(quadrotor().hessian_entries) == QUAD_HESSIAN_ENTRIES
+    hidden = "x1 + u1*(tan(u2)*cos(u2) - sin(u2)) + u2"
+    assert System.from_strings(["x1"], ["u1", "u2"], [hidden]).is_affine_in_control
+    monkeypatch.setattr(system_module, "ZERO_TEST_MAX_OPS", -1)
+    s = System.from_strings(["x1"], ["u1", "u2"], [hidden])
+    assert (0, 1, 2) in s.hessian_entries and (0, 2, 2) in s.hessian_entries
+    assert not s.is_affine_in_control
+    h = s.hessian_bounds(np.array([[0.0, 1.0, 0.1]]), np.array([[1.0, 2.0, 0.2]]))
+    assert np.all(np.isfinite(h)) and np.all(h >= 0)
 
 
 def test_hessian_bounds_values_dubins():
