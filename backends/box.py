@@ -26,8 +26,9 @@ from setreps.backend import LinearEncoding, SetBackend, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
 
-#: Co-centredness required for the exact box intersection (relative).
-CENTER_TOL = 1e-9
+#: Co-centredness required for the box intersection (relative to 1 + |c|); below it the
+#: offset is rounding and the result is the largest box about the box's centre inside both.
+CENTER_TOL = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,8 +98,11 @@ class BoxBackend(SetBackend[Box]):
         offset = np.abs(s.center - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(s.center).max()):
             raise ContractError(f"box intersection expects co-centred boxes; centres differ by {offset.max():.3g}")
-        r = np.minimum(s.radius, box.radius - offset)
-        return None if (r < 0).any() else Box(s.center - r, s.center + r)
+        # about box.center (x~_k): the box's own radius, and s's radius less the offset (inner),
+        # so the rounding offset of one step never compounds along the chain
+        r = np.minimum(s.radius - offset, box.radius)
+        c = box.center
+        return None if (r < 0).any() else Box(c - r, c + r)
 
     def reduce(self, s: Box) -> Box:
         return s

@@ -38,6 +38,7 @@ import scipy.linalg
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver, Tag
 from setreps.boxes import Box
+from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
 from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult, solve_lp
@@ -56,8 +57,12 @@ PINV_RESIDUAL = 1e-12
 GAMMA_SLACK = 0.01
 #: Factors scaled by less than this by the difference are dropped (fixing xi_j = 0: a subset).
 DEAD_GENERATOR = 1e-12
-#: Co-centredness required by ``intersect_box`` (relative); the residual offset shrinks the box.
-CENTER_TOL = 1e-9
+#: Co-centredness required by ``intersect_box`` (relative to 1 + |c|); the residual offset
+#: shrinks the box (Lemma 2); a larger offset is not rounding but a wrong operator.
+CENTER_TOL = 1e-6
+#: ``intersect_box`` recentres its result at the box's centre once the offset exceeds this
+#: (relative to 1 + |c|): below it, the recentring least squares is not worth its cost.
+RECENTRE_AT = 1e-12
 #: A box face counts as reached (and is intersected with) when the hull radius of the
 #: intersected set is within this relative distance of it. A face that the set stays away from
 #: by more is redundant (the centre lies in the set, so by convexity the set would reach the
@@ -231,6 +236,35 @@ class ConstrainedZonotope:
                       [R @ self.G, -other.G]])
         b = np.r_[self.b, other.b, other.c - R @ self.c]
         return ConstrainedZonotope._trusted(self.c, np.hstack([self.G, np.zeros((self.dim, p2))]), A, b)
+
+    def recentred(self, x: np.ndarray) -> "ConstrainedZonotope | None":
+        """An inner CZ of <c, G, A, 0> centred at x: <x, (1 - sigma) G, A, 0>, with
+        sigma = ||eta||_inf for the least-norm eta with G eta = x - c, A eta = 0 (rounded up);
+        None if no such eta exists or sigma >= 1.
+
+        For A xi' = 0, ||xi'||_inf <= 1: x + (1 - sigma) G xi' = c + G (eta + (1 - sigma) xi'),
+        where the factor satisfies A (.) = 0 and lies in the unit box. Needs b = 0 (the sets of
+        the recursion: every intersection is about the centre)."""
+        x = np.asarray(x, float)
+        d = x - self.c
+        if not needs_recentring(d, self.c):
+            return self
+        if self.b.any():
+            raise ContractError("recentring a constrained zonotope needs b = 0")
+        K = np.vstack([self.G, self.A])
+        rhs = np.r_[d, np.zeros(self.num_constraints)]
+        eta = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        residual = float(np.abs(K @ eta - rhs).max())
+        if residual > PINV_RESIDUAL * (float(np.abs(d).max()) + float(np.abs(K).max()) * float(np.abs(eta).max())):
+            return None
+        sigma = float(np.abs(eta).max()) * (1.0 + 1e-9) + np.finfo(float).eps
+        if sigma >= 1.0:
+            return None
+        out = ConstrainedZonotope._trusted(x.copy(), (1.0 - sigma) * self.G, self.A, self.b)
+        est = self._cache.get("hull_estimate")
+        if est is not None:
+            out._cache["hull_estimate"] = ((1.0 - sigma) * est[0], (1.0 - sigma) * est[1])
+        return out
 
     def intersect_coordinates(self, rows: np.ndarray, radius: np.ndarray) -> "ConstrainedZonotope":
         """Exact intersection with the slab |x_i - c_i| <= radius_i for i in ``rows``: eq. 13
@@ -907,7 +941,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         s.c + [[-(r - o), r - o]] is inside the box. The hull of the result is computed by LPs
         (n by symmetry) with every face present; the faces it stays away from are redundant and
         are left out of the representation (exact). The faces it reaches are added by eq. 13
-        (one factor and one equality each, right-hand side 0). The hull is kept for ``size``."""
+        (one factor and one equality each, right-hand side 0). The hull is kept for ``size``.
+        Once the offset exceeds RECENTRE_AT the result is recentred at the box's centre x~_k
+        (``ConstrainedZonotope.recentred``, inner), so that the offset, amplified by A_k^{-1}
+        at every step, never compounds along the chain."""
         offset = np.abs(s.c - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
             raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by {offset.max():.3g}")
@@ -923,6 +960,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         out = s.intersect_coordinates(rows, r[rows])
         if need_hull:
             out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        if offset.max() > RECENTRE_AT * (1.0 + np.abs(s.c).max()):
+            return out.recentred(box.center)
         return out
 
     def _candidate_hull(self, s: ConstrainedZonotope, r: np.ndarray, need_hull: bool = True):

@@ -47,6 +47,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepSolver, Tag
 from setreps.boxes import Box
+from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
 
@@ -70,8 +71,10 @@ from .ellipsoid_ops import (
     triangular_inverse,
 )
 
-#: Co-centredness required by ``intersect_box`` (relative); the box is shrunk by any residual.
-CENTER_TOL = 1e-9
+#: Co-centredness required by ``intersect_box`` (relative to 1 + |q|): the box is shrunk by any
+#: residual offset (Lemma 2) and the result recentred (``Ellipsoid.recentred``); a larger offset
+#: is not rounding but a wrong operator.
+CENTER_TOL = 1e-6
 #: Relative asymmetry |Q - Q^T| tolerated in a user-given shape matrix (it is symmetrized).
 SYMMETRY_TOL = 1e-10
 #: A Minkowski difference whose homothetic shrink leaves less than this is reported empty.
@@ -155,6 +158,22 @@ class Ellipsoid:
     def affine_map(self, M: np.ndarray, t: np.ndarray) -> "Ellipsoid":
         """M E(q, Q) + t = E(M q + t, M Q M^T) (exact for invertible M)."""
         return Ellipsoid.from_factor(M @ self.q + t, M @ self.L)
+
+    def recentred(self, x: np.ndarray) -> "Ellipsoid | None":
+        """An inner ellipsoid of E centred at x: x + (1 - sigma) L B2 with
+        sigma = ||L^{-1}(x - q)|| (rounded up), or None if sigma >= 1.
+
+        For ||z|| <= 1 - sigma, x + L z = q + L (L^{-1}(x - q) + z) with the bracket in B2.
+        ``intersect_box`` recentres each step at x~_k, so the rounding offset of the centre
+        (amplified by A_k^{-1} at every step) never compounds along the chain."""
+        x = np.asarray(x, float)
+        d = x - self.q
+        if not needs_recentring(d, self.q):
+            return self
+        sigma = float(self.gauge(x)) * (1.0 + ROUNDING_SHRINK) + np.finfo(float).eps
+        if sigma >= 1.0:
+            return None
+        return Ellipsoid.from_factor(x.copy(), (1.0 - sigma) * self.L)
 
     def support(self, directions: np.ndarray) -> np.ndarray | float:
         """h_E(l) = l^T q + ||L^T l|| (batched over rows of ``directions``)."""
@@ -406,12 +425,18 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         return Ellipsoid.from_factor(base + np.asarray(center, float), _shrunk(F))
 
     def intersect_box(self, s: EllipsoidSet, box: Box, *, final: bool = False) -> Ellipsoid | None:
-        """Inner ellipsoid of s intersected with a co-centred box (notes §4.4).
+        """Inner ellipsoid of s intersected with a co-centred box (notes §4.4), recentred at the
+        box's centre x~_k (``Ellipsoid.recentred``, inner).
 
         In the loop: the best of the closed forms (``intersection_closed_forms``); with
         ``final`` and ``refine``: also the maximum-volume inscribed ellipsoid
         (``IntersectionSDP``), rescaled to pass the exact containment check, larger volume wins.
         A parallelotope is replaced by its inscribed ellipsoid first."""
+        out = self._intersect_about_centre(s, box, final)
+        return None if out is None else out.recentred(box.center)
+
+    def _intersect_about_centre(self, s: EllipsoidSet, box: Box, final: bool) -> Ellipsoid | None:
+        """``intersect_box`` about the centre q of s, with the box about q inside ``box``."""
         if isinstance(s, Parallelotope):
             s = Ellipsoid.from_factor(s.c, s.G)
         q = s.q

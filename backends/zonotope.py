@@ -19,6 +19,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, Tag
 from setreps.boxes import Box
+from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge, zonotope_polygon
 from setreps.lp import WarmStartLP, solve_lp
@@ -30,8 +31,13 @@ from . import zonotope_kernels as kernels
 RANK_TOL = 1e-10
 #: Generators scaled by less than this by Lemma 6 are dropped (a subset, so still inner).
 DEAD_GENERATOR = 1e-12
-#: Co-centredness required by Lemma 7 (relative); the box is shrunk by any residual offset.
-CENTER_TOL = 1e-9
+#: Co-centredness required by Lemma 7 (relative to 1 + |c|): the box is shrunk by any residual
+#: offset (Lemma 2) and the result recentred (``Zonotope.recentred``); a larger offset is not
+#: rounding but a wrong operator.
+CENTER_TOL = 1e-6
+#: Relative slack on the recentring shrink sigma of ``Zonotope.recentred`` (covers the rounding
+#: of G^+ (x - c) and of the scaled generators).
+RECENTRE_SLACK = 1e-9
 #: Primal and dual feasibility tolerance (eq. 11 in its O(1) scaled variables) for keeping
 #: the previous optimal basis of the eq. (12) LP (``zonotope_kernels.eq11_basis_solution``).
 BASIS_TOL = 1e-9
@@ -89,6 +95,30 @@ class Zonotope:
 
     def hull_radius(self) -> np.ndarray:
         return np.abs(self.G).sum(axis=1)
+
+    def recentred(self, x: np.ndarray) -> "Zonotope | None":
+        """An inner zonotope of Z centred at x: x + (1 - sigma) G B_p with
+        sigma = ||G^+ (x - c)||_inf, or None if sigma >= 1 (x is not inside Z's interior).
+
+        With eta = G^+ (x - c) (so G eta = x - c for full-row-rank G), every
+        x + (1 - sigma) G xi = c + G (eta + (1 - sigma) xi) has ||eta + (1 - sigma) xi||_inf <= 1.
+        Lemma 7 needs co-centred sets; the centre of A_k^{-1}(Phi + Psi) is x~_k only up to
+        rounding and the eq. (2) residual, both amplified by A_k^{-1} at every step (a stable
+        f makes A_k^{-1} expanding), so eq. (12) recentres each step at x~_k instead of letting
+        the offset compound along the chain."""
+        x = np.asarray(x, float)
+        d = x - self.c
+        if not needs_recentring(d, self.c):
+            return self
+        Gp = self.pinv
+        if Gp is None:
+            return None
+        sigma = float(np.abs(Gp @ d).max()) * (1.0 + RECENTRE_SLACK) + np.finfo(float).eps
+        if sigma >= 1.0:
+            return None
+        out = Zonotope._computed(x.copy(), (1.0 - sigma) * self.G)
+        object.__setattr__(out, "pinv", Gp / (1.0 - sigma))  # the cached G^+ carries over
+        return out
 
     def support(self, direction: np.ndarray) -> float:
         """h_Z(l) = l^T c + ||G^T l||_1."""
@@ -328,7 +358,9 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         eq. (11) is solved in the variables (eta, xi / r): every row and column is then O(1),
         also for the thin sets of long horizons (no scaling is needed and primal simplex is
         fastest). The box used is the one about s.c inside ``box`` (Lemma 2), and the LP's
-        point is scaled so that eq. (11) holds exactly (``zonotope_kernels``)."""
+        point is scaled so that eq. (11) holds exactly (``zonotope_kernels``). The result is
+        recentred at the box's centre x~_k (``Zonotope.recentred``, inner), so the rounding
+        offset of one step never compounds along the chain."""
         status, offset, G, Gp, r, cost, lower, value = kernels.eq11_setup(
             s.c, s.G, box.lo, box.hi, self._epsilon, CENTER_TOL, RANK_TOL)
         if status == kernels.NOT_COCENTRED:
@@ -341,14 +373,14 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             kept, x = kernels.eq11_basis_solution(G, Gp, r, lower[0], *basis, BASIS_TOL)
             if kept:
                 self.lp_counts["basis_kept"] += 1
-                return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, x, r))
+                return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, x, r)).recentred(box.center)
         upper, row_lower, row_upper = _eq11_constants(p + n)
         res = self._lp.solve(cost, lower, upper, row_lower, row_upper, *_eq11_pattern(n, p), value)
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         self.lp_counts["solved"] += 1
-        return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r))
+        return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r)).recentred(box.center)
 
     def reduce(self, s: Zonotope) -> Zonotope:
         alive = np.abs(s.G).sum(axis=0) > 0

@@ -14,7 +14,8 @@ Feasibility of eq. (15) for every x in Lambda_k follows from the construction (L
 Lemma 5); the relaxations enlarge the feasible set for the backends whose difference is
 monotone in W. If the chosen relaxation is nevertheless infeasible, the controller falls back
 to eq. (15) (which the construction guarantees) and counts it. A state whose target gauge is
-at most 1 + GAUGE_TOL is treated as inside (solver precision). Otherwise the controller
+at most 1 + GAUGE_TOL is treated as inside (solver precision); ``setreps.tolerances`` states
+what that acceptance means for the verdict and the margin that covers it. Otherwise the controller
 raises: ``StateOutsideSetError`` if x is not in Lambda_k, ``ControllerInfeasibleError`` if it
 is. It never returns an input it could not certify.
 """
@@ -31,6 +32,7 @@ from .boxes import Box
 from .errors import ControllerInfeasibleError, NotAffineInControlError, StateOutsideSetError, StudyFileError
 from .memory import release_free_memory
 from .recursion import BackwardResult
+from .tolerances import GAUGE_TOL
 from .tracking_lp import OBJECTIVES
 
 RELAXATIONS = ("eq15", "hull", "affine")
@@ -39,9 +41,6 @@ INPUT_SETS = ("tube", "U")
 #: fallback, which is what rollouts in lockstep use (a solver of the unreduced Dubins CZ chain
 #: holds 7.5 MB).
 SOLVER_CACHE = 2
-#: A next state whose gauge in the target is at most 1 + GAUGE_TOL counts as inside: the
-#: LP's feasibility tolerance is 1e-7 (HiGHS default), so this is "inside up to precision".
-GAUGE_TOL = 1e-7
 
 
 class ControlOutcome(NamedTuple):
@@ -147,13 +146,13 @@ class TrackingController:
             raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
         out = self._attempt(self.step_solver(k), x, k, self.relaxation != "affine", False)
         if isinstance(out, ControlOutcome):
-            return out
+            return self._clipped(out, k)
         gauge = out
         fallback = self.step_solver(k, fallback=True)
         if fallback is not None:
             out = self._attempt(fallback, x, k, True, True)
             if isinstance(out, ControlOutcome):
-                return out
+                return self._clipped(out, k)
             gauge = min(gauge, out)
         if not self.backend.contains(self.result.sets[k], x, tol=GAUGE_TOL):
             raise StateOutsideSetError(
@@ -161,6 +160,17 @@ class TrackingController:
         raise ControllerInfeasibleError(
             f"controller LP at k={k} is infeasible for a state in Lambda_{k} (target gauge "
             f"{gauge:.6g} > 1): the chain violates its own guarantee", step=k, gauge=gauge)
+
+    def _clipped(self, out: ControlOutcome, k: int) -> ControlOutcome:
+        """The input clipped into its box (T_u,k or U): the LP may leave a bound by its
+        feasibility tolerance, and u_k must lie in U exactly (``setreps.tolerances``, item 3)."""
+        if self.input_set == "U":
+            box = self.problem.spec.inputs
+            lo, hi = box.lo, box.hi
+        else:
+            u_nom, ru = self.problem.traj.u[k], self.result.steps[k].ru
+            lo, hi = u_nom - ru, u_nom + ru
+        return out._replace(u=np.minimum(np.maximum(out.u, lo), hi))
 
     def __call__(self, x: np.ndarray, k: int) -> np.ndarray:
         return self.solve(x, k).u

@@ -1,7 +1,9 @@
 """State and input tubes of Theorem 4 (Section IV-A).
 
 T_x,N = H(x~_N, Xt), T_x,k = R(x~_k, Xo, Xu, alpha) for k < N, T_u,k = H(u~_k, U); they
-satisfy eq. (3). Computed for all k at once (vectorized over the trajectory).
+satisfy eq. (3). Computed for all k at once (vectorized over the trajectory). The state tubes
+are shrunk about x~_k by the factor 1 - SET_MARGIN, which covers what the controller accepts
+(``setreps.tolerances``: Theorem 8 in floating point); they still satisfy eq. (3).
 """
 
 from __future__ import annotations
@@ -13,12 +15,14 @@ import numpy as np
 from .boxes import Box, corollary1_R_radius, lemma2_H_radius
 from .errors import NominalTrajectoryError, SpecError
 from .spec import ReachAvoidSpec
+from .tolerances import SET_MARGIN
 from .trajectory import NominalTrajectory
 
 
 @dataclass(frozen=True, eq=False)
 class Tubes:
-    """Radii of the tubes: ``x_radius`` (N+1, n) about x~_k and ``u_radius`` (N, m) about u~_k."""
+    """Radii of the tubes: ``x_radius`` (N+1, n) about x~_k (Theorem 4's shrunk by the factor
+    1 - SET_MARGIN) and ``u_radius`` (N, m) about u~_k."""
 
     x_center: np.ndarray
     u_center: np.ndarray
@@ -44,6 +48,7 @@ def compute_tubes(traj: NominalTrajectory, spec: ReachAvoidSpec, alpha: float) -
     x_r = np.empty_like(traj.x)
     x_r[:-1] = corollary1_R_radius(traj.x[:-1], spec.operating, spec.unsafe, alpha)
     x_r[-1] = lemma2_H_radius(traj.x[-1], spec.target)
+    x_r *= 1.0 - SET_MARGIN
     u_r = lemma2_H_radius(traj.u, spec.inputs)
     bad = np.flatnonzero((x_r <= 0).any(axis=1))
     if bad.size:

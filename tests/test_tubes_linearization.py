@@ -14,6 +14,7 @@ import pytest
 import sympy as sp
 from mpmath import mp
 
+from setreps.tolerances import SET_MARGIN
 from setreps.boxes import Box, corollary1_R_radius, lemma2_H_radius
 from setreps.errors import NominalTrajectoryError, SingularJacobianError, SpecError
 from setreps.linearization import MAX_CONDITION, linearize
@@ -103,13 +104,15 @@ def test_tube_sampling(problem):
 
 
 def test_tube_radii_are_the_lemmas(problem):
-    """T_x,k = R(x~_k, Xo, Xu, alpha) (k < N), T_x,N = H(x~_N, Xt), T_u,k = H(u~_k, U)."""
+    """T_x,k = R(x~_k, Xo, Xu, alpha) (k < N), T_x,N = H(x~_N, Xt), T_u,k = H(u~_k, U), the
+    state tubes shrunk by the factor 1 - SET_MARGIN (``setreps.tolerances``)."""
     traj, spec, tubes = problem.traj, problem.spec, problem.tubes
+    shrink = 1.0 - SET_MARGIN
     for k in range(0, traj.N, 7):
         assert np.array_equal(tubes.x_radius[k],
-                              corollary1_R_radius(traj.x[k], spec.operating, spec.unsafe, tubes.alpha))
+                              shrink * corollary1_R_radius(traj.x[k], spec.operating, spec.unsafe, tubes.alpha))
         assert np.array_equal(tubes.u_radius[k], lemma2_H_radius(traj.u[k], spec.inputs))
-    assert np.array_equal(tubes.x_radius[-1], lemma2_H_radius(traj.x[-1], spec.target))
+    assert np.array_equal(tubes.x_radius[-1], shrink * lemma2_H_radius(traj.x[-1], spec.target))
     assert not tubes.x_radius.flags.writeable and not tubes.u_radius.flags.writeable
 
 
