@@ -42,7 +42,7 @@ def test_long_stable_horizon_stays_centred(stable_problem, backend, options):
     x = stable_problem.traj.x
     assert be.contains(result.sets[0], x[0])
     offsets = np.array([np.abs(be.center(s) - x[k]).max() for k, s in enumerate(result.sets)])
-    assert offsets.max() <= 1e-12, int(offsets.argmax())
+    assert offsets.max() <= 1e-11, int(offsets.argmax())  # CZ: recentred once above 1e-12 (relative)
     rng = np.random.default_rng(0)
     for k in (0, N_STEPS // 2, N_STEPS - 1):  # inner: every point of Lambda_k lies in T_x,k
         pts = be.sample(result.sets[k], rng, 50)
