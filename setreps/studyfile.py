@@ -8,9 +8,17 @@ the study file. Tables:
 ``[system]`` states, inputs, parameters (name = number or expression), dynamics (one
 expression per state). ``[spec]`` operating, unsafe (a list of boxes), target, initial, inputs
 (boxes as per-dimension [lo, hi] pairs) and disturbance (the radius w of W = [[-w, w]]).
+An unsafe box may instead be a table of [lo, hi] pairs keyed by state names, giving only the
+coordinates it restricts; the others span the operating domain Xo. In a 12-state study,
+``unsafe = [ { x1 = [1.5, 3.0], x2 = [0.0, 0.5] }, [[...], ...] ]`` is the slab of Xo over
+that rectangle, then a box given in full. An unknown state name or a wrong pair is a
+``StudyFileError`` naming the obstacle (counted from 1) and the key; TOML itself refuses a
+state named twice in one table (the error gives its line).
 ``[nominal]`` file (.npz or .mat) and/or planner, seed and planner_options (with both,
 runs read the file and ``setreps plan`` remakes it). ``[backward]`` alpha,
-epsilon, order, nsc_max, delta_sc. ``[controller]`` relaxation, objective, input_set.
+epsilon, order, nsc_max, delta_sc (Algorithm 1's shrinking factors of the candidate boxes:
+n + m entries in [0, 1], the states x1.. then the inputs u1..; an entry equal to 1 leaves its
+coordinate unscaled). ``[controller]`` relaxation, objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
 options of one backend.
 """
@@ -18,6 +26,7 @@ options of one backend.
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,6 +138,30 @@ def _box(pairs: Any, names: Mapping[str, sp.Expr], where: str, dim: int) -> Box:
     return Box(lo, hi, name=where)
 
 
+def _obstacle(raw: Any, names: Mapping[str, sp.Expr], number: int, states: list[str],
+              operating: Box) -> Box:
+    """Unsafe box ``number`` (from 1) of ``[spec] unsafe``: a list of n [lo, hi] pairs, or a
+    table of pairs keyed by state names whose other coordinates are those of Xo."""
+    where = f"[spec] unsafe box {number}"
+    if isinstance(raw, list):
+        return _box(raw, names, where, len(states))
+    if not isinstance(raw, dict):
+        raise StudyFileError(f"{where}: expected a list of {len(states)} [lo, hi] pairs or a table "
+                             f"of [lo, hi] pairs keyed by state names, got {raw!r}")
+    if not raw:
+        raise StudyFileError(f"{where}: the table names no state (give e.g. {states[0]} = [lo, hi])")
+    lo, hi = operating.lo.copy(), operating.hi.copy()
+    for key, pair in raw.items():
+        if key not in states:
+            raise StudyFileError(f"{where}: unknown state {key!r}; states: {', '.join(states)}")
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise StudyFileError(f"{where} {key}: expected a [lo, hi] pair, got {pair!r}")
+        j = states.index(key)
+        lo[j] = _number(pair[0], names, f"{where} {key}[0]")
+        hi[j] = _number(pair[1], names, f"{where} {key}[1]")
+    return Box(lo, hi, name=where)
+
+
 def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
     """Validate and build a ``Study`` from parsed TOML."""
     _check_table(data, "")
@@ -159,9 +192,10 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
     w = np.array([_number(v, names, f"[spec] disturbance[{i}]") for i, v in enumerate(w_raw)])
     if (w < 0).any():
         raise StudyFileError(f"[spec] disturbance radii must be >= 0, got {w.tolist()}")
+    operating = _box(specd["operating"], names, "[spec] operating", n)
     spec = ReachAvoidSpec(
-        operating=_box(specd["operating"], names, "[spec] operating", n),
-        unsafe=[_box(b, names, f"[spec] unsafe[{i}]", n) for i, b in enumerate(unsafe_raw)],
+        operating=operating,
+        unsafe=[_obstacle(b, names, i + 1, sysd["states"], operating) for i, b in enumerate(unsafe_raw)],
         target=_box(specd["target"], names, "[spec] target", n),
         initial=_box(specd["initial"], names, "[spec] initial", n),
         inputs=_box(specd["inputs"], names, "[spec] inputs", m),
@@ -179,6 +213,10 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
                 for k in ("backward", "controller", "simulation", "plot")}
     backward = sections["backward"]
     if "delta_sc" in backward:
+        if len(backward["delta_sc"]) != n + m:
+            raise StudyFileError(
+                f"[backward] delta_sc needs n + m = {n + m} entries (states {sysd['states'][0]}.., "
+                f"then inputs {sysd['inputs'][0]}..), got {len(backward['delta_sc'])}")
         backward["delta_sc"] = [_number(v, names, f"[backward] delta_sc[{i}]")
                                 for i, v in enumerate(backward["delta_sc"])]
     dims = sections["plot"]["dims"]
@@ -214,6 +252,16 @@ def resolve_study_path(study: str | Path) -> Path:
     return candidate
 
 
+def _toml_line(path: Path, exc: tomllib.TOMLDecodeError) -> str:
+    """The line a TOML error points at (``at line L``), for the message; empty if none."""
+    match = re.search(r"at line (\d+)", str(exc))
+    if match is None:
+        return ""
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    number = int(match.group(1))
+    return f": {lines[number - 1].strip()}" if 1 <= number <= len(lines) else ""
+
+
 def load_study(study: str | Path) -> Study:
     """Read and validate a study file (a path or a built-in name)."""
     path = resolve_study_path(study)
@@ -221,7 +269,7 @@ def load_study(study: str | Path) -> Study:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise StudyFileError(f"{path}: not valid TOML: {exc}") from None
+        raise StudyFileError(f"{path}: not valid TOML: {exc}{_toml_line(path, exc)}") from None
     try:
         return parse_study(data, path)
     except InputError as exc:
