@@ -14,11 +14,16 @@ Planners (``[nominal] planner = ...``):
 ``"closed_loop_rrt"``
     closed-loop steering by a tracking law (option ``steering``, default
     ``"planar_quadrotor"``: eq. (17), notes §6.2).
+``"trajopt"``
+    trajectory optimization of the nominal with CasADi and IPOPT on the symbolic f, for any
+    system (``setreps.planning.trajopt``).
 
-Options (``[nominal.planner_options]``): those of ``RRTOptions`` (max_nodes, extend_steps,
-goal_bias, goal_switch, state_margin, input_margin, progress) and, for ``closed_loop_rrt``,
-``steering`` and the chosen law's ``Options`` (planar_quadrotor: speed, kp, kd, ka, kw,
-min_steps). Any other key is a ``StudyFileError`` naming it.
+Options (``[nominal.planner_options]``): for the RRT planners those of ``RRTOptions``
+(max_nodes, extend_steps, goal_bias, goal_switch, state_margin, input_margin, progress) and,
+for ``closed_loop_rrt``, ``steering`` and the chosen law's ``Options`` (planar_quadrotor:
+speed, kp, kd, ka, kw, min_steps); for ``trajopt`` those of ``TrajOptOptions`` (steps, speed,
+state_margin, input_margin, u_ref, smoothness, restarts, grid, max_iter, tol, max_seconds).
+Any other key is a ``StudyFileError`` naming it.
 """
 
 from __future__ import annotations
@@ -35,9 +40,10 @@ from ..system import System
 from ..trajectory import NominalTrajectory
 from .rrt import PlanningRegion, RRTOptions, kinodynamic_rrt
 from .steering import STEERING_LAWS, SteeringLaw
+from .trajopt import TrajOptOptions, trajopt
 
-__all__ = ["PLANNERS", "PlanningRegion", "RRTOptions", "STEERING_LAWS", "SteeringLaw",
-           "plan_nominal", "planner_defaults", "seed_search"]
+__all__ = ["KNOWN_PLANNERS", "PLANNERS", "PlanningRegion", "RRTOptions", "STEERING_LAWS",
+           "SteeringLaw", "TrajOptOptions", "plan_nominal", "planner_defaults", "seed_search"]
 
 #: planner name -> (default steering law, default RRT options for that planner)
 PLANNERS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -46,6 +52,10 @@ PLANNERS: dict[str, tuple[str, dict[str, Any]]] = {
     "closed_loop_rrt": ("planar_quadrotor", {"max_nodes": 30000, "extend_steps": 100,
                                              "goal_bias": 0.2, "goal_switch": 1.0}),
 }
+#: the planner without a steering law (``setreps.planning.trajopt``)
+TRAJOPT = "trajopt"
+#: every planner name ``plan_nominal`` accepts
+KNOWN_PLANNERS: tuple[str, ...] = tuple(sorted([*PLANNERS, TRAJOPT]))
 
 
 def _setreps_version() -> str:
@@ -53,6 +63,10 @@ def _setreps_version() -> str:
         return version("setreps")
     except PackageNotFoundError:  # pragma: no cover - running from a source tree
         return "unknown"
+
+
+def _versions() -> dict[str, str]:
+    return {"setreps_version": _setreps_version(), "numpy_version": np.__version__}
 
 
 def _jsonable(value: Any) -> Any:
@@ -65,8 +79,10 @@ def _jsonable(value: Any) -> Any:
 
 def planner_defaults(planner: str) -> dict[str, Any]:
     """All options of ``planner`` with their defaults (for documentation and ``setreps plan``)."""
+    if planner == TRAJOPT:
+        return {f.name: f.default for f in dataclasses.fields(TrajOptOptions)}
     if planner not in PLANNERS:
-        raise StudyFileError(f"unknown planner {planner!r}; known: {sorted(PLANNERS)}")
+        raise StudyFileError(f"unknown planner {planner!r}; known: {list(KNOWN_PLANNERS)}")
     steering, rrt_defaults = PLANNERS[planner]
     out = {f.name: f.default for f in dataclasses.fields(RRTOptions)}
     out.update(rrt_defaults)
@@ -78,27 +94,31 @@ def planner_defaults(planner: str) -> dict[str, Any]:
 
 def plan_nominal(system: System, spec: ReachAvoidSpec, planner: str, seed: int,
                  **options: Any) -> NominalTrajectory:
-    """Plan a nominal trajectory satisfying eq. (2) with the seeded kinodynamic RRT.
+    """Plan a nominal trajectory satisfying eq. (2) with the seeded kinodynamic RRT or with
+    trajectory optimization.
 
     Parameters
     ----------
     system, spec:
         f of eq. (1) and the reach-avoid sets of Section III.
     planner:
-        ``"rrt"`` or ``"closed_loop_rrt"`` (module docstring).
+        ``"rrt"``, ``"closed_loop_rrt"`` or ``"trajopt"`` (module docstring).
     seed:
         seeds ``numpy.random.default_rng``; the same seed gives the same trajectory.
     options:
         planner options (module docstring); unknown ones raise ``StudyFileError``.
 
-    Returns a ``NominalTrajectory`` whose ``meta`` records planner, steering law, seed, all
-    options (margins resolved), N, nodes and iterations, and the setreps and numpy versions.
-    Raises ``PlanningError`` when the budget runs out (never a partial trajectory).
+    Returns a ``NominalTrajectory`` whose ``meta`` records planner, seed, all options (margins
+    resolved), N and the setreps and numpy versions; for the RRTs also the steering law, nodes
+    and iterations, for trajopt the IPOPT status and iterations, the replay used and seconds.
+    Raises ``PlanningError`` when no trajectory is found (never a partial trajectory).
     """
-    if planner not in PLANNERS:
-        raise StudyFileError(f"unknown planner {planner!r}; known: {sorted(PLANNERS)}")
+    if planner not in KNOWN_PLANNERS:
+        raise StudyFileError(f"unknown planner {planner!r}; known: {list(KNOWN_PLANNERS)}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise StudyFileError(f"planner seed must be an integer >= 0, got {seed!r}")
+    if planner == TRAJOPT:
+        return _plan_trajopt(system, spec, int(seed), options)
     default_law, rrt_defaults = PLANNERS[planner]
     opts = dict(options)
     law_name = opts.pop("steering", default_law) if planner != "rrt" else default_law
@@ -127,15 +147,41 @@ def plan_nominal(system: System, spec: ReachAvoidSpec, planner: str, seed: int,
         "planner": planner, "steering": law_name, "seed": int(seed),
         "options": {k: _jsonable(v) for k, v in resolved.items()},
         "N": int(result.u.shape[0]), "nodes": result.nodes, "iterations": result.iterations,
-        "system": system.name, "setreps_version": _setreps_version(),
-        "numpy_version": np.__version__,
+        "system": system.name, **_versions(),
     }
-    traj = NominalTrajectory(result.x, result.u, meta)
+    return _validated(NominalTrajectory(result.x, result.u, meta), system, spec, planner)
+
+
+def _validated(traj: NominalTrajectory, system: System, spec: ReachAvoidSpec,
+               planner: str) -> NominalTrajectory:
+    """``traj`` if it satisfies eq. (2), else ``PlanningError``."""
     try:
         traj.validate(system, spec)
     except NominalTrajectoryError as exc:
         raise PlanningError(f"{planner}: the planned trajectory fails eq. (2): {exc}") from exc
     return traj
+
+
+def _plan_trajopt(system: System, spec: ReachAvoidSpec, seed: int,
+                  options: dict[str, Any]) -> NominalTrajectory:
+    """The ``"trajopt"`` branch of ``plan_nominal``."""
+    import casadi
+
+    known = [f.name for f in dataclasses.fields(TrajOptOptions)]
+    for key in options:
+        if key not in known:
+            raise StudyFileError(f"unknown planner option {key!r} for planner {TRAJOPT!r}; "
+                                 f"known: {sorted(known)}")
+    opts = TrajOptOptions(**options)
+    region = PlanningRegion.from_spec(spec, opts.state_margin, opts.input_margin)
+    result = trajopt(system, spec, region, opts, seed)
+    resolved = {**dataclasses.asdict(opts), "state_margin": region.state_margin,
+                "input_margin": region.input_margin}
+    meta = {
+        "planner": TRAJOPT, "seed": seed, "options": {k: _jsonable(v) for k, v in resolved.items()},
+        **result.info, "system": system.name, **_versions(), "casadi_version": casadi.__version__,
+    }
+    return _validated(NominalTrajectory(result.x, result.u, meta), system, spec, TRAJOPT)
 
 
 def seed_search(system: System, spec: ReachAvoidSpec, planner: str, seeds: Iterable[int],
