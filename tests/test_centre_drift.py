@@ -46,4 +46,4 @@ def test_long_stable_horizon_stays_centred(stable_problem, backend, options):
     rng = np.random.default_rng(0)
     for k in (0, N_STEPS // 2, N_STEPS - 1):  # inner: every point of Lambda_k lies in T_x,k
         pts = be.sample(result.sets[k], rng, 50)
-        assert np.all(result.state_box(k).contains(pts, tol=1e-12)), k
+        assert np.all(result.state_box(k).contains(pts, tol=1e-7)), k  # CZ samples: LP points
