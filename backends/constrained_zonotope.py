@@ -60,6 +60,9 @@ DEAD_GENERATOR = 1e-12
 #: Co-centredness required by ``intersect_box`` (relative to 1 + |c|); the residual offset
 #: shrinks the box (Lemma 2); a larger offset is not rounding but a wrong operator.
 CENTER_TOL = 1e-6
+#: HiGHS's feasibility tolerances when the controller LP is solved again because its point
+#: missed the constraints by more than FEASIBILITY_TOL (``CZStepSolver._repaired``).
+REPAIR_TOL = 1e-10
 #: ``intersect_box`` recentres its result at the box's centre once the offset exceeds this
 #: (relative to 1 + |c|): below it, the recentring least squares is not worth its cost.
 RECENTRE_AT = 1e-12
@@ -576,9 +579,10 @@ class CZStepSolver:
     The factor bounds are column bounds, so the LP has n + nc + 2m rows (the generic encoding
     needs 2q more rows for |lam| <= s). The dynamics rows are divided by the target's hull
     radius d, so that HiGHS's absolute tolerance is relative to the set's size (thin sets).
-    Every returned input is checked on the exact data (else HiGHS's basis is polished in
-    double precision, else SolverError), by the compiled path of ``HighsModel.solve_warm`` on
-    these rows or here. ``gauge`` (only needed when no input exists) goes to the
+    Every returned input is checked on the exact data, by the compiled path of
+    ``HighsModel.solve_warm`` on these rows or here; a point that misses them is repaired
+    (``_repaired``: HiGHS's basis polished in double precision, else HiGHS from scratch at
+    REPAIR_TOL), else the generic LP answers (its own checks), else SolverError. ``gauge`` (only needed when no input exists) goes to the
     generic LP of ``setreps.tracking_lp``, built on first use. The reported gauge is max |lam|,
     an upper bound of the target's gauge at x+."""
 
@@ -642,20 +646,49 @@ class CZStepSolver:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
         v = res.x
         if not res.certified and self._violation(v, y, M) > FEASIBILITY_TOL:
-            polished = self.model.polish()
-            if polished is None or self._violation(polished, y, M) > FEASIBILITY_TOL:
-                raise SolverError(f"CZ controller LP: solution violates its constraints by "
-                                  f"{self._violation(v, y, M):.3g}", status="residual")
-            v = polished
+            repaired = self._repaired(y, M)
+            if repaired is None:
+                return self._generic_solver().solve_scaled(y, M, self._s_max)
+            v = repaired
         return StepSolution(v[self.iu].copy(), float(np.abs(v[self.il]).max()) if self.q else 0.0)
 
-    def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
+    def _repaired(self, y: np.ndarray, M: np.ndarray) -> np.ndarray | None:
+        """A point within FEASIBILITY_TOL where HiGHS's missed it (thin targets make the next
+        state very sensitive to u): HiGHS's basis polished in double precision, else HiGHS
+        again from scratch at REPAIR_TOL; None if neither point passes."""
+        polished = self.model.polish()
+        if polished is not None and self._violation(polished, y, M) <= FEASIBILITY_TOL:
+            return polished
+        h = self.model.h
+        keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance")
+        saved = [_option(h, key) for key in keys]
+        for key in keys:
+            h.setOptionValue(key, REPAIR_TOL)
+        h.clearSolver()
+        try:
+            res = self.model.solve_warm(None, compiled=False)
+        except SolverError:
+            return None
+        finally:
+            for key, value in zip(keys, saved):
+                h.setOptionValue(key, value)
+            h.clearSolver()
+        if not res.optimal or self._violation(res.x, y, M) > FEASIBILITY_TOL:
+            return None
+        return res.x
+
+    def _generic_solver(self) -> StepSolver:
+        """The generic LP of ``setreps.tracking_lp`` on the target's encoding (gauge queries,
+        and the last resort of ``solve``: its own checks and polish), built on first use."""
         if self._generic is None:
             from setreps.tracking_lp import LinearStepSolver
 
             self._generic = LinearStepSolver(self.target.encoding(), self.input_box, self.objective,
                                              self.u_nominal, center=self.hull.center, scale=self.hull.radius)
-        return self._generic.gauge(y, M)
+        return self._generic
+
+    def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
+        return self._generic_solver().gauge(y, M)
 
     def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None:
         """As ``solve`` with |lam| <= s_max (the target scaled by s_max about c when b = 0)."""

@@ -602,3 +602,35 @@ def test_reductions_are_inner_long(method):
     rng = np.random.default_rng(102)
     for i in range(SLOW_CASES):
         check_reduction(rng, reduction_case(rng, i, method), method)
+
+
+def test_controller_lp_repairs_a_point_that_misses_by_rounding(rng, monkeypatch):
+    """HiGHS's point misses the constraints by just over FEASIBILITY_TOL and its polish fails
+    (thin targets far down a chain): the controller solves again instead of giving up, and the
+    input it returns reaches the target."""
+    from setreps.lp import FEASIBILITY_TOL
+
+    be = ConstrainedZonotopeBackend()
+    _, cz = next(iter(cases(32, 1)))
+    n = cz.dim
+    box = Box(-np.ones(2), np.ones(2))
+    solver = be.step_solver(cz, box, "inf", np.zeros(2))
+    oracle = HRep(cz_points(cz))
+    real = solver._lp.solve
+
+    def missing(y, M):  # the optimal point, moved off its rows by 1.01 FEASIBILITY_TOL
+        res = real(y, M)
+        x = res.x.copy()
+        x[solver.il] += 1.01 * FEASIBILITY_TOL * np.abs(solver.d).max() / (np.abs(cz.G).sum() + 1.0)
+        x[solver.iu] += 1.01 * FEASIBILITY_TOL * 10
+        return res._replace(x=x, certified=False)
+
+    monkeypatch.setattr(solver._lp, "solve", missing)
+    monkeypatch.setattr(solver.model, "polish", lambda: None)
+    for target in be.sample(cz, rng, 5):
+        M = rng.normal(size=(n, 2))
+        y = target - M @ rng.uniform(-0.5, 0.5, 2)
+        assert solver._violation(missing(y, M).x, y, M) > FEASIBILITY_TOL
+        sol = solver.solve(y, M)
+        assert sol is not None and box.contains(sol.u, tol=1e-9)
+        assert oracle.contains(y + M @ sol.u)
