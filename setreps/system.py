@@ -3,7 +3,9 @@
 ``System`` compiles, from sympy expressions for f:
 - f itself, A(x, u) = D_x f and B(x, u) = D_u f (eq. 7), batched over points;
 - the Hessians Hess[F_i] of F(z) = f(x, u), z = (x, u), as rigorous interval enclosures over
-  boxes T_x x T_u, batched over many boxes at once (the bound H_bar_i of Lemma 5);
+  boxes T_x x T_u, batched over many boxes at once (the bound H_bar_i of Lemma 5); an entry is
+  left out only when it is proved identically zero (``_hessian_code``), so no simplification
+  of the whole Hessian is needed;
 - the affine-in-control split f = f0(x) + f1(x) u when it exists (the relaxation under eq. 15).
 """
 
