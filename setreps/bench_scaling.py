@@ -72,7 +72,7 @@ FIXED_N, FIXED_HORIZON = 4, 200
 QUICK_DIMENSIONS, QUICK_HORIZONS, QUICK_BACKENDS = (2, 4), (20, 40), ("zonotope", "box")
 QUICK_FIXED_N, QUICK_FIXED_HORIZON = 2, 20
 #: Per-run wall-clock cap [s] (recursion and controller together) and address-space cap [GiB].
-RUN_CAP, QUICK_RUN_CAP, MEMORY_CAP_GB = 150.0, 60.0, 6.0
+RUN_CAP, QUICK_RUN_CAP, MEMORY_CAP_GB = 120.0, 60.0, 6.0
 #: Controller timing: steps k sampled, states per step (the lockstep rollouts).
 CONTROLLER_STEPS, CONTROLLER_STATES = 20, 5
 
