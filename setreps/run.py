@@ -13,7 +13,7 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
@@ -81,21 +81,36 @@ def backward_options(study: Study, progress: bool | None = None) -> BackwardOpti
     return BackwardOptions(nsc_max=int(b["nsc_max"]), delta_sc=b.get("delta_sc"), progress=progress)
 
 
+def measured(what: str, fn: Callable[..., float | None], *args: Any) -> tuple[float, str]:
+    """A diagnostic measurement of a computed set (an exact inscribed radius, a volume):
+    (value, "") or, if its own LP fails, (NaN, the reason). A measurement never discards the
+    result it measures; a value the backend does not offer (None) is NaN with no reason."""
+    try:
+        value = fn(*args)
+    except ComputationError as exc:
+        return float("nan"), f"{what}: {type(exc).__name__}: {exc}"
+    return (float("nan") if value is None else float(value)), ""
+
+
 def steps_table(result: BackwardResult) -> pd.DataFrame:
-    """One row per k = 0..N: Algorithm 1's choice, sizes, complexity, seconds."""
+    """One row per k = 0..N: Algorithm 1's choice, sizes, complexity, seconds. A failed
+    measurement is NaN with its reason in ``measurement_error``."""
     backend, problem = result.backend, result.problem
     n, m = problem.system.n, problem.system.m
     rows = []
     for k, s in enumerate(result.sets):
+        if s is None:  # a partial chain (the recursion stopped above k)
+            continue
         row: dict[str, Any] = {"k": k}
         rec = result.steps[k] if k < result.N else None
         x = problem.traj.x[k]
         hull = backend.interval_hull(s)
         row["size"] = rec.size if rec else backend.size(s)
         row["size_reduced"] = backend.size(s)  # of Lambda_k itself (after OrderReduction)
-        row["inscribed_radius"] = backend.inscribed_radius(s, x)
-        exact = backend.exact_inscribed_radius(s, x)
-        row["inscribed_radius_exact"] = np.nan if exact is None else exact
+        row["inscribed_radius"], why = measured("inscribed radius", backend.inscribed_radius, s, x)
+        row["inscribed_radius_exact"], why_exact = measured(
+            "exact inscribed radius", backend.exact_inscribed_radius, s, x)
+        row["measurement_error"] = "; ".join(w for w in (why, why_exact) if w)
         for i in range(n):
             row[f"hull_radius_{i + 1}"] = float(max(hull.hi[i] - x[i], x[i] - hull.lo[i]))
         for key, value in backend.complexity(s).items():
@@ -165,9 +180,13 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         summary["lambda0_contains_x0"] = bool(be.contains(result.sets[0], x0))
         summary["size_lambda0"] = float(be.size(result.sets[0]))
         summary["inscribed_radius_lambda0"] = float(be.inscribed_radius(result.sets[0], x0))
-        exact = be.exact_inscribed_radius(result.sets[0], x0)
-        summary["inscribed_radius_exact_lambda0"] = None if exact is None else float(exact)
+        exact, why = measured("exact inscribed radius of Lambda_0", be.exact_inscribed_radius,
+                              result.sets[0], x0)
+        summary["inscribed_radius_exact_lambda0"] = None if np.isnan(exact) else exact
         steps = steps_table(result)
+        failed = [f"k={k}: {e}" for k, e in zip(steps["k"], steps["measurement_error"]) if e]
+        if why or failed:
+            summary["measurement_errors"] = ([why] if why else []) + failed
         ctl = study.controller
         controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
         report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),

@@ -63,7 +63,7 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 import pandas as pd
 
-from .errors import InputError, SetrepsError, StudyFileError
+from .errors import ComputationError, InputError, SetrepsError, StudyFileError
 from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
@@ -283,7 +283,7 @@ def address_space_cap(limit: int | None) -> Iterator[None]:
 def _execute_run(spec: RunSpec) -> dict[str, Any]:
     from .geometry import polygon_area
     from .registry import load_class
-    from .run import run_study
+    from .run import measured, run_study
 
     row: dict[str, Any] = {"run": spec.run_id, "label": spec.label, "backend": spec.backend,
                            **{f"param:{k}": v for k, v in spec.overrides.items()}}
@@ -310,14 +310,20 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
             vol, vol_se, vol_kind = [], [], []
             rng = np.random.default_rng(spec.seed)
             for k, x in enumerate(run.result.sets):
-                exact = be.volume(x) if spec.volume_every and k % spec.volume_every == 0 else None
-                if exact is not None:
-                    vol.append(exact), vol_se.append(0.0), vol_kind.append("exact")
-                elif spec.volume_every and k % spec.volume_every == 0:
-                    v, se = monte_carlo_volume(be, x, rng, spec.volume_samples)
-                    vol.append(v), vol_se.append(se), vol_kind.append("monte_carlo")
-                else:
+                if not (spec.volume_every and k % spec.volume_every == 0):
                     vol.append(np.nan), vol_se.append(np.nan), vol_kind.append("")
+                    continue
+                exact, why = measured("volume", be.volume, x)
+                if not np.isnan(exact):
+                    vol.append(exact), vol_se.append(0.0), vol_kind.append("exact")
+                elif not why:
+                    try:
+                        v, se = monte_carlo_volume(be, x, rng, spec.volume_samples)
+                        vol.append(v), vol_se.append(se), vol_kind.append("monte_carlo")
+                    except ComputationError as exc:
+                        vol.append(np.nan), vol_se.append(np.nan), vol_kind.append(f"failed: {exc}")
+                else:
+                    vol.append(np.nan), vol_se.append(np.nan), vol_kind.append(f"failed: {why}")
             steps["volume"], steps["volume_se"], steps["volume_kind"] = vol, vol_se, vol_kind
     except (SetrepsError, ValueError, OSError) as exc:
         row["error"] = f"{type(exc).__name__}: {exc}"
