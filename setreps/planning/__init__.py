@@ -22,7 +22,8 @@ Options (``[nominal.planner_options]``): for the RRT planners those of ``RRTOpti
 (max_nodes, extend_steps, goal_bias, goal_switch, state_margin, input_margin, progress) and,
 for ``closed_loop_rrt``, ``steering`` and the chosen law's ``Options`` (planar_quadrotor:
 speed, kp, kd, ka, kw, min_steps); for ``trajopt`` those of ``TrajOptOptions`` (steps, speed,
-state_margin, input_margin, u_ref, smoothness, restarts, grid, max_iter, tol, max_seconds).
+state_margin, input_margin, target_margin, u_ref, smoothness, restarts, grid, max_iter, tol,
+max_seconds).
 Any other key is a ``StudyFileError`` naming it.
 """
 
@@ -40,7 +41,7 @@ from ..system import System
 from ..trajectory import NominalTrajectory
 from .rrt import PlanningRegion, RRTOptions, kinodynamic_rrt
 from .steering import STEERING_LAWS, SteeringLaw
-from .trajopt import TrajOptOptions, trajopt
+from .trajopt import TrajOptOptions, trajopt, trajopt_region
 
 __all__ = ["KNOWN_PLANNERS", "PLANNERS", "PlanningRegion", "RRTOptions", "STEERING_LAWS",
            "SteeringLaw", "TrajOptOptions", "plan_nominal", "planner_defaults", "seed_search"]
@@ -173,10 +174,11 @@ def _plan_trajopt(system: System, spec: ReachAvoidSpec, seed: int,
             raise StudyFileError(f"unknown planner option {key!r} for planner {TRAJOPT!r}; "
                                  f"known: {sorted(known)}")
     opts = TrajOptOptions(**options)
-    region = PlanningRegion.from_spec(spec, opts.state_margin, opts.input_margin)
+    region = trajopt_region(spec, opts)
     result = trajopt(system, spec, region, opts, seed)
     resolved = {**dataclasses.asdict(opts), "state_margin": region.state_margin,
-                "input_margin": region.input_margin}
+                "input_margin": region.input_margin,
+                "target_margin": (region.target.lo - spec.target.lo)}
     meta = {
         "planner": TRAJOPT, "seed": seed, "options": {k: _jsonable(v) for k, v in resolved.items()},
         **result.info, "system": system.name, **_versions(), "casadi_version": casadi.__version__,

@@ -58,7 +58,7 @@ from ..boxes import Box
 from ..errors import PlanningError, StudyFileError
 from ..spec import ReachAvoidSpec
 from ..system import System
-from .rrt import PlanningRegion, replay
+from .rrt import PlanningRegion, _deflate, _margin, replay
 
 #: Exponent P of the smooth box-avoidance constraint (even, so no absolute values are needed).
 P = 8
@@ -87,6 +87,9 @@ class TrajOptOptions:
     state_margin, input_margin:
         deflation of Xo and Xt and inflation of Xu (per state coordinate), deflation of U (per
         input), as in ``RRTOptions`` (defaults in ``PlanningRegion.from_spec``).
+    target_margin:
+        deflation of Xt alone (a number or one per coordinate), None: ``state_margin``. A larger
+        one ends x~_N deeper in Xt, which gives Lambda_N = H(x~_N, Xt) (Theorem 4) more room.
     u_ref:
         the input the objective pulls towards; None: the centre of U.
     smoothness:
@@ -103,6 +106,7 @@ class TrajOptOptions:
     speed: float = 0.3
     state_margin: float | tuple[float, ...] | None = None
     input_margin: float | tuple[float, ...] | None = None
+    target_margin: float | tuple[float, ...] | None = None
     u_ref: tuple[float, ...] | None = None
     smoothness: float = 1.0
     restarts: int = 3
@@ -135,6 +139,16 @@ class TrajOptOptions:
         positive("smoothness", allow_zero=True)
         positive("tol")
         positive("max_seconds")
+
+
+def trajopt_region(spec: ReachAvoidSpec, options: TrajOptOptions) -> PlanningRegion:
+    """The planning region of ``PlanningRegion.from_spec`` with Xt deflated by
+    ``target_margin`` when it is given."""
+    region = PlanningRegion.from_spec(spec, options.state_margin, options.input_margin)
+    if options.target_margin is None:
+        return region
+    tm = _margin(options.target_margin, region.state_margin, "target_margin")
+    return dataclasses.replace(region, target=_deflate(spec.target, tm, "Xt", "target_margin"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -340,7 +354,8 @@ class _Program:
     """The direct transcription for a fixed N, built once per horizon and solved from guesses."""
 
     def __init__(self, system: System, region: PlanningRegion, obstacles: list[_Obstacle],
-                 x0: np.ndarray, eta_ref: np.ndarray, N: int, options: TrajOptOptions) -> None:
+                 x0: np.ndarray, eta_ref: np.ndarray, N: int, options: TrajOptOptions,
+                 target_margin: np.ndarray) -> None:
         import casadi as ca
 
         n, m = system.n, system.m
@@ -386,8 +401,9 @@ class _Program:
         sm, um = region.state_margin, region.input_margin
         x_lo = (xo.lo + BACKOFF * sm - self.xc) / self.xr
         x_hi = (xo.hi - BACKOFF * sm - self.xc) / self.xr
-        t_lo = (np.maximum(region.target.lo + BACKOFF * sm, xo.lo + BACKOFF * sm) - self.xc) / self.xr
-        t_hi = (np.minimum(region.target.hi - BACKOFF * sm, xo.hi - BACKOFF * sm) - self.xc) / self.xr
+        tm = target_margin
+        t_lo = (np.maximum(region.target.lo + BACKOFF * tm, xo.lo + BACKOFF * sm) - self.xc) / self.xr
+        t_hi = (np.minimum(region.target.hi - BACKOFF * tm, xo.hi - BACKOFF * sm) - self.xc) / self.xr
         u_lo = (region.inputs.lo + BACKOFF * um - self.uc) / self.ur
         u_hi = (region.inputs.hi - BACKOFF * um - self.uc) / self.ur
         lbx = np.tile(x_lo, (N + 1, 1))
@@ -485,7 +501,8 @@ def _u_ref(options: TrajOptOptions, spec: ReachAvoidSpec, region: PlanningRegion
 
 def trajopt(system: System, spec: ReachAvoidSpec, region: PlanningRegion, options: TrajOptOptions,
             seed: int) -> TrajOptResult:
-    """Plan x~, u~ satisfying eq. (2) with the margins of ``region`` (module docstring).
+    """Plan x~, u~ satisfying eq. (2) with the margins of ``region`` (``trajopt_region``; module
+    docstring).
 
     Raises ``PlanningError`` with the reason of the last attempt when no attempt gives a
     replayed trajectory that keeps the margins; never returns a partial trajectory.
@@ -521,7 +538,8 @@ def trajopt(system: System, spec: ReachAvoidSpec, region: PlanningRegion, option
         x_guess[:] = (1 - s) * x0 + s * region.target.center
         x_guess[:, dims] = _resample(guess_path, N + 1, metric)
         u_guess = np.tile(u_ref, (N, 1))
-        program = _Program(system, region, obstacles, x0, eta_ref, N, options)
+        program = _Program(system, region, obstacles, x0, eta_ref, N, options,
+                           region.target.lo - spec.target.lo)
         sol = program.solve(x_guess, u_guess)
         iterations += sol.iterations
         if sol.status not in ACCEPTED_STATUS:
