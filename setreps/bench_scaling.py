@@ -304,14 +304,13 @@ def local_exponents(sizes: Sequence[float], values: Sequence[float]) -> np.ndarr
 
 def _predicted_seconds(done: list[tuple[int, float]], size: int) -> float:
     """The recursion's seconds at ``size`` from a backend's completed runs of a sweep: the
-    power law fitted to them with its exponent raised to at least 1 (from one run: linear)."""
+    largest run scaled by the power law fitted to them, its exponent raised to at least 1
+    (from one run: linear)."""
     if not done:
         return 0.0
     sizes, secs = zip(*done)
-    p, c = fit_exponent(sizes, secs)
-    if math.isnan(p):
-        return secs[-1] * size / sizes[-1]
-    return math.exp(c) * size ** max(p, 1.0)
+    p, _ = fit_exponent(sizes, secs)
+    return secs[-1] * (size / sizes[-1]) ** (1.0 if math.isnan(p) else max(p, 1.0))
 
 
 def run_sweep(sweep: str, backends: Sequence[str], sizes: Sequence[int], fixed: int, cap_seconds: float,
