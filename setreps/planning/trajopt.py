@@ -58,7 +58,7 @@ from ..boxes import Box
 from ..errors import PlanningError, StudyFileError
 from ..spec import ReachAvoidSpec
 from ..system import System
-from .rrt import PlanningRegion, _deflate, _margin, replay
+from .rrt import PlanningRegion, _deflate, _margin, _number, replay
 
 #: Exponent P of the smooth box-avoidance constraint (even, so no absolute values are needed).
 P = 8
@@ -220,7 +220,6 @@ def to_casadi(exprs: tuple[sp.Expr, ...], symbols: tuple[sp.Symbol, ...], args: 
 class _Obstacle:
     """An inflated unsafe box and the coordinates it restricts within the deflated Xo."""
 
-    index: int
     dims: np.ndarray
     center: np.ndarray
     radius: np.ndarray
@@ -236,7 +235,7 @@ def _obstacles(region: PlanningRegion) -> list[_Obstacle]:
         if dims.size == 0:
             raise PlanningError(f"trajopt: the inflated unsafe box {i + 1} {box} covers the whole "
                                 f"deflated Xo {xo}")
-        out.append(_Obstacle(i, dims, box.center[dims], box.radius[dims]))
+        out.append(_Obstacle(dims, box.center[dims], box.radius[dims]))
     return out
 
 
@@ -269,10 +268,11 @@ def _step_scale(system: System, region: PlanningRegion, dims: np.ndarray) -> np.
     return np.maximum(step, floor)
 
 
-def grid_path(region: PlanningRegion, obstacles: list[_Obstacle], dims: np.ndarray,
-              start: np.ndarray, cells: int, metric: np.ndarray) -> np.ndarray | None:
+def grid_path(region: PlanningRegion, dims: np.ndarray, start: np.ndarray, cells: int,
+              metric: np.ndarray) -> np.ndarray | None:
     """A shortest path (Dijkstra, 3^d - 1 neighbours) over a grid of the deflated Xo in the
-    coordinates ``dims`` from ``start`` to a free cell in the deflated target.
+    coordinates ``dims`` from ``start`` to a free cell in the deflated target (the cells whose
+    centres lie in it, or the cell of its centre if it is thinner than a cell).
 
     A cell is blocked if its centre lies in an inflated unsafe box (projected on ``dims``)
     grown by half a cell. Edge lengths are Euclidean after dividing each coordinate by
@@ -293,8 +293,12 @@ def grid_path(region: PlanningRegion, obstacles: list[_Obstacle], dims: np.ndarr
         blocked |= np.all((centers >= blo) & (centers <= bhi), axis=1)
     shape = (cells,) * d
     idx = np.arange(centers.shape[0]).reshape(shape)
-    start_cell = int(np.ravel_multi_index(tuple(np.clip(((start - lo) / width).astype(int), 0, cells - 1)),
-                                          shape))
+
+    def cell_of(point: np.ndarray) -> int:
+        return int(np.ravel_multi_index(tuple(np.clip(((point - lo) / width).astype(int), 0, cells - 1)),
+                                        shape))
+
+    start_cell = cell_of(start)
     blocked[start_cell] = False
     rows, cols, lengths = [], [], []
     for offset in np.ndindex(*(3,) * d):
@@ -312,7 +316,10 @@ def grid_path(region: PlanningRegion, obstacles: list[_Obstacle], dims: np.ndarr
                        shape=(size, size)).tocsr()
     dist, pred = dijkstra(graph, indices=start_cell, return_predecessors=True)
     tlo, thi = region.target.lo[dims], region.target.hi[dims]
-    goal = np.all((centers >= tlo) & (centers <= thi), axis=1) & ~blocked & np.isfinite(dist)
+    goal = np.all((centers >= tlo) & (centers <= thi), axis=1)
+    if not goal.any():
+        goal[cell_of(region.target.center[dims])] = True
+    goal &= ~blocked & np.isfinite(dist)
     if not goal.any():
         return None
     node = int(np.flatnonzero(goal)[np.argmin(dist[goal])])
@@ -488,8 +495,7 @@ class TrajOptResult:
 
 
 def _u_ref(options: TrajOptOptions, spec: ReachAvoidSpec, region: PlanningRegion) -> np.ndarray:
-    from .rrt import _number
-
+    """The input the objective pulls towards: ``u_ref``, or the centre of the deflated U."""
     if options.u_ref is None:
         return region.inputs.center
     raw = options.u_ref if isinstance(options.u_ref, (list, tuple)) else [options.u_ref]
@@ -516,7 +522,7 @@ def trajopt(system: System, spec: ReachAvoidSpec, region: PlanningRegion, option
     eta_ref = (u_ref - uc) / ur
     dims = _grid_dims(obstacles, x0, region.target)
     metric = _step_scale(system, region, dims)
-    path = grid_path(region, obstacles, dims, x0[dims], options.grid, metric)
+    path = grid_path(region, dims, x0[dims], options.grid, metric)
     grid_found = path is not None
     if path is None:
         path = np.vstack([x0[dims], region.target.center[dims]])
@@ -524,6 +530,7 @@ def trajopt(system: System, spec: ReachAvoidSpec, region: PlanningRegion, option
     rng = np.random.default_rng(int(seed))
     reasons: list[str] = []
     iterations = 0
+    programs: dict[int, _Program] = {}
     for attempt in range(options.restarts + 1):
         if options.steps is not None:
             N = int(options.steps)
@@ -538,9 +545,10 @@ def trajopt(system: System, spec: ReachAvoidSpec, region: PlanningRegion, option
         x_guess[:] = (1 - s) * x0 + s * region.target.center
         x_guess[:, dims] = _resample(guess_path, N + 1, metric)
         u_guess = np.tile(u_ref, (N, 1))
-        program = _Program(system, region, obstacles, x0, eta_ref, N, options,
-                           region.target.lo - spec.target.lo)
-        sol = program.solve(x_guess, u_guess)
+        if N not in programs:
+            programs[N] = _Program(system, region, obstacles, x0, eta_ref, N, options,
+                                   region.target.lo - spec.target.lo)
+        sol = programs[N].solve(x_guess, u_guess)
         iterations += sol.iterations
         if sol.status not in ACCEPTED_STATUS:
             reasons.append(f"attempt {attempt} (N = {N}): IPOPT {sol.status} after {sol.iterations} iterations")
