@@ -15,8 +15,9 @@ Operators of the recursion (eq. 13) and how they relate to the exact result:
   is first shrunk by the centre offset left by A_k^{-1} (Lemma 2; ~1e-16), so the box is centred
   exactly at c and b stays 0; hence the tag is "inner" (it is exact when the centres agree).
 - ``reduce``: exact redundancy removal, then the inner reductions of ``backends.cz_reduction``
-  within the budgets ``max_generators`` / ``max_constraints`` (None, None = the paper's variant:
-  no reduction).
+  within the budgets ``max_generators`` / ``max_constraints``: by default "auto" (bounded by
+  the dimension: ``auto_budgets``), or "none" for the paper's variant (no reduction: the
+  complexity grows every step, without bound).
 - ``size``: "hull_product" (the paper's heuristic of Section V-A: the product of interval-hull
   widths plus offsets, e.g. +3 on x3 for Dubins) or "inscribed" (the certified inscribed-box
   radius 1/||[G; A]^+ [I_n; 0]||_inf, the CZ analogue of footnote 5).
@@ -883,6 +884,17 @@ def _trace(s: ConstrainedZonotope) -> tuple | None:
 # ---------------------------------------------------------------------------------------------
 
 SIZES = ("hull_product", "inscribed")
+#: "auto" reduction budgets: max(AUTO_GENERATORS, AUTO_GENERATORS_PER_DIM n) generators and
+#: max(AUTO_CONSTRAINTS, AUTO_CONSTRAINTS_PER_DIM n) constraints (on the Dubins study, n = 3,
+#: 200 / 60 keep 0.93 of the unreduced Lambda_0's inscribed radius at 0.4 of its time).
+AUTO_GENERATORS, AUTO_GENERATORS_PER_DIM = 200, 25
+AUTO_CONSTRAINTS, AUTO_CONSTRAINTS_PER_DIM = 60, 8
+
+
+def auto_budgets(n: int) -> tuple[int, int]:
+    """The "auto" (max_generators, max_constraints) of a CZ in R^n: bounded complexity, so the
+    memory and the per-step LPs stay bounded on any horizon."""
+    return max(AUTO_GENERATORS, AUTO_GENERATORS_PER_DIM * n), max(AUTO_CONSTRAINTS, AUTO_CONSTRAINTS_PER_DIM * n)
 GAMMAS = ("pinv", "lp")
 
 
@@ -893,8 +905,9 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     - ``size``: "hull_product" ([P] Section V-A) or "inscribed" (1/||[G; A]^+ [I; 0]||_inf).
     - ``size_offsets``: per-coordinate offsets added to the hull widths ("hull_product"),
       e.g. [0, 0, 3] for Dubins; None = zeros.
-    - ``max_generators``, ``max_constraints``: reduction budgets; None = no reduction (the
-      paper's variant).
+    - ``max_generators``, ``max_constraints``: reduction budgets: a number, "auto" (the
+      default: ``auto_budgets`` of the dimension) or "none" (no reduction: the paper's variant,
+      whose complexity grows every step without bound; None means the same).
     - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
       ``backends.cz_reduction.METHODS``).
     - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
@@ -916,8 +929,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         "intersect_box": Tag.INNER,
         "reduce": Tag.INNER,
     }
-    options = {"size": "hull_product", "size_offsets": None, "max_generators": None,
-               "max_constraints": None, "reduction": "eliminate_private+sum", "remove_redundant": True,
+    options = {"size": "hull_product", "size_offsets": None, "max_generators": "auto",
+               "max_constraints": "auto", "reduction": "eliminate_private+sum", "remove_redundant": True,
                "headroom": 0.25, "gamma": "pinv"}
 
     def __init__(self, **options: Any) -> None:
@@ -934,8 +947,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
                                      f"got {p['size_offsets']!r}")
         for key in ("max_generators", "max_constraints"):
             v = p[key]
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
-                raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer or None, got {v!r}")
+            if v is not None and v not in ("auto", "none") and (
+                    isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
+                raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer, 'auto' or "
+                                     f"'none', got {v!r}")
         self.methods = parse_methods(p["reduction"])
         if p["gamma"] not in GAMMAS:
             raise StudyFileError(f"constrained_zonotope gamma {p['gamma']!r}: expected one of {GAMMAS}")
@@ -1017,9 +1032,20 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
         from .cz_reduction import reduce_cz
 
-        return reduce_cz(s, self.methods, self.params["max_generators"], self.params["max_constraints"],
+        max_generators, max_constraints = self.budgets(s.dim)
+        return reduce_cz(s, self.methods, max_generators, max_constraints,
                          remove_redundant=bool(self.params["remove_redundant"]),
                          headroom=float(self.params["headroom"]))
+
+    def budgets(self, n: int) -> tuple[int | None, int | None]:
+        """(max_generators, max_constraints) for sets in R^n: the options resolved ("auto":
+        ``auto_budgets``; "none" or None: no reduction)."""
+        auto = auto_budgets(n)
+        out = []
+        for key, default in zip(("max_generators", "max_constraints"), auto):
+            v = self.params[key]
+            out.append(default if v == "auto" else None if v in (None, "none") else int(v))
+        return out[0], out[1]
 
     def size(self, s: ConstrainedZonotope) -> float:
         if self.params["size"] == "inscribed":

@@ -187,7 +187,7 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
     rows += [m, bench_controller(dub, load_study("dubins"), steps, small_batch=None if quick else SMALL_BATCH),
              bench_tubes("dubins", repeats), bench_planner("dubins", repeats)]
     if not quick:
-        for label, opts in (("dubins CZ BRS, no reduction", {}),
+        for label, opts in (("dubins CZ BRS, no reduction", {"max_generators": "none", "max_constraints": "none"}),
                             ("dubins CZ BRS, inner reduction", {"max_generators": 200, "max_constraints": 60})):
             m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
             rows.append(m)

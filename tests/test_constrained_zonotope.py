@@ -552,7 +552,8 @@ def test_controller_lp_reaches_cz_targets(rng, objective):
 
 
 @needs_external
-@pytest.mark.parametrize("options", [{}, {"max_generators": 100, "max_constraints": 30}])
+@pytest.mark.parametrize("options", [{"max_generators": "none", "max_constraints": "none"},
+                                     {"max_generators": 100, "max_constraints": 30}])
 def test_dubins_external_end_to_end(options):
     from setreps.controller import TrackingController
     from setreps.recursion import BackwardOptions, backward_recursion
@@ -570,7 +571,7 @@ def test_dubins_external_end_to_end(options):
         assert s.is_centered and np.allclose(s.c, problem.traj.x[k], atol=1e-12)
         # the certified hull is an outer bound (LP duality plus a 1e-12 relative slack)
         assert res.state_box(k).contains_box(be.interval_hull(s), tol=1e-9)
-    if options:
+    if options["max_generators"] != "none":
         assert all(st.complexity["generators"] <= 100 and st.complexity["constraints"] <= 30
                    for st in res.steps)
     report = rollouts(TrackingController(res, "affine", "inf"), 12, seed=3, initial="lambda0")
@@ -634,3 +635,29 @@ def test_controller_lp_repairs_a_point_that_misses_by_rounding(rng, monkeypatch)
         sol = solver.solve(y, M)
         assert sol is not None and box.contains(sol.u, tol=1e-9)
         assert oracle.contains(y + M @ sol.u)
+
+
+def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
+    """The default budgets are "auto" (bounded by the dimension); "none" is the unreduced
+    variant, asked for explicitly. A recursion-shaped CZ past the budgets comes back within
+    them by default (that the reductions are inner: ``test_reductions_are_inner``)."""
+    import backends.constrained_zonotope as czm
+
+    for name, value in (("AUTO_GENERATORS", 8), ("AUTO_GENERATORS_PER_DIM", 2),
+                        ("AUTO_CONSTRAINTS", 2), ("AUTO_CONSTRAINTS_PER_DIM", 1)):
+        monkeypatch.setattr(czm, name, value)
+    cz = random_recursion_cz(rng, 3)
+    for _ in range(3):  # grow it past the patched budgets
+        reach = np.abs(cz.G).sum(axis=1)
+        cz = cz.intersect_coordinates(np.arange(3), 0.7 * reach).minkowski_sum(np.zeros(3), 0.1 * rng.normal(size=(3, 2)))
+    default = ConstrainedZonotopeBackend()
+    gens, cons = czm.auto_budgets(3)
+    assert default.budgets(3) == (gens, cons) == (8, 3)
+    assert cz.num_constraints > cons
+    out = default.reduce(cz)
+    assert out.num_generators <= max(gens, 3 + out.num_constraints) and out.num_constraints <= cons
+    unreduced = ConstrainedZonotopeBackend(max_generators="none", max_constraints="none")
+    assert unreduced.budgets(3) == (None, None)
+    assert unreduced.reduce(cz).num_constraints > cons
+    with pytest.raises(StudyFileError, match="'auto' or 'none'"):
+        ConstrainedZonotopeBackend(max_generators="few")

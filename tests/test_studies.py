@@ -41,7 +41,8 @@ def test_quadrotor_paper_study():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("options", [{}, {"max_generators": 200, "max_constraints": 60}],
+@pytest.mark.parametrize("options", [{"max_generators": "none", "max_constraints": "none"},
+                                     {"max_generators": 200, "max_constraints": 60}],
                          ids=["no reduction", "inner reduction"])
 def test_dubins_constrained_zonotope(options):
     run = run_study("dubins", "constrained_zonotope", rollouts_count=200, progress=False, figure=False,
