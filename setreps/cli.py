@@ -96,6 +96,10 @@ def _cmd_figs(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.scaling:
+        from .bench_scaling import run_from_args
+
+        return run_from_args(args)
     if args.exact_growth:
         from .bench_hpolytope import DEFAULT_CAPS, parse_cap, write_growth
 
@@ -200,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="--exact-growth: an inner cap to measure (repeatable; default 200/400 and 100/200)")
     bb.add_argument("--cap-steps", type=int, default=0,
                     help="--exact-growth: run the capped chains this many steps if the exact one stops sooner")
+    from .bench_scaling import add_arguments as add_scaling_arguments
+
+    add_scaling_arguments(bb)
     bb.set_defaults(func=_cmd_bench)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
