@@ -37,7 +37,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if key in s:
             value = s[key]
             print(f"{key:>30}: {value:.6g}" if isinstance(value, float) else f"{key:>30}: {value}")
+    if "diagnosis" in s:
+        print(f"{'why':>30}: {s['diagnosis']['text']}")
     print(f"{'outputs':>30}: {out}")
+    if isinstance(run.error, ContractError):  # a backend that breaks the contract (as in main)
+        return 2
     return 0 if s["ok"] else 1
 
 

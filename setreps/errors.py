@@ -11,9 +11,16 @@ while computing derive from ``ComputationError``.
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class SetrepsError(Exception):
-    """Root of every error raised by setreps."""
+    """Root of every error raised by setreps. An error raised within a step of the backward
+    recursion carries that ``step`` and the chain computed before it (``partial``: a
+    ``BackwardResult`` with Lambda_{k+1..N}), so that a failed run still reports what it did."""
+
+    step: int | None = None
+    partial: Any = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -106,11 +113,14 @@ class SolverError(ComputationError):
 
 class EmptyBackwardSetError(ComputationError):
     """Theorem 8 recursion: at step ``step`` no candidate box of Algorithm 1 gave a non-empty
-    set (for example Lemma 6's condition fails for every candidate)."""
+    set (for example Lemma 6's condition fails for every candidate). ``evaluated``: the
+    candidates tried; ``diagnosis``: why, per coordinate (``setreps.diagnosis``)."""
 
-    def __init__(self, message: str, step: int) -> None:
+    def __init__(self, message: str, step: int, evaluated: int = 1) -> None:
         super().__init__(message)
         self.step = step
+        self.evaluated = evaluated
+        self.diagnosis: dict[str, Any] | None = None
 
 
 class ControllerError(ComputationError):

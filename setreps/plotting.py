@@ -114,9 +114,11 @@ def drawn_steps(N: int) -> np.ndarray:
 
 
 def figure_run(run: "RunResult", path: str | Path, title: str | None = None) -> plt.Figure:
-    """Fig. 1 (or 2, 3) for one run, saved to ``path``."""
+    """Fig. 1 (or 2, 3) for one run, saved to ``path``; a run whose recursion stopped shows
+    the part of the chain it computed."""
     dims = run.study.plot_dims
-    polygons = [] if run.result is None else [run.backend.project(run.result.sets[k], dims)
-                                              for k in drawn_steps(run.result.N)]
+    chain = run.result if run.result is not None else getattr(run.error, "partial", None)
+    polygons = [] if chain is None else [run.backend.project(chain.sets[k], dims)
+                                         for k in drawn_steps(chain.N) if chain.sets[k] is not None]
     return figure_sets(run.problem, dims, polygons, pick_rollout(run),
                        title or f"{run.study.title}: {run.backend.name}", path)

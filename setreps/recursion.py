@@ -27,7 +27,7 @@ import numpy as np
 
 from .backend import SetBackend, check_contract
 from .boxes import Box
-from .errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError
+from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
 from .problem import TrackingProblem
 from .memory import release_free_memory
 
@@ -286,7 +286,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
         raise EmptyBackwardSetError(
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "
             f"(backend {backend.name!r}, {evaluated} candidates tried; the linearization error "
-            "and disturbance exceed what Lambda_{k+1} can absorb)", step=k)
+            "and disturbance exceed what Lambda_{k+1} can absorb)", step=k, evaluated=evaluated)
     final = False
     if backend.refines_final:
         refined, refined_phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb, final=True)
@@ -296,11 +296,35 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     return i, rset, phi, wb.copy(), radii, evaluated, m, final
 
 
+def _at_step(exc: SetrepsError, k: int, partial: BackwardResult, errors: CandidateErrorBoxes) -> SetrepsError:
+    """``exc`` naming step k, with the chain computed so far (``exc.partial``: Lambda_{k+1..N}
+    and their records, None below) and, for an empty step, why (``exc.diagnosis``,
+    ``setreps.diagnosis``)."""
+    exc.partial = partial
+    if isinstance(exc, EmptyBackwardSetError):
+        from .diagnosis import explain_empty_step
+
+        try:
+            tried = errors.rows(k, exc.evaluated)[:max(1, exc.evaluated)]
+            exc.diagnosis = explain_empty_step(partial.problem, partial.backend, partial.sets[k + 1], k, tried)
+            exc.args = (f"{exc.args[0]}. {exc.diagnosis['text']}",)
+        except SetrepsError as why:  # the diagnosis is a measurement: it never hides the error
+            exc.diagnosis = {"step": k, "text": f"no diagnosis: {type(why).__name__}: {why}"}
+        return exc
+    if exc.step is None:
+        exc.step = k
+        exc.args = (f"Theorem 8, step k={k}: {exc.args[0] if exc.args else ''}",) + tuple(exc.args[1:])
+    return exc
+
+
 def backward_recursion(problem: TrackingProblem, backend: SetBackend,
                        options: BackwardOptions = BackwardOptions()) -> BackwardResult:
     """Theorem 8: Lambda_N = T_x,N, then eq. (14) for k = N-1, ..., 0.
 
-    Raises ``EmptyBackwardSetError`` naming k if a step has no non-empty candidate.
+    Raises ``EmptyBackwardSetError`` naming k if a step has no non-empty candidate, with the
+    chain computed so far (``exc.partial``) and a per-coordinate explanation
+    (``exc.diagnosis``); any other error raised within a step is re-raised naming the step,
+    with the partial chain too.
     """
     backend = check_contract(backend)
     n = problem.system.n
@@ -319,8 +343,13 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
     errors = CandidateErrorBoxes(problem, factors)
     for k in iterator:
         t0 = time.perf_counter()
-        i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(backend, problem, k, sets[k + 1],
-                                                                       factors, errors)
+        try:
+            i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(backend, problem, k, sets[k + 1],
+                                                                           factors, errors)
+        except SetrepsError as exc:
+            partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
+                                     time.perf_counter() - start)
+            raise _at_step(exc, k, partial, errors) from None
         errors.release(k)
         reduced = backend.reduce(rset)
         sets[k] = reduced

@@ -20,7 +20,7 @@ import pandas as pd
 
 from .backend import SetBackend
 from .controller import TrackingController
-from .errors import ComputationError, StudyFileError
+from .errors import ComputationError, ContractError, EmptyBackwardSetError, StudyFileError
 from .memory import release_free_memory
 from .problem import TrackingProblem, prepare_problem
 from .recursion import BackwardOptions, BackwardResult, backward_recursion
@@ -152,7 +152,10 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
-    failure) into ``RunResult.error`` with the outputs written so far; ``"raise"`` re-raises.
+    failure) or a ``ContractError`` (a backend that breaks its contract mid-run) into
+    ``RunResult.error``; ``"raise"`` re-raises it. Either way the outputs computed so far are
+    written first: for a recursion that stopped at step k, steps.csv holds k+1..N and
+    summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
     """
     if on_error not in ("raise", "record"):
         raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")
@@ -192,12 +195,16 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),
                           initial=sim["initial"])
         summary.update(report.summary())
-    except ComputationError as exc:
-        if on_error == "raise":
-            raise
+    except (ComputationError, ContractError) as exc:
         error = exc
         summary["error"] = f"{type(exc).__name__}: {exc}"
         summary.setdefault("lambda0_contains_x0", False)
+        if exc.partial is not None:  # the recursion stopped at exc.step: what it had computed
+            summary["brs_seconds"] = exc.partial.seconds
+            summary["failed_step"] = exc.step
+            steps = steps_table(exc.partial)
+        if isinstance(exc, EmptyBackwardSetError) and exc.diagnosis is not None:
+            summary["diagnosis"] = exc.diagnosis
     summary["ok"] = bool(error is None and summary.get("lambda0_contains_x0") and report is not None
                          and summary["unsafe"] == 0 and summary["missed_target"] == 0
                          and summary["infeasible"] == 0)
@@ -205,6 +212,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     if out is not None:
         release_free_memory()  # the rollouts' freed LP models, before the figure's allocations
         write_outputs(run, Path(out), figure=figure)
+    if error is not None and on_error == "raise":
+        raise error
     return run
 
 

@@ -1,0 +1,67 @@
+"""Why a chain emptied, per coordinate: what a user needs when Theorem 8 stops at step k.
+
+Algorithm 1 fails at step k when every candidate's Phi = Lambda_{k+1} minus W(T_x, T_u) is
+empty (or so small that its size is 0). The difference is empty as soon as the subtracted box
+is wide against Lambda_{k+1} in some direction, so the report compares, per coordinate i of
+x_{k+1}:
+
+- the interval-hull radius h_i of Lambda_{k+1} about x~_{k+1} against the tube radius r_i of
+  T_x,k+1 (``thinning`` = h_i / r_i: how much of its tube the set has kept), and
+- w_bar_i = w_i + e_i (eq. 8) against h_i, split into the disturbance W (w_i) and the
+  linearization error of Lemma 5 (e_i), for the unscaled candidate (the tubes) and for the
+  most scaled candidate Algorithm 1 tried.
+
+The coordinate whose w_bar_i / h_i is largest for the most scaled candidate (the best
+Algorithm 1 could do) is the one that emptied the set, and whichever of w_i and e_i is larger
+there is the term that outgrew it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .backend import SetBackend
+from .problem import TrackingProblem
+
+
+def explain_empty_step(problem: TrackingProblem, backend: SetBackend, lambda_next: Any, k: int,
+                       w_bar: np.ndarray) -> dict[str, Any]:
+    """The per-coordinate report of the module docstring for a step k at which Algorithm 1
+    found no candidate; ``w_bar`` (K, n) holds the tried candidates' radii (row 0: the tubes).
+
+    Returns a JSON-able dict: ``coordinates`` (one entry per state), ``limiting`` (the name of
+    the coordinate with the largest w_bar / h for the most scaled candidate), ``term`` ("linearization error" or
+    "disturbance W"), ``thinnest`` (the names of the three coordinates of smallest h / r) and
+    ``text`` (one sentence for the error message).
+    """
+    names = [s.name for s in problem.system.states]
+    x = problem.traj.x[k + 1]
+    hull = backend.interval_hull(lambda_next)
+    h = np.maximum(hull.hi - x, x - hull.lo)
+    r = problem.tubes.x_radius[k + 1]
+    w = np.asarray(problem.lin.w, float)
+    first, last = np.asarray(w_bar[0], float), np.asarray(w_bar[-1], float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio_first = np.where(h > 0, first / h, np.inf)
+        ratio_last = np.where(h > 0, last / h, np.inf)
+        thinning = np.where(r > 0, h / r, 0.0)
+    coords = [{
+        "coordinate": names[i],
+        "hull_radius_next": float(h[i]), "tube_radius_next": float(r[i]), "thinning": float(thinning[i]),
+        "w": float(w[i]), "e_unscaled": float(first[i] - w[i]), "e_most_scaled": float(last[i] - w[i]),
+        "w_bar_over_hull_unscaled": float(ratio_first[i]), "w_bar_over_hull_most_scaled": float(ratio_last[i]),
+    } for i in range(len(names))]
+    # the best Algorithm 1 could do is its most scaled candidate: what is left there is the cause
+    i = int(np.argmax(ratio_last))
+    e_i = last[i] - w[i]
+    term = "linearization error" if e_i >= w[i] else "disturbance W"
+    thinnest = [names[j] for j in np.argsort(thinning)[:3]]
+    text = (f"Lambda_{k + 1} kept {thinning[i]:.3g} of its tube in {names[i]} (hull radius {h[i]:.3g}); "
+            f"the most scaled candidate tried still subtracts w_bar = {last[i]:.3g} there "
+            f"({ratio_last[i]:.3g} of the hull radius; w = {w[i]:.3g}, e = {e_i:.3g}; with the "
+            f"tubes e = {first[i] - w[i]:.3g}): the {term} outgrew the set; thinnest coordinates: "
+            f"{', '.join(thinnest)}")
+    return {"step": k, "coordinates": coords, "limiting": names[i], "term": term,
+            "thinnest": thinnest, "text": text}
