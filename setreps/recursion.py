@@ -50,7 +50,11 @@ class BackwardOptions:
     progress: bool | None = None  # None: a progress bar when stderr is a terminal
 
     def factors(self, d: int) -> np.ndarray:
-        """(N_sc,max + 1, d): row i is delta_sc^i (elementwise), the scaling of candidate i."""
+        """(N_sc + 1, d): row i is delta_sc^i (elementwise), the scaling of candidate i, for
+        i = 0..N_sc with N_sc <= N_sc,max: the rows stop at the first one equal to its
+        successor (delta_sc all ones, or entries 0 and 1 only), since from there every
+        candidate is the same box and gives the same set, so Algorithm 1's choice is unchanged
+        (without this, delta_sc = 1 evaluates N_sc,max + 1 identical candidates per step)."""
         delta = np.ones(d) if self.delta_sc is None else np.asarray(self.delta_sc, float)
         if delta.shape != (d,):
             raise ShapeError(f"delta_sc needs {d} entries (states then inputs), got {delta.shape}")
@@ -58,7 +62,9 @@ class BackwardOptions:
             raise StudyFileError(f"delta_sc must lie in [0, 1], got {delta.tolist()}")
         if int(self.nsc_max) < 0:
             raise StudyFileError(f"N_sc,max must be >= 0, got {self.nsc_max}")
-        return delta[None, :] ** np.arange(int(self.nsc_max) + 1)[:, None]
+        rows = delta[None, :] ** np.arange(int(self.nsc_max) + 1)[:, None]
+        same = np.flatnonzero((rows[1:] == rows[:-1]).all(axis=1))
+        return rows[:same[0] + 1] if same.size else rows
 
 
 @dataclass

@@ -164,3 +164,12 @@ def test_controller_targets_are_the_sets_algorithm1_computed(ext_problem, differ
     assert len(result.phi) == result.N and result.phi[-1] is result.phi[result.N - 1]
     with pytest.raises(IndexError):
         result.phi[result.N]
+
+
+def test_identical_candidates_are_evaluated_once():
+    """delta_sc = 1 (the default) makes every candidate the same box: one row, not
+    N_sc,max + 1 identical ones (Algorithm 1's choice is the same set)."""
+    assert BackwardOptions(1000).factors(5).shape == (1, 5)
+    f = BackwardOptions(1000, [1, 1, 0, 1, 1]).factors(5)
+    np.testing.assert_array_equal(f, [[1, 1, 1, 1, 1], [1, 1, 0, 1, 1]])
+    assert BackwardOptions(1000, [1, 1, 0.5, 1, 1]).factors(5).shape == (1001, 5)
