@@ -24,9 +24,35 @@ DISTURBANCES = ("uniform", "vertex", "zero")
 INITIALS = ("nominal", "lambda0")
 
 
+#: Failed rollouts listed in a report's summary (all are in ``RolloutReport.failures``).
+LISTED_FAILURES = 10
+
+
+def _worst_exit(z: np.ndarray, box) -> tuple[int, float]:
+    """(coordinate, distance) by which z lies farthest outside ``box`` (distance <= 0: inside)."""
+    excess = np.maximum(box.lo - z, z - box.hi)
+    i = int(np.argmax(excess))
+    return i, float(excess[i])
+
+
+def _why_unsafe(z: np.ndarray, spec) -> tuple[str, int, float]:
+    """Which set z violates, the coordinate and by how much: the largest excess over Xo, or
+    for an unsafe box the smallest move (over coordinates) that would leave it."""
+    i, out = _worst_exit(z, spec.operating)
+    if out > 0:
+        return "Xo", i, out
+    for j, box in enumerate(spec.unsafe):
+        if np.all(box.contains(z)):
+            depth = np.minimum(z - box.lo, box.hi - z)
+            i = int(np.argmin(depth))
+            return f"unsafe box {j + 1}", i, float(depth[i])
+    return "", 0, 0.0
+
+
 @dataclass
 class RolloutReport:
-    """Per-rollout verdicts and the controller's timing."""
+    """Per-rollout verdicts and the controller's timing; ``failures`` says, for each rollout
+    that failed, at which step, in which coordinate and by how much."""
 
     modes: list[str]
     safe: np.ndarray
@@ -38,6 +64,7 @@ class RolloutReport:
     controller_seconds: np.ndarray
     trajectories: np.ndarray  # (count, N+1, n), NaN after a controller failure
     meta: dict = field(default_factory=dict)
+    failures: list[dict] = field(default_factory=list)
 
     @property
     def count(self) -> int:
@@ -55,6 +82,7 @@ class RolloutReport:
             "controller_ms_median": float(np.median(ms)) if ms.size else float("nan"),
             "controller_ms_p95": float(np.percentile(ms, 95)) if ms.size else float("nan"),
             "by_mode": {m: int(sum(1 for x in self.modes if x == m)) for m in sorted(set(self.modes))},
+            "failed_rollouts": self.failures[:LISTED_FAILURES],
         }
 
 
@@ -101,8 +129,18 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     fallbacks = np.zeros(R, int)
     tol_hits = np.zeros(R, int)
     failure = [""] * R
+    failures: list[dict] = []
+    names = [s.name for s in system.states]
+
+    def record(r: int, outcome: str, k: int, where: str = "", i: int | None = None, amount: float = np.nan,
+               detail: str = "") -> None:
+        failures.append({"rollout": int(r), "mode": plan[r], "outcome": outcome, "step": int(k), "set": where,
+                         "coordinate": None if i is None else names[i], "amount": float(amount),
+                         "detail": detail})
+
     for r in np.flatnonzero(~safe):
         failure[r] = "k=0: initial state unsafe"
+        record(r, "unsafe", 0, *_why_unsafe(z[r], spec))
     times: list[float] = []
     w = np.asarray(spec.w, float)
     for k in range(N):
@@ -117,6 +155,9 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
             except (ControllerError, SolverError) as exc:
                 feasible[r] = False
                 failure[r] = failure[r] or f"k={k}: {type(exc).__name__}: {exc}"
+                gauge = getattr(exc, "gauge", None)
+                record(r, "infeasible", k, f"Lambda_{k}", amount=np.nan if gauge is None else gauge - 1.0,
+                       detail=f"{type(exc).__name__}: {exc}")
                 continue
             finally:
                 times.append(time.perf_counter() - t0)
@@ -130,10 +171,14 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
         traj[live, k + 1] = z[live]
         now_safe = np.asarray(spec.is_safe(z[live]), bool)
         for r in live[~now_safe & safe[live]]:
-            failure[r] = failure[r] or f"k={k + 1}: state left Xo \\ Xu"
+            where, i, amount = _why_unsafe(z[r], spec)
+            failure[r] = failure[r] or f"k={k + 1}: state left Xo \\ Xu ({where}, {names[i]} by {amount:.3g})"
+            record(r, "unsafe", k + 1, where, i, amount)
         safe[live] &= now_safe
     reached = feasible & np.asarray(spec.target.contains(z), bool)
     for r in np.flatnonzero(feasible & ~reached):
-        failure[r] = failure[r] or f"k={N}: final state not in Xt"
+        i, amount = _worst_exit(z[r], spec.target)
+        failure[r] = failure[r] or f"k={N}: final state not in Xt ({names[i]} by {amount:.3g})"
+        record(r, "missed_target", N, "Xt", i, amount)
     return RolloutReport(plan, safe, reached, feasible, fallbacks, tol_hits, failure,
-                         np.asarray(times), traj, {"seed": seed, "initial": initial})
+                         np.asarray(times), traj, {"seed": seed, "initial": initial}, failures)
