@@ -37,6 +37,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if key in s:
             value = s[key]
             print(f"{key:>30}: {value:.6g}" if isinstance(value, float) else f"{key:>30}: {value}")
+    if s["controllability"]["verdict"] != "controllable":
+        print(f"{'controllability':>30}: {s['controllability']['text']}")
     if "diagnosis" in s:
         print(f"{'why':>30}: {s['diagnosis']['text']}")
     print(f"{'outputs':>30}: {out}")

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from .backend import SetBackend
+from .controllability import controllability_report
 from .controller import TrackingController
 from .errors import ComputationError, ContractError, EmptyBackwardSetError, StudyFileError
 from .memory import release_free_memory
@@ -172,6 +173,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         "controller": dict(study.controller), "seed": seed, "versions": versions(),
         "machine": f"{platform.machine()} {platform.system()} ({platform.node()})",
     }
+    # the limits of the method, before the recursion (setreps.controllability)
+    summary["controllability"] = controllability_report(problem)
     result = controller = report = None
     steps = pd.DataFrame()
     error: ComputationError | None = None
