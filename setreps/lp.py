@@ -587,7 +587,9 @@ class WarmStartLP:
     def solve(self, cost, lb, ub, row_lower, row_upper, start, index, value) -> LPResult:
         """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise).
 
-        The caller checks feasibility of the returned point for its own purposes."""
+        A solve that HiGHS ends with a status other than optimal/infeasible/unbounded is
+        retried once cold in a fresh instance at HiGHS's defaults. The caller checks
+        feasibility of the returned point for its own purposes."""
         cost = np.asarray(cost, float)
         if current_engine() == "linprog":
             A = np.zeros((row_lower.size, cost.size))
@@ -606,7 +608,21 @@ class WarmStartLP:
         _pass(self.h, cost, lb, ub, row_lower, row_upper, start, index, value)
         if self._basis is not None and shape == self._shape:
             self.h.setBasis(self._basis)
-        result = _run(self.h, self.where, cost.size)
+        try:
+            result = _run(self.h, self.where, cost.size)
+        except SolverError:
+            # numerical trouble from the warm start or these options: the same LP cold, in a
+            # fresh instance at HiGHS's defaults (presolve and scaling included); a second
+            # failure is the caller's SolverError
+            fresh = new_highs()
+            try:
+                _pass(fresh, cost, lb, ub, row_lower, row_upper, start, index, value)
+                result = _run(fresh, self.where, cost.size)
+            finally:
+                _recycle(fresh)
+            self.h.clearSolver()
+            self._status, self._holds_basis, self._basis = None, False, None
+            return result
         self._status, self._holds_basis = None, result.optimal
         if result.optimal:
             self._basis, self._shape = self.h.getBasis(), shape

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 
 import numpy as np
+import pytest
 
 from setreps import lp
 from setreps.dense_simplex import NO_COLUMNS, NO_INVERSE, OPTIMAL, dual_simplex
@@ -104,3 +105,27 @@ def test_a_large_one_shot_lp_is_not_left_loaded():
     assert lp._one_shot_highs().getNumCol() == 0
     lp.solve_lp(-np.ones(2), np.eye(2), np.ones(2), lb=0.0, ub=1.0, where="small test LP")
     assert lp._one_shot_highs().getNumCol() == 2
+
+
+def test_warm_start_lp_retries_numerical_trouble_cold(monkeypatch):
+    """HiGHS ending a warm-started solve with "Unknown" (numerical trouble) is retried once, cold
+    at HiGHS's defaults, instead of stopping the recursion."""
+    import setreps.lp as lp
+
+    model = lp.WarmStartLP("test LP")
+    start, index, value = lp.dense_to_csc(np.array([[1.0, 1.0]]))
+    args = (np.array([-1.0, -1.0]), np.zeros(2), np.ones(2), np.array([-np.inf]), np.array([1.5]),
+            start, index, value)
+    assert model.solve(*args).objective == pytest.approx(-1.5)
+    real, calls = lp._run, []
+
+    def troubled(h, where, ncols):
+        calls.append(h)
+        if len(calls) == 1:
+            raise lp.SolverError(f"{where}: HiGHS returned Unknown", status="Unknown")
+        return real(h, where, ncols)
+
+    monkeypatch.setattr(lp, "_run", troubled)
+    res = model.solve(*args)
+    assert res.optimal and res.objective == pytest.approx(-1.5) and len(calls) == 2
+    assert calls[1] is not model.h  # the retry ran in a fresh instance
