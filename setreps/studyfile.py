@@ -18,7 +18,9 @@ state named twice in one table (the error gives its line).
 runs read the file and ``setreps plan`` remakes it). ``[backward]`` alpha,
 epsilon, order, nsc_max, delta_sc (Algorithm 1's shrinking factors of the candidate boxes:
 n + m entries in [0, 1], the states x1.. then the inputs u1..; an entry equal to 1 leaves its
-coordinate unscaled). ``[controller]`` relaxation, objective, input_set.
+coordinate unscaled). ``[controller]`` relaxation (default "affine", or "eq15" for a system
+that is not affine in its inputs; "affine" asked for on such a system is an error when the
+study is read), objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
 options of one backend.
 """
@@ -36,7 +38,7 @@ import numpy as np
 import sympy as sp
 
 from .boxes import Box
-from .errors import InputError, StudyFileError
+from .errors import InputError, NotAffineInControlError, StudyFileError
 from .expressions import parse_expression
 from .spec import ReachAvoidSpec
 from .system import System
@@ -219,6 +221,7 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
                 f"then inputs {sysd['inputs'][0]}..), got {len(backward['delta_sc'])}")
         backward["delta_sc"] = [_number(v, names, f"[backward] delta_sc[{i}]")
                                 for i, v in enumerate(backward["delta_sc"])]
+    _fit_relaxation(sections["controller"], "relaxation" in data.get("controller", {}), system)
     dims = sections["plot"]["dims"]
     if len(dims) != 2 or not all(isinstance(d, int) and 1 <= d <= n for d in dims):
         raise StudyFileError(f"[plot] dims must be two state indices in 1..{n}, got {dims}")
@@ -230,6 +233,23 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
                  nominal=nominal, backward=backward, controller=sections["controller"],
                  simulation=sections["simulation"], plot=sections["plot"],
                  backends={k: dict(v) for k, v in backends.items()}, path=path, raw=dict(data))
+
+
+def _fit_relaxation(controller: dict[str, Any], explicit: bool, system: System) -> None:
+    """The controller's relaxation checked against f when the study is read, not after the
+    backward recursion: "affine" (the default) needs f = f0(x) + f1(x) u. Asked for explicitly on
+    a system that is not affine in the input it is an error; as the default it becomes "eq15"
+    (eq. (15) itself, which Theorem 8 guarantees for any f)."""
+    if controller["relaxation"] != "affine" or system.is_affine_in_control:
+        return
+    if explicit:
+        raise NotAffineInControlError(
+            f"[controller] relaxation = 'affine' needs f = f0(x) + f1(x) u, and {system.name} is not "
+            "affine in its inputs: use 'eq15' (eq. 15 itself) or 'hull'")
+    controller["relaxation"] = "eq15"
+    if controller.get("input_set") == "U":
+        raise StudyFileError("[controller] input_set 'U' is valid only with the affine relaxation, "
+                             f"and {system.name} is not affine in its inputs")
 
 
 def builtin_studies_dir() -> Path:
