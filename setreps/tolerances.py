@@ -1,26 +1,11 @@
 """Theorem 8 in floating point: what the controller accepts, and the margin that covers it.
 
-Theorem 8 promises z_{k+1} in Lambda_{k+1} for every z_k in Lambda_k; the controller of eq. (15)
-finds its input with an LP whose solution is accepted up to a tolerance, so the next state it
-accepts can lie slightly outside its target Phi_k. The contract, in one place:
-
-1. **Acceptance.** The controller's LPs are written in the target's own coordinates
-   z = diag(d)^{-1}(x+ - c) (c the target's centre, d its interval-hull radius) and accept a
-   point that violates a row by at most ``FEASIBILITY_TOL`` (setreps.lp); a next state whose
-   target gauge is at most 1 + ``GAUGE_TOL`` is re-solved with the target scaled by that gauge.
-   Both together put an accepted next state at most ``ACCEPTANCE = 2 (FEASIBILITY_TOL +
-   GAUGE_TOL)`` times d_i outside its target in coordinate i, and d_i is at most the radius of
-   the state tube T_x,k+1 (Lambda_{k+1} lies in it).
-2. **Margin.** Every state tube of Theorem 4 is shrunk about x~_k by the factor
-   1 - ``SET_MARGIN`` before the recursion uses it (``setreps.tubes``), Lambda_N = T_x,N
-   included. SET_MARGIN exceeds ACCEPTANCE, so an accepted next state lies in Theorem 4's own
-   tube: inside Xo minus Xu for k < N and inside Xt at k = N, which is what the rollout verdict
-   checks, exactly (``ReachAvoidSpec.is_safe``, ``Box.contains`` with no tolerance).
-3. **Inputs.** An accepted input is clipped into its input box (T_u,k or U), so u_k is in U
-   exactly; the move is below the solver tolerance and covered by the same margin.
-
-The margin costs a relative 1e-6 of every set. A state that the controller is handed counts as
-inside Lambda_k when its gauge is at most 1 + GAUGE_TOL (``TrackingController``).
+The contract is stated once, in docs/floating_point.md: the controller accepts a next state at
+most ACCEPTANCE times the target's hull radius outside its target (per coordinate); every state
+tube of Theorem 4 is shrunk about x~_k by the factor 1 - SET_MARGIN > ACCEPTANCE, so what it
+accepts lies in Theorem 4's tube (in Xo minus Xu, in Xt at k = N), which the verdict checks
+exactly; inputs are clipped into their box. Centres of intersected sets are recentred at x~_k
+whenever their offset is more than rounding (``needs_recentring``).
 """
 
 from __future__ import annotations
