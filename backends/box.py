@@ -9,7 +9,9 @@ Lambda_k is a hyper-rectangle x~_k + [[-r, r]]. One step of eq. (13):
   c + [[-rho, rho]] with rho = t a, a the interval-hull radius of the sum and
   t = 1 / max_j (|Z^+| a)_j, Z = [M diag(r), G_u]: then diag(rho) = Z (Z^+ diag(rho)) with
   ||Z^+ diag(rho)||_inf <= 1, the containment certificate of Lemma 6's proof;
-- intersection with a co-centred box: exact (elementwise minimum of the radii);
+- intersection with a co-centred box: INNER, the largest box about x~_k inside both (the
+  elementwise minimum of the radii, less the centre offset left by rounding: exact when the
+  centres agree);
 - no reduction (a box has fixed complexity).
 
 It is also what a plugin author copies: see ``docs/plugins.md``.
@@ -65,7 +67,7 @@ class BoxBackend(SetBackend[Box]):
         "pontryagin_difference": Tag.EXACT,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.INNER,
-        "intersect_box": Tag.EXACT,
+        "intersect_box": Tag.INNER,  # exact when the centres agree exactly
         "reduce": Tag.EXACT,
     }
     options: dict = {}
