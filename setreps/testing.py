@@ -19,21 +19,53 @@ Checks use only the public contract: ``sample`` (points of a set), ``contains`` 
 - inner ``op``: every sampled point of the result is in the exact result, and
   h_result(l) <= h_exact(l) for random directions l (a necessary condition of containment);
 - exact ``op``: additionally the exact result's points (or support values) are reproduced.
+
+``contains`` itself is held to the support function: a support point stepped outward by the
+factor 1 + ``OUTSIDE_STEP`` about the centre is certified outside (its l^T x exceeds h(l)) and
+must be refused, the point stepped inward by the same factor must be accepted, and where the
+backend has a ``linear_encoding`` its answers agree with the exact membership LP
+(``setreps.geometry.gauge``) away from the boundary. The claims ``exact_inscribed_radius``,
+``volume`` and ``size`` and the batched ``empty(w_bars)`` hook of ``difference`` are checked
+against the same oracles.
+
+``smoke_chain(backend)`` is a different test: the last steps of a real study (the built-in
+Dubins car by default) through Algorithm 1, reporting per step how much each operator of
+eq. (13) shrank the set, and failing with the step and the operator when the chain collapses.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import product
-from typing import Any, Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from .backend import SetBackend, Tag, check_contract
+from .backend import EXACT_INSCRIBED_MAX_DIM, LinearEncoding, SetBackend, Tag, check_contract
 from .boxes import Box
+from .errors import ContractError, EmptyBackwardSetError
 
-#: Relative tolerance of the membership and support comparisons.
+if TYPE_CHECKING:
+    from .problem import TrackingProblem
+    from .studyfile import Study
+
+#: Relative tolerance of the membership and support comparisons: ``contains(s, x, tol=TOL)``,
+#: and support values compared up to TOL (1 + |value|). Enlargements below it are invisible.
 TOL = 1e-7
+#: A boundary point stepped by this factor (relative to its distance from the centre) outward
+#: must be refused by ``contains``, inward accepted.
+OUTSIDE_STEP = 1e-5
+#: Gauges within this of 1 are not compared between ``contains`` and the membership LP.
+BOUNDARY_BAND = 1e-6
+#: x + rho (1 + INSCRIBED_STEP) [-1, 1]^n must stick out of the set when rho is claimed exact.
+INSCRIBED_STEP = 1e-4
+#: Uniform points of the interval hull in the Monte Carlo check of ``volume``.
+VOLUME_POINTS = 300
+#: Allowed deviation of the Monte Carlo volume fraction, in standard deviations (plus 2 points).
+VOLUME_SIGMAS = 5.0
+#: The built-in study of ``smoke_chain`` (a name ``setreps.studyfile.load_study`` resolves).
+SMOKE_STUDY = "dubins"
 
 
 @dataclass
@@ -269,6 +301,189 @@ def _check_controller(case: _Case) -> None:
     case.report.count("controller")
 
 
+def _encoding(be: SetBackend, s: Any) -> LinearEncoding | None:
+    """The backend's linear encoding of s, or None where it has none (non-polyhedral sets)."""
+    try:
+        return be.linear_encoding(s)
+    except ContractError:
+        return None
+
+
+def _support_point(be: SetBackend, s: Any, enc: LinearEncoding | None, l: np.ndarray) -> np.ndarray:
+    """A point of s maximising l^T x: the support LP on the encoding, else the gradient of the
+    support function by central differences (exact for a polytope at a generic l, O(h^2) for a
+    smooth set)."""
+    from .geometry import support_point
+
+    if enc is not None:
+        return support_point(enc, l)
+    h = 1e-6 * np.linalg.norm(l)
+    eye = np.eye(l.size)
+    return np.array([(be.support(s, l + h * e) - be.support(s, l - h * e)) / (2 * h) for e in eye])
+
+
+def _check_contains(case: _Case) -> None:
+    """contains against the support function (points just outside and just inside the set, in
+    many directions) and, with a linear encoding, against the exact membership LP."""
+    from .geometry import gauge
+
+    be = case.be
+    s = case.typical_set()
+    c = be.center(s)
+    enc = _encoding(be, s)
+    boundary = []
+    for l in case.directions(8):
+        h = be.support(s, l)
+        p = _support_point(be, s, enc, l)
+        reach = float(l @ (p - c))
+        if not reach > 0:
+            raise case.fail("contains", f"support point {np.round(p, 6).tolist()} is not beyond the centre "
+                                        f"in direction {np.round(l, 4).tolist()}")
+        out = c + (1.0 + OUTSIDE_STEP) * (p - c)
+        if float(l @ out) - h < 0.5 * OUTSIDE_STEP * reach:
+            continue  # the support point is not accurate enough to certify this one (smooth sets)
+        if be.contains(s, out, tol=TOL):
+            raise case.fail("contains", f"the point {np.round(out, 9).tolist()}, a support point in direction "
+                                        f"{np.round(l, 4).tolist()} stepped outward by {OUTSIDE_STEP:g} about the "
+                                        f"centre, is outside (l^T x > h(l)) but reported inside")
+        inside = c + (1.0 - OUTSIDE_STEP) * (p - c)
+        if not be.contains(s, inside, tol=TOL):
+            raise case.fail("contains", f"the point {np.round(inside, 9).tolist()}, a support point stepped "
+                                        f"inward by {OUTSIDE_STEP:g} about the centre, is reported outside")
+        boundary.append(p)
+    if enc is not None:
+        for p in boundary:
+            x = c + case.rng.uniform(0.5, 1.5) * (p - c) + 0.05 * case.rng.normal(size=case.n) * np.abs(p - c).max()
+            g = gauge(enc, x)
+            if abs(g - 1.0) > BOUNDARY_BAND and be.contains(s, x, tol=TOL) != (g < 1.0):
+                raise case.fail("contains", f"contains says {not g < 1.0} at {np.round(x, 6).tolist()}, whose gauge "
+                                            f"by the exact LP on linear_encoding is {g:.9g}")
+    case.report.count("contains")
+
+
+def _check_difference_empty(case: _Case) -> None:
+    """The batched ``empty(w_bars)`` hook of the difference callable, if offered, agrees with
+    the difference itself (True exactly where it returns None), on w_bars from small to wider
+    than the set; a difference by a box wider than the set must be empty."""
+    be = case.be
+    s = case.typical_set()
+    c = be.center(s)
+    hull = be.interval_hull(s)
+    a = np.maximum(hull.hi - c, c - hull.lo)
+    base = case.rng.uniform(0.3, 1.0, size=case.n)
+    base /= base.max()
+    w_bars = np.geomspace(1e-3, 1.5, 12)[:, None] * base * a
+    difference = be.difference(s)
+    truth = np.array([difference(w) is None for w in w_bars])
+    if not truth[-1]:
+        raise case.fail("difference_empty", f"the difference by a box of radius {np.round(w_bars[-1], 6).tolist()}, "
+                                            f"wider than the set (hull radius {np.round(a, 6).tolist()}), is not empty")
+    empty = getattr(difference, "empty", None)
+    if empty is None:
+        return
+    flags = np.asarray(empty(w_bars))
+    if flags.shape != (len(w_bars),) or flags.dtype != bool:
+        raise case.fail("difference_empty", f"empty(w_bars) for w_bars of shape {w_bars.shape} must return a "
+                                            f"({len(w_bars)},) bool array, got {flags.dtype} {flags.shape}")
+    wrong = np.flatnonzero(flags != truth)
+    if wrong.size:
+        i = int(wrong[0])
+        raise case.fail("difference_empty", f"empty(w_bars) says {bool(flags[i])} for w_bar = "
+                                            f"{np.round(w_bars[i], 6).tolist()}, but the difference "
+                                            f"{'is None' if truth[i] else 'is a set'} there (Algorithm 1 would "
+                                            "skip or keep the wrong candidates)")
+    case.report.count("difference_empty")
+
+
+def _shrunk(be: SetBackend, s: Any, lam: float) -> Any:
+    """A subset of s: c + lam (s - c), through the chain's own operators (exact affine map, a
+    negligible input zonotope, the intersection with s's interval hull, reduction), so it is
+    of the type ``size`` is applied to."""
+    n = be.center(s).size
+    c = be.center(s)
+    hull = be.interval_hull(s)
+    t = be.affine_map(s, lam * np.eye(n), (1.0 - lam) * c)
+    t = be.minkowski_sum(t, np.zeros(n), 1e-6 * lam * np.diag(hull.radius))
+    out = be.intersect_box(t, Box(c - hull.radius, c + hull.radius))
+    if out is None:
+        raise ContractError(f"{be.name}: the intersection of a shrunk copy with the set's hull is empty")
+    return be.reduce(out)
+
+
+def _check_exact_inscribed(case: _Case, s: Any, enc: LinearEncoding | None) -> None:
+    """exact_inscribed_radius: the box fits, a box (1 + INSCRIBED_STEP) larger does not."""
+    from .geometry import gauge
+
+    be = case.be
+    c = be.center(s)
+    signs = np.array(list(product((-1.0, 1.0), repeat=case.n)))
+    for x in (c, c + 0.3 * be.inscribed_radius(s, c) * case.rng.uniform(-1, 1, size=case.n)):
+        rho = be.exact_inscribed_radius(s, x)
+        if rho is None:
+            return
+        lower = be.inscribed_radius(s, x)
+        if not (np.isfinite(rho) and rho >= 0) or lower > rho + case.tol(rho):
+            raise case.fail("exact_inscribed_radius", f"{rho} about {np.round(x, 6).tolist()}, below the "
+                                                      f"certified inscribed_radius {lower}")
+        case.points_in("exact_inscribed_radius", s, x + rho * signs, f"vertex of the claimed exact box (rho {rho:.9g})")
+        if enc is not None:
+            worst = max(gauge(enc, v) for v in x + rho * signs)
+            if worst > 1.0 + BOUNDARY_BAND:
+                raise case.fail("exact_inscribed_radius", f"a vertex of x + {rho:.9g} [-1, 1]^n has gauge {worst:.9g} "
+                                                          "> 1 by the exact LP on linear_encoding")
+        if case.n <= EXACT_INSCRIBED_MAX_DIM:
+            bigger = x + rho * (1.0 + INSCRIBED_STEP) * signs
+            if all(be.contains(s, v, tol=TOL) for v in bigger):
+                raise case.fail("exact_inscribed_radius", f"declared exact, but the box {1 + INSCRIBED_STEP:g} times "
+                                                          f"larger (radius {rho * (1 + INSCRIBED_STEP):.9g}) still fits")
+    case.report.count("exact_inscribed_radius")
+
+
+def _check_volume(case: _Case, s: Any) -> None:
+    """volume against the fraction of VOLUME_POINTS uniform points of the interval hull inside."""
+    be = case.be
+    v = be.volume(s)
+    if v is None:
+        return
+    hull = be.interval_hull(s)
+    hull_volume = float(np.prod(2.0 * hull.radius))
+    p = v / hull_volume
+    if not (np.isfinite(v) and 0 < p <= 1 + TOL):
+        raise case.fail("volume", f"{v} for a full-dimensional set whose interval hull has volume {hull_volume:.9g}")
+    pts = hull.sample(case.rng, VOLUME_POINTS)
+    p_hat = float(np.mean([be.contains(s, x, tol=TOL) for x in pts]))
+    allowed = VOLUME_SIGMAS * np.sqrt(p * (1 - p) / VOLUME_POINTS) + 2.0 / VOLUME_POINTS
+    if abs(p_hat - p) > allowed:
+        raise case.fail("volume", f"{v:.9g} is {p:.4f} of the interval hull, but {p_hat:.4f} of {VOLUME_POINTS} "
+                                  f"uniform points of the hull are inside (allowed deviation {allowed:.4f})")
+    case.report.count("volume")
+
+
+def _check_size(case: _Case, s: Any) -> None:
+    """size >= 0, monotone under inclusion (s and two shrunk copies), and vanishing as the set
+    shrinks to a point (Algorithm 1 scores an empty candidate 0)."""
+    be = case.be
+    sizes = [be.size(s), be.size(_shrunk(be, s, 0.5)), be.size(_shrunk(be, s, 0.01))]
+    if not all(np.isfinite(z) and z >= 0 for z in sizes):
+        raise case.fail("size", f"sizes {sizes} of a set and its copies shrunk by 0.5 and 0.01: a size must be "
+                                "finite and >= 0 (an empty candidate scores 0)")
+    if not (sizes[2] <= sizes[1] + case.tol(sizes[1]) and sizes[1] <= sizes[0] + case.tol(sizes[0])):
+        raise case.fail("size", f"not monotone under inclusion: {sizes} for a set and its copies shrunk by 0.5 "
+                                "and 0.01 (larger must be bigger)")
+    if not sizes[2] <= 0.1 * sizes[0]:
+        raise case.fail("size", f"the copy shrunk by 0.01 has size {sizes[2]:.6g}, the set {sizes[0]:.6g}: size must "
+                                "vanish as the set shrinks to a point (an empty candidate scores 0)")
+    case.report.count("size")
+
+
+def _check_claims(case: _Case) -> None:
+    """exact_inscribed_radius, volume and size, on one typical set."""
+    s = case.typical_set()
+    _check_exact_inscribed(case, s, _encoding(case.be, s))
+    _check_volume(case, s)
+    _check_size(case, s)
+
+
 CHECKS: dict[str, Callable[[_Case], None]] = {
     "from_box": _check_from_box,
     "pontryagin_difference": _check_difference,
@@ -278,6 +493,9 @@ CHECKS: dict[str, Callable[[_Case], None]] = {
     "reduce": _check_reduce,
     "geometry": _check_geometry,
     "controller": _check_controller,
+    "contains": _check_contains,
+    "difference_empty": _check_difference_empty,
+    "claims": _check_claims,
 }
 
 
@@ -303,4 +521,125 @@ def check_backend(backend: SetBackend, *, dims: tuple[int, ...] = (2, 3), cases:
                 check(_Case(backend, n, (seed * 1_000_003 + case_seed) % 2**32, report))
 
         run()
+    return report
+
+
+#: The stages of eq. (13) in ``smoke_chain``'s ratios. ``affine_map`` is exact and its value
+#: need not be of the type ``size`` takes (the box backend's is an ``AffineBox``), so its stretch
+#: by A_k^{-1} is counted in the ``minkowski_sum`` stage that follows it.
+SMOKE_STAGES = ("pontryagin_difference", "minkowski_sum", "intersect_box", "reduce")
+
+
+@dataclass
+class SmokeStep:
+    """One step k of ``smoke_chain``: Algorithm 1's candidate (-1 if none was non-empty), the
+    size of Lambda_{k+1} and, per stage of eq. (13), size after / size before (0 where the
+    stage came out empty; missing after it)."""
+
+    k: int
+    candidate: int
+    size_before: float
+    ratios: dict[str, float]
+
+
+@dataclass
+class SmokeReport:
+    """What ``smoke_chain`` saw: one ``SmokeStep`` per step, from k = N-1 down."""
+
+    backend: str
+    study: str
+    steps: list[SmokeStep]
+
+    def worst(self) -> tuple[int, str, float]:
+        """(k, stage, ratio) of the stage that shrank the set most over the chain (of the stages
+        that did not come out empty; (-1, "", 1.0) if there are none)."""
+        shrunk = [(st.k, op, r) for st in self.steps for op, r in st.ratios.items() if r > 0]
+        return min(shrunk, key=lambda t: t[2]) if shrunk else (-1, "", 1.0)
+
+    def message(self) -> str:
+        """A line per step (the ratio of every stage) and the stage that shrank the set most."""
+        lines = [f"smoke_chain({self.backend!r}) on {self.study}: size ratio after/before each operator of eq. (13)"]
+        for st in self.steps:
+            ratios = ", ".join(f"{op} {r:.3g}" for op, r in st.ratios.items())
+            lines.append(f"  k={st.k}: size(Lambda_k+1) {st.size_before:.4g}; candidate {st.candidate}; {ratios}")
+        k, op, r = self.worst()
+        if op:
+            lines.append(f"  the set shrank most at k={k}, in {op} (x{r:.3g})")
+        return "\n".join(lines)
+
+
+def _stage_ratios(be: SetBackend, problem: "TrackingProblem", k: int, lambda_next: Any, w_bar: np.ndarray,
+                  rx: np.ndarray, ru: np.ndarray, final: bool) -> tuple[dict[str, float], Any]:
+    """The stages of eq. (13) (as ``setreps.recursion.one_step``, then the reduction), with
+    size after / size before of each; stops at the first empty stage (ratio 0). Returns the
+    ratios and Lambda_k (None if a stage was empty)."""
+    ratios: dict[str, float] = {}
+    before = be.size(lambda_next)
+
+    def record(op: str, value: Any) -> bool:
+        nonlocal before
+        after = 0.0 if value is None else be.size(value)
+        ratios[op] = after / before if before > 0 else 0.0
+        before = after
+        return value is not None
+
+    phi = be.difference(lambda_next)(w_bar, final=final)
+    if not record("pontryagin_difference", phi):
+        return ratios, None
+    A_inv, t, a_inv_b = problem.lin.preimage(k)
+    pre = be.minkowski_sum(be.affine_map(phi, A_inv, t), np.zeros(problem.system.n), a_inv_b * ru)
+    record("minkowski_sum", pre)
+    x = problem.traj.x[k]
+    out = be.intersect_box(pre, Box(x - rx, x + rx), final=final)
+    if not record("intersect_box", out):
+        return ratios, None
+    reduced = be.reduce(out)
+    record("reduce", reduced)
+    return ratios, reduced
+
+
+def smoke_chain(backend: SetBackend | str, study: "str | Path | Study" = SMOKE_STUDY,
+                steps: int = 12) -> SmokeReport:
+    """The last ``steps`` steps of a real study's backward recursion (Theorem 8 with
+    Algorithm 1 and the study's N_sc,max and delta_sc), one step at a time. ``backend`` is an
+    instance (used as it is) or a registered name (built with the study's options for it).
+
+    A backend can pass ``check_backend`` (every operator sound) and still collapse to an empty
+    set on a real problem, when an inner operator gives away too much. This reports, per step,
+    the ratio size after / size before of each stage of eq. (13) (``SMOKE_STAGES``); if a step
+    has no non-empty candidate it raises AssertionError naming the step, the stage that came
+    out empty (tried with Algorithm 1's first candidate, the full tubes) and the stage that
+    shrank the set most before that.
+    """
+    from .recursion import CandidateErrorBoxes, optimized_boxes
+    from .run import backward_options, build_problem, make_backend
+    from .studyfile import Study, load_study
+
+    study = study if isinstance(study, Study) else load_study(study)
+    be = make_backend(study, backend) if isinstance(backend, str) else check_contract(backend)
+    problem = build_problem(study)
+    n, N = problem.system.n, problem.N
+    factors = backward_options(study, progress=False).factors(n + problem.system.m)
+    errors = CandidateErrorBoxes(problem, factors, steps=steps)
+    report = SmokeReport(be.name, study.name, [])
+    lam = be.from_box(problem.tubes.state_box(N))
+    for k in range(N - 1, max(N - 1 - steps, -1), -1):
+        try:
+            i, _, _, w_bar, radii, _, _, final = optimized_boxes(be, problem, k, lam, factors, errors)
+        except EmptyBackwardSetError:
+            radii = errors.radii(k, 0, 1)[0]
+            ratios, _ = _stage_ratios(be, problem, k, lam, errors.rows(k, 1)[0], radii[:n], radii[n:], False)
+            report.steps.append(SmokeStep(k, -1, be.size(lam), ratios))
+            emptied = next((op for op, r in ratios.items() if r == 0.0), None)
+            what = f"{emptied} came out empty" if emptied else "every stage is non-empty, but of size 0"
+            raise AssertionError(
+                f"smoke_chain({be.name!r}): the backward set collapsed at step k={k} of {study.name} "
+                f"({N - k} steps from the end): no candidate of Algorithm 1 is non-empty; with the full tubes "
+                f"(candidate 0), {what}.\n{report.message()}") from None
+        ratios, reduced = _stage_ratios(be, problem, k, lam, w_bar, radii[:n], radii[n:], final)
+        if reduced is None:
+            raise ContractError(f"{be.name}: step k={k} re-evaluated with Algorithm 1's choice is empty "
+                                "(the operators are not deterministic)")
+        report.steps.append(SmokeStep(k, i, be.size(lam), ratios))
+        lam = reduced
     return report

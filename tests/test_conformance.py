@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import pytest
 
+import numpy as np
+
+from backends.box import BoxBackend
+from setreps.boxes import Box
 from setreps.registry import describe_all, get_backend
-from setreps.testing import check_backend
+from setreps.testing import check_backend, smoke_chain
 
 LOADABLE = [e["name"] for e in describe_all() if "error" not in e]
 
@@ -14,15 +18,14 @@ LOADABLE = [e["name"] for e in describe_all() if "error" not in e]
 def test_builtin_backend_conforms(name):
     report = check_backend(get_backend(name), cases=8)
     assert set(report.checks) >= {"from_box", "pontryagin_difference", "affine_map", "minkowski_sum",
-                                  "intersect_box", "reduce", "geometry", "controller"}
+                                  "intersect_box", "reduce", "geometry", "controller", "contains",
+                                  "exact_inscribed_radius", "size"}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", LOADABLE)
 def test_builtin_backend_conforms_long(name):
     check_backend(get_backend(name), dims=(2, 3, 4), cases=60, seed=1)
-
-
 
 
 def _broken(kind: str):
@@ -53,3 +56,142 @@ def _broken(kind: str):
 def test_the_kit_catches_a_broken_operator(kind):
     with pytest.raises(AssertionError, match="check_backend"):
         check_backend(_broken(kind), cases=4)
+
+
+class _WideContains(BoxBackend):
+    """contains accepts twice the set (gauge <= 2)."""
+
+    name = "wide_contains"
+
+    def contains(self, s, x, tol=1e-9):
+        if isinstance(s, Box):
+            s = Box(s.center - 2 * s.radius, s.center + 2 * s.radius)
+        return super().contains(s, x, tol)
+
+
+class _BarelyWideContains(BoxBackend):
+    """contains accepts the set enlarged by 1e-4 about its centre."""
+
+    name = "barely_wide_contains"
+
+    def contains(self, s, x, tol=1e-9):
+        return super().contains(s, x, tol + 1e-4)
+
+
+class _WrongEmptyHook(BoxBackend):
+    """difference offers an empty(w_bars) hook that calls a candidate empty at half the radius."""
+
+    name = "wrong_empty_hook"
+
+    def difference(self, minuend):
+        exact = super().difference(minuend)
+
+        def difference(w_bar, final=False):
+            return exact(w_bar, final=final)
+
+        difference.empty = lambda w_bars: (np.asarray(w_bars) > 0.5 * minuend.radius).any(axis=1)
+        return difference
+
+
+class _InscribedScaled(BoxBackend):
+    """exact_inscribed_radius off by a factor."""
+
+    factor = 1.0
+
+    def exact_inscribed_radius(self, s, x):
+        return self.factor * super().exact_inscribed_radius(s, x)
+
+
+class _InscribedTooLarge(_InscribedScaled):
+    name = "inscribed_too_large"
+    factor = 1.5
+
+
+class _InscribedTooSmall(_InscribedScaled):
+    name = "inscribed_too_small"
+    factor = 0.5
+
+
+class _VolumeTooSmall(BoxBackend):
+    name = "volume_too_small"
+
+    def volume(self, s):
+        return 0.7 * super().volume(s)
+
+
+class _VolumeTooLarge(BoxBackend):
+    name = "volume_too_large"
+
+    def volume(self, s):
+        return 1.3 * super().volume(s)
+
+
+class _SizeDecreasing(BoxBackend):
+    """size larger for smaller sets (positive, but not monotone under inclusion)."""
+
+    name = "size_decreasing"
+
+    def size(self, s):
+        return 1.0 / super().size(s)
+
+
+class _SizeNegative(BoxBackend):
+    """size as a log-volume: monotone, but negative."""
+
+    name = "size_negative"
+
+    def size(self, s):
+        return float(np.log(self.volume(s)))
+
+
+class _SizeFloor(BoxBackend):
+    """size bounded away from 0: a set next to nothing outranks an empty candidate by 1."""
+
+    name = "size_floor"
+
+    def size(self, s):
+        return 1.0 + super().size(s)
+
+
+@pytest.mark.parametrize("backend, check", [
+    (_WideContains(), "contains"),
+    (_BarelyWideContains(), "contains"),
+    (_WrongEmptyHook(), "difference_empty"),
+    (_InscribedTooLarge(), "exact_inscribed_radius"),
+    (_InscribedTooSmall(), "exact_inscribed_radius"),
+    (_VolumeTooSmall(), "volume"),
+    (_VolumeTooLarge(), "volume"),
+    (_SizeDecreasing(), "size"),
+    (_SizeNegative(), "size"),
+    (_SizeFloor(), "size"),
+], ids=lambda v: v if isinstance(v, str) else v.name)
+def test_the_kit_catches_a_broken_claim(backend, check):
+    with pytest.raises(AssertionError, match=rf"check_backend\({backend.name!r}\): {check} failed"):
+        check_backend(backend, cases=4)
+
+
+class _LossySum(BoxBackend):
+    """A sound Minkowski sum (half the inner box: still inside) that loses half the set per step."""
+
+    name = "lossy_sum"
+
+    def minkowski_sum(self, s, center, generators):
+        b = super().minkowski_sum(s, center, generators)
+        return Box(b.center - 0.5 * b.radius, b.center + 0.5 * b.radius)
+
+
+def test_a_lossy_but_sound_backend_passes_the_kit_and_fails_the_smoke_chain():
+    check_backend(_LossySum(), cases=4)
+    with pytest.raises(AssertionError, match=r"(?s)collapsed at step k=\d+ .*the set shrank most at k=\d+, "
+                                             r"in minkowski_sum") as info:
+        smoke_chain(_LossySum())
+    assert "pontryagin_difference came out empty" in str(info.value)
+
+
+def test_the_smoke_chain_reports_every_stage():
+    report = smoke_chain("box", steps=4)
+    assert [st.k for st in report.steps] == [258, 257, 256, 255]
+    assert all(set(st.ratios) == {"pontryagin_difference", "minkowski_sum", "intersect_box", "reduce"}
+               for st in report.steps)
+    k, op, ratio = report.worst()
+    assert 0 < ratio < 1 and f"the set shrank most at k={k}, in {op}" in report.message()
