@@ -71,31 +71,80 @@ def interval_hull(enc: LinearEncoding) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+#: A lifting variable lam_i whose column of El is at most this fraction of the largest entry of
+#: every row it meets (a generator of norm 1e-12 beside unit ones) is fixed to 0 by
+#: ``exact_inscribed_radius``: below the LP's feasibility tolerance, it only degrades the solve.
+NEGLIGIBLE_LIFTING = 1e-9
+
+
+def _bound_rows(Px: np.ndarray, Pl: np.ndarray, rhs: np.ndarray):
+    """Split Px x + Pl lam <= rhs into bounds lb <= lam <= ub (rows on one lam_i alone, such as
+    a zonotope's |lam_i| <= 1) and the remaining rows (a mask). As bounds, the simplex method
+    holds them exactly; as rows, HiGHS's scaling of a column with tiny entries lets lam_i pass
+    its bound by more than the LP's feasibility tolerance."""
+    q = Pl.shape[1]
+    lb, ub = np.full(q, -np.inf), np.full(q, np.inf)
+    single = (np.count_nonzero(Pl, axis=1) == 1) & ~Px.any(axis=1)
+    for r in np.flatnonzero(single):
+        i = int(np.flatnonzero(Pl[r])[0])
+        limit = rhs[r] / Pl[r, i]
+        if Pl[r, i] > 0:
+            ub[i] = min(ub[i], limit)
+        else:
+            lb[i] = max(lb[i], limit)
+    return lb, ub, ~single
+
+
+def _negligible_lifting(El: np.ndarray, Pl_rows: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """Mask of the lifting variables that may be fixed to 0 at a negligible loss: each entry of
+    its column of El at most ``NEGLIGIBLE_LIFTING`` times the largest |entry| of its row, 0
+    within its bounds, and no other inequality row on it (``Pl_rows``: the rows left after
+    ``_bound_rows``)."""
+    A = np.abs(El)
+    tiny = np.all(A <= NEGLIGIBLE_LIFTING * A.max(axis=1, keepdims=True), axis=0) if A.size else \
+        np.ones(El.shape[1], bool)
+    return tiny & (lb <= 0.0) & (ub >= 0.0) & ~Pl_rows.any(axis=0)
+
+
 def exact_inscribed_radius(enc: LinearEncoding, x: np.ndarray, *, symmetric: bool = True) -> float:
     """The largest rho with x + rho [-1, 1]^n inside the set: one LP asking every vertex of the
-    box to be a point of the set (2^(n-1) vertices suffice if the set is symmetric about x)."""
+    box to be a point of the set (2^(n-1) vertices suffice if the set is symmetric about x).
+
+    Negligible lifting variables (``NEGLIGIBLE_LIFTING``: generators of norm 1e-12 next to
+    unit ones, as sets imported from other tools carry) are fixed to 0. That is a subset of the
+    set, so the result is then a certified lower bound, not the exact radius: the radius of the
+    subset. For a zonotope c + G B_p it is within ||sum of |g_i| over the dropped g_i||_inf of
+    the exact radius (x + rho B_n inside Z' + that box implies x + (rho - that) B_n inside Z',
+    by cancellation of convex sets). With nothing negligible, the result is exact.
+    """
     n, q, Ex, El, Px, Pl = _blocks(enc)
     x = np.asarray(x, float)
+    lam_lb, lam_ub, rows = _bound_rows(Px, Pl, enc.p0 + enc.p1)
+    if np.any(lam_lb > lam_ub):  # contradictory bounds: the set is empty
+        return 0.0
+    Px, Pl, p = Px[rows], Pl[rows], (enc.p0 + enc.p1)[rows]
+    keep = ~_negligible_lifting(El, Pl, lam_lb, lam_ub)
+    El, Pl, lam_lb, lam_ub = El[:, keep], Pl[:, keep], lam_lb[keep], lam_ub[keep]
+    q = El.shape[1]
     signs = np.array(list(product((-1.0, 1.0), repeat=n)))
     if symmetric:
         signs = signs[signs[:, 0] > 0]
     V = len(signs)
-    nv = 1 + V * q
 
-    def rows(X: np.ndarray, L: np.ndarray):
+    def block_rows(X: np.ndarray, L: np.ndarray):
         """[X sigma_j, 0 .. L .. 0] for every vertex j: block diagonal, so sparse (a CZ with
         hundreds of factors would make the dense matrix hundreds of MB)."""
         return sparse.hstack([sparse.csc_matrix((signs @ X.T).reshape(-1, 1)),
                               sparse.block_diag([sparse.csc_matrix(L)] * V)], format="csc")
 
-    A_eq = rows(Ex, El) if enc.e.size else None
+    A_eq = block_rows(Ex, El) if enc.e.size else None
     b_eq = np.tile(enc.e - Ex @ x, V) if enc.e.size else None
-    A_ub = rows(Px, Pl) if enc.p0.size else None
-    b_ub = np.tile(enc.p0 + enc.p1 - Px @ x, V) if enc.p0.size else None
-    cost = np.zeros(nv)
+    A_ub = block_rows(Px, Pl) if p.size else None
+    b_ub = np.tile(p - Px @ x, V) if p.size else None
+    cost = np.zeros(1 + V * q)
     cost[0] = -1.0
-    res = solve_lp(cost, A_ub, b_ub, A_eq, b_eq,
-                   lb=np.r_[0.0, np.full(V * q, -np.inf)], ub=np.inf, where="inscribed box LP")
+    res = solve_lp(cost, A_ub, b_ub, A_eq, b_eq, lb=np.r_[0.0, np.tile(lam_lb, V)],
+                   ub=np.r_[np.inf, np.tile(lam_ub, V)], where="inscribed box LP")
     if res.status == "infeasible":
         return 0.0
     if not res.optimal:
