@@ -1,7 +1,8 @@
 """Nominal trajectories {x~_k}_{k=0..N}, {u~_k}_{k=0..N-1} and their check against eq. (2).
 
 Storage: ``.npz`` (arrays ``x`` (N+1, n), ``u`` (N, m) and free-form ``meta`` JSON), and the
-MATLAB files of the authors' group (``load_mat``).
+MATLAB files of the authors' group (``load_mat``), which also store the boxes their trajectory
+was planned for; ``load_nominal_file`` compares those with the study's spec.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from .arrays import finite_array
 from .boxes import Box
-from .errors import InputError, NominalTrajectoryError, ShapeError
+from .errors import InputError, NominalTrajectoryError, ShapeError, SpecError, StudyFileError
 from .spec import ReachAvoidSpec
 from .system import System
 
@@ -23,6 +24,12 @@ from .system import System
 DYNAMICS_TOL = 1e-9
 #: Absolute tolerance on x~_0 in Xi and u~_k in U (data read from text or MATLAB files).
 MEMBERSHIP_TOL = 1e-12
+#: Relative tolerance on a bound a MATLAB file stores against the spec's: a and b agree if
+#: |a - b| <= FILE_SPEC_RTOL * (1 + max(|a|, |b|)) (the files store pi/2 to 17 digits).
+FILE_SPEC_RTOL = 1e-9
+#: Values of a study's ``[nominal] spec_from_file``: compare the file's boxes with [spec]
+#: ("check", the default), or run with [spec] whatever the file stores ("ignore").
+SPEC_FROM_FILE = ("check", "ignore")
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,9 +116,11 @@ class NominalTrajectory:
 
     @classmethod
     def load(cls, path: str | Path) -> "NominalTrajectory":
+        """Read a ``.npz`` file (``save``) or a MATLAB file (``load_mat``, its boxes unread)."""
         path = Path(path)
         if path.suffix == ".mat":
             return load_mat(path)[0]
+        _require_file(path, "cannot read a nominal trajectory from")
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"])) if "meta" in data else {}
@@ -132,6 +141,7 @@ def load_mat(path: str | Path) -> tuple[NominalTrajectory, dict[str, Any]]:
     from scipy.io.matlab import MatReadError
 
     path = Path(path)
+    _require_file(path, "cannot read MATLAB file")
     try:
         d = loadmat(path)
     except (OSError, ValueError, MatReadError) as exc:
@@ -152,3 +162,64 @@ def load_mat(path: str | Path) -> tuple[NominalTrajectory, dict[str, Any]]:
         "unsafe": [Box(lows[:, j], highs[:, j], name=f"Xu{j + 1}") for j in range(lows.shape[1])],
     }
     return traj, boxes
+
+
+def _require_file(path: Path, doing: str) -> None:
+    """``InputError`` "<doing> <absolute path>: the file does not exist" if it does not."""
+    if not path.exists():
+        raise InputError(f"{doing} {path.resolve()}: the file does not exist")
+
+
+def _bound_differences(label: str, which: str, file: np.ndarray, spec: np.ndarray) -> list[str]:
+    """One line per coordinate where the file's and the spec's bound differ (``FILE_SPEC_RTOL``)."""
+    gap = np.abs(file - spec)
+    bad = np.flatnonzero(gap > FILE_SPEC_RTOL * (1.0 + np.maximum(np.abs(file), np.abs(spec))))
+    return [f"{label}: {which} bound of coordinate {i + 1} is {float(file[i])!r} in the file and "
+            f"{float(spec[i])!r} in the spec (differs by {gap[i]:.3g})" for i in bad]
+
+
+def _box_differences(label: str, file: Box, spec: Box) -> list[str]:
+    if file.dim != spec.dim:
+        return [f"{label}: {file.dim} coordinates in the file, {spec.dim} in the spec"]
+    return (_bound_differences(label, "lower", file.lo, spec.lo)
+            + _bound_differences(label, "upper", file.hi, spec.hi))
+
+
+def spec_differences(boxes: dict[str, Any], spec: ReachAvoidSpec) -> list[str]:
+    """Where the boxes of a MATLAB file (``load_mat``) and ``spec`` differ: one line per box
+    and bound, naming the coordinate, both values and the gap; empty if they agree. Unsafe
+    boxes are compared in order; W is not stored in the files."""
+    lines = []
+    for key, label in (("operating", "Xo (operating)"), ("target", "Xt (target)"),
+                       ("initial", "Xi (initial, the file's X0)"), ("inputs", "U (inputs)")):
+        lines += _box_differences(label, boxes[key], getattr(spec, key))
+    file_unsafe, spec_unsafe = boxes["unsafe"], spec.unsafe
+    if len(file_unsafe) != len(spec_unsafe):
+        lines.append(f"unsafe boxes: {len(file_unsafe)} in the file, {len(spec_unsafe)} in the spec")
+    for j, (a, b) in enumerate(zip(file_unsafe, spec_unsafe)):
+        lines += _box_differences(f"unsafe box {j + 1}", a, b)
+    return lines
+
+
+def load_nominal_file(path: str | Path, spec: ReachAvoidSpec, *,
+                      spec_from_file: str = "check") -> NominalTrajectory:
+    """A study's nominal trajectory from its file. A MATLAB file's own boxes (Xo, Xt, X0, U,
+    the unsafe boxes) must agree with ``spec`` to ``FILE_SPEC_RTOL``, else ``SpecError``
+    naming each difference; ``spec_from_file="ignore"`` (the study file's
+    ``[nominal] spec_from_file = "ignore"``) runs with ``spec`` regardless. A ``.npz`` file
+    stores no boxes."""
+    if spec_from_file not in SPEC_FROM_FILE:
+        raise StudyFileError(f"[nominal] spec_from_file must be one of {list(SPEC_FROM_FILE)}, "
+                             f"got {spec_from_file!r}")
+    path = Path(path)
+    if path.suffix != ".mat":
+        return NominalTrajectory.load(path)
+    traj, boxes = load_mat(path)
+    differences = spec_differences(boxes, spec) if spec_from_file == "check" else []
+    if differences:
+        raise SpecError(
+            f"the spec disagrees with the boxes stored in {path.resolve()} (relative tolerance "
+            f"{FILE_SPEC_RTOL:g}):\n  " + "\n  ".join(differences)
+            + '\nmake [spec] match the file, or set [nominal] spec_from_file = "ignore" to run '
+              "with [spec] as it is")
+    return traj
