@@ -13,7 +13,10 @@ x_{k+1}:
 
 The coordinate whose w_bar_i / h_i is largest for the most scaled candidate (the best
 Algorithm 1 could do) is the one that emptied the set, and whichever of w_i and e_i is larger
-there is the term that outgrew it.
+there is the term that outgrew it. If instead Lambda_{k+1} contains the box x~_{k+1} +
+[[-rho, rho]] (its certified inscribed radius) with rho >= w_bar, the exact difference contains
+x~_{k+1} and is not empty: then the set was lost by the backend's inner operators (the
+method's approximation), not by the system, and the report says so (``backend_lost_it``).
 """
 
 from __future__ import annotations
@@ -58,10 +61,18 @@ def explain_empty_step(problem: TrackingProblem, backend: SetBackend, lambda_nex
     e_i = last[i] - w[i]
     term = "linearization error" if e_i >= w[i] else "disturbance W"
     thinnest = [names[j] for j in np.argsort(thinning)[:3]]
+    rho = float(backend.inscribed_radius(lambda_next, x))
+    operator = bool(rho >= float(last.max()))
     text = (f"Lambda_{k + 1} kept {thinning[i]:.3g} of its tube in {names[i]} (hull radius {h[i]:.3g}); "
             f"the most scaled candidate tried still subtracts w_bar = {last[i]:.3g} there "
             f"({ratio_last[i]:.3g} of the hull radius; w = {w[i]:.3g}, e = {e_i:.3g}; with the "
-            f"tubes e = {first[i] - w[i]:.3g}): the {term} outgrew the set; thinnest coordinates: "
-            f"{', '.join(thinnest)}")
-    return {"step": k, "coordinates": coords, "limiting": names[i], "term": term,
-            "thinnest": thinnest, "text": text}
+            f"tubes e = {first[i] - w[i]:.3g}): ")
+    if operator:
+        text += (f"but Lambda_{k + 1} contains the box x~_{k + 1} + [[-{rho:.3g}, {rho:.3g}]], wider than "
+                 f"w_bar, so the exact difference is not empty: the backend's inner operators (its "
+                 f"Minkowski difference, or the size of the intersection) lost the set")
+    else:
+        text += (f"the {term} outgrew the set (inscribed radius of Lambda_{k + 1}: {rho:.3g}); thinnest "
+                 f"coordinates: {', '.join(thinnest)}")
+    return {"step": k, "coordinates": coords, "limiting": names[i], "term": term, "thinnest": thinnest,
+            "inscribed_radius_next": rho, "backend_lost_it": operator, "text": text}

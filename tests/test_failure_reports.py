@@ -54,3 +54,26 @@ def test_contract_error_mid_run_names_the_step_and_writes_the_summary(tmp_path, 
     k = summary["failed_step"]
     assert f"step k={k}" in summary["error"] and "ContractError" in summary["error"]
     assert pd.read_csv(tmp_path / "steps.csv")["k"].min() == k + 1
+
+
+def test_a_lossy_difference_is_named_as_the_backends_loss(monkeypatch):
+    """A difference that gives up on a fat Lambda_{k+1} is the backend's loss, not the system's:
+    the diagnosis says that the exact difference is not empty."""
+    from backends.zonotope import ZonotopeBackend
+
+    real = ZonotopeBackend.difference
+    calls = {"n": 0}
+
+    def gives_up_late(self, minuend):
+        exact = real(self, minuend)
+        calls["n"] += 1
+        if calls["n"] < 30:
+            return exact
+        return lambda w_bar, *, final=False: None
+
+    monkeypatch.setattr(ZonotopeBackend, "difference", gives_up_late)
+    with pytest.raises(EmptyBackwardSetError) as info:
+        run_study(STUDIES / "dubins.toml", "zonotope", rollouts_count=2, figure=False, on_error="raise")
+    diag = info.value.diagnosis
+    assert diag["backend_lost_it"] and diag["inscribed_radius_next"] > 0
+    assert "the exact difference is not empty" in str(info.value)
