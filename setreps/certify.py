@@ -835,18 +835,29 @@ def certify_run(run_dir: str | Path, rollouts: int = 10000, seed: int = 0, progr
     return report
 
 
+def format_margin(margin: float | None) -> str:
+    """A worst margin 1 - gauge as printed, with how the verdict reads a negative one: down to
+    -GAUGE_TOL it is rounding (the point counts as inside), below that a violation."""
+    if margin is None:
+        return "n/a"
+    if margin >= 0.0:
+        return f"{margin:.3g}"
+    if margin >= -GAUGE_TOL:
+        return f"{margin:.3g} (within the rounding tolerance {GAUGE_TOL:g}: counts as inside)"
+    return f"{margin:.3g} (beyond the rounding tolerance {GAUGE_TOL:g}: a violation)"
+
+
 def format_report(report: dict[str, Any]) -> str:
     """The certificate as lines for the terminal."""
     verdict = "CERTIFIED" if report["certified"] else f"{report['violations']} VIOLATION(S)"
     by = ", ".join(f"{v} {k}" for k, v in report["rollouts_by_disturbance"].items())
-    wm = report["worst_margin"]
     lines = [
         f"certificate of {report['run_dir']}: {verdict}",
         f"  study {report['study']} (N = {report['N']}), backend {report['backend']} {report['backend_params']}",
         f"  points checked: {report['points_checked']} ({report['points_by_method']['exact_lp']} by the "
         f"exact robust LP, {report['points_by_method']['controller']} through the run's controller)",
         f"  rollouts: {report['rollouts']} ({by}); violating: {report['violating_rollouts']}",
-        f"  worst margin (1 - gauge): {'n/a' if wm is None else f'{wm:.3g}'}",
+        f"  worst margin (1 - gauge): {format_margin(report['worst_margin'])}",
         "  margins: " + ", ".join(f"{k} {v:.3g}" for k, v in report["margins"].items()),
         "  seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in report["seconds"].items()),
     ]
