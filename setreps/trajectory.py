@@ -179,6 +179,7 @@ def _bound_differences(label: str, which: str, file: np.ndarray, spec: np.ndarra
 
 
 def _box_differences(label: str, file: Box, spec: Box) -> list[str]:
+    """The differing bounds of one box (or its dimension, if that differs)."""
     if file.dim != spec.dim:
         return [f"{label}: {file.dim} coordinates in the file, {spec.dim} in the spec"]
     return (_bound_differences(label, "lower", file.lo, spec.lo)
