@@ -35,7 +35,8 @@ class Tag(str, enum.Enum):
     OUTER = "outer"  # a superset: never allowed in the recursion
 
 
-#: The operators of the recursion and the tags each may carry (DESIGN.md table).
+#: The operators of the recursion and the tags each may carry (the table in section 1 of
+#: docs/plugins.md).
 ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
     "from_box": frozenset({Tag.EXACT}),
     "pontryagin_difference": frozenset({Tag.EXACT, Tag.INNER}),
@@ -147,7 +148,8 @@ class SetBackend(abc.ABC, Generic[S]):
         ``w_bar`` (n,) and a keyword ``final`` and returns the set, or None if it is empty.
         It may also offer ``empty(w_bars)``, a batched test ((K, n) -> (K,) bool, True where
         the call would return None); Algorithm 1 then skips the leading empty candidates
-        without building them (their size is 0 either way).
+        without building them (their size is 0 either way), so it must agree with the call
+        exactly (``check_backend`` compares them on w_bars from small to wider than the set).
         """
 
     @abc.abstractmethod
@@ -168,12 +170,16 @@ class SetBackend(abc.ABC, Generic[S]):
 
     @abc.abstractmethod
     def size(self, s: S) -> float:
-        """size~ of Algorithm 1 (larger is bigger)."""
+        """size~ of Algorithm 1 (larger is bigger): >= 0, monotone under inclusion, and
+        vanishing as s shrinks to a point (Algorithm 1 scores an empty candidate 0). Each
+        backend's own heuristic: not comparable across backends (``exact_inscribed_radius`` is)."""
 
     # -- geometry and reporting -----------------------------------------------------------------
     @abc.abstractmethod
     def contains(self, s: S, x: np.ndarray, tol: float = 1e-9) -> bool:
-        """Exact point membership (up to ``tol``)."""
+        """Exact point membership up to ``tol``, relative and on the gauge: True for every x in
+        the set scaled by 1 + tol about its centre, False for points beyond it (up to a small
+        multiple of tol; docs/plugins.md, section 1, states each built-in backend's form)."""
 
     @abc.abstractmethod
     def interval_hull(self, s: S) -> Box:
@@ -230,7 +236,8 @@ class SetBackend(abc.ABC, Generic[S]):
         return exact_inscribed_radius(enc, x, symmetric=symmetric)
 
     def volume(self, s: S) -> float | None:
-        """Exact volume where cheap, else None."""
+        """Exact volume where cheap, else None (``check_backend`` compares it with a Monte
+        Carlo estimate in the interval hull)."""
         return None
 
     def center(self, s: S) -> np.ndarray:
