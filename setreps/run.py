@@ -28,7 +28,7 @@ from .recursion import BackwardOptions, BackwardResult, backward_recursion
 from .registry import accepted_options, get_backend, load_class
 from .simulate import RolloutReport, rollouts
 from .studyfile import Study, load_study
-from .trajectory import NominalTrajectory
+from .trajectory import NominalTrajectory, load_nominal_file
 
 
 @dataclass
@@ -52,7 +52,8 @@ def load_nominal(study: Study, seed: int | None = None) -> NominalTrajectory:
     """The study's nominal trajectory: its file, or the planner with its seed."""
     nominal = study.nominal
     if "file" in nominal:
-        return NominalTrajectory.load(nominal["file"])
+        return load_nominal_file(nominal["file"], study.spec,
+                                 spec_from_file=nominal.get("spec_from_file", "check"))
     from .planning import plan_nominal
 
     return plan_nominal(study.system, study.spec, nominal["planner"],

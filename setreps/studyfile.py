@@ -15,7 +15,9 @@ that rectangle, then a box given in full. An unknown state name or a wrong pair 
 ``StudyFileError`` naming the obstacle (counted from 1) and the key; TOML itself refuses a
 state named twice in one table (the error gives its line).
 ``[nominal]`` file (.npz or .mat) and/or planner, seed and planner_options (with both,
-runs read the file and ``setreps plan`` remakes it). ``[backward]`` alpha,
+runs read the file and ``setreps plan`` remakes it); spec_from_file ("check", the default: a
+.mat file's own boxes must agree with [spec]; "ignore": run with [spec] regardless).
+``[backward]`` alpha,
 epsilon, order, nsc_max, delta_sc (Algorithm 1's shrinking factors of the candidate boxes:
 n + m entries in [0, 1], the states x1.. then the inputs u1..; an entry equal to 1 leaves its
 coordinate unscaled). ``[controller]`` relaxation (default "affine", or "eq15" for a system
@@ -56,7 +58,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool]]] = {
     "spec": {"operating": ((list,), True), "unsafe": ((list,), False), "target": ((list,), True),
              "initial": ((list,), True), "inputs": ((list,), True), "disturbance": ((list,), False)},
     "nominal": {"file": ((str,), False), "planner": ((str,), False), "seed": ((int,), False),
-                "planner_options": ((dict,), False)},
+                "planner_options": ((dict,), False), "spec_from_file": ((str,), False)},
     "backward": {"alpha": ((int, float), False), "epsilon": ((int, float), False),
                  "order": ((int, float), False), "nsc_max": ((int,), False),
                  "delta_sc": ((list,), False)},

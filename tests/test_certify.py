@@ -308,3 +308,23 @@ def test_a_mismatched_study_is_refused(zono_run, tmp_path):
 
     with pytest.raises(StudyFileError, match="x_nominal .* is not the nominal trajectory"):
         certify_run(tampered(zono_run, tmp_path, shift))
+
+
+def _margin_report(wm):
+    return {"certified": True, "violations": 0, "run_dir": "runs/x", "study": "dubins", "N": 3,
+            "backend": "zonotope", "backend_params": {}, "points_checked": 10,
+            "points_by_method": {"exact_lp": 4, "controller": 6}, "rollouts": 2,
+            "rollouts_by_disturbance": {"uniform": 2}, "violating_rollouts": 0,
+            "worst_margin": wm, "margins": {"steps": wm}, "seconds": {"total": 1.0}}
+
+
+def test_worst_margin_says_how_rounding_counts():
+    from setreps.certify import format_margin, format_report
+
+    assert format_margin(-4.44e-16) == "-4.44e-16 (within the rounding tolerance 1e-07: counts as inside)"
+    assert format_margin(-GAUGE_TOL).endswith("(within the rounding tolerance 1e-07: counts as inside)")
+    assert format_margin(-2 * GAUGE_TOL) == "-2e-07 (beyond the rounding tolerance 1e-07: a violation)"
+    assert format_margin(0.0123) == "0.0123" and format_margin(0.0) == "0" and format_margin(None) == "n/a"
+    lines = format_report(_margin_report(-4.44e-16)).splitlines()
+    assert lines[0].endswith(": CERTIFIED")
+    assert "  worst margin (1 - gauge): -4.44e-16 (within the rounding tolerance 1e-07: counts as inside)" in lines
