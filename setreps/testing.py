@@ -395,18 +395,19 @@ def _check_difference_empty(case: _Case) -> None:
     case.report.count("difference_empty")
 
 
-def _shrunk(be: SetBackend, s: Any, lam: float) -> Any:
+def _shrunk(case: _Case, s: Any, lam: float) -> Any:
     """A subset of s: c + lam (s - c), through the chain's own operators (exact affine map, a
     negligible input zonotope, the intersection with s's interval hull, reduction), so it is
     of the type ``size`` is applied to."""
-    n = be.center(s).size
+    be = case.be
     c = be.center(s)
     hull = be.interval_hull(s)
-    t = be.affine_map(s, lam * np.eye(n), (1.0 - lam) * c)
-    t = be.minkowski_sum(t, np.zeros(n), 1e-6 * lam * np.diag(hull.radius))
+    t = be.affine_map(s, lam * np.eye(case.n), (1.0 - lam) * c)
+    t = be.minkowski_sum(t, np.zeros(case.n), 1e-6 * lam * np.diag(hull.radius))
     out = be.intersect_box(t, Box(c - hull.radius, c + hull.radius))
     if out is None:
-        raise ContractError(f"{be.name}: the intersection of a shrunk copy with the set's hull is empty")
+        raise case.fail("size", f"the copy of a set shrunk by {lam} about its centre, intersected with the set's "
+                                "interval hull, came out empty")
     return be.reduce(out)
 
 
@@ -421,10 +422,12 @@ def _check_exact_inscribed(case: _Case, s: Any, enc: LinearEncoding | None) -> N
         rho = be.exact_inscribed_radius(s, x)
         if rho is None:
             return
+        if not (np.isfinite(rho) and rho >= 0):
+            raise case.fail("exact_inscribed_radius", f"{rho} about {np.round(x, 6).tolist()}")
         lower = be.inscribed_radius(s, x)
-        if not (np.isfinite(rho) and rho >= 0) or lower > rho + case.tol(rho):
-            raise case.fail("exact_inscribed_radius", f"{rho} about {np.round(x, 6).tolist()}, below the "
-                                                      f"certified inscribed_radius {lower}")
+        if lower > rho + case.tol(rho):
+            raise case.fail("exact_inscribed_radius", f"{rho:.9g} about {np.round(x, 6).tolist()}, below the "
+                                                      f"certified inscribed_radius {lower:.9g}")
         case.points_in("exact_inscribed_radius", s, x + rho * signs, f"vertex of the claimed exact box (rho {rho:.9g})")
         if enc is not None:
             worst = max(gauge(enc, v) for v in x + rho * signs)
@@ -463,7 +466,7 @@ def _check_size(case: _Case, s: Any) -> None:
     """size >= 0, monotone under inclusion (s and two shrunk copies), and vanishing as the set
     shrinks to a point (Algorithm 1 scores an empty candidate 0)."""
     be = case.be
-    sizes = [be.size(s), be.size(_shrunk(be, s, 0.5)), be.size(_shrunk(be, s, 0.01))]
+    sizes = [be.size(s), be.size(_shrunk(case, s, 0.5)), be.size(_shrunk(case, s, 0.01))]
     if not all(np.isfinite(z) and z >= 0 for z in sizes):
         raise case.fail("size", f"sizes {sizes} of a set and its copies shrunk by 0.5 and 0.01: a size must be "
                                 "finite and >= 0 (an empty candidate scores 0)")

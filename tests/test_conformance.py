@@ -136,12 +136,13 @@ class _SizeDecreasing(BoxBackend):
 
 
 class _SizeNegative(BoxBackend):
-    """size as a log-volume: monotone, but negative."""
+    """size shifted down: monotone, but negative for small sets (which an empty candidate,
+    scored 0, would outrank)."""
 
     name = "size_negative"
 
     def size(self, s):
-        return float(np.log(self.volume(s)))
+        return super().size(s) - 0.05
 
 
 class _SizeFloor(BoxBackend):
