@@ -115,7 +115,8 @@ class BoxBackend(SetBackend[Box]):
     def contains(self, s: Box | AffineBox, x: np.ndarray, tol: float = 1e-9) -> bool:
         if isinstance(s, AffineBox):
             s, x = s.box, np.linalg.solve(s.M, np.asarray(x, float) - s.t)
-        return bool(s.contains(x, tol=tol * (1.0 + np.abs(s.radius).max())))
+        # on the gauge: x in the box scaled by 1 + tol about its centre
+        return bool(np.all(np.abs(np.asarray(x, float) - s.center) <= (1.0 + tol) * s.radius))
 
     def interval_hull(self, s: Box | AffineBox) -> Box:
         c, G = _as_zonotope(s)
