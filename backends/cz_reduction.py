@@ -261,9 +261,9 @@ class _FactorBounds:
                                where="CZ constraint elimination LP")
         self.removed = np.zeros(s.num_constraints, bool)
 
-    def activity(self, row: int, slack: int) -> tuple[float, np.ndarray]:
+    def activity(self, row: int, slack: int) -> tuple[float, np.ndarray | None]:
         """Certified max |xi_slack| over the set with that slack's bound dropped, and the
-        coefficients c >= 0 of the certificate: max |xi_slack| <= sum_j c_j u_j for every
+        coefficients c >= 0 of the certificate (inf and None where the LP is unbounded): max |xi_slack| <= sum_j c_j u_j for every
         bound vector u (LP duality: multipliers y of the kept rows, y_row chosen so that the
         free slack's reduced cost is exactly 0; the rows already removed get y = 0)."""
         col = np.array([slack])
@@ -272,6 +272,10 @@ class _FactorBounds:
         cost[slack] = -1.0
         self.model.set_cost(cost)
         res = solve_model(self.model)
+        if res.status == "unbounded":
+            # the slack is free in the LP as HiGHS holds it (a coefficient A[row, slack] too small
+            # for it to keep): no certificate, so the row stays (``eliminate_private`` skips it)
+            return np.inf, None
         if not res.optimal:
             raise SolverError(f"CZ constraint elimination LP: {res.status}", status=res.status)
         y = -np.asarray(self.model.h.getSolution().row_dual, float)
@@ -331,6 +335,9 @@ def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = K
         # is exact only if the rest already keeps |xi_j| within it
         cap = lp.u[j] * (1.0 - ELIMINATION_MARGIN)
         m, coef = lp.activity(int(i), j)
+        if coef is None:  # no certified activity: the row stays
+            lp.restore(j)
+            continue
         if m <= cap:
             lp.removed[i] = True
             removed += 1

@@ -661,3 +661,15 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     assert unreduced.reduce(cz).num_constraints > cons
     with pytest.raises(StudyFileError, match="'auto' or 'none'"):
         ConstrainedZonotopeBackend(max_generators="few")
+
+
+def test_elimination_keeps_a_row_whose_slack_the_lp_cannot_hold():
+    """A private slack whose coefficient is below what HiGHS keeps (1e-12) makes the activity LP
+    unbounded: the row stays (no certificate), instead of a SolverError stopping the chain (the
+    7- and 12-state library studies)."""
+    G = np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 1.0, 0.5, 0.0]])
+    cz = ConstrainedZonotope(np.zeros(2), G, np.array([[1.0, -1.0, 0.3, 1e-12]]), np.zeros(1))
+    assert czr.private_slacks(cz).tolist() == [3]
+    out = czr.eliminate_private(cz, 1)
+    assert out.num_constraints == 1
+    assert_inside(cz_points(out), HRep(cz_points(cz)), "elimination with an unheld slack")
