@@ -23,9 +23,28 @@ from typing import Sequence
 from .errors import ContractError, InputError, SetrepsError, StudyFileError
 
 
+#: Compiled (Numba) kernels every run uses, as (module file, function): their on-disk cache.
+KERNELS = (("setreps/dense_simplex.py", "solve_next_state"), ("backends/zonotope_kernels.py", "eq11_setup"))
+
+
+def kernels_cached() -> bool:
+    """Whether Numba's on-disk cache holds the kernels of KERNELS (``cache=True``: compiled
+    once per machine and Python, beside their module in __pycache__)."""
+    root = Path(__file__).resolve().parent.parent
+    for module, function in KERNELS:
+        path = root / module
+        stem = f"{path.stem}.{function}-"
+        if not any(f.name.startswith(stem) and f.suffix == ".nbc" for f in (path.parent / "__pycache__").glob("*.nbc")):
+            return False
+    return True
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .run import run_study
 
+    if not kernels_cached():
+        print("setreps: first run on this machine: compiling the numerical kernels (Numba), about "
+              "30-40 s before the first backward step; later runs reuse them", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
     run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
                     on_error="record")

@@ -59,3 +59,13 @@ def test_bench_quick_smoke(tmp_path, capsys):
     brs = table[table["workload"] == "dubins zonotope BRS"].iloc[0]
     assert brs["seconds"] > 0 and brs["baseline_seconds"] > 0
     assert (tmp_path / "bench.md").read_text().startswith("Machine:")
+
+
+def test_first_run_says_that_it_compiles(monkeypatch, capsys, tmp_path):
+    """Before the kernels are in Numba's cache, `setreps run` says what the wait is."""
+    import setreps.cli as cli
+
+    monkeypatch.setattr(cli, "KERNELS", (("setreps/dense_simplex.py", "no_such_kernel"),))
+    assert not cli.kernels_cached()
+    cli.main(["run", "dubins", "--backend", "box", "--rollouts", "1", "--out", str(tmp_path)])
+    assert "compiling the numerical kernels" in capsys.readouterr().err
