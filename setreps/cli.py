@@ -40,11 +40,12 @@ def kernels_cached() -> bool:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    if not kernels_cached():  # before the imports: they compile the kernels of fixed signature
+        print("setreps: first run on this machine: compiling the numerical kernels (Numba), about "
+              "half a minute before the first backward step and as much again at the first "
+              "controller call; later runs reuse them", file=sys.stderr, flush=True)
     from .run import run_study
 
-    if not kernels_cached():
-        print("setreps: first run on this machine: compiling the numerical kernels (Numba), about "
-              "30-40 s before the first backward step; later runs reuse them", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
     run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
                     on_error="record")
