@@ -16,6 +16,7 @@ A comparison file (TOML)::
     label = "zonotope"
     backend = "zonotope"
     options = {reduction = "sum"}   # the backend's options
+    study = "other.toml"             # optional: this run on another study (no fraction of exact then)
 
     [grid]                           # optional: every combination is a run of each entry
     "backward.epsilon" = [0.1, 0.2]
@@ -68,7 +69,7 @@ from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
                    "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb"}
-RUN_KEYS = {"label", "backend", "options"}
+RUN_KEYS = {"label", "backend", "options", "study"}
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ class Comparison:
             overrides = dict(zip(keys, combo))
             suffix = "".join(f"_{k.split('.')[-1]}={v}" for k, v in overrides.items())
             run_id = f"{len(specs):03d}_{_slug(entry['label'])}{_slug(suffix)}"
-            specs.append(RunSpec(run_id, entry["label"], str(self.study_path), entry["backend"],
+            specs.append(RunSpec(run_id, entry["label"], str(entry.get("study_path", self.study_path)), entry["backend"],
                                  dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
                                  str(out / "runs" / run_id), self.volume_every, self.volume_samples,
                                  int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None))
@@ -154,10 +155,22 @@ def load_comparison(path: str | Path) -> Comparison:
             raise StudyFileError(f"{path.name}: grid key {key!r} is not backward.*, controller.*, "
                                  "simulation.*, backend.* or disturbance_scale")
     labels = [entry["label"] for entry in runs]
-    study = data["study"]
-    study_path = (path.parent / study) if (path.parent / study).exists() else resolve_study_path(study)
+    if len(set(labels)) != len(labels):
+        raise StudyFileError(f"{path.name}: run labels must be distinct; got {labels}")
+
+    def resolve(study: str) -> Path:
+        return (path.parent / study) if (path.parent / study).exists() else resolve_study_path(study)
+
+    study_path = resolve(data["study"])
     study_obj = load_study(study_path)  # validate early: a bad study fails before any run starts
-    exact = data.get("exact", _default_exact(runs, study_obj))
+    for entry in runs:
+        if "study" in entry:  # a run on another study (a library of studies in one file)
+            entry["study_path"] = resolve(entry["study"])
+            load_study(entry["study_path"])
+    one_study = all(entry.get("study_path", study_path) == study_path for entry in runs)
+    if "exact" in data and not one_study:
+        raise StudyFileError(f"{path.name}: 'exact' (fraction of exact) needs every run on the same study")
+    exact = data.get("exact", _default_exact(runs, study_obj) if one_study else None)
     if exact is not None and exact not in labels:
         raise StudyFileError(f"{path.name}: exact = {exact!r} is not the label of a run; labels: {labels}")
     return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
@@ -285,7 +298,8 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
     from .registry import load_class
     from .run import measured, run_study
 
-    row: dict[str, Any] = {"run": spec.run_id, "label": spec.label, "backend": spec.backend,
+    row: dict[str, Any] = {"run": spec.run_id, "label": spec.label, "study": Path(spec.study_path).stem,
+                           "backend": spec.backend,
                            **{f"param:{k}": v for k, v in spec.overrides.items()}}
     steps = pd.DataFrame()
     try:
@@ -338,7 +352,8 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
     if not steps.empty:
         steps.insert(0, "run", spec.run_id)
         steps.insert(1, "label", spec.label)
-        steps.insert(2, "backend", spec.backend)
+        steps.insert(2, "study", Path(spec.study_path).stem)
+        steps.insert(3, "backend", spec.backend)
         for k, v in spec.overrides.items():
             steps[f"param:{k}"] = v
     return {"row": row, "steps": steps.to_dict(orient="list")}
@@ -426,8 +441,8 @@ def _rerun_alone(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
 
 
 def _died_row(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
-    return {"row": {"run": spec.run_id, "label": spec.label, "backend": spec.backend,
-                    **{f"param:{k}": v for k, v in spec.overrides.items()},
+    return {"row": {"run": spec.run_id, "label": spec.label, "study": Path(spec.study_path).stem,
+                    "backend": spec.backend, **{f"param:{k}": v for k, v in spec.overrides.items()},
                     "error": f"{type(exc).__name__}: the worker process died ({exc})", "ok": False},
             "steps": {}}
 

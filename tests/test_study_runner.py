@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -193,3 +194,27 @@ def test_memory_limit_key_is_checked(tmp_path):
     bad.write_text('name = "x"\nstudy = "dubins"\nmemory_limit_gb = 0\n[[runs]]\nbackend = "zonotope"\n')
     assert load_comparison(bad).memory_limit_gb is None
     assert load_comparison(STUDIES / "zono_vs_cz.toml").memory_limit_gb > 0
+
+
+def test_runs_on_several_studies_in_one_comparison(tmp_path):
+    """A run may name its own study (the library's six studies in one file); the tables say
+    which study each row is, and fraction of exact, which compares runs k by k, needs one study."""
+    from setreps.study import load_comparison, run_comparison
+
+    library = load_comparison(STUDIES / "library.toml")
+    specs = library.specs(tmp_path)
+    assert len(specs) == 30 and library.exact is None
+    assert {Path(s.study_path).stem for s in specs} == {"arm2", "kinematic_car", "laub_loomis", "platoon",
+                                                         "quadrotor12", "unicycle"}
+    spec = tmp_path / "two.toml"
+    spec.write_text(f'name = "two"\nstudy = "{STUDIES / "dubins.toml"}"\nrollouts = 2\n'
+                    '[[runs]]\nlabel = "dubins zonotope"\nbackend = "zonotope"\n'
+                    f'[[runs]]\nlabel = "car box"\nbackend = "box"\nstudy = "{STUDIES / "library" / "kinematic_car.toml"}"\n')
+    res = run_comparison(spec, tmp_path / "out", jobs=1)
+    rows = res.runs.set_index("label")
+    assert rows.loc["dubins zonotope", "study"] == "dubins" and rows.loc["car box", "study"] == "kinematic_car"
+    assert rows.loc["dubins zonotope", "N"] == 259 and rows.loc["car box", "N"] == 300
+    assert set(res.steps["study"]) == {"dubins", "kinematic_car"}
+    spec.write_text(spec.read_text().replace('rollouts = 2\n', 'rollouts = 2\nexact = "car box"\n'))
+    with pytest.raises(StudyFileError, match="same study"):
+        load_comparison(spec)
