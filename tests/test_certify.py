@@ -34,9 +34,14 @@ SAMPLES = 2
 
 
 def external_study_file(folder: Path, trajectory: str = EXTERNAL_FILES["dubins_xu_61"]) -> Path:
-    """studies/external/dubins_xu_61.toml with its trajectory path pointing at shared/external."""
+    """studies/external/dubins_xu_61.toml with its trajectory path pointing at shared/external.
+    Another trajectory file stores other boxes (Xi, U) than this study's [spec]: it is read
+    with ``spec_from_file = "ignore"``."""
     text = (STUDIES / "external" / "dubins_xu_61.toml").read_text()
-    text = text.replace("../../../shared/external/Trajectory_Dubin_Car.mat", str(EXTERNAL / trajectory))
+    line = f'file = "{EXTERNAL / trajectory}"'
+    if trajectory != EXTERNAL_FILES["dubins_xu_61"]:
+        line += '\nspec_from_file = "ignore"'
+    text = text.replace('file = "../../../shared/external/Trajectory_Dubin_Car.mat"', line)
     path = folder / "dubins_xu_61.toml"
     path.write_text(text)
     return path
