@@ -14,7 +14,7 @@ Operators of the recursion (eq. 13) and how they relate to the exact result:
   restricted to the coordinates whose faces the set reaches (the others are redundant). The box
   is first shrunk by the centre offset left by A_k^{-1} (Lemma 2; ~1e-16), so the box is centred
   exactly at c and b stays 0; hence the tag is "inner" (it is exact when the centres agree).
-- ``reduce``: exact redundancy removal, then the inner reductions of ``backends.cz_reduction``
+- ``reduce``: exact redundancy removal, then the inner reductions of ``setreps_backends.cz_reduction``
   within the budgets ``max_generators`` / ``max_constraints``: by default "auto" (bounded by
   the dimension: ``auto_budgets``), or "none" for the paper's variant (no reduction: the
   complexity grows every step, without bound).
@@ -909,7 +909,7 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
       default: ``auto_budgets`` of the dimension) or "none" (no reduction: the paper's variant,
       whose complexity grows every step without bound; None means the same).
     - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
-      ``backends.cz_reduction.METHODS``).
+      ``setreps_backends.cz_reduction.METHODS``).
     - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
     - ``headroom``: when the constraints exceed their budget they are cut to
       (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).

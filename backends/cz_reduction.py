@@ -7,7 +7,7 @@ every row of |[T, s]| sums to at most 1, then
 
     <c + G s, G T, A T, b - A s>  is a subset of  <c, G, A, b>.
 
-- ``merge_generators``: an inner zonotope reduction of ``backends.zonotope.REDUCTIONS`` applied to
+- ``merge_generators``: an inner zonotope reduction of ``setreps_backends.zonotope.REDUCTIONS`` applied to
   the columns of the lifted matrix [G; A] jointly (T has one +-1 per row, s = 0). Removes
   generators, keeps the constraints.
 - ``eliminate_private`` (the one the recursion uses): rows with a private slack factor (every

@@ -14,7 +14,7 @@ much each representation gives away. Operators (notes/algorithms.md section 3):
   b = H g. Ridges come from the vertex-facet incidence of a pycddlib vertex enumeration.
 - ``intersect_box``: stacked rows, rows implied by the box dropped, exact.
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
-  hull of a subset of the vertices, ``backends.hpolytope_ops.cap_polytope``).
+  hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
 - ``size`` (Algorithm 1): the exact inscribed max-norm ball about x~_k,
   min_i (h_i - H_i x~_k) / ||H_i||_1 (notes section 3.5).
 

@@ -4,7 +4,7 @@ Each candidate box of Algorithm 1 costs one eq. (12) LP and, around it, a pseudo
 the assembly of eq. (11) and the exact-feasibility correction of its solution: a few dozen
 small array operations whose NumPy call overhead (microseconds each) exceeded their
 arithmetic. The kernels below do that arithmetic in one compiled call each (Numba, cached on
-disk after the first run); ``backends.zonotope`` keeps the mathematics in its docstrings and
+disk after the first run); ``setreps_backends.zonotope`` keeps the mathematics in its docstrings and
 calls these. Sizes are small (n <= ~10 rows), so plain loops are used where LAPACK would
 only add call overhead; the QR factorization itself is LAPACK's (through ``np.linalg.qr``).
 """

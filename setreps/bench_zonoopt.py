@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.constrained_zonotope import (
+from setreps_backends.constrained_zonotope import (
     ConstrainedZonotope,
     ConstrainedZonotopeBackend,
     VinodDifference,

@@ -1,7 +1,7 @@
 """The dynamics rows of the controller LPs of eq. (15), and their warm start from the nearest state.
 
 Both controller LPs (``setreps.tracking_lp`` for a polyhedral target, ``CZStepSolver`` of
-``backends.constrained_zonotope`` for a CZ) put the next state x+ = y + M u (y = f0(x),
+``setreps_backends.constrained_zonotope`` for a CZ) put the next state x+ = y + M u (y = f0(x),
 M = f1(x) in the affine-in-control relaxation; y = A_k x + c_k, M = B_k in eq. 15 itself) into
 their first n rows, in the target's coordinates x+ = c + diag(d) (...):
 
@@ -32,7 +32,7 @@ BASIS_MEMORY = 256
 MEMORY_BYTES = 4 << 20
 
 #: How HiGHS solves the model from a basis when the compiled path does not answer (a caller
-#: may pass one with retries, e.g. ``backends.constrained_zonotope.solve_model``).
+#: may pass one with retries, e.g. ``setreps_backends.constrained_zonotope.solve_model``).
 Fallback = Callable[[HighsModel, object], LPResult]
 
 

@@ -13,7 +13,7 @@ from itertools import product
 import numpy as np
 import pytest
 
-from backends.constrained_zonotope import sample
+from setreps_backends.constrained_zonotope import sample
 from setreps import bench_zonoopt as bz
 from setreps.errors import InputError, ShapeError
 from setreps.geometry import gauge

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backends.ellipsoid import EllipsoidBackend
-from backends.zonotope import Zonotope, ZonotopeBackend
+from setreps_backends.ellipsoid import EllipsoidBackend
+from setreps_backends.zonotope import Zonotope, ZonotopeBackend
 from setreps.boxes import Box
 from setreps.certify import (BOX_TOL, EXTREME_DIRECTIONS, GAUGE_TOL, BisectionGauge, LinearGauge,
                              _separating_direction, _vertices, certify_run, format_report, load_run,
@@ -201,7 +201,7 @@ def test_gauge_lp_matches_the_membership_lp_and_its_gradient(rng):
                 assert g(x + 1e-4 * grad / np.linalg.norm(grad)) >= value - 1e-9
     assert checked > 150  # most points are where the gauge is differentiable
     box = Box(np.array([-1.0, 0.0]), np.array([3.0, 0.5]))
-    from backends.box import BoxBackend
+    from setreps_backends.box import BoxBackend
 
     gb = LinearGauge(BoxBackend().linear_encoding(box), box.center, box.radius)
     x = np.array([2.0, 0.4])

@@ -6,7 +6,7 @@ import pytest
 
 import numpy as np
 
-from backends.box import BoxBackend
+from setreps_backends.box import BoxBackend
 from setreps.boxes import Box
 from setreps.registry import describe_all, get_backend
 from setreps.testing import check_backend, smoke_chain
@@ -29,7 +29,7 @@ def test_builtin_backend_conforms_long(name):
 
 
 def _broken(kind: str):
-    from backends.zonotope import Zonotope, ZonotopeBackend
+    from setreps_backends.zonotope import Zonotope, ZonotopeBackend
 
     class Broken(ZonotopeBackend):
         name = f"broken_{kind}"

@@ -12,8 +12,8 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from backends import cz_reduction as czr
-from backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
+from setreps_backends import cz_reduction as czr
+from setreps_backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
 from setreps.boxes import Box
 from setreps.errors import ContractError, NonFiniteError, ShapeError, StudyFileError
 from tests.conftest import external_study, needs_external
@@ -249,7 +249,7 @@ def test_sample_points_are_in_the_set(rng):
 def test_projection_is_inner_and_close(monkeypatch, tol):
     """Inside the true projection, and within PROJECTION_TOL of it: the area deficit is at most
     perimeter * tol * size; with a tiny tolerance the vertex enumeration is exact."""
-    import backends.constrained_zonotope as czmod
+    import setreps_backends.constrained_zonotope as czmod
 
     if tol is not None:
         monkeypatch.setattr(czmod, "PROJECTION_TOL", tol)
@@ -327,7 +327,7 @@ def test_difference_is_inner(gamma):
 def test_lp_gamma_is_never_worse_in_the_worst_factor(rng):
     """The LP-optimized Gamma has the smallest largest row sum, so whenever the closed form gives
     a non-empty difference, so does it, and its certified inscribed box is no smaller."""
-    from backends.constrained_zonotope import optimized_gamma
+    from setreps_backends.constrained_zonotope import optimized_gamma
 
     for _, cz in cases(13, 40, centered=True):
         g0 = cz.lifted_pinv_rows()
@@ -641,7 +641,7 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     """The default budgets are "auto" (bounded by the dimension); "none" is the unreduced
     variant, asked for explicitly. A recursion-shaped CZ past the budgets comes back within
     them by default (that the reductions are inner: ``test_reductions_are_inner``)."""
-    import backends.constrained_zonotope as czm
+    import setreps_backends.constrained_zonotope as czm
 
     for name, value in (("AUTO_GENERATORS", 8), ("AUTO_GENERATORS_PER_DIM", 2),
                         ("AUTO_CONSTRAINTS", 2), ("AUTO_CONSTRAINTS_PER_DIM", 1)):

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from backends.zonotope import Zonotope, ZonotopeBackend
+from setreps_backends.zonotope import Zonotope, ZonotopeBackend
 from setreps.controller import TrackingController
 from setreps.errors import (ControllerInfeasibleError, NotAffineInControlError,
                             StateOutsideSetError, StudyFileError)

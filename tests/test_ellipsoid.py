@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from backends import ellipsoid_ops as ops
-from backends.ellipsoid import Ellipsoid, EllipsoidBackend, Parallelotope
+from setreps_backends import ellipsoid_ops as ops
+from setreps_backends.ellipsoid import Ellipsoid, EllipsoidBackend, Parallelotope
 from setreps.backend import check_contract
 from setreps.boxes import Box
 from setreps.controller import TrackingController

@@ -100,20 +100,20 @@ def test_the_base_study_is_valid():
 
 
 def _zonotope_subclass(**attrs):
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     return type("Broken", (ZonotopeBackend,), {"name": "broken", **attrs})
 
 
 def outer_backend():
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     cls = _zonotope_subclass(tags={**ZonotopeBackend.tags, "reduce": Tag.OUTER})
     check_contract(cls())
 
 
 def untagged_backend():
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     tags = dict(ZonotopeBackend.tags)
     del tags["minkowski_sum"]
@@ -121,7 +121,7 @@ def untagged_backend():
 
 
 def inner_affine_map_backend():
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     get_backend(_zonotope_subclass(tags={**ZonotopeBackend.tags, "affine_map": Tag.INNER}))
 

@@ -35,7 +35,7 @@ def test_empty_chain_writes_what_it_computed_and_why(tmp_path):
 
 
 def test_contract_error_mid_run_names_the_step_and_writes_the_summary(tmp_path, monkeypatch, capsys):
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     real = ZonotopeBackend.intersect_box
     calls = {"n": 0}
@@ -59,7 +59,7 @@ def test_contract_error_mid_run_names_the_step_and_writes_the_summary(tmp_path, 
 def test_a_lossy_difference_is_named_as_the_backends_loss(monkeypatch):
     """A difference that gives up on a fat Lambda_{k+1} is the backend's loss, not the system's:
     the diagnosis says that the exact difference is not empty."""
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     real = ZonotopeBackend.difference
     calls = {"n": 0}

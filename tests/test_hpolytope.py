@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from backends.hpolytope import (ROBUST, VERIFY_TOL, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
+from setreps_backends.hpolytope import (ROBUST, VERIFY_TOL, HPolytope, HPolytopeBackend, PolytopeComputationError, VRep,
                                 add_segment, certify, enumerate_vertices, from_points, intersect_box,
                                 minkowski_sum)
-from backends.hpolytope_ops import (cap_polytope, exact_chain, facet_cap, fraction_of_exact, remove_redundancy,
+from setreps_backends.hpolytope_ops import (cap_polytope, exact_chain, facet_cap, fraction_of_exact, remove_redundancy,
                                     vertex_cap)
 from setreps.boxes import Box
 from setreps.errors import (ComputationError, ContractError, InputError, NonFiniteError, ShapeError,
@@ -454,7 +454,7 @@ def test_geometry_serialization_and_encoding():
 
 @pytest.fixture(scope="module")
 def zonotope_run(ext_problem):
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
     from setreps.recursion import BackwardOptions, backward_recursion
 
     return backward_recursion(ext_problem, ZonotopeBackend(epsilon=0.1, order=30),
@@ -465,7 +465,7 @@ def zonotope_run(ext_problem):
 def test_oracle_zonotope_step_inside_exact_step_for_random_candidate_boxes(ext_problem, zonotope_run):
     """One step of eq. (13) from the same minuend: R_k by the zonotope backend (Lemma 6,
     eq. 12) lies inside R_k by the polytope backend (exact), for random candidate boxes."""
-    from backends.zonotope import REDUCTIONS, Zonotope
+    from setreps_backends.zonotope import REDUCTIONS, Zonotope
     from setreps.recursion import one_step
 
     zb, hb = zonotope_run.backend, HPolytopeBackend()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backends.zonotope import Zonotope, ZonotopeBackend
+from setreps_backends.zonotope import Zonotope, ZonotopeBackend
 from setreps.backend import LinearEncoding
 from setreps.geometry import NEGLIGIBLE_LIFTING, exact_inscribed_radius
 

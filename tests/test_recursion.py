@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backends.zonotope import ZonotopeBackend
+from setreps_backends.zonotope import ZonotopeBackend
 from setreps.backend import Tag
 from setreps.controller import TrackingController
 from setreps.errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError

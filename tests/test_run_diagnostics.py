@@ -12,7 +12,7 @@ from tests.conftest import STUDIES
 
 
 def test_failing_exact_radius_lp_leaves_the_run_standing(monkeypatch, tmp_path):
-    from backends.zonotope import ZonotopeBackend
+    from setreps_backends.zonotope import ZonotopeBackend
 
     def broken(self, s, x):
         raise SolverError("inscribed box LP: the solver's point violates its constraints by 0.000625")

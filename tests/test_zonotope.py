@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from backends.zonotope import REDUCTIONS, Zonotope, ZonotopeBackend, inv_pinv_norm, pseudo_inverse
+from setreps_backends.zonotope import REDUCTIONS, Zonotope, ZonotopeBackend, inv_pinv_norm, pseudo_inverse
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, StudyFileError
 from tests.oracles import box_vertices, inside_hrep, zonotope_hrep, zonotope_support
@@ -252,8 +252,8 @@ def test_eq12_previous_basis_is_kept_only_when_optimal():
     """The certificate check of the previous optimal basis (``eq11_basis_solution``): on LPs
     near the last one solved, an accepted basis gives a feasible point with HiGHS's optimal
     value of eq. (12); on LPs far from it the basis is rejected (and HiGHS solves)."""
-    from backends import zonotope_kernels as kernels
-    from backends.zonotope import BASIS_TOL, CENTER_TOL, RANK_TOL
+    from setreps_backends import zonotope_kernels as kernels
+    from setreps_backends.zonotope import BASIS_TOL, CENTER_TOL, RANK_TOL
     from setreps.lp import solve_lp
 
     rng = np.random.default_rng(8)
