@@ -156,6 +156,29 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     return 0 if report.get("violations", 1) == 0 else 1
 
 
+def _cmd_regress(args: argparse.Namespace) -> int:
+    from . import regression
+
+    if args.list:
+        for case in regression.cases(args.select, args.slow):
+            print(case.key)
+        return 0
+    failed = 0
+    if args.action == "save":
+        for case, verdicts in regression.save(args.folder, select=args.select, include_slow=args.slow, rollouts=args.rollouts):
+            print(f"{case.key}: saved ({verdicts['seconds']:.1f} s, ok={verdicts['ok']})", flush=True)
+        return 0
+    for case, verdicts, diffs in regression.check(args.folder, select=args.select, include_slow=args.slow,
+                                                  rollouts=args.rollouts,
+                                                  tol=args.tol):
+        failed += bool(diffs)
+        print(f"{case.key}: {'DIFFERS' if diffs else 'same'} ({verdicts.get('seconds', 0):.1f} s)", flush=True)
+        for d in diffs[:20]:
+            print(f"    {d.what} {d.detail}")
+    print(f"{failed} case(s) differ")
+    return 1 if failed else 0
+
+
 def _cmd_backends(args: argparse.Namespace) -> int:
     from .registry import describe_all
 
@@ -234,6 +257,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_scaling_arguments(bb)
     bb.set_defaults(func=_cmd_bench)
+
+    rg = sub.add_parser("regress", help="save the chains and verdicts of every built-in run, or check the code against them")
+    rg.add_argument("action", choices=("save", "check"))
+    rg.add_argument("folder", help="where the fingerprints are (save) or were saved (check)")
+    rg.add_argument("--select", metavar="REGEX", help="only the cases whose key matches")
+    rg.add_argument("--rollouts", type=int, default=10, help="closed-loop rollouts per case (default 10)")
+    rg.add_argument("--tol", type=float, default=1e-12, help="check: relative tolerance of the arrays")
+    rg.add_argument("--slow", action="store_true", help="also the cases that take many minutes each")
+    rg.add_argument("--list", action="store_true", help="print the case keys and stop")
+    rg.set_defaults(func=_cmd_regress)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")
