@@ -26,7 +26,7 @@ from .controller import TrackingController
 from .lp import lp_engine
 from .recursion import backward_recursion
 from .run import backward_options, build_problem, make_backend
-from .studyfile import load_study
+from .studyfile import builtin_studies_dir, load_study
 from .tubes import compute_tubes
 
 
@@ -198,6 +198,9 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
         m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
         rows += [m, bench_controller(quad, load_study("quadrotor"), steps), bench_tubes("quadrotor", repeats),
                  bench_planner("quadrotor", repeats)]
+        long = builtin_studies_dir() / "bench" / "quadrotor12_n1000.toml"  # n = 12, N = 1000
+        m, q12 = bench_brs(str(long), "zonotope", 1, baseline=False, label="quadrotor12 N=1000 zonotope BRS")
+        rows += [m, bench_controller(q12, load_study(long), steps)]
         from .bench_zonoopt import bench_zonoopt, zonoopt_available
 
         if zonoopt_available():  # optional extra: pip install setreps[bench]

@@ -27,7 +27,8 @@ STUDIES = Path(__file__).resolve().parent.parent / "studies"
 
 #: The comparison files whose runs are cases, and the study files run on the zonotope backend.
 COMPARISONS = ("all_backends.toml", "zono_vs_cz.toml", "exact_yardstick.toml", "library.toml")
-STUDY_FILES = ("dubins.toml", "quadrotor.toml", "quadrotor_disturbed.toml", "external/*.toml", "library/*.toml")
+STUDY_FILES = ("dubins.toml", "quadrotor.toml", "quadrotor_disturbed.toml", "external/*.toml", "library/*.toml",
+               "bench/*.toml")
 
 #: Cases that take many minutes each (the ellipsoid's SDPs and the capped H-polytope's vertex
 #: enumeration from five states up): run only when asked for (``include_slow``).

@@ -24,7 +24,8 @@ coordinate unscaled). ``[controller]`` relaxation (default "affine", or "eq15" f
 that is not affine in its inputs; "affine" asked for on such a system is an error when the
 study is read), objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
-options of one backend.
+options of one backend. ``extends = "other.toml"`` at the top: a variant of another study
+(``read_study_data``).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ _NUM = (int, float, str)  # a number or an expression string
 #: table -> key -> (accepted types, required)
 SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool]]] = {
     "": {"name": ((str,), True), "title": ((str,), False), "description": ((str,), False),
+         "extends": ((str,), False),
          "system": ((dict,), True), "spec": ((dict,), True), "nominal": ((dict,), True),
          "backward": ((dict,), False), "controller": ((dict,), False),
          "simulation": ((dict,), False), "plot": ((dict,), False), "backends": ((dict,), False)},
@@ -284,14 +286,50 @@ def _toml_line(path: Path, exc: tomllib.TOMLDecodeError) -> str:
     return f": {lines[number - 1].strip()}" if 1 <= number <= len(lines) else ""
 
 
-def load_study(study: str | Path) -> Study:
-    """Read and validate a study file (a path or a built-in name)."""
-    path = resolve_study_path(study)
+def _read_toml(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise StudyFileError(f"{path}: not valid TOML: {exc}{_toml_line(path, exc)}") from None
+
+
+def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` laid on ``base``: tables merge key by key, any other value replaces."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = (_merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict)
+                    else value)
+    return out
+
+
+def read_study_data(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A study file's TOML with its ``extends`` resolved: ``extends = "other.toml"`` (relative to
+    the file) starts from that study and replaces what this file sets, table by table and key by
+    key (a variant of a study: another horizon, sampling time or nominal). A ``[nominal] file``
+    stays relative to the file that names it."""
+    if path in _seen:
+        raise StudyFileError(f"study file {path}: 'extends' is circular: "
+                             + " -> ".join(str(p) for p in (*_seen, path)))
+    data = _read_toml(path)
+    nominal = data.get("nominal")
+    if isinstance(nominal, dict) and isinstance(nominal.get("file"), str):
+        nominal["file"] = str(path.parent / os.path.expandvars(nominal["file"]))
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise StudyFileError(f"study file {path}: extends must be a path (a string), got {parent!r}")
+    base_path = (path.parent / parent).resolve()
+    if not base_path.is_file():
+        raise StudyFileError(f"study file {path}: extends {parent!r}, and {base_path} does not exist")
+    return _merged(read_study_data(base_path, (*_seen, path)), data)
+
+
+def load_study(study: str | Path) -> Study:
+    """Read and validate a study file (a path or a built-in name; ``extends`` resolved)."""
+    path = resolve_study_path(study)
+    data = read_study_data(path)
     try:
         return parse_study(data, path)
     except InputError as exc:
