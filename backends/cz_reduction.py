@@ -1,8 +1,8 @@
 """Complexity reduction of constrained zonotopes: exact redundancy removal and INNER reductions.
 
 No maintained library ships an inner CZ reduction (CORA's lifted-zonotope reduction and Scott
-et al.'s constraint elimination are outer and would void Theorem 8; notes §2.3, peers §4). All
-inner methods here rest on one rule (notes §2.3): if xi = T xi' + s maps B_{p'} into B_p, i.e.
+et al.'s constraint elimination are outer and would void Theorem 8). All inner methods here rest
+on one rule (docs/operators.md#cz-reduction): if xi = T xi' + s maps B_{p'} into B_p, i.e.
 every row of |[T, s]| sums to at most 1, then
 
     <c + G s, G T, A T, b - A s>  is a subset of  <c, G, A, b>.
@@ -22,7 +22,7 @@ every row of |[T, s]| sums to at most 1, then
 
 ``remove_redundancy`` is exact: zero columns, zero and duplicated rows, dependent rows, and
 factors whose bound is implied by one constraint row (then that row eliminates the factor
-exactly, Scott et al. 2016 eqs. 27-29).
+exactly, Scott et al. 2016, eqs. (27)-(29)).
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ RANK_TOL = 1e-10
 #: Shrink factors delta below this are treated as 0 (the factor is fixed at 0: a subset).
 DEAD_FACTOR = 1e-12
 #: ``eliminate_constraints`` keeps every factor at least this fraction of the largest uniform
-#: shrink (the role of alpha_min in eq. 12).
+#: shrink (the role of alpha_min in eq. (12)).
 ELIMINATION_FLOOR = 0.5
 #: ``eliminate_private`` frees a slack only if its certificate shows max |slack| <= u (1 - this),
 #: u the slack's current bound.
@@ -88,7 +88,7 @@ def _make(c, G, A, b) -> ConstrainedZonotope:
 
 
 def eliminate_exact(s: ConstrainedZonotope, row: int, col: int) -> ConstrainedZonotope:
-    """Solve row ``row`` for factor ``col`` and substitute (Scott et al. 2016, eqs. 27-29):
+    """Solve row ``row`` for factor ``col`` and substitute (Scott et al. 2016, eqs. (27)-(29)):
 
         c += g_j b_i / a_ij,  G -= g_j a_i^T / a_ij,  A -= A_:j a_i^T / a_ij,  b -= A_:j b_i / a_ij,
 
@@ -426,7 +426,7 @@ def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZono
 
     is a subset of s (R' = the other rows). delta maximises sum_f ||(G_F - G_P K) e_f||_2 delta_f
     by one LP, with every delta_f at least ELIMINATION_FLOOR times the largest uniform delta
-    (as alpha_min in eq. 12: no generator is zeroed, the set stays full-dimensional)."""
+    (as alpha_min in eq. (12): no generator is zeroed, the set stays full-dimensional)."""
     count = min(int(count), s.num_constraints)
     if count <= 0:
         return s

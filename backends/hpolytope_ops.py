@@ -3,11 +3,12 @@ the exact chain used to measure how much an inner backend gives away.
 
 - ``remove_redundancy``: drop the rows that are not facets, certified (exact).
 - ``cap_polytope``: an INNER replacement of a polytope whose vertex or facet count exceeds a
-  budget (notes/algorithms.md section 3.6). Vertex cap (vertex pruning): the convex hull of
+  budget (docs/operators.md#hpolytope-cap). Vertex cap (vertex pruning): the convex hull of
   the corners of the exact inscribed box about the centre and of a subset of the vertices
-  taken in +- pairs (the sets are centrally symmetric, section 0.3); points of P span a
-  subset of P, and the box corners keep the size of Algorithm 1. Facet cap (a homothetic
-  template): cutting planes from P's own facets around its interval hull, shrunk into P.
+  taken in +- pairs (the sets are centrally symmetric, docs/operators.md#symmetry); points of
+  P span a subset of P, and the box corners keep the size of Algorithm 1. Facet cap (a
+  homothetic template): cutting planes from P's own facets around its interval hull, shrunk
+  into P.
 - ``exact_chain``: the exact polytope chain Lambda_N .. Lambda_0 of eq. (14) along given
   boxes (e.g. the ones Algorithm 1 chose for another backend), and ``fraction_of_exact``:
   per k, an inner backend's inscribed radius and volume divided by the exact ones.

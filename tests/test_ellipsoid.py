@@ -377,7 +377,8 @@ def check_sum(be, rng, q, G, E, m) -> None:
     assert np.all(out.support(dirs) <= bound + 1e-9 * (1 + np.abs(bound)))
     for p in be.sample(out, rng, 12):
         assert in_sum_oracle(q, G, c, Gz, p) <= 1 + TOL
-    # at least the notes' volume: vol(E) prod(1 + sigma_i(G^{-1} Gz))
+    # at least the volume of the closed form (docs/operators.md#ellipsoid-sum):
+    # vol(E) prod(1 + sigma_i(G^{-1} Gz))
     sig = np.linalg.svd(np.linalg.solve(G, Gz), compute_uv=False)
     want = np.log(abs(np.linalg.det(G))) + np.log1p(sig).sum()
     assert out.log_det_factor >= want - 1e-9
@@ -389,7 +390,8 @@ def test_minkowski_sum_is_inner(be):
 
 
 def test_minkowski_sum_of_concentric_balls_is_exact(be):
-    # B(0, 1) + B(0, 2) = B(0, 3): the closed form of notes §4.2 is exact for aligned ellipsoids
+    # B(0, 1) + B(0, 2) = B(0, 3): the closed form (docs/operators.md#ellipsoid-sum) is exact
+    # for homothetic ellipsoids
     out = ops.inner_sum_factor(np.eye(3), 2 * np.eye(3))
     np.testing.assert_allclose(out[0], 3 * np.eye(3), atol=1e-14)
     # a disc plus a unit square's inscribed disc

@@ -1,7 +1,7 @@
-"""The system of eq. (1) (setreps.system): f, A = D_x f, B = D_u f (eq. 7), the Hessian
+"""The system of eq. (1) (setreps.system): f, A = D_x f, B = D_u f (eq. (7)), the Hessian
 bounds H_bar of Lemma 5, the affine-in-control split under eq. (15), and the model errors.
 
-Models: the paper's Dubins car (Section V-A, tau = 0.01) and planar quadrotor (eq. 17 with the
+Models: the paper's Dubins car (Section V-A, tau = 0.01) and planar quadrotor (eq. (17) with the
 misprint fixed: the last row updates x6; g = 9.81, m = 0.486, l = 0.25, J = 0.00383), and
 two larger ones whose Hessians sympy cannot simplify quickly: a two-link arm (rational
 dynamics: the inverse of its 2x2 mass matrix) and a 12-state quadrotor (ARCH-COMP style:
@@ -218,7 +218,7 @@ def test_evaluation_shape_errors(model):
 
 
 def test_hessian_structure():
-    """The non-zero Hessian entries of the two models (notes/algorithms.md section 5)."""
+    """The non-zero Hessian entries of the two models (docs/operators.md#hessian-bounds)."""
     d = dubins()
     # z = (x1, x2, x3, u1, u2): F1, F2 have (x3, x3) and (x3, u1); F3 is linear
     assert sorted(d.hessian_entries) == [(0, 2, 2), (0, 2, 3), (1, 2, 2), (1, 2, 3)]

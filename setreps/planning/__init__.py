@@ -10,10 +10,10 @@ made in ``meta``.
 Planners (``[nominal] planner = ...``):
 
 ``"rrt"``
-    open-loop random-input steering (the authors' Dubins scheme, notes/algorithms.md §6.1).
+    open-loop random-input steering (the authors' Dubins scheme, docs/operators.md#planners).
 ``"closed_loop_rrt"``
     closed-loop steering by a tracking law (option ``steering``, default
-    ``"planar_quadrotor"``: eq. (17), notes §6.2).
+    ``"planar_quadrotor"``: eq. (17), docs/operators.md#planners).
 ``"trajopt"``
     trajectory optimization of the nominal with CasADi and IPOPT on the symbolic f, for any
     system (``setreps.planning.trajopt``).
@@ -48,7 +48,7 @@ __all__ = ["KNOWN_PLANNERS", "PLANNERS", "PlanningRegion", "RRTOptions", "STEERI
 
 #: planner name -> (default steering law, default RRT options for that planner)
 PLANNERS: dict[str, tuple[str, dict[str, Any]]] = {
-    # the authors' scheme: N_iter = 300, N_ext = 40 (notes §6.1)
+    # the authors' scheme: N_iter = 300, N_ext = 40 (docs/operators.md#planners)
     "rrt": ("random_input", {"max_nodes": 12300, "extend_steps": 41, "goal_switch": 0.75}),
     "closed_loop_rrt": ("planar_quadrotor", {"max_nodes": 30000, "extend_steps": 100,
                                              "goal_bias": 0.2, "goal_switch": 1.0}),

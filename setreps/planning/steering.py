@@ -9,16 +9,16 @@ replayed through f, so eq. (2) holds to machine precision whatever the law does 
 
 Two laws ship:
 
-* ``random_input``: the open-loop scheme of the authors' Dubins planner (notes/algorithms.md
-  §6.1): one input sampled uniformly in the deflated U is applied from *every* node at once
-  (batched f), the free successor nearest to the sample in the max norm is kept and the same
-  input is held for up to ``max_steps`` steps.
-* ``planar_quadrotor``: closed-loop steering for the planar quadrotor of eq. (17) (notes §6.2):
-  from the node nearest in position, track a quintic (minimum-jerk) position reference towards
-  the sample with a differential-flatness law (thrust direction from the commanded
-  acceleration, PD on attitude) and record the inputs actually applied, clipped to the deflated
-  U. Its model parameters (tau, g, m, l/J) are identified from ``System`` and checked against
-  (17), not written down a second time.
+* ``random_input``: the open-loop scheme of the authors' Dubins planner
+  (docs/operators.md#planners): one input sampled uniformly in the deflated U is applied from
+  *every* node at once (batched f), the free successor nearest to the sample in the max norm is
+  kept and the same input is held for up to ``max_steps`` steps.
+* ``planar_quadrotor``: closed-loop steering for the planar quadrotor of eq. (17)
+  (docs/operators.md#planners): from the node nearest in position, track a quintic
+  (minimum-jerk) position reference towards the sample with a differential-flatness law
+  (thrust direction from the commanded acceleration, PD on attitude) and record the inputs
+  actually applied, clipped to the deflated U. Its model parameters (tau, g, m, l/J) are
+  identified from ``System`` and checked against eq. (17), not written down a second time.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from ..spec import ReachAvoidSpec
 from ..system import System
 from .rrt import Extension, PlanningRegion, Tree
 
-#: Relative tolerance when checking a System against the planar-quadrotor model (17).
+#: Relative tolerance when checking a System against the planar-quadrotor model of eq. (17).
 MODEL_MATCH_TOL = 1e-9
 #: Number of random points of Xo x U at which that check is made.
 MODEL_MATCH_POINTS = 64
@@ -81,8 +81,8 @@ class SteeringLaw(ABC):
 
 
 class RandomInputSteering(SteeringLaw):
-    """Open-loop steering of the authors' Dubins RRT (notes §6.1): one random input from all
-    nodes, the successor nearest to the sample in max norm, then hold the input."""
+    """Open-loop steering of the authors' Dubins RRT (docs/operators.md#planners): one random
+    input from all nodes, the successor nearest to the sample in max norm, then hold the input."""
 
     name = "random_input"
 
@@ -120,7 +120,7 @@ class QuadrotorModel:
     kappa: float
 
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Eq. (17) (with the last row updating x6), batched."""
+        """The model of eq. (17) (with the last row updating x6), batched."""
         x1, x2, x3, x4, x5, x6 = np.moveaxis(np.asarray(x, dtype=float), -1, 0)
         u1, u2 = np.moveaxis(np.asarray(u, dtype=float), -1, 0)
         s, c = np.sin(x3), np.cos(x3)
@@ -180,10 +180,10 @@ def eval_quintic(coef: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 class PlanarQuadrotorSteering(SteeringLaw):
-    """Closed-loop steering for eq. (17) by differential flatness (notes §6.2).
+    """Closed-loop steering for eq. (17) by differential flatness (docs/operators.md#planners).
 
     The flat output is the position p = (x1, x2); the world velocity is v = R(x3) (x4, x5) and
-    (17) gives p'' = (-sin x3, cos x3) T / m - (0, g) with T = u1 + u2. Each node stores the
+    eq. (17) gives p'' = (-sin x3, cos x3) T / m - (0, g) with T = u1 + u2. Each node stores the
     state (p_r, v_r, a_r) of the position reference it was tracking (``aux``; at the root the
     vehicle's own position at rest). Towards a sample p_s from the node nearest in position, a
     quintic reference runs from (p_r, v_r, a_r) to p_r + min(|p_s - p_r|, speed * max_steps *
