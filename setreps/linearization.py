@@ -1,4 +1,4 @@
-"""Linearization along the nominal trajectory (eq. 7) and its error box (eq. 8, Lemma 5).
+"""Linearization along the nominal trajectory (eq. (7)) and its error box (eq. (8), Lemma 5).
 
 A_k = D_x f(x~_k, u~_k), B_k = D_u f(x~_k, u~_k), c_k = f(x~_k, u~_k) - A_k x~_k - B_k u~_k.
 For boxes T_x = x~_k + [[-r_x, r_x]], T_u = u~_k + [[-r_u, r_u]],
@@ -25,7 +25,7 @@ _EPS = np.finfo(float).eps
 
 @dataclass(frozen=True, eq=False)
 class Linearization:
-    """A_k, B_k, c_k (eq. 7) for k = 0..N-1, with A_k^{-1}, and the error box of Lemma 5."""
+    """A_k, B_k, c_k (eq. (7)) for k = 0..N-1, with A_k^{-1}, and the error box of Lemma 5."""
 
     system: System
     traj: NominalTrajectory
@@ -73,7 +73,8 @@ class Linearization:
         return np.nextafter(e * (1.0 + 2.0 * (d * d + 4) * _EPS), np.inf)
 
     def disturbance_radius(self, k: int | np.ndarray, rx: np.ndarray, ru: np.ndarray) -> np.ndarray:
-        """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. 8), batched like ``error_radius``."""
+        """Radius w_bar = w + e(T_x, T_u) of W(T_x, T_u) (eq. (8)), batched like
+        ``error_radius``."""
         e = self.error_radius(k, rx, ru)
         total = self.w + e
         # a sum with an exact zero is exact: round up only where both terms are non-zero
@@ -81,7 +82,8 @@ class Linearization:
 
 
 def linearize(system: System, traj: NominalTrajectory, spec: ReachAvoidSpec) -> Linearization:
-    """Eq. (7) along the whole trajectory; Assumption 1 is checked at every nominal point."""
+    """The linearization of eq. (7) along the whole trajectory; Assumption 1 is checked at every
+    nominal point."""
     x, u = traj.x[:-1], traj.u
     A, B = system.jacobians(x, u)
     c = system.f(x, u) - np.einsum("kij,kj->ki", A, x) - np.einsum("kij,kj->ki", B, u)

@@ -1,12 +1,12 @@
 """The discrete-time system x_{k+1} in f(x_k, u_k) + W of eq. (1), given symbolically.
 
 ``System`` compiles, from sympy expressions for f:
-- f itself, A(x, u) = D_x f and B(x, u) = D_u f (eq. 7), batched over points;
+- f itself, A(x, u) = D_x f and B(x, u) = D_u f (eq. (7)), batched over points;
 - the Hessians Hess[F_i] of F(z) = f(x, u), z = (x, u), as rigorous interval enclosures over
   boxes T_x x T_u, batched over many boxes at once (the bound H_bar_i of Lemma 5); an entry is
   left out only when it is proved identically zero (``_hessian_code``), so no simplification
   of the whole Hessian is needed;
-- the affine-in-control split f = f0(x) + f1(x) u when it exists (the relaxation under eq. 15).
+- the affine-in-control split f = f0(x) + f1(x) u when it exists (the relaxation under eq. (15)).
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ def _hessian_code(jac: sp.Matrix, z: Sequence[sp.Symbol], name: str
 
 
 class System:
-    """f : R^n x R^m -> R^n with additive disturbance (eq. 1), compiled from sympy.
+    """f : R^n x R^m -> R^n with additive disturbance (eq. (1)), compiled from sympy.
 
     Parameters
     ----------
@@ -243,7 +243,7 @@ class System:
         return self._f(*self._split(x, u))
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(A, B) = (D_x f, D_u f) at (x, u) (eq. 7), batched: (..., n, n), (..., n, m)."""
+        """(A, B) = (D_x f, D_u f) at (x, u) (eq. (7)), batched: (..., n, n), (..., n, m)."""
         flat = self._jac(*self._split(x, u))
         n, m = self.n, self.m
         a = flat[..., : n * n].reshape(flat.shape[:-1] + (n, n))
@@ -267,7 +267,7 @@ class System:
 
     @cached_property
     def _affine_parts(self):
-        """f0(x) = f(x, 0) and f1(x) = D_u f(x, 0), compiled (the split under eq. 15)."""
+        """f0(x) = f(x, 0) and f1(x) = D_u f(x, 0), compiled (the split under eq. (15))."""
         if not self.is_affine_in_control:
             raise NotAffineInControlError(
                 f"{self.name} is not affine in control: D_u f depends on {self.inputs}"

@@ -38,7 +38,7 @@ class Tubes:
 
 
 def compute_tubes(traj: NominalTrajectory, spec: ReachAvoidSpec, alpha: float) -> Tubes:
-    """Theorem 4. Raises if some state tube would have zero radius (eq. 3 needs > 0), which
+    """Theorem 4. Raises if some state tube would have zero radius (eq. (3) needs > 0), which
     happens only for trajectories that violate eq. (2)."""
     if not 0.0 <= alpha < 1.0:
         raise SpecError(f"Theorem 4 needs alpha in [0, 1), got {alpha}")

@@ -1,5 +1,5 @@
-"""Boxes and the tube lemmas of Section IV-A (setreps.boxes): Lemma 2 (eq. 4), Lemma 3
-(eq. 5), Corollary 1 (eq. 6), checked in exact rational arithmetic on the float data (so that
+"""Boxes and the tube lemmas of Section IV-A (setreps.boxes): Lemma 2 (eq. (4)), Lemma 3
+(eq. (5)), Corollary 1 (eq. (6)), checked in exact rational arithmetic on the float data (so that
 an ulp outside is caught), by sampling, and against an LP for the distance M of Lemma 3."""
 
 from __future__ import annotations

@@ -198,7 +198,7 @@ def test_generalized_intersection_and_box_intersection_are_exact(rng):
         scale = 1.0 + np.abs(pts).max()
         for l in directions(rng_i, cz.dim, 6):
             assert abs(out.support(l) - box_support(oracle, box, l)) <= 1e-6 * scale
-        # the generalized intersection with a zonotope Y under a map R (eq. 13): points check
+        # the generalized intersection with a zonotope Y under a map R (eq. (13)): points check
         Y = ConstrainedZonotope(box.center, np.diag(box.radius))
         gen = cz.intersection(Y)
         sample = gen.support_point(rng_i.normal(size=cz.dim))

@@ -464,7 +464,7 @@ def zonotope_run(ext_problem):
 @needs_external
 def test_oracle_zonotope_step_inside_exact_step_for_random_candidate_boxes(ext_problem, zonotope_run):
     """One step of eq. (13) from the same minuend: R_k by the zonotope backend (Lemma 6,
-    eq. 12) lies inside R_k by the polytope backend (exact), for random candidate boxes."""
+    eq. (12)) lies inside R_k by the polytope backend (exact), for random candidate boxes."""
     from setreps_backends.zonotope import REDUCTIONS, Zonotope
     from setreps.recursion import one_step
 
@@ -573,7 +573,7 @@ def test_end_to_end_external_dubins_1000_rollouts(name, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# The 6-D planar quadrotor (eq. 17): a short hover nominal for the complexity measurement
+# The 6-D planar quadrotor (eq. (17)): a short hover nominal for the complexity measurement
 # ---------------------------------------------------------------------------------------------
 
 

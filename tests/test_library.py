@@ -1,7 +1,7 @@
 """The study library (studies/library): six systems from public model libraries, each with a
 reach-avoid spec and a stored trajopt nominal. Every study loads, its nominal satisfies eq. (2)
 with the margins it was planned with and passes the checks of a run (tubes of Theorem 4, the
-linearization of eq. 7), and re-planning reproduces it; the slow tests run each study on
+linearization of eq. (7)), and re-planning reproduces it; the slow tests run each study on
 zonotopes with 100 closed-loop rollouts (Section V: Lambda_0 contains x~_0, no rollout unsafe,
 off target or infeasible)."""
 
@@ -37,7 +37,7 @@ def test_study_shape_and_relaxation(study):
     n, m, affine = SHAPES[study.name]
     assert (study.system.n, study.system.m) == (n, m)
     assert study.system.is_affine_in_control is affine
-    # "affine" only for control-affine systems (the relaxation under eq. 15)
+    # "affine" only for control-affine systems (the relaxation under eq. (15))
     assert (study.controller["relaxation"] == "affine") <= affine
     delta = np.asarray(study.backward["delta_sc"])
     assert delta.shape == (n + m,) and np.any(delta < 1)  # Algorithm 1 actually scales

@@ -29,7 +29,7 @@ QUAD_PARAMS = {"tau": 0.01, "g": 9.81, "m": 0.486, "l": 0.25, "J": 0.00383}
 
 
 def quadrotor_system(**overrides: float) -> System:
-    """Eq. (17) of the paper with the misprint fixed (the last row updates x6)."""
+    """The model of eq. (17) with the paper's misprint fixed (the last row updates x6)."""
     params = {**QUAD_PARAMS, **overrides}
     return System.from_strings(
         ["x1", "x2", "x3", "x4", "x5", "x6"], ["u1", "u2"],
@@ -61,7 +61,7 @@ def quad():
 
 def check_plan(system: System, spec: ReachAvoidSpec, traj: NominalTrajectory,
                region: PlanningRegion) -> None:
-    """Eq. (2) and the planner's margins."""
+    """The conditions of eq. (2) and the planner's margins."""
     traj.validate(system, spec)
     residual = np.abs(traj.x[1:] - system.f(traj.x[:-1], traj.u))
     assert residual.max() <= REPLAY_RESIDUAL * (1 + np.abs(traj.x).max())

@@ -1,5 +1,5 @@
-"""State and input tubes of Theorem 4 (eq. 3) and the linearization of eq. (7) with the error
-box of Lemma 5 (eq. 8).
+"""State and input tubes of Theorem 4 (eq. (3)) and the linearization of eq. (7) with the error
+box of Lemma 5 (eq. (8)).
 
 Problems: the paper's Dubins and quadrotor studies (studies/*.toml with their committed
 nominal trajectories) and the external 61-step Dubins trajectory (shared/external).
@@ -57,7 +57,7 @@ def problem(request):
 
 
 # ---------------------------------------------------------------------------------------------
-# Tubes (Theorem 4, eq. 3)
+# Tubes (Theorem 4, eq. (3))
 # ---------------------------------------------------------------------------------------------
 
 
@@ -156,7 +156,7 @@ def test_tube_errors():
 
 
 # ---------------------------------------------------------------------------------------------
-# Linearization (eq. 7)
+# Linearization (eq. (7))
 # ---------------------------------------------------------------------------------------------
 
 

@@ -90,7 +90,8 @@ def test_intersection_eq12_is_inner_and_keeps_alpha_min():
 def test_intersection_is_exact_when_the_zonotope_fits(rng):
     z = Zonotope(np.array([1.0, 2.0]), np.array([[1.0, 0.5], [0.0, 0.5]]))
     out = ZonotopeBackend().intersect_box(z, Box([-1, 0], [3, 4]))
-    for d in rng.normal(size=(50, 2)):  # the same set (the LP of eq. 12 may split g1 into eta and xi)
+    # the same set (the LP of eq. (12) may split g1 into eta and xi)
+    for d in rng.normal(size=(50, 2)):
         assert abs(out.support(d) - z.support(d)) <= 1e-9
 
 

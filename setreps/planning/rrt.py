@@ -299,7 +299,7 @@ def kinodynamic_rrt(system: System, spec: ReachAvoidSpec, steering: "SteeringLaw
     space = Box(spec.operating.lo[dims], spec.operating.hi[dims])
     goal = Box(region.target.lo[dims], region.target.hi[dims])
     switch = options.goal_switch * options.max_nodes
-    goal_node = -1  # a path has at least one step (eq. 2 needs N >= 1), even from inside Xt
+    goal_node = -1  # a path has at least one step (eq. (2) needs N >= 1), even from inside Xt
     iterations = 0
     with _progress_bar(options.max_nodes, options.progress, f"{steering.name} RRT") as bar:
         while goal_node < 0 and iterations < options.max_nodes and tree.count < options.max_nodes:

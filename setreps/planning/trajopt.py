@@ -1,4 +1,4 @@
-"""Trajectory optimization of the nominal trajectory (eq. 2) with CasADi and IPOPT.
+"""Trajectory optimization of the nominal trajectory (eq. (2)) with CasADi and IPOPT.
 
 Section V of the paper plans x~_0..x~_N, u~_0..u~_{N-1} against deflated safe and target sets
 and inflated unsafe sets, so that eq. (2) holds with margin. This planner does it for any
@@ -443,7 +443,7 @@ class _Program:
 def tvlqr_replay(system: System, x0: np.ndarray, x_plan: np.ndarray, u_plan: np.ndarray,
                  inputs: Box) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop replay u_k = clip(u*_k - K_k (x_k - x*_k)) into ``inputs``, x_{k+1} = f(x_k, u_k),
-    with the finite-horizon LQR gains of A_k = D_x f, B_k = D_u f along the plan (eq. 7's
+    with the finite-horizon LQR gains of A_k = D_x f, B_k = D_u f along the plan (eq. (7)'s
     Jacobians) and weights scaled by the radii of ``inputs`` and the plan's spread."""
     a, b = system.jacobians(x_plan[:-1], u_plan)
     spread = np.maximum(np.ptp(x_plan, axis=0), 1e-9)
