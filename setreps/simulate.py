@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controller import TrackingController
-from .errors import ControllerError, SolverError, StudyFileError
+from .errors import ControllerError, SolverError
+from .options import one_of
 
 DISTURBANCES = ("uniform", "vertex", "zero")
 INITIALS = ("nominal", "lambda0")
@@ -87,23 +88,20 @@ class RolloutReport:
 
 
 def draw_disturbance(mode: str, w: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
+    one_of("disturbance mode", mode, DISTURBANCES)
     if mode == "uniform":
         return rng.uniform(-w, w, size=(count, w.size))
     if mode == "vertex":
         return w * rng.choice((-1.0, 1.0), size=(count, w.size))
-    if mode == "zero":
-        return np.zeros((count, w.size))
-    raise StudyFileError(f"disturbance mode {mode!r}: expected one of {DISTURBANCES}")
+    return np.zeros((count, w.size))
 
 
 def initial_states(controller: TrackingController, initial: str, count: int,
                    rng: np.random.Generator) -> np.ndarray:
     result = controller.result
-    if initial == "nominal":
+    if one_of("[simulation] initial", initial, INITIALS) == "nominal":
         return np.repeat(result.problem.traj.x[:1], count, axis=0)
-    if initial == "lambda0":
-        return result.backend.sample(result.sets[0], rng, count)
-    raise StudyFileError(f"initial {initial!r}: expected one of {INITIALS}")
+    return result.backend.sample(result.sets[0], rng, count)
 
 
 def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
@@ -112,8 +110,7 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     """``count`` closed-loop rollouts, split evenly over ``modes`` (plus one zero-disturbance
     rollout first if ``include_zero``)."""
     for mode in modes:
-        if mode not in DISTURBANCES:
-            raise StudyFileError(f"disturbance mode {mode!r}: expected one of {DISTURBANCES}")
+        one_of("disturbance mode", mode, DISTURBANCES)
     rng = np.random.default_rng(seed)
     problem = controller.problem
     spec, system = problem.spec, problem.system

@@ -16,7 +16,8 @@ import numpy as np
 
 from .arrays import finite_array
 from .boxes import Box
-from .errors import InputError, NominalTrajectoryError, ShapeError, SpecError, StudyFileError
+from .errors import InputError, NominalTrajectoryError, ShapeError, SpecError
+from .options import one_of
 from .spec import ReachAvoidSpec
 from .system import System
 
@@ -209,9 +210,7 @@ def load_nominal_file(path: str | Path, spec: ReachAvoidSpec, *,
     naming each difference; ``spec_from_file="ignore"`` (the study file's
     ``[nominal] spec_from_file = "ignore"``) runs with ``spec`` regardless. A ``.npz`` file
     stores no boxes."""
-    if spec_from_file not in SPEC_FROM_FILE:
-        raise StudyFileError(f"[nominal] spec_from_file must be one of {list(SPEC_FROM_FILE)}, "
-                             f"got {spec_from_file!r}")
+    one_of("[nominal] spec_from_file", spec_from_file, SPEC_FROM_FILE)
     path = Path(path)
     if path.suffix != ".mat":
         return NominalTrajectory.load(path)

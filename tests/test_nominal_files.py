@@ -94,7 +94,7 @@ def test_ignore_runs_with_the_study_files_spec(tmp_path):
 
 def test_unknown_spec_from_file_value(tmp_path):
     study = _study(tmp_path, nominal_edit={"spec_from_file": "accept"})
-    with pytest.raises(StudyFileError, match=r"spec_from_file must be one of \['check', 'ignore'\], got 'accept'"):
+    with pytest.raises(StudyFileError, match=r"spec_from_file 'accept': expected one of \['check', 'ignore'\]"):
         load_nominal(study)
 
 
