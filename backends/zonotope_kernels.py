@@ -78,7 +78,7 @@ def eq11_setup(c: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray, eps
     (``offset`` = the largest centre offset) or EMPTY (G^+ does not exist or the box is
     empty); Ga = G without its zero columns, Gp = Ga^+, r = the radius of the box about c
     inside [[lo, hi]] (Lemma 2); the LP is in the variables (eta, xi / r): minimize ``cost``
-    s.t. lower <= v, M v <= 1 with M = [[I_p, |Gp| r], [|Ga| / r, I_n]] (eq. 11), whose
+    s.t. lower <= v, M v <= 1 with M = [[I_p, |Gp| r], [|Ga| / r, I_n]] (eq. (11)), whose
     column-wise values are ``value`` in the pattern of ``eq11_pattern``.
     """
     n, p_all = G.shape
@@ -136,7 +136,7 @@ def eq11_setup(c: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray, eps
 def eq11_finish(Ga: np.ndarray, gp: np.ndarray, x: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The generators [Ga diag(eta), diag(xi)] (zero xi columns left out) of Lemma 7's
     x + Ga diag(eta) B_p + [[-xi, xi]] from the LP solution x = (eta, xi / r), after scaling
-    (eta, xi) by theta = min(1, 1 / largest row excess of eq. 11) so that eq. (11) holds in
+    (eta, xi) by theta = min(1, 1 / largest row excess of eq. (11)) so that eq. (11) holds in
     floating point, not only up to the solver's tolerance."""
     n, p = Ga.shape
     v = np.maximum(x, 0.0)

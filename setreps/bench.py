@@ -127,7 +127,7 @@ def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int 
     """Median milliseconds per controller evaluation, as in the study's closed-loop run.
 
     The study's rollouts go in lockstep and share each step-k solver (what does not depend on
-    x: the LP of eq. 15 or its relaxation, built once per k, re-solved from the basis of the
+    x: the LP of eq. (15) or its relaxation, built once per k, re-solved from the basis of the
     nearest state solved before at that step). So ``steps`` random steps k are taken, and at
     each as many states sampled from Lambda_k as the study has rollouts; the solver is built
     before the calls are timed (its build time, and the first, cold-basis call of each step

@@ -249,7 +249,7 @@ def _fit_relaxation(controller: dict[str, Any], explicit: bool, system: System) 
     if explicit:
         raise NotAffineInControlError(
             f"[controller] relaxation = 'affine' needs f = f0(x) + f1(x) u, and {system.name} is not "
-            "affine in its inputs: use 'eq15' (eq. 15 itself) or 'hull'")
+            "affine in its inputs: use 'eq15' (eq. (15) itself) or 'hull'")
     controller["relaxation"] = "eq15"
     if controller.get("input_set") == "U":
         raise StudyFileError("[controller] input_set 'U' is valid only with the affine relaxation, "
