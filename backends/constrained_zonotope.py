@@ -42,7 +42,9 @@ from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
-from setreps.lp import FEASIBILITY_TOL, HighsModel, LPResult, solve_lp
+from setreps.controller_rows import TargetFrame, inf_norm_rows, normalize_rows, reference_input
+from setreps.lp.highs import FEASIBILITY_TOL, TOLERANCES, LPResult, options, solve_lp
+from setreps.lp.model import HighsModel
 from setreps.next_state_lp import NextStateLP
 
 #: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
@@ -89,8 +91,6 @@ HULL_SLACK = 1e-12
 #: (hull bounds, which box faces are redundant) is certified by LP duality with the exact
 #: arrays, so the dropped entries cannot make a result wrong.
 HIGHS_SMALL = 1e-9
-#: Feasibility tolerance of the last retry of ``solve_model`` (HiGHS's default).
-RETRY_TOL = 1e-7
 
 
 #: HiGHS options of this module's models: HiGHS's own defaults (dual simplex, which re-solves
@@ -109,34 +109,9 @@ def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsMode
 
 
 def solve_model(model: HighsModel, start=None, *, want_basis: bool = False, compiled: bool = True) -> LPResult:
-    """``model.solve_warm(start, want_basis=..., compiled=...)``, retried by HiGHS from a
-    cleared basis and then at HiGHS's default tolerances if HiGHS ends with a status other
-    than optimal/infeasible/unbounded (numerical trouble in a warm start). Where a result
-    matters it is certified by duality separately."""
-    try:
-        return model.solve_warm(start, want_basis=want_basis, compiled=compiled)
-    except SolverError:
-        model.h.clearSolver()
-    try:
-        return model.solve_warm(None, want_basis=want_basis)
-    except SolverError:
-        model.h.clearSolver()
-    h = model.h
-    keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance", "simplex_strategy")
-    saved = [_option(h, o) for o in keys]
-    h.setOptionValue(keys[0], max(RETRY_TOL, saved[0]))
-    h.setOptionValue(keys[1], max(RETRY_TOL, saved[1]))
-    h.setOptionValue(keys[2], 1 if saved[2] != 1 else PRIMAL_SIMPLEX)  # the other simplex variant
-    try:
-        return model.solve_warm(None, want_basis=want_basis)
-    finally:
-        for key, value in zip(keys, saved):
-            h.setOptionValue(key, int(value) if key == "simplex_strategy" else value)
-
-
-def _option(h, name: str) -> float:
-    value = h.getOptionValue(name)
-    return value[1] if isinstance(value, tuple) else value
+    """``model.solve_warm(start, want_basis=..., compiled=...)``: by HiGHS with the retries of
+    ``setreps.lp.highs.RETRIES``. Where a result matters it is certified by duality separately."""
+    return model.solve_warm(start, want_basis=want_basis, compiled=compiled)
 
 
 def _for_highs(M: np.ndarray) -> np.ndarray:
@@ -579,7 +554,8 @@ class CZStepSolver:
 
     The factor bounds are column bounds, so the LP has n + nc + 2m rows (the generic encoding
     needs 2q more rows for |lam| <= s). The dynamics rows are divided by the target's hull
-    radius d, so that HiGHS's absolute tolerance is relative to the set's size (thin sets).
+    radius d (``setreps.controller_rows.TargetFrame``), so that HiGHS's absolute tolerance is
+    relative to the set's size (thin sets); the objective rows are ``inf_norm_rows``.
     Every returned input is checked on the exact data, by the compiled path of
     ``HighsModel.solve_warm`` on these rows or here; a point that misses them is repaired
     (``_repaired``: HiGHS's basis polished in double precision, else HiGHS from scratch at
@@ -596,30 +572,25 @@ class CZStepSolver:
         n, q, nc, m = target.dim, target.num_generators, target.num_constraints, input_box.dim
         self.n, self.q, self.nc, self.m = n, q, nc, m
         self.hull = hull
-        radius = np.asarray(hull.radius, float)
-        self.d = np.maximum(radius, 1e-12 * max(float(radius.max()), 1e-300))
-        width = np.abs(target.A).max(axis=1) if nc else np.zeros(0)
-        self.w = np.where(width > 0, width, 1.0)
+        frame = TargetFrame.of(target.c, hull.radius)
+        self.d = frame.d
+        constraints = normalize_rows(target.A, target.b)
+        self.w = constraints.width
         self.iu, self.il, self.it = slice(0, m), slice(m, m + q), m + q  # u, lam, t
         nv = m + q + 1
         rows = n + nc + 2 * m
         A = np.zeros((rows, nv))
-        A[:n, self.il] = target.G / self.d[:, None]
-        A[n:n + nc, self.il] = target.A / self.w[:, None]
+        A[:n, self.il] = frame.generators(target.G)
+        A[n:n + nc, self.il] = constraints.matrix
         lo, hi = np.zeros(rows), np.zeros(rows)
-        lo[n:n + nc] = hi[n:n + nc] = target.b / self.w
-        ref = np.zeros(m) if objective == "inf" else self.u_nominal
-        r = n + nc
-        for i in range(m):
-            A[r, i], A[r, self.it], lo[r], hi[r] = 1.0, -1.0, -np.inf, ref[i]
-            A[r + 1, i], A[r + 1, self.it], lo[r + 1], hi[r + 1] = -1.0, -1.0, -np.inf, -ref[i]
-            r += 2
+        lo[n:n + nc] = hi[n:n + nc] = constraints.rhs
+        A[n + nc:], lo[n + nc:], hi[n + nc:] = inf_norm_rows(reference_input(objective, self.u_nominal, m), self.it, nv)
         cost = np.zeros(nv)
         cost[self.it] = 1.0
         lb = np.r_[input_box.lo, -np.ones(q), 0.0]
         ub = np.r_[input_box.hi, np.ones(q), np.inf]
         self.model = new_model(cost, A, lo, hi, lb, ub, where="CZ controller LP")
-        self._lp = NextStateLP(self.model, n, m, target.c, self.d, fallback=_highs_with_retries)
+        self._lp = NextStateLP(self.model, n, m, frame)
         self._generic: StepSolver | None = None
         self._s_max = 1.0
 
@@ -661,18 +632,13 @@ class CZStepSolver:
         if polished is not None and self._violation(polished, y, M) <= FEASIBILITY_TOL:
             return polished
         h = self.model.h
-        keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance")
-        saved = [_option(h, key) for key in keys]
-        for key in keys:
-            h.setOptionValue(key, REPAIR_TOL)
         h.clearSolver()
         try:
-            res = self.model.solve_warm(None, compiled=False)
+            with options(h, {key: REPAIR_TOL for key in TOLERANCES}):
+                res = self.model.solve_warm(None, compiled=False)
         except SolverError:
             return None
         finally:
-            for key, value in zip(keys, saved):
-                h.setOptionValue(key, value)
             h.clearSolver()
         if not res.optimal or self._violation(res.x, y, M) > FEASIBILITY_TOL:
             return None
@@ -700,11 +666,6 @@ class CZStepSolver:
         finally:
             self.model.set_col_bounds(self.il, -np.ones(self.q), np.ones(self.q))
             self._s_max = 1.0
-
-
-def _highs_with_retries(model: HighsModel, start: object) -> LPResult:
-    """The controller LP by HiGHS from ``start`` (the compiled path did not answer)."""
-    return solve_model(model, start, want_basis=True, compiled=False)
 
 
 # ---------------------------------------------------------------------------------------------

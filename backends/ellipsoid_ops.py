@@ -1,4 +1,4 @@
-"""Numerical kernels of the ellipsoid backend (notes/algorithms.md §4 and §8).
+"""Numerical kernels of the ellipsoid backend (docs/operators.md#ellipsoid).
 
 Ellipsoids are E(q, Q) = q + L B2 with Q = L L^T. Every inner operator below is either a
 closed form with a proof in its docstring, or a semidefinite program whose answer is
@@ -7,16 +7,19 @@ re-checked (and shrunk until the check passes) before it becomes a set:
 - ``ball_image_radius``: a certified upper bound on max_{||u|| <= 1} ||a + K u|| (the
   Lagrange dual of the trust-region problem; lossless by the S-lemma), the containment check
   "a + K B2 inside B2" used to verify SDP answers.
-- Minkowski difference E minus a box: homothetic shrink (notes §4.3 item 2) and the exact
-  maximum-volume inscribed ellipsoid of E minus the box (``DifferenceSDP``, notes §4.3 item 3).
+- Minkowski difference E minus a box: homothetic shrink and the exact maximum-volume
+  inscribed ellipsoid of E minus the box (``DifferenceSDP``;
+  docs/operators.md#ellipsoid-difference).
 - Minkowski sum E plus a zonotope: the closed-form best inner ellipsoid of a sum of two
-  ellipsoids, vol factor prod(1 + sigma_i) (notes §4.2).
-- E intersected with a co-centred box: closed-form shrinks (notes §4.4 (a), (b) and a
-  per-axis variant) and the maximum-volume inscribed ellipsoid (``IntersectionSDP``, Boyd and
-  Vandenberghe 2004, §8.4.2).
+  ellipsoids, vol factor prod(1 + sigma_i) (docs/operators.md#ellipsoid-sum).
+- E intersected with a co-centred box: closed-form shrinks ((a), (b) and a per-axis variant;
+  docs/operators.md#ellipsoid-box-intersection) and the maximum-volume inscribed ellipsoid
+  (``IntersectionSDP``, Boyd and Vandenberghe 2004, §8.4.2).
 - The controller problem of eq. (15) for an ellipsoidal target (an SOCP in u), solved exactly
   for m = 2 by bisection on ||u||_inf with an exact 2-D box-constrained least-squares test
-  (``EllipsoidStepSolver``, notes §8).
+  (``EllipsoidStepSolver``, docs/operators.md#ellipsoid-controller). It has no LP: of the
+  controller LPs' shared rows (``setreps.controller_rows``) it uses the objective's reference
+  input (``reference_input``).
 
 All SDPs are posed in coordinates normalized by the minuend (its ellipsoid becomes the unit
 ball), so their data is O(1) however thin the ellipsoid is.
@@ -34,6 +37,7 @@ from scipy.linalg.lapack import dtrtri
 from scipy.optimize import lsq_linear
 
 from setreps.backend import StepSolution
+from setreps.controller_rows import reference_input
 from setreps.errors import SolverError, StudyFileError
 from setreps.tracking_lp import OBJECTIVES
 
@@ -171,7 +175,8 @@ def fit_scale(A: np.ndarray, K: np.ndarray, limit: float) -> float:
 
 
 def homothetic_scale(vertex_images: np.ndarray) -> float:
-    """s = 1 - max_v ||L^{-1} v|| (notes §4.3 item 2): E(q, s^2 Q) + box inside E(q, Q).
+    """s = 1 - max_v ||L^{-1} v|| (docs/operators.md#ellipsoid-difference): E(q, s^2 Q) + box
+    inside E(q, Q).
 
     Proof: for z = q + s L u (||u|| <= 1) and a box vertex v, ||L^{-1}(z + v - q)|| <=
     s + ||L^{-1} v|| <= 1; the box is the convex hull of its vertices and E is convex. The
@@ -183,7 +188,7 @@ def homothetic_scale(vertex_images: np.ndarray) -> float:
 
 class DifferenceSDP:
     """Maximum-volume ellipsoid C B2 (C symmetric PSD) with a_v + C B2 inside B2 for every
-    column a_v of a parameter matrix (n, V) (notes §4.3 item 3).
+    column a_v of a parameter matrix (n, V) (docs/operators.md#ellipsoid-difference).
 
     In the coordinates x = q + L z of the minuend E(q, L L^T), "E' + box inside E" for a
     co-centred E' = q + L C B2 is "a_v + C B2 inside B2 for every box vertex image
@@ -264,7 +269,7 @@ def _solve_symmetric(problem: cp.Problem, C: cp.Variable, solver: str) -> tuple[
 
 def inner_sum_factor(G1: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, float]:
     """The best inner ellipsoid of (G1 B2) + (G2 B2) among {(G1 + G2 S) B2 : ||S|| <= 1}
-    (notes §4.2): with the thin SVD G1^{-1} G2 = U Sigma V^T and S = V U^T,
+    (docs/operators.md#ellipsoid-sum): with the thin SVD G1^{-1} G2 = U Sigma V^T and S = V U^T,
 
         F = G1 + G2 V U^T = G1 (I + U Sigma U^T),   log|det F| = log|det G1| + sum log(1 + sigma_i).
 
@@ -300,7 +305,7 @@ def inner_zonotope_sum(G1: np.ndarray, Gz: np.ndarray) -> np.ndarray:
 
 def intersection_closed_forms(L: np.ndarray, Linv: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The largest-volume of three closed-form inner ellipsoids of E(x~, L L^T) intersected
-    with x~ + [-r, r] (notes §4.4), as a factor F (the set is x~ + F B2):
+    with x~ + [-r, r] (docs/operators.md#ellipsoid-box-intersection), as a factor F (the set is x~ + F B2):
 
     (a) s L, s = min(1, min_i r_i / ||L_i||) (||L_i|| = sqrt(Q_ii) = half-width of E along e_i);
     (b) t diag(r), t = min(1, 1 / ||L^{-1} diag(r)||_2) (the box's MVIE, shrunk into E);
@@ -320,7 +325,7 @@ def intersection_closed_forms(L: np.ndarray, Linv: np.ndarray, r: np.ndarray) ->
 
 
 # ---------------------------------------------------------------------------------------------
-# The controller problem (eq. 15) for an ellipsoidal target
+# The controller problem (eq. (15)) for an ellipsoidal target
 # ---------------------------------------------------------------------------------------------
 
 
@@ -375,14 +380,16 @@ def box_least_squares(K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarr
 
 
 class EllipsoidStepSolver:
-    """``StepSolver`` (setreps.backend) for the target E(q, L L^T), notes §8:
+    """``StepSolver`` (setreps.backend) for the target E(q, L L^T)
+    (docs/operators.md#ellipsoid-controller):
 
         min objective over u in [lo, hi]  s.t.  ||L^{-1}(y + M u - q)||_2 <= s     (an SOCP)
 
     With a = L^{-1}(y - q), K = L^{-1} M the constraint is ||a + K u|| <= s. Objectives as in
-    setreps.tracking_lp: "inf" min ||u||_inf, "tracking" min ||u - u~||_inf, "interior" min
-    the gauge ||a + K u||. The gauge problem is a box-constrained least squares, solved
-    exactly (closed form for m = 2, BVLS otherwise). For the two max-norm objectives, with
+    setreps.tracking_lp: "inf" min ||u||_inf, "tracking" min ||u - u~||_inf (u_ref from
+    ``setreps.controller_rows.reference_input``), "interior" min the gauge ||a + K u||. The
+    gauge problem is a box-constrained least squares, solved exactly (closed form for m = 2,
+    BVLS otherwise). For the two max-norm objectives, with
     u = u_ref + v, the smallest t for which the box [lo, hi] - u_ref intersected with
     [-t, t]^m contains a feasible v is found by bisection, each test being that exact least
     squares; the returned u is the feasible end of the final bracket (optimal to T_TOL).
@@ -397,7 +404,7 @@ class EllipsoidStepSolver:
         self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
         self.objective = objective
         m = self.lo.size
-        self.ref = np.asarray(u_nominal, float) if objective == "tracking" else np.zeros(m)
+        self.ref = reference_input(objective, u_nominal, m)
         self.m = m
 
     def _reduce(self, y: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

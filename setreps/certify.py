@@ -43,6 +43,12 @@ backend (``setreps.registry``) and checks:
 controllable set need not be convex and vertices do not suffice); the rollouts are evidence.
 A violation is reported with its check, its k and the point, never raised; 0 are expected.
 The report (``certify_run``'s dict) is also written to ``RUN_DIR/certificate.json``.
+
+Its LPs have their own encoding on purpose (``ScaledEncoding``, ``GaugeLP``): the controller's
+LPs (``setreps.controller_rows``, ``setreps.tracking_lp``) are not reused, so a mistake in
+those cannot hide in the check of what they computed. Only HiGHS itself is shared: the
+certificate's models are ``HighsModel``s solved with the one retry policy of
+``setreps.lp.highs`` (``RETRIES``), every optimal point checked here (``_solve``).
 """
 
 from __future__ import annotations
@@ -61,13 +67,14 @@ from .backend import LinearEncoding, SetBackend
 from .boxes import Box
 from .errors import ContractError, ControllerError, InputError, ShapeError, SolverError, StudyFileError
 from .geometry import support_point
-from .lp import FEASIBILITY_TOL, HighsModel, solve_lp
+from .lp.highs import FEASIBILITY_TOL, LPResult, solve_lp
+from .lp.model import HighsModel
 from .studyfile import Study, load_study
 from .trajectory import NominalTrajectory
 
 #: A point whose gauge is at most 1 + GAUGE_TOL counts as inside: the LPs here run in
 #: coordinates scaled to each set (rows of unit max-norm), where HiGHS's feasibility tolerance
-#: (1e-7, ``setreps.lp.FEASIBILITY_TOL``) is relative to the set's size.
+#: (1e-7, ``setreps.lp.highs.FEASIBILITY_TOL``) is relative to the set's size.
 GAUGE_TOL = 1e-7
 #: Relative slack of "interval hull inside a box" (the hull |G| 1 is rounded to nearest).
 BOX_TOL = 1e-9
@@ -221,7 +228,8 @@ def run_controller(run: LoadedRun):
 @dataclass(frozen=True)
 class ScaledEncoding:
     """A ``LinearEncoding`` in the set's own coordinates z = (x - c) / d (c its centre, d its
-    interval-hull radius), each row divided by its max-norm:
+    interval-hull radius), each row divided by its max-norm (the certificate's own encoding,
+    independent of the controller's ``setreps.controller_rows``; see the module docstring):
 
         eqZ z + eqL lam = e,   ubZ z + ubL lam - p1 s <= p0   (s: the gauge).
     """
@@ -269,37 +277,28 @@ def _residual(model: HighsModel, x: np.ndarray) -> float:
     return float(np.nanmax(rows))
 
 
-def _solve(model: HighsModel, cost: np.ndarray, where: str) -> tuple[np.ndarray | None, bool]:
-    """(optimal point, True if it comes from ``model`` so that its row duals are valid), or
-    (None, True) if the LP is infeasible. The warm-started model's point is checked against
-    every row (polished once if it misses by more than FEASIBILITY_TOL); if HiGHS gives no
-    usable answer (status "Unknown" after a degenerate basis, or at the model's tight
-    tolerances), it is retried from scratch, then solved one-shot by ``setreps.lp.solve_lp``
-    (default tolerances, its own residual check). A failure of that is a SolverError."""
-    for _ in range(2):
-        try:
-            res = model.solve()
-        except SolverError:
-            model.h.clearSolver()
-            continue
-        if res.status == "infeasible":
-            return None, True
-        if res.optimal:
-            if _residual(model, res.x) <= FEASIBILITY_TOL:
-                return res.x, True
-            polished = model.polish()
-            if polished is not None and _residual(model, polished) <= FEASIBILITY_TOL:
-                return polished, True
-        model.h.clearSolver()
-    eq = model.rl == model.ru
-    up, low = ~eq & np.isfinite(model.ru), ~eq & np.isfinite(model.rl)
-    res = solve_lp(cost, np.vstack([model.A[up], -model.A[low]]), np.r_[model.ru[up], -model.rl[low]],
-                   model.A[eq], model.ru[eq], lb=model.lb, ub=model.ub, where=f"{where} (one-shot)")
+def _solve(model: HighsModel, where: str) -> tuple[np.ndarray | None, bool]:
+    """(optimal point, True if it comes from ``model``'s own HiGHS instance so that its row
+    duals are valid), or (None, True) if the LP is infeasible. Solved with the retries of
+    ``setreps.lp.highs.RETRIES``, whose every optimal point is checked here against every row
+    and bound (``_residual``), polished once (``HighsModel.polish``) if it misses by more than
+    FEASIBILITY_TOL, and rejected (the next attempt follows) if that misses too. A failure of
+    every attempt is a SolverError."""
+
+    def check(res: LPResult) -> LPResult | None:
+        if _residual(model, res.x) <= FEASIBILITY_TOL:
+            return res
+        polished = model.polish()
+        if polished is not None and _residual(model, polished) <= FEASIBILITY_TOL:
+            return res._replace(x=polished)
+        return None
+
+    res = model.solve(check)
     if res.status == "infeasible":
-        return None, False
+        return None, True
     if not res.optimal:
         raise SolverError(f"{where}: {res.status}", status=res.status)
-    return res.x, False
+    return res.x, not res.attempt.fresh
 
 
 class GaugeLP:
@@ -357,7 +356,7 @@ class GaugeLP:
         ub = np.r_[1.0 / MIN_GAUGE, np.full(m, np.inf), np.tile(mu_hi, V)]
         cost = np.zeros(nv)
         cost[self.it] = -1.0
-        self.rows_v, self.cost = rows_v, cost
+        self.rows_v = rows_v
         self.model = HighsModel(cost, A, lo, hi, lb, ub, where="certificate gauge LP")
         self._t_rows = np.arange(V * rows_v)
         self._t_cols = np.zeros(V * rows_v, dtype=int)
@@ -373,7 +372,7 @@ class GaugeLP:
         if self.m:
             RM = self.R @ np.asarray(Mz, float)
             self.model.set_coefficients(self._u_rows, self._u_cols, np.tile(RM.ravel(), self.V))
-        sol, duals = _solve(self.model, self.cost, "certificate gauge LP")
+        sol, duals = _solve(self.model, "certificate gauge LP")
         if sol is None:
             raise SolverError("certificate gauge LP: infeasible although t = 0 is feasible", status="infeasible")
         t = float(sol[self.it])

@@ -24,7 +24,7 @@ from .errors import ContractError, InputError, SetrepsError, StudyFileError
 
 
 #: Compiled (Numba) kernels every run uses, as (module file, function): their on-disk cache.
-KERNELS = (("setreps/dense_simplex.py", "solve_next_state"), ("backends/zonotope_kernels.py", "eq11_setup"))
+KERNELS = (("setreps/next_state_kernels.py", "solve_next_state"), ("backends/zonotope_kernels.py", "eq11_setup"))
 
 
 def kernels_cached() -> bool:

@@ -2,8 +2,9 @@
 
 Both controller LPs (``setreps.tracking_lp`` for a polyhedral target, ``CZStepSolver`` of
 ``setreps_backends.constrained_zonotope`` for a CZ) put the next state x+ = y + M u (y = f0(x),
-M = f1(x) in the affine-in-control relaxation; y = A_k x + c_k, M = B_k in eq. 15 itself) into
-their first n rows, in the target's coordinates x+ = c + diag(d) (...):
+M = f1(x) in the affine-in-control relaxation; y = A_k x + c_k, M = B_k in eq. (15) itself) into
+their first n rows, in the target's coordinates x+ = c + diag(d) (...)
+(``setreps.controller_rows.TargetFrame``):
 
     (target rows) - diag(d)^{-1} M u = diag(d)^{-1} (y - c),      u the first m columns.
 
@@ -12,28 +13,26 @@ From one state to the next only these n*m coefficients and n right-hand sides ch
 solved before (max norm on the scaled state): rollouts in lockstep bring step k's LP many
 states in turn, and the nearest one's basis is often optimal or a few pivots away. For a model
 of the compiled path (``HighsModel.dense``) write, recall, dual simplex (with the stored
-B^{-1}) and store are one compiled call (``dense_simplex.solve_next_state``), and the stored
-bases live in arrays; where it does not answer, and for larger models, HiGHS solves from the
-recalled basis. Any basis is a valid start: only the speed depends on it.
+B^{-1}) and store are one compiled call (``next_state_kernels.solve_next_state``), and the
+stored bases live in arrays; where it does not answer, and for larger models, HiGHS solves
+from the recalled basis (``HighsModel.solve_warm``, with the retries of
+``setreps.lp.highs.RETRIES``). Any basis is a valid start: only the speed depends on it.
 """
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
-from .dense_simplex import CODES, OPTIMAL, nearest_row, solve_next_state, write_next_state
-from .lp import DENSE_MAX_ITER, MODEL_TOL, HighsModel, LPResult
+from .controller_rows import TargetFrame
+from .lp.dense_simplex import CODES, OPTIMAL
+from .lp.highs import LPResult
+from .lp.model import DENSE_MAX_ITER, MODEL_TOL, HighsModel
+from .next_state_kernels import nearest_row, solve_next_state, write_next_state
 
 #: Optimal bases kept per LP (the most recent ones) ...
 BASIS_MEMORY = 256
 #: ... and at most this many bytes of them (with their inverses, on the compiled path).
 MEMORY_BYTES = 4 << 20
-
-#: How HiGHS solves the model from a basis when the compiled path does not answer (a caller
-#: may pass one with retries, e.g. ``setreps_backends.constrained_zonotope.solve_model``).
-Fallback = Callable[[HighsModel, object], LPResult]
 
 
 def _plain(a: np.ndarray) -> np.ndarray:
@@ -41,10 +40,6 @@ def _plain(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, float)
     flags = a.flags
     return a if flags.writeable and flags.c_contiguous else a.copy()
-
-
-def _highs(model: HighsModel, start: object) -> LPResult:
-    return model.solve_warm(start, want_basis=True, compiled=False)
 
 
 class BasisMemory:
@@ -78,16 +73,13 @@ class BasisMemory:
 
 class NextStateLP:
     """The controller LP ``model`` (see module docstring) with n dynamics rows, m input
-    columns, the target's centre ``center`` and hull radius ``scale`` (positive), and the
-    optimal bases of the states solved so far (at most BASIS_MEMORY, and MEMORY_BYTES of
-    inverses; the oldest is replaced)."""
+    columns, written in the target's coordinates ``frame``, and the optimal bases of the
+    states solved so far (at most BASIS_MEMORY, and MEMORY_BYTES of inverses; the oldest is
+    replaced)."""
 
-    def __init__(self, model: HighsModel, n: int, m: int, center: np.ndarray, scale: np.ndarray,
-                 fallback: Fallback = _highs) -> None:
+    def __init__(self, model: HighsModel, n: int, m: int, frame: TargetFrame) -> None:
         self.model, self.n, self.m = model, int(n), int(m)
-        self.center = np.array(center, dtype=float)  # own writable copies: one compiled signature
-        self.scale = np.array(scale, dtype=float)
-        self.fallback = fallback
+        self.frame = frame
         rows, total = model.A.shape[0], model.ncols + model.A.shape[0]
         if model.dense:
             capacity = max(1, min(BASIS_MEMORY, MEMORY_BYTES // (8 * rows * rows + total)))
@@ -106,12 +98,19 @@ class NextStateLP:
     def capacity(self) -> int:
         return self._age.size if self.model.dense else self._bases.capacity
 
+    def _rows(self, y: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The ``rows`` argument of the compiled kernels (``setreps.next_state_kernels``)."""
+        return _plain(M), _plain(y), self.frame.c, self.frame.d
+
     def load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         """Write the dynamics rows for (y, M) (HiGHS gets them at its next use); the scaled state."""
-        _, A, rl, ru, *_ = self.model.dense_data()
-        key = write_next_state(A, rl, ru, _plain(M), _plain(y), self.center, self.scale)
+        key = write_next_state(self.model.dense_lp(), self._rows(y, M))
         self.model.written(self.n, self.m, None)
         return key
+
+    def _highs(self, start: object) -> LPResult:
+        """The model by HiGHS from the basis ``start`` (the compiled path did not answer)."""
+        return self.model.solve_warm(start, want_basis=True, compiled=False)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> LPResult:
         """The LP for next state y + M u, from the basis of the nearest state solved before;
@@ -120,15 +119,15 @@ class NextStateLP:
         model = self.model
         if not model.dense:
             rhs = self.load(y, M)
-            res = self.fallback(model, self._bases.recall(rhs))
+            res = self._highs(self._bases.recall(rhs))
             if res.optimal:
                 self._bases.store(rhs, res.basis)
             return res
-        cost, A, rl, ru, lb, ub, volatile = model.dense_data()
-        code, v, objective, start, key = solve_next_state(
-            cost, A, rl, ru, lb, ub, _plain(M), _plain(y), self.center, self.scale,
-            self._keys, self._status, self._inverse, self._age, self._block, self._count, self._slot, self._slack,
-            DENSE_MAX_ITER, MODEL_TOL, volatile)
+        lp = model.dense_lp()
+        memory = (self._keys, self._status, self._inverse, self._age, self._block, self._count, self._slot,
+                  self._slack)
+        code, v, objective, start, key = solve_next_state(lp, model.volatile, self._rows(y, M), memory,
+                                                          DENSE_MAX_ITER, MODEL_TOL)
         model.dense_counts[CODES[code]] += 1
         if code == OPTIMAL:
             model.written(self.n, self.m, self._status[self._slot])
@@ -139,10 +138,10 @@ class NextStateLP:
             first = self._status[start]
         else:  # the slack basis, or none (then HiGHS starts from its own basis)
             first = self._slack if self._slack.size else None
-        res = self.fallback(model, first)
+        res = self._highs(first)
         if res.optimal:
             self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1
-            self._block[self._slot] = A[:self.n, :self.m]
+            self._block[self._slot] = lp[1][:self.n, :self.m]
             self._advance()
         return res
 

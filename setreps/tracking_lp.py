@@ -1,12 +1,11 @@
 """The controller LP of eq. (15) for polyhedral targets, as a persistent HiGHS model.
 
 For one k, with next state x+ = y + M u (y = f0(x), M = f1(x) in the affine-in-control
-relaxation; y = A_k x + c_k, M = B_k in the linearized form of eq. 15) and a target in the
+relaxation; y = A_k x + c_k, M = B_k in the linearized form of eq. (15)) and a target in the
 ``LinearEncoding`` form, the LP is written in the target's own coordinates
 x+ = c + diag(d) z (c its centre, d its interval-hull radius), with every row scaled to unit
-max-norm. The sets of a long horizon can be 1e-6 thin in some coordinate; in these
-coordinates HiGHS's absolute feasibility tolerance (1e-7) is relative to the set's size, not to
-1. The variables are (u, z, lam, t, s):
+max-norm (``setreps.controller_rows``: thin sets stay well scaled). The variables are
+(u, z, lam, t, s):
 
     z - diag(d)^{-1} M u = diag(d)^{-1} (y - c)      (n rows: only these change with x)
     Ex diag(d) z + El lam = e - Ex c,   Px diag(d) z + Pl lam - p1 s <= p0 - Px c,
@@ -27,22 +26,13 @@ import numpy as np
 
 from .backend import LinearEncoding, StepSolution
 from .boxes import Box
+from .controller_rows import TargetFrame, inf_norm_rows, reference_input
 from .errors import SolverError, StudyFileError
-from .lp import FEASIBILITY_TOL, HighsModel, LPResult
+from .lp.highs import FEASIBILITY_TOL, LPResult
+from .lp.model import HighsModel
 from .next_state_lp import NextStateLP
 
 OBJECTIVES = ("inf", "tracking", "interior")
-#: Hull radii below this (relative to the largest) are floored, so the scaling stays finite.
-MIN_SCALE = 1e-12
-
-
-def _normalize_rows(M: np.ndarray, rhs: np.ndarray, extra: np.ndarray | None = None):
-    """Divide each row of [M | extra] and its right-hand side by the row's max-norm."""
-    width = np.abs(M).max(axis=1) if M.size else np.zeros(len(rhs))
-    if extra is not None:
-        width = np.maximum(width, np.abs(extra))
-    width = np.where(width > 0, width, 1.0)
-    return M / width[:, None], rhs / width, (None if extra is None else extra / width)
 
 
 class _Model:
@@ -90,19 +80,15 @@ class _Model:
         lo[r:r + npr] = -np.inf
         hi[r:r + npr] = p0
         r += npr
-        for i in range(m if t_rows else 0):
-            A[r, o.iu[i]], A[r, o.it] = 1.0, -1.0
-            lo[r], hi[r] = -np.inf, o.ref[i]
-            A[r + 1, o.iu[i]], A[r + 1, o.it] = -1.0, -1.0
-            lo[r + 1], hi[r + 1] = -np.inf, -o.ref[i]
-            r += 2
+        if t_rows:
+            A[r:], lo[r:], hi[r:] = inf_norm_rows(o.ref, o.it, nv)
         lb[o.iu], ub[o.iu] = o.input_box.lo, o.input_box.hi
         lb[o.it] = 0.0
         lb[o.is_], ub[o.is_] = (0.0, 1.0) if gauge else (1.0, 1.0)
         self.pr, self.p0, self.p1 = pr, p0, p1
         self.lb, self.ub = lb, ub
         self.model = HighsModel(o.cost, A, lo, hi, lb, ub, where="controller LP")
-        self.lp = NextStateLP(self.model, n, m, o.c, o.d)  # the dynamics rows, warm starts of ``solve``
+        self.lp = NextStateLP(self.model, n, m, o.frame)  # the dynamics rows, warm starts of ``solve``
 
 
 class LinearStepSolver:
@@ -120,16 +106,14 @@ class LinearStepSolver:
             lo, hi = interval_hull(enc)
             center, scale = (lo + hi) / 2, (hi - lo) / 2
         n, q, m = enc.n, enc.q, input_box.dim
-        d = np.maximum(np.asarray(scale, float), MIN_SCALE * max(float(np.max(scale)), MIN_SCALE))
-        self.c, self.d = np.asarray(center, float), d
+        self.frame = TargetFrame.of(center, scale)
         ne, npr = enc.e.size, enc.p0.size
-        Ex, El = enc.Ex.reshape(ne, n), enc.El.reshape(ne, q)
-        Px, Pl = enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q)
-        self.eq, self.e, _ = _normalize_rows(np.hstack([Ex * d, El]), enc.e - Ex @ self.c)
-        self.pr, self.p0, self.p1 = _normalize_rows(np.hstack([Px * d, Pl]), enc.p0 - Px @ self.c, enc.p1)
+        self.eq, self.e, _, _ = self.frame.rows(enc.Ex.reshape(ne, n), enc.El.reshape(ne, q), enc.e)
+        self.pr, self.p0, self.p1, _ = self.frame.rows(enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q), enc.p0,
+                                                       enc.p1)
         self.n, self.m, self.q = n, m, q
         self.objective, self.input_box = objective, input_box
-        self.ref = np.zeros(m) if objective != "tracking" else np.asarray(u_nominal, float)
+        self.ref = reference_input(objective, u_nominal, m)
         self.iu = np.arange(m)
         self.iz = m + np.arange(n)
         self.il = m + n + np.arange(q)

@@ -1,4 +1,4 @@
-"""The compiled dual simplex (setreps.dense_simplex): on random LPs it agrees with HiGHS
+"""The compiled dual simplex (setreps.lp.dense_simplex): on random LPs it agrees with HiGHS
 whenever it answers, and it answers nothing it cannot certify."""
 
 from __future__ import annotations
@@ -6,10 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from setreps import dense_simplex as ds
-from setreps.lp import DenseBasis, HighsModel
-
-NO_START = (ds.NO_INVERSE, 0, ds.NO_COLUMNS)  # no stored inverse, no changed columns
+from setreps.lp import dense_simplex as ds
+from setreps.lp.model import DenseBasis, HighsModel
 
 
 def _random_lp(rng: np.random.Generator, rows: int, cols: int):
@@ -65,13 +63,14 @@ def test_from_a_nearby_optimal_basis_it_matches_highs(seed):
     assert first.optimal
     start = m.basis_status()  # (a tall model keeps HiGHS's own basis objects in first.basis)
     # the optimal basis of the same LP: optimal with no pivot, the same point
-    code, x, _, pivots, *_ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9, *NO_START)
-    assert code == ds.OPTIMAL and pivots == 0
-    assert abs(c @ x - first.objective) <= 1e-8 * (1 + abs(first.objective))
+    out = ds.dual_simplex(m.dense_lp(), start, 200, 1e-9)
+    assert out.optimal and out.pivots == 0
+    assert abs(c @ out.x - first.objective) <= 1e-8 * (1 + abs(first.objective))
     shift = rng.normal(scale=0.2 if seed % 2 else 1.0, size=A.shape[0])  # near, and far
     rows = np.arange(A.shape[0])
     m.set_row_bounds(rows, rl + shift, ru + shift)
-    code, x, status, _, y, *_ = ds.dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 200, 1e-9, *NO_START)
+    out = ds.dual_simplex(m.dense_lp(), start, 200, 1e-9)
+    code, x, status, y = out.code, out.x, out.status, out.row_dual
     cold = HighsModel(c, A, rl + shift, ru + shift, lb, ub, where="test LP").solve()
     if code == ds.OPTIMAL:
         assert cold.optimal
@@ -97,8 +96,8 @@ def test_a_basis_that_is_not_dual_feasible_is_refused():
     so the dual simplex may not start there."""
     A = np.array([[1.0, 2.0], [3.0, 1.0]])
     status = np.array([0, 0, 1, 1], np.int8)
-    code = ds.dual_simplex(np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]),
-                           np.zeros(2), np.full(2, 10.0), status, 50, 1e-9, *NO_START)[0]
+    lp = (np.array([-1.0, -1.0]), A, np.full(2, -np.inf), np.array([4.0, 6.0]), np.zeros(2), np.full(2, 10.0))
+    code = ds.dual_simplex(lp, status, 50, 1e-9).code
     assert code == ds.NOT_DUAL_FEASIBLE
 
 
@@ -107,8 +106,8 @@ def test_an_infeasible_lp_gets_no_point():
     has no entering column (a dual ray), and the kernel says so instead of answering."""
     A = np.array([[1.0, 1.0]])
     status = np.array([0, 0, 1], np.int8)
-    code = ds.dual_simplex(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2),
-                           status, 50, 1e-9, *NO_START)[0]
+    lp = (np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2))
+    code = ds.dual_simplex(lp, status, 50, 1e-9).code
     assert code == ds.NO_ENTERING
     m = HighsModel(np.ones(2), A, np.array([3.0]), np.array([np.inf]), np.zeros(2), np.ones(2), where="test LP")
     assert m.solve_warm(status).status == "infeasible"  # HiGHS decides
@@ -118,8 +117,8 @@ def test_an_infeasible_lp_gets_no_point():
                                     np.array([3, 0, 1], np.int8), np.array([4, 0, 1], np.int8)])
 def test_malformed_bases_are_reported(status):
     """Too many basics, a wrong length, a bounded column marked free, HiGHS's 'nonbasic'."""
-    code = ds.dual_simplex(np.ones(2), np.array([[1.0, 1.0]]), np.array([0.5]), np.array([np.inf]),
-                           np.zeros(2), np.ones(2), status, 50, 1e-9, *NO_START)[0]
+    lp = (np.ones(2), np.array([[1.0, 1.0]]), np.array([0.5]), np.array([np.inf]), np.zeros(2), np.ones(2))
+    code = ds.dual_simplex(lp, status, 50, 1e-9).code
     assert code == ds.BAD_BASIS
 
 
@@ -127,7 +126,7 @@ def test_a_singular_basis_is_reported():
     """Two basic columns that are parallel."""
     A = np.array([[1.0, 2.0], [2.0, 4.0]])
     status = np.array([1, 1, 0, 0], np.int8)
-    code = ds.dual_simplex(np.zeros(2), A, np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), status, 50, 1e-9, *NO_START)[0]
+    code = ds.dual_simplex((np.zeros(2), A, np.zeros(2), np.ones(2), -np.ones(2), np.ones(2)), status, 50, 1e-9).code
     assert code == ds.SINGULAR
 
 
@@ -166,18 +165,18 @@ def test_a_stored_inverse_is_brought_up_to_date_in_changed_columns(seed):
     m.set_block(slice(0, A.shape[0]), slice(0, 2), block)
     shift = rng.normal(scale=0.1, size=A.shape[0])
     m.set_row_bounds(np.arange(A.shape[0]), rl + shift, ru + shift)
-    args = (m._cost, m.A, m.rl, m.ru, m.lb, m.ub, basis.status, 200, 1e-9)
-    kept = ds.dual_simplex(*args, basis.inverse, basis.age, m._volatile)
-    fresh = ds.dual_simplex(*args, *NO_START)
+    args = (m.dense_lp(), basis.status, 200, 1e-9)
+    kept = ds.dual_simplex(*args, basis.inverse, basis.age, m.volatile)
+    fresh = ds.dual_simplex(*args)
     wrong = ds.dual_simplex(*args, np.eye(A.shape[0]), 0, ds.NO_COLUMNS)
     A2 = A.copy()
     A2[:, :2] = block
     cold = HighsModel(c, A2, rl + shift, ru + shift, lb, ub, where="test LP").solve()
-    if kept[0] == ds.OPTIMAL:  # the kept inverse was used: its age counts the two replacements
+    if kept.optimal:  # the kept inverse was used: its age counts the two replacements
         replaced = np.count_nonzero(basis.status[:2] == ds.STATUS_BASIC)
-        assert kept[6] == basis.age + replaced + kept[3]
+        assert kept.age == basis.age + replaced + kept.pivots
     for code, x, status, _, _, inverse, _ in (kept, fresh, wrong):
-        assert code == fresh[0]
+        assert code == fresh.code
         if code == ds.OPTIMAL:
             assert _feasibility(A2, rl + shift, ru + shift, lb, ub, x) <= 1e-9
             assert abs(c @ x - cold.objective) <= 1e-7 * (1 + abs(cold.objective))

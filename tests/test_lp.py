@@ -1,4 +1,4 @@
-"""The HiGHS layer: pooled instances and models that share rows."""
+"""The HiGHS layer: pooled instances, models that share rows, and the one retry policy."""
 
 from __future__ import annotations
 
@@ -7,12 +7,11 @@ import gc
 import numpy as np
 import pytest
 
-from setreps import lp
-from setreps.dense_simplex import NO_COLUMNS, NO_INVERSE, OPTIMAL, dual_simplex
+from setreps.errors import SolverError
+from setreps.lp import highs
+from setreps.lp.dense_simplex import dual_simplex
+from setreps.lp.model import HighsModel, WarmStartLP
 from setreps.next_state_lp import BasisMemory
-from setreps.lp import HighsModel, new_highs
-
-NO_START = (NO_INVERSE, 0, NO_COLUMNS)  # no stored inverse, no changed columns
 
 
 def _model(cost=(-1.0, -1.0)):
@@ -23,15 +22,15 @@ def _model(cost=(-1.0, -1.0)):
 
 def test_a_freed_model_gives_its_instance_back_reset():
     gc.collect()
-    lp._POOL.clear()
+    highs._POOL.clear()
     m = _model()
     h = m.h
     h.setOptionValue("primal_feasibility_tolerance", 1e-3)
     h.setOptionValue("simplex_strategy", 1)
     del m
     gc.collect()
-    assert lp._POOL and lp._POOL[-1] is h
-    again = new_highs()
+    assert highs._POOL and highs._POOL[-1] is h
+    again = highs.new_highs()
     assert again is h
     assert again.getOptionValue("primal_feasibility_tolerance")[1] == 1e-7  # HiGHS's default again
     assert again.getOptionValue("threads")[1] == 1 and again.getOptionValue("output_flag")[1] is False
@@ -68,11 +67,11 @@ def test_basis_memory_recalls_the_nearest_key_and_keeps_the_latest():
     # back to the first LP from the basis of the second one: a pivot is needed ...
     m.set_row_bounds(rows, np.full(2, -np.inf), np.array((4.0, 6.0)))
     start = memory.recall(np.array([0.9]))
-    assert dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9, *NO_START)[3] > 0
+    assert dual_simplex(m.dense_lp(), start, 50, 1e-9).pivots > 0
     # ... and none from the recalled basis of the nearest key
     start = memory.recall(np.array([0.1]))
-    code, x, _, pivots, *_ = dual_simplex(m._cost, m.A, m.rl, m.ru, m.lb, m.ub, start, 50, 1e-9, *NO_START)
-    assert code == OPTIMAL and pivots == 0
+    out = dual_simplex(m.dense_lp(), start, 50, 1e-9)
+    assert out.optimal and out.pivots == 0
     res = m.solve_warm(start)
     assert abs(res.objective - optimum[0.0]) <= 1e-12
     assert m.dense_counts["optimal"] == 1  # the compiled path answered
@@ -99,33 +98,93 @@ def test_a_large_one_shot_lp_is_not_left_loaded():
 
     n = 400
     A = sparse.random(n, n, density=0.7, random_state=1, format="csc") + sparse.eye(n, format="csc")
-    assert A.nnz > lp.LARGE_LP_NONZEROS
-    res = lp.solve_lp(-np.ones(n), A, np.full(n, 10.0), lb=0.0, ub=1.0, where="large test LP")
+    assert A.nnz > highs.LARGE_LP_NONZEROS
+    res = highs.solve_lp(-np.ones(n), A, np.full(n, 10.0), lb=0.0, ub=1.0, where="large test LP")
     assert res.optimal
-    assert lp._one_shot_highs().getNumCol() == 0
-    lp.solve_lp(-np.ones(2), np.eye(2), np.ones(2), lb=0.0, ub=1.0, where="small test LP")
-    assert lp._one_shot_highs().getNumCol() == 2
+    assert highs._one_shot_highs().getNumCol() == 0
+    highs.solve_lp(-np.ones(2), np.eye(2), np.ones(2), lb=0.0, ub=1.0, where="small test LP")
+    assert highs._one_shot_highs().getNumCol() == 2
 
 
-def test_warm_start_lp_retries_numerical_trouble_cold(monkeypatch):
-    """HiGHS ending a warm-started solve with "Unknown" (numerical trouble) is retried once, cold
-    at HiGHS's defaults, instead of stopping the recursion."""
-    import setreps.lp as lp
+def _troubled(monkeypatch, failures: int) -> list[tuple[highs.Attempt, object, dict[str, object]]]:
+    """HiGHS ending its first ``failures`` runs with "Unknown" (numerical trouble): the list
+    fills with (attempt, instance, options that attempt ran with) per run, in order."""
+    real_try, real_run, calls, current = highs._try, highs.run, [], []
 
-    model = lp.WarmStartLP("test LP")
-    start, index, value = lp.dense_to_csc(np.array([[1.0, 1.0]]))
+    def try_(lp, attempt):
+        current[:] = [attempt]
+        return real_try(lp, attempt)
+
+    def run(h, where, ncols):
+        keys = (*highs.TOLERANCES, "simplex_strategy", "presolve")
+        calls.append((current[0], h, {key: highs.option(h, key) for key in keys}))
+        if len(calls) <= failures:
+            raise SolverError(f"{where}: HiGHS returned Unknown", status="Unknown")
+        return real_run(h, where, ncols)
+
+    monkeypatch.setattr(highs, "_try", try_)
+    monkeypatch.setattr(highs, "run", run)
+    return calls
+
+
+def test_the_retry_policy_makes_its_attempts_in_order(monkeypatch):
+    """Every run failing: the five attempts of RETRIES, in their order, each with the options
+    it documents (the model's own restored after each), then the last SolverError."""
+    m = _model()
+    assert m.solve().optimal
+    own = {key: highs.option(m.h, key) for key in (*highs.TOLERANCES, "simplex_strategy")}
+    calls = _troubled(monkeypatch, failures=len(highs.RETRIES))
+    with pytest.raises(SolverError, match="Unknown"):
+        m.solve()
+    assert [attempt.name for attempt, _, _ in calls] == ["warm", "default tolerances", "fresh", "cleared",
+                                                         "other simplex"]
+    (_, h1, o1), (_, h2, o2), (_, h3, o3), (_, h4, o4), (_, h5, o5) = calls
+    assert h1 is h2 is h4 is h5 is m.h and h3 is not m.h
+    assert o1["primal_feasibility_tolerance"] == o4["primal_feasibility_tolerance"] == own["primal_feasibility_tolerance"]
+    assert own["primal_feasibility_tolerance"] == 1e-9  # the model's (MODEL_TOL), tighter than DEFAULT_TOL
+    assert o2["primal_feasibility_tolerance"] == o2["dual_feasibility_tolerance"] == highs.DEFAULT_TOL
+    assert o3["presolve"] == "on" and o3["simplex_strategy"] == 1 and o1["presolve"] == "off"
+    assert o1["simplex_strategy"] == highs.PRIMAL_SIMPLEX and o5["simplex_strategy"] == highs.DUAL_SIMPLEX
+    assert o5["dual_feasibility_tolerance"] == highs.DEFAULT_TOL
+    assert {key: highs.option(m.h, key) for key in own} == own  # the model's options are back
+
+
+@pytest.mark.parametrize("failures", range(len(highs.RETRIES)))
+def test_the_first_attempt_that_answers_is_the_answer(monkeypatch, failures):
+    """After ``failures`` failed runs the next attempt answers, with the LP's optimum, and the
+    result names it; no further attempt runs."""
+    m = _model()
+    calls = _troubled(monkeypatch, failures)
+    res = m.solve()
+    assert res.optimal and res.attempt is highs.RETRIES[failures] and len(calls) == failures + 1
+    np.testing.assert_allclose(res.x, [1.6, 1.2], atol=1e-9)
+
+
+def test_a_rejected_point_counts_as_a_failed_attempt():
+    """A caller's check that rejects the first optimal point: the next attempt answers."""
+    m = _model()
+    seen = []
+
+    def check(res):
+        seen.append(res)
+        return None if len(seen) == 1 else res._replace(objective=-3.0)
+
+    res = m.solve(check)
+    assert len(seen) == 2 and res.attempt.name == "default tolerances" and res.objective == -3.0
+
+
+def test_warm_start_lp_retries_numerical_trouble(monkeypatch):
+    """HiGHS ending a warm-started solve with "Unknown" (numerical trouble) is retried by the
+    policy instead of stopping the recursion; an answer from a fresh instance leaves no basis
+    behind (HiGHS's own instance does not hold it)."""
+    model = WarmStartLP("test LP")
+    start, index, value = highs.dense_to_csc(np.array([[1.0, 1.0]]))
     args = (np.array([-1.0, -1.0]), np.zeros(2), np.ones(2), np.array([-np.inf]), np.array([1.5]),
             start, index, value)
     assert model.solve(*args).objective == pytest.approx(-1.5)
-    real, calls = lp._run, []
-
-    def troubled(h, where, ncols):
-        calls.append(h)
-        if len(calls) == 1:
-            raise lp.SolverError(f"{where}: HiGHS returned Unknown", status="Unknown")
-        return real(h, where, ncols)
-
-    monkeypatch.setattr(lp, "_run", troubled)
+    assert model.basis_status((2, 1)) is not None
+    calls = _troubled(monkeypatch, failures=2)
     res = model.solve(*args)
-    assert res.optimal and res.objective == pytest.approx(-1.5) and len(calls) == 2
-    assert calls[1] is not model.h  # the retry ran in a fresh instance
+    assert res.optimal and res.objective == pytest.approx(-1.5) and len(calls) == 3
+    assert res.attempt.fresh and calls[2][1] is not model.h  # the third attempt ran in a fresh instance
+    assert model.basis_status((2, 1)) is None

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from setreps import next_state_lp
-from setreps.lp import HighsModel
+from setreps.controller_rows import TargetFrame
+from setreps.lp.model import HighsModel
 from setreps.next_state_lp import NextStateLP
 
 
@@ -54,7 +55,7 @@ def test_a_sequence_of_states_matches_highs_cold(seed):
     cost, A0, rl, ru, lb, ub = _family(rng, n, m, rows, int(rng.integers(2 * rows, 30)))
     center, scale = rng.normal(size=n), rng.uniform(0.5, 2.0, n)
     model = HighsModel(cost, A0, rl, ru, lb, ub, where="test LP")
-    lp = NextStateLP(model, n, m, center, scale)
+    lp = NextStateLP(model, n, m, TargetFrame.of(center, scale))
     M0 = rng.normal(size=(n, m))
     M = M0
     for step in range(8):
@@ -82,7 +83,7 @@ def test_where_the_compiled_path_stops_highs_answers_and_its_basis_is_kept(monke
     cost, A0, rl, ru, lb, ub = _family(rng, n, m, 9, 24)
     center, scale = np.zeros(n), np.ones(n)
     model = HighsModel(cost, A0, rl, ru, lb, ub, where="test LP")
-    lp = NextStateLP(model, n, m, center, scale)
+    lp = NextStateLP(model, n, m, TargetFrame.of(center, scale))
     monkeypatch.setattr(next_state_lp, "DENSE_MAX_ITER", 0)
     M = rng.normal(size=(n, m))
     y, A, key = _state(rng, A0, ru, n, m, center, scale, M)
@@ -108,7 +109,7 @@ def test_without_a_slack_start_the_first_state_goes_to_highs():
     rl, ru = np.r_[rl, -5.0], np.r_[ru, np.inf]
     model = HighsModel(cost, A0, rl, ru, lb, ub, where="test LP")
     assert model.slack_basis() is None
-    lp = NextStateLP(model, n, m, np.zeros(n), np.ones(n))
+    lp = NextStateLP(model, n, m, TargetFrame.of(np.zeros(n), np.ones(n)))
     M = rng.normal(size=(n, m))
     y, A, key = _state(rng, A0, ru, n, m, np.zeros(n), np.ones(n), M)
     rows_lo, rows_hi = rl.copy(), ru.copy()
@@ -127,7 +128,7 @@ def test_the_stored_bases_are_the_latest_ones(monkeypatch):
     n, m = 2, 1
     cost, A0, rl, ru, lb, ub = _family(rng, n, m, 6, 16)
     model = HighsModel(cost, A0, rl, ru, lb, ub, where="test LP")
-    lp = NextStateLP(model, n, m, np.zeros(n), np.ones(n))
+    lp = NextStateLP(model, n, m, TargetFrame.of(np.zeros(n), np.ones(n)))
     assert lp.capacity == 2
     M = rng.normal(size=(n, m))
     keys = []

@@ -1,132 +1,32 @@
-"""Linear programs through HiGHS.
+"""Persistent LPs: ``HighsModel`` (rows changed in place, re-solved warm, with the compiled
+dual simplex of ``setreps.lp.dense_simplex`` as its fast path) and ``WarmStartLP`` (a sequence
+of LPs of one shape, each from the previous optimal basis).
 
-Two ways in:
-- ``solve_lp``: a one-shot LP (the intersection LP of eq. 12, membership tests, interval
-  hulls). It goes to a reused ``highspy.Highs`` object (presolve off: these LPs are small and
-  dense), or, under ``lp_engine("linprog")``, to ``scipy.optimize.linprog`` (the baseline the
-  benchmarks compare against).
-- ``HighsModel``: a persistent model whose coefficients and bounds are changed in place and
-  re-solved from the previous basis (the online controller).
-
-Every result is checked: a status other than optimal/infeasible/unbounded, or a returned point
-that violates its constraints by more than ``FEASIBILITY_TOL``, raises ``SolverError``. An LP
-result is never turned into a set without that check.
+Both solve by HiGHS with the retry policy of ``setreps.lp.highs`` (``RETRIES``).
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
-import os
-import threading
-import weakref
 from dataclasses import dataclass
-from typing import Iterator, NamedTuple
 
 import highspy
 import numpy as np
-from scipy import sparse
 
-from .dense_simplex import (CODES, NO_INVERSE, OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, STATUS_ZERO,
-                            dual_simplex)
-from .errors import SolverError
-from .memory import release_free_memory
+from .dense_simplex import NO_INVERSE, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, STATUS_ZERO, dual_simplex
+from .highs import (PRIMAL_SIMPLEX, Check, LPResult, current_engine, dense_to_csc, new_highs, pass_model,
+                    recycle_on_release, solve_lp, solve_with_retries)
 
-#: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
-FEASIBILITY_TOL = 1e-7
 #: HiGHS feasibility tolerances of persistent models (``HighsModel``), below FEASIBILITY_TOL.
 MODEL_TOL = 1e-9
-#: HiGHS's default feasibility tolerances (the retry of ``HighsModel.solve``).
-DEFAULT_TOL = 1e-7
 #: LPs with at most this many rows, and no more rows than columns, go to the compiled dual
 #: simplex first (``solve_warm``). Its dense B^{-1} does not exploit a basis of mostly slack
 #: columns, so on a tall LP HiGHS is faster (measured on the H-polytope controller, 100 rows
 #: and 7 columns: 0.65 ms against HiGHS's 0.33 ms).
 DENSE_MAX_ROWS = 128
-#: A one-shot LP with more nonzeros is cleared from the reused HiGHS instance after its solve
-#: and its memory given back (the exact inscribed box of an unreduced CZ: 40 MB).
-LARGE_LP_NONZEROS = 100_000
 #: Dual simplex iterations the compiled path may take before HiGHS is asked instead.
 DENSE_MAX_ITER = 200
-INF = highspy.kHighsInf
 _BASIS_STATUS = [highspy.HighsBasisStatus(i) for i in range(5)]  # by code (dense_simplex.STATUS_*)
-assert INF == np.inf, "setreps passes infinite bounds to HiGHS as IEEE infinity"
-
-_state = threading.local()
-_ENGINES = ("highspy", "linprog")
-
-
-@contextlib.contextmanager
-def lp_engine(name: str) -> Iterator[None]:
-    """Route ``solve_lp`` to ``"highspy"`` (default) or ``"linprog"`` within the block."""
-    if name not in _ENGINES:
-        raise ValueError(f"unknown LP engine {name!r}; expected one of {_ENGINES}")
-    previous = getattr(_state, "engine", "highspy")
-    _state.engine = name
-    try:
-        yield
-    finally:
-        _state.engine = previous
-
-
-def current_engine() -> str:
-    return getattr(_state, "engine", "highspy")
-
-
-#: HiGHS instances kept for reuse (``new_highs`` / ``recycle_on_release``): constructing one
-#: costs about 0.2 ms, more than re-solving a small LP, and Algorithm 1 builds models per step.
-POOL_SIZE = 64
-_POOL: collections.deque = collections.deque()
-
-
-def new_highs() -> highspy.Highs:
-    """A silent, single-threaded HiGHS instance: a pooled one (its options reset to HiGHS's
-    defaults) if any, else a new one (the one-time banner of the library goes
-    to /dev/null)."""
-    try:
-        h = _POOL.pop()
-    except IndexError:
-        h = None
-    if h is not None:
-        h.resetOptions()
-    elif not getattr(new_highs, "_bannered", False):
-        saved = os.dup(1)
-        try:
-            with open(os.devnull, "w") as null:
-                os.dup2(null.fileno(), 1)
-                h = highspy.Highs()
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-        new_highs._bannered = True  # type: ignore[attr-defined]
-    else:
-        h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("presolve", "off")
-    # one thread: with HiGHS's task pool (threads = 0) every run of these small LPs pays about
-    # 50 us of scheduling, more than the few simplex iterations of a warm-started re-solve
-    h.setOptionValue("threads", 1)
-    return h
-
-
-def _recycle(h: highspy.Highs) -> None:
-    if len(_POOL) < POOL_SIZE:
-        h.clearModel()  # a pooled instance holds no model
-        _POOL.append(h)
-
-
-def recycle_on_release(owner: object, h: highspy.Highs) -> None:
-    """Give ``h`` back to the pool of ``new_highs`` when ``owner`` (its only user) is freed."""
-    weakref.finalize(owner, _recycle, h).atexit = False
-
-
-def dense_to_csc(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Column-wise (start, index, value) of a dense matrix, zeros dropped."""
-    Mt = np.asarray(M, dtype=float).T
-    mask = Mt != 0.0
-    start = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).astype(np.int32)
-    index = np.nonzero(mask)[1].astype(np.int32)
-    return start, index, Mt[mask]
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,159 +42,6 @@ class DenseBasis:
     owner: object
 
 
-class LPResult(NamedTuple):
-    """``status`` is "optimal", "infeasible" or "unbounded"; ``x`` and ``objective`` are set
-    only when optimal; ``basis`` where the solve reports it (``HighsModel.solve_warm``);
-    ``certified`` if ``x`` was checked against every row and bound of the LP at MODEL_TOL
-    (the compiled path's answers), so that callers need not check the same rows again;
-    ``row_dual`` the compiled path's row duals (``HighsModel.row_dual`` gives them either way)."""
-
-    status: str
-    x: np.ndarray | None = None
-    objective: float | None = None
-    basis: object | None = None  # a DenseBasis or status array (dense models), or a highspy.HighsBasis
-    certified: bool = False
-    row_dual: np.ndarray | None = None
-
-    @property
-    def optimal(self) -> bool:
-        return self.status == "optimal"
-
-
-def _matrix(A, nv: int):
-    """A as a float array, or as given if it is a scipy.sparse matrix; (0, nv) if None."""
-    if A is None:
-        return np.zeros((0, nv))
-    return A if sparse.issparse(A) else np.asarray(A, float)
-
-
-def _stack(cost: np.ndarray, A_ub, b_ub, A_eq, b_eq):
-    nv = cost.size
-    A_ub = _matrix(A_ub, nv)
-    b_ub = np.zeros(0) if b_ub is None else np.asarray(b_ub, float)
-    A_eq = _matrix(A_eq, nv)
-    b_eq = np.zeros(0) if b_eq is None else np.asarray(b_eq, float)
-    return A_ub, b_ub, A_eq, b_eq
-
-
-def _check_point(x, A_ub, b_ub, A_eq, b_eq, lb, ub, where: str) -> None:
-    viol = 0.0
-    if b_ub.size:
-        viol = max(viol, float(np.max((A_ub @ x - b_ub) / (1.0 + np.abs(b_ub)))))
-    if b_eq.size:
-        viol = max(viol, float(np.max(np.abs(A_eq @ x - b_eq) / (1.0 + np.abs(b_eq)))))
-    with np.errstate(invalid="ignore"):
-        viol = max(viol, float(np.nanmax(np.r_[lb - x, x - ub, 0.0])))
-    if viol > FEASIBILITY_TOL:
-        raise SolverError(f"{where}: the solver's point violates its constraints by {viol:.3g}",
-                          status="residual")
-
-
-def solve_lp(
-    cost: np.ndarray,
-    A_ub: np.ndarray | None = None,
-    b_ub: np.ndarray | None = None,
-    A_eq: np.ndarray | None = None,
-    b_eq: np.ndarray | None = None,
-    lb: np.ndarray | float = 0.0,
-    ub: np.ndarray | float = np.inf,
-    *,
-    where: str = "LP",
-) -> LPResult:
-    """min cost^T x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub (dense arrays, or
-    scipy.sparse matrices for large structured LPs)."""
-    cost = np.asarray(cost, dtype=float)
-    nv = cost.size
-    A_ub, b_ub, A_eq, b_eq = _stack(cost, A_ub, b_ub, A_eq, b_eq)
-    lb = np.broadcast_to(np.asarray(lb, float), (nv,))
-    ub = np.broadcast_to(np.asarray(ub, float), (nv,))
-    if current_engine() == "linprog":
-        result = _solve_linprog(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
-    else:
-        result = _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
-    if result.optimal:
-        _check_point(result.x, A_ub, b_ub, A_eq, b_eq, lb, ub, where)
-    return result
-
-
-def _solve_linprog(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
-    from scipy.optimize import linprog
-
-    res = linprog(cost, A_ub=A_ub if b_ub.size else None, b_ub=b_ub if b_ub.size else None,
-                  A_eq=A_eq if b_eq.size else None, b_eq=b_eq if b_eq.size else None,
-                  bounds=np.column_stack([np.where(np.isinf(lb), None, lb),
-                                          np.where(np.isinf(ub), None, ub)]),
-                  method="highs-ds")
-    if res.status == 0:
-        return LPResult("optimal", np.asarray(res.x), float(res.fun))
-    if res.status == 2:
-        return LPResult("infeasible")
-    if res.status == 3:
-        return LPResult("unbounded")
-    raise SolverError(f"{where}: linprog failed: {res.message}", status=str(res.status))
-
-
-def _one_shot_highs() -> highspy.Highs:
-    h = getattr(_state, "highs", None)
-    if h is None:
-        h = _state.highs = new_highs()
-    return h
-
-
-def _pass(h: highspy.Highs, cost, lb, ub, row_lower, row_upper, start, index, value) -> None:
-    """Load a column-wise LP into ``h`` (the array form of passModel: no HighsLp object)."""
-    cost = np.asarray(cost, float)
-    # kHighsInf is IEEE infinity, so infinite bounds pass as they are
-    status = h.passModel(
-        cost.size, len(row_lower), len(value), 1, 1, 0.0, cost,
-        np.asarray(lb, float), np.asarray(ub, float), np.asarray(row_lower, float),
-        np.asarray(row_upper, float), np.asarray(start, np.int32), np.asarray(index, np.int32),
-        np.asarray(value, float), np.zeros(cost.size, np.int32))
-    if status == highspy.HighsStatus.kError:  # kWarning: e.g. tiny entries dropped
-        raise SolverError(f"HiGHS refused the model ({status})", status=str(status))
-
-
-def _solve_highs(cost, A_ub, b_ub, A_eq, b_eq, lb, ub, where) -> LPResult:
-    h = _one_shot_highs()
-    rl = np.r_[np.full(b_ub.size, -INF), b_eq]
-    ru = np.r_[b_ub, b_eq]
-    if sparse.issparse(A_ub) or sparse.issparse(A_eq):
-        A = sparse.vstack([A_ub, A_eq], format="csc")
-        A.sum_duplicates()
-        csc = (A.indptr, A.indices, A.data)
-    else:
-        csc = dense_to_csc(np.vstack([A_ub, A_eq]))
-    _pass(h, cost, lb, ub, rl, ru, *csc)
-    try:
-        return _run(h, where, cost.size)
-    finally:
-        if csc[2].size > LARGE_LP_NONZEROS:  # not kept loaded in the reused instance
-            h.clearModel()
-            release_free_memory()
-
-
-_STATUS = {
-    highspy.HighsModelStatus.kOptimal: "optimal",
-    highspy.HighsModelStatus.kInfeasible: "infeasible",
-    highspy.HighsModelStatus.kUnbounded: "unbounded",
-}
-
-
-def _run(h: highspy.Highs, where: str, ncols: int) -> LPResult:
-    h.run()
-    model_status = h.getModelStatus()
-    status = _STATUS.get(model_status)
-    if status is None and model_status == highspy.HighsModelStatus.kUnboundedOrInfeasible:
-        status = "infeasible"
-    if status is None:
-        raise SolverError(f"{where}: HiGHS returned {h.modelStatusToString(model_status)}",
-                          status=h.modelStatusToString(model_status))
-    if status != "optimal":
-        return LPResult(status)
-    x = np.asarray(h.allVariableValues()[:ncols], dtype=float)
-    return LPResult("optimal", x, float(h.getObjectiveValue()))
-
-
 class HighsModel:
     """A persistent HiGHS LP (rows l <= A x <= u, bounds lb <= x <= ub) for repeated solves with
     changed coefficients and bounds; each solve starts from the previous basis. A dense copy of
@@ -306,7 +53,7 @@ class HighsModel:
     #: (measured on the controller LPs). Models with other data pass their own ``options``.
     DEFAULT_OPTIONS: dict[str, object] = {
         "primal_feasibility_tolerance": MODEL_TOL, "dual_feasibility_tolerance": MODEL_TOL,
-        "simplex_scale_strategy": 0, "simplex_strategy": 4}
+        "simplex_scale_strategy": 0, "simplex_strategy": PRIMAL_SIMPLEX}
 
     def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP",
                  options: dict[str, object] | None = None) -> None:
@@ -343,11 +90,15 @@ class HighsModel:
             recycle_on_release(self, h)
             for key, value in self.options.items():
                 h.setOptionValue(key, value)
-            _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
+            self.load_into(h)
             self._dirty_A[:] = self._dirty_rows[:] = self._dirty_cols[:] = False
             self._dirty_cost, self._written = False, None
             self._h = h
         return self._h
+
+    def load_into(self, h: highspy.Highs) -> None:
+        """Pass the model as it is now (its dense copy) to the HiGHS instance ``h``."""
+        pass_model(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
 
     def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The column form (start, index, value) of the current matrix, computed once per change."""
@@ -376,10 +127,15 @@ class HighsModel:
         self._dirty_A[rows, cols] = True
         self._changed(cols)
 
-    def dense_data(self) -> tuple[np.ndarray, ...]:
-        """(cost, A, row_lower, row_upper, lb, ub, volatile columns): the dense copy the
-        compiled path reads, and may write in place (then ``written`` is called)."""
-        return self._cost, self.A, self.rl, self.ru, self.lb, self.ub, self._volatile
+    def dense_lp(self) -> tuple[np.ndarray, ...]:
+        """(cost, A, row_lower, row_upper, lb, ub): the dense copy the compiled path reads (the
+        ``lp`` of ``dense_simplex``), and may write in place (then ``written`` is called)."""
+        return self._cost, self.A, self.rl, self.ru, self.lb, self.ub
+
+    @property
+    def volatile(self) -> np.ndarray:
+        """The columns changed since the model was built (see ``_changed``)."""
+        return self._volatile
 
     def written(self, rows: int, cols: int, status: np.ndarray | None) -> None:
         """The compiled path changed A[:rows, :cols] and the bounds of the first ``rows`` rows
@@ -440,35 +196,14 @@ class HighsModel:
             h.changeColsCost(self.ncols, np.arange(self.ncols, dtype=np.int32), self._cost)
             self._dirty_cost = False
 
-    def solve(self) -> LPResult:
-        """Solve from the current basis. If HiGHS gives up (status unknown: seen on degenerate
-        LPs, e.g. a state exactly at the target's centre), retry at its default tolerances,
-        then cold from scratch with HiGHS's default options, before reporting a SolverError."""
+    def solve(self, check: Check | None = None) -> LPResult:
+        """Solve by HiGHS from the current basis, with the retries of ``RETRIES`` (e.g. at
+        HiGHS's default tolerances, or cold in a fresh instance, when HiGHS gives up on a
+        degenerate LP such as a state exactly at the target's centre); ``check`` as in
+        ``solve_with_retries``."""
         self._last_basis = None
         self.sync()
-        try:
-            return _run(self.h, self.where, self.ncols)
-        except SolverError:
-            keys = ("primal_feasibility_tolerance", "dual_feasibility_tolerance")
-            for key in keys:
-                self.h.setOptionValue(key, DEFAULT_TOL)
-            try:
-                return _run(self.h, self.where, self.ncols)
-            except SolverError:
-                return self._cold()
-            finally:
-                for key in keys:
-                    self.h.setOptionValue(key, self.options[key])
-
-    def _cold(self) -> LPResult:
-        """The current LP in a fresh HiGHS instance with default options (presolve included)."""
-        h = new_highs()
-        h.setOptionValue("presolve", "on")
-        _pass(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
-        try:
-            return _run(h, self.where, self.ncols)
-        finally:
-            _recycle(h)
+        return solve_with_retries(self, check)
 
     def basis_status(self) -> np.ndarray:
         """HiGHS's current basis as one status per column, then per row (``dense_simplex``)."""
@@ -489,7 +224,7 @@ class HighsModel:
         """Solve from the basis ``start`` (None: HiGHS's current basis), which is what an earlier
         ``solve_warm`` of this model returned as ``LPResult.basis``. A model with at most
         DENSE_MAX_ROWS rows (and no more rows than columns) is solved by the compiled dual
-        simplex of ``setreps.dense_simplex`` when the start is dual feasible and by HiGHS
+        simplex of ``setreps.lp.dense_simplex`` when the start is dual feasible and by HiGHS
         otherwise, and its bases are status arrays (``DenseBasis`` from the compiled path, which
         keeps B^{-1} for the next start from it); a larger one goes to HiGHS, and its bases
         are HiGHS's own objects (no conversion per solve). The result carries its optimal basis
@@ -500,14 +235,15 @@ class HighsModel:
             first = start.status if isinstance(start, DenseBasis) else start
             if compiled:
                 kept = start if isinstance(start, DenseBasis) and start.owner is self._owner else None
-                code, x, status, _, y, inverse, age = dual_simplex(
-                    self._cost, self.A, self.rl, self.ru, self.lb, self.ub, first, DENSE_MAX_ITER, MODEL_TOL,
-                    NO_INVERSE if kept is None else kept.inverse, 0 if kept is None else kept.age, self._volatile)
-                self.dense_counts[CODES[code]] += 1
-                if code == OPTIMAL:
-                    self._last_basis = status
-                    return LPResult("optimal", x, float(self._cost @ x), certified=True, row_dual=y,
-                                    basis=DenseBasis(status, inverse, age, self._owner))
+                out = dual_simplex(self.dense_lp(), first, DENSE_MAX_ITER, MODEL_TOL,
+                                   NO_INVERSE if kept is None else kept.inverse, 0 if kept is None else kept.age,
+                                   self._volatile)
+                self.dense_counts[out.reason] += 1
+                if out.optimal:
+                    self._last_basis = out.status
+                    basis = DenseBasis(out.status, out.inverse, out.age, self._owner)
+                    return LPResult("optimal", out.x, float(self._cost @ out.x), basis=basis, certified=True,
+                                    row_dual=out.row_dual)
             self.set_basis_status(first)
         elif start is not None:
             self.sync()
@@ -540,7 +276,7 @@ class HighsModel:
 
     def row_dual(self, res: LPResult) -> np.ndarray:
         """The row duals of ``res``, the last optimal solve of this model (HiGHS's convention:
-        the reduced costs are c - A^T y): the compiled path's, else HiGHS's."""
+        the reduced costs are c - A^T y): the compiled path's, else those HiGHS holds."""
         if res.row_dual is not None:
             return res.row_dual
         return np.asarray(self.h.getSolution().row_dual, float)
@@ -578,18 +314,18 @@ class WarmStartLP:
     def __init__(self, where: str = "LP", options: dict[str, object] | None = None) -> None:
         self.where = where
         self.options = dict(options or {})
-        self.h: highspy.Highs | None = None
+        self._h: highspy.Highs | None = None
+        self.ncols = 0
+        self._data: tuple = ()
         self._basis = None
         self._shape: tuple[int, int] | None = None
         self._status: tuple[np.ndarray, np.ndarray] | None = None
         self._holds_basis = False
 
     def solve(self, cost, lb, ub, row_lower, row_upper, start, index, value) -> LPResult:
-        """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise).
-
-        A solve that HiGHS ends with a status other than optimal/infeasible/unbounded is
-        retried once cold in a fresh instance at HiGHS's defaults. The caller checks
-        feasibility of the returned point for its own purposes."""
+        """min cost^T x s.t. row_lower <= A x <= row_upper, lb <= x <= ub (A column-wise), with
+        the retries of ``RETRIES``. The caller checks feasibility of the returned point for its
+        own purposes."""
         cost = np.asarray(cost, float)
         if current_engine() == "linprog":
             A = np.zeros((row_lower.size, cost.size))
@@ -599,34 +335,35 @@ class WarmStartLP:
             lo_rows = np.isfinite(row_lower)
             return solve_lp(cost, np.vstack([A[ub_rows], -A[lo_rows]]),
                             np.r_[row_upper[ub_rows], -row_lower[lo_rows]], lb=lb, ub=ub, where=self.where)
-        if self.h is None:
-            self.h = new_highs()
-            recycle_on_release(self, self.h)
-            for key, option in self.options.items():
-                self.h.setOptionValue(key, option)
         shape = (cost.size, row_lower.size)
-        _pass(self.h, cost, lb, ub, row_lower, row_upper, start, index, value)
+        self.ncols, self._data = cost.size, (cost, lb, ub, row_lower, row_upper, start, index, value)
+        h = self.h
+        self.load_into(h)
         if self._basis is not None and shape == self._shape:
-            self.h.setBasis(self._basis)
-        try:
-            result = _run(self.h, self.where, cost.size)
-        except SolverError:
-            # numerical trouble from the warm start or these options: the same LP cold, in a
-            # fresh instance at HiGHS's defaults (presolve and scaling included); a second
-            # failure is the caller's SolverError
-            fresh = new_highs()
-            try:
-                _pass(fresh, cost, lb, ub, row_lower, row_upper, start, index, value)
-                result = _run(fresh, self.where, cost.size)
-            finally:
-                _recycle(fresh)
-            self.h.clearSolver()
+            h.setBasis(self._basis)
+        result = solve_with_retries(self)
+        if result.attempt.fresh:  # HiGHS's own instance holds no basis of this LP
+            h.clearSolver()
             self._status, self._holds_basis, self._basis = None, False, None
             return result
         self._status, self._holds_basis = None, result.optimal
         if result.optimal:
-            self._basis, self._shape = self.h.getBasis(), shape
+            self._basis, self._shape = h.getBasis(), shape
         return result
+
+    @property
+    def h(self) -> highspy.Highs:
+        """The HiGHS instance of these LPs, made on first use with this object's options."""
+        if self._h is None:
+            self._h = new_highs()
+            recycle_on_release(self, self._h)
+            for key, option in self.options.items():
+                self._h.setOptionValue(key, option)
+        return self._h
+
+    def load_into(self, h: highspy.Highs) -> None:
+        """Pass the LP of the current ``solve`` to the HiGHS instance ``h``."""
+        pass_model(h, *self._data)
 
     def basis_status(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
         """(basic columns, rows at a bound) of the last optimal basis as boolean arrays, if it

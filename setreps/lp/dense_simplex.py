@@ -1,13 +1,12 @@
-"""A compiled dual simplex for the small dense LPs the controller re-solves online (eq. 15).
+"""A compiled dual simplex for small dense LPs re-solved many times from nearby bases.
 
-The LP is that of ``setreps.lp.HighsModel``: min c^T v s.t. rl <= A v <= ru, lb <= v <= ub.
+The LP is that of ``setreps.lp.model.HighsModel``: min c^T v s.t. rl <= A v <= ru, lb <= v <= ub.
 With the row activities w = A v as variables it reads [A, -I] (v, w) = 0 over the bounds
 [lb; rl] <= (v, w) <= [ub; ru], and a basis is one status per variable (columns, then rows)
 in HiGHS's encoding (``STATUS_*``), so a basis moves freely between HiGHS and this kernel.
 
 The kernel is a fast path, never the last word. It starts from a given basis that must be
-dual feasible (the optimal basis of a nearby LP with the same costs: the controller LP of the
-nearest state solved before at the same step, ``setreps.next_state_lp``), runs at most
+dual feasible (e.g. the optimal basis of a nearby LP with the same costs), runs at most
 ``max_iter`` pivots of the bounded dual simplex (leaving row: dual steepest edge, with the
 exact weights ||e_r^T B^{-1}||^2 of the explicit inverse; entering column: Harris's two-pass
 ratio test), and answers only "optimal": a start that is not dual feasible, a singular basis,
@@ -15,16 +14,21 @@ a row with no entering candidate (the LP may be infeasible) or the pivot limit r
 code and the caller asks HiGHS. The LPs have tens of rows, so B^{-1} is kept dense and
 updated by each pivot (recomputed every REFRESH updates). The inverse of the optimal basis is
 returned with it, so that the next solve from that basis skips the O(m^3) inversion (the
-largest cost of a call that needs few pivots): columns of A changed in between (the
-controller's input columns, which depend on x) are put back by column replacements, and the
-inverse is used only after it solves the basis's two systems to INVERSE_TOL. The optimal
-point is returned only after its primal feasibility is checked here on the point itself (A v
-against the row and column bounds, in double precision) and its dual feasibility on the
-reduced costs (recomputed from a fresh inverse if the point fails). The callers check the
-point against their constraints again.
+largest cost of a call that needs few pivots): columns of A changed in between (``volatile``)
+are put back by column replacements, and the inverse is used only after it solves the basis's
+two systems to INVERSE_TOL. The optimal point is returned only after its primal feasibility
+is checked here on the point itself (A v against the row and column bounds, in double
+precision) and its dual feasibility on the reduced costs (recomputed from a fresh inverse if
+the point fails). The callers check the point against their constraints again.
+
+Two entry points: ``dual_simplex`` (Python) returns a ``DualSimplexResult``;
+``dual_simplex_kernel`` (compiled) returns the same fields as a tuple, for compiled callers.
+Both take the LP as the tuple (c, A, rl, ru, lb, ub) of C-contiguous float arrays.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -43,7 +47,7 @@ INVERSE_TOL = 1e-9
 REFRESH = 256
 #: Smallest |alpha_rj| accepted as a pivot in the ratio test.
 PIVOT_TOL = 1e-9
-#: ``dual_simplex`` arguments for a start without a stored inverse, and no changed columns.
+#: The start's inverse and changed columns of a start without a stored inverse.
 NO_INVERSE = np.zeros((0, 0))
 NO_COLUMNS = np.zeros(0, np.int64)
 
@@ -120,8 +124,7 @@ def _resume(A, basic, st, lo, hi, cost, x, d, tol, Binv0, age, volatile):
 
 @njit(cache=True)
 def _row_times(rho: np.ndarray, A: np.ndarray, out: np.ndarray) -> None:
-    """out[:nv] = rho @ A, over the nonzeros of rho (a row of B^{-1}: about a third of its
-    entries are nonzero on the controller LPs)."""
+    """out[:nv] = rho @ A, over the nonzeros of rho (a row of B^{-1}, often sparse)."""
     nr, nv = A.shape
     for j in range(nv):
         out[j] = 0.0
@@ -214,19 +217,17 @@ def _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol):
 
 
 @njit(cache=True)
-def dual_simplex(c: np.ndarray, A: np.ndarray, rl: np.ndarray, ru: np.ndarray, lb: np.ndarray,
-                 ub: np.ndarray, status: np.ndarray, max_iter: int, tol: float, inverse: np.ndarray,
-                 age: int, volatile: np.ndarray):
-    """(code, v, status, pivots, y, inverse, age): the bounded dual simplex from ``status``
-    (see module docstring). ``tol`` is the primal and dual feasibility tolerance (absolute:
-    the callers' rows are normalized). ``inverse`` is B^{-1} of the start (what an earlier
-    call returned for it, ``age`` updates old; no rows: none) and ``volatile`` lists the
-    columns of A that may have changed since (see ``_resume``). ``v``, the optimal ``status``,
-    the row duals ``y`` (HiGHS's convention: the reduced costs are c - A^T y) and the optimal
-    basis's inverse and its age are meaningful only when code is OPTIMAL. B^{-1}, the point
-    and the reduced costs are updated by each pivot (one pass over the matrix per pivot) and
-    recomputed from scratch every REFRESH updates (see the module docstring for when
-    optimality is accepted)."""
+def dual_simplex_kernel(lp, start, max_iter: int, tol: float):
+    """The fields of ``DualSimplexResult`` as a tuple: the bounded dual simplex on the LP
+    ``lp`` = (c, A, rl, ru, lb, ub) from ``start`` = (status, inverse, age, volatile) (see the
+    module docstring). ``tol`` is the primal and dual feasibility tolerance (absolute: the
+    callers' rows are normalized). ``inverse`` is B^{-1} of the start (what an earlier call
+    returned for it, ``age`` updates old; no rows: none) and ``volatile`` lists the columns of
+    A that may have changed since (see ``_resume``). B^{-1}, the point and the reduced costs
+    are updated by each pivot (one pass over the matrix per pivot) and recomputed from
+    scratch every REFRESH updates."""
+    c, A, rl, ru, lb, ub = lp
+    status, inverse, age, volatile = start
     nr, nv = A.shape
     A = np.ascontiguousarray(A)
     total = nv + nr
@@ -420,81 +421,34 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
     return (OPTIMAL if viol <= tol else RESIDUAL), v, st, it, y
 
 
-@njit(cache=True)
-def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
-    """The index of the row among the first ``count`` rows of ``keys`` nearest to ``key`` in
-    the max norm (the recall of the stored bases: ``setreps.next_state_lp.BasisMemory``,
-    ``solve_next_state``)."""
-    best, best_dist = 0, np.inf
-    for i in range(count):
-        dist = 0.0
-        for j in range(key.size):
-            dist = max(dist, abs(keys[i, j] - key[j]))
-        if dist < best_dist:
-            best, best_dist = i, dist
-    return best
+class DualSimplexResult(NamedTuple):
+    """The outcome of ``dual_simplex``: ``code`` (OPTIMAL, or why not: ``CODES[code]``) and
+    ``pivots``; meaningful only when OPTIMAL: the point ``x``, the optimal basis ``status``,
+    the row duals ``row_dual`` (HiGHS's convention: the reduced costs are c - A^T y), and the
+    basis's ``inverse`` (rows in the order of the basic variables in ``status``) with its
+    ``age`` in product-form updates (the start of a later solve from this basis)."""
+
+    code: int
+    x: np.ndarray
+    status: np.ndarray
+    pivots: int
+    row_dual: np.ndarray
+    inverse: np.ndarray
+    age: int
+
+    @property
+    def optimal(self) -> bool:
+        return self.code == OPTIMAL
+
+    @property
+    def reason(self) -> str:
+        return CODES[self.code]
 
 
-@njit(cache=True)
-def write_next_state(A, rl, ru, M, y, center, scale) -> np.ndarray:
-    """Write x+ = y + M u into the first n rows of a controller LP, in the target's
-    coordinates: A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled state
-    key = diag(scale)^{-1} (y - center), which is returned."""
-    n, m = M.shape
-    key = np.empty(n)
-    for i in range(n):
-        key[i] = (y[i] - center[i]) / scale[i]
-        rl[i] = key[i]
-        ru[i] = key[i]
-        for j in range(m):
-            A[i, j] = -M[i, j] / scale[i]
-    return key
-
-
-@njit(cache=True)
-def solve_next_state(c, A, rl, ru, lb, ub, M, y, center, scale, keys, statuses, inverses, ages, blocks, count,
-                     slot, slack, max_iter, tol, volatile):
-    """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
-    (``setreps.next_state_lp``). The next state x+ = y + M u is written into the first n rows
-    (``write_next_state``, which gives the scaled state ``key``); the LP is solved by ``dual_simplex`` from the
-    stored basis whose key is nearest (index ``start``; -1: the slack basis ``slack``, when
-    ``count`` is 0) with its stored inverse (``ages[i]`` < 0: none); an optimal basis is
-    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
-    to). Of the ``volatile`` columns, those of the block whose entries equal the stored
-    block's are not replaced in the stored inverse (only this call writes them); the others
-    are. NO_START if nothing is stored and there is no slack basis (``slack`` empty)."""
-    n, m = M.shape
-    key = write_next_state(A, rl, ru, M, y, center, scale)
-    nr = A.shape[0]
-    changed = volatile
-    if count > 0:
-        start = nearest_row(keys, count, key)
-        status = statuses[start]
-        inverse = inverses[start] if ages[start] >= 0 else np.zeros((0, 0))
-        age = max(ages[start], 0)
-        changed = np.empty(volatile.size, np.int64)
-        size = 0
-        for j in volatile:
-            same = j < m  # a column of the block: compare it with the stored one
-            if same:
-                for i in range(n):
-                    if A[i, j] != blocks[start, i, j]:
-                        same = False
-                        break
-            if not same:
-                changed[size] = j
-                size += 1
-        changed = changed[:size].copy()  # a C-contiguous array, as ``volatile`` (one signature)
-    elif slack.size > 0:
-        start, status, inverse, age = -1, slack, -np.eye(nr), 0
-    else:
-        return NO_START, np.zeros(A.shape[1]), np.nan, -1, key
-    code, v, st, _, _, Binv, age = dual_simplex(c, A, rl, ru, lb, ub, status, max_iter, tol, inverse, age, changed)
-    if code != OPTIMAL:
-        return code, v, np.nan, start, key
-    keys[slot] = key
-    statuses[slot] = st
-    inverses[slot] = Binv
-    ages[slot] = age
-    blocks[slot] = A[:n, :m]
-    return code, v, c @ v, start, key
+def dual_simplex(lp: tuple[np.ndarray, ...], status: np.ndarray, max_iter: int, tol: float,
+                 inverse: np.ndarray = NO_INVERSE, age: int = 0, volatile: np.ndarray = NO_COLUMNS
+                 ) -> DualSimplexResult:
+    """The bounded dual simplex on ``lp`` = (c, A, rl, ru, lb, ub) from the basis ``status``
+    (with its B^{-1} ``inverse``, ``age`` updates old, and the ``volatile`` columns of A that
+    may have changed since; see ``dual_simplex_kernel``)."""
+    return DualSimplexResult(*dual_simplex_kernel(lp, (status, inverse, age, volatile), max_iter, tol))

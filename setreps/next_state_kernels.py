@@ -1,0 +1,105 @@
+"""The compiled part of ``setreps.next_state_lp``: the dynamics rows of a controller LP of
+eq. (15), the recall of the nearest stored basis, and one whole solve in one compiled call.
+
+The arguments are grouped as tuples (one compiled signature for every caller):
+
+- ``lp`` = (c, A, rl, ru, lb, ub): the controller LP as ``HighsModel.dense_lp`` gives it;
+- ``rows`` = (M, y, center, scale): the next state x+ = y + M u and the target's
+  coordinates x = center + diag(scale) z (``setreps.controller_rows.TargetFrame``);
+- ``memory`` = (keys, statuses, inverses, ages, blocks, count, slot, slack): the stored
+  optimal bases (``NextStateLP``): per row i the scaled state ``keys[i]``, the basis
+  ``statuses[i]``, its B^{-1} ``inverses[i]`` (``ages[i]`` product-form updates old; < 0:
+  none) and the block A[:n, :m] it belongs to ``blocks[i]``; ``count`` rows are in use,
+  ``slot`` is the row the next one goes to, ``slack`` the slack basis (empty: none).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .lp.dense_simplex import NO_START, OPTIMAL, dual_simplex_kernel
+
+
+@njit(cache=True)
+def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
+    """The index of the row among the first ``count`` rows of ``keys`` nearest to ``key`` in
+    the max norm (the recall of the stored bases: ``setreps.next_state_lp.BasisMemory``,
+    ``solve_next_state``)."""
+    best, best_dist = 0, np.inf
+    for i in range(count):
+        dist = 0.0
+        for j in range(key.size):
+            dist = max(dist, abs(keys[i, j] - key[j]))
+        if dist < best_dist:
+            best, best_dist = i, dist
+    return best
+
+
+@njit(cache=True)
+def write_next_state(lp, rows) -> np.ndarray:
+    """Write x+ = y + M u into the first n rows of the controller LP ``lp``, in the target's
+    coordinates: A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled state
+    key = diag(scale)^{-1} (y - center), which is returned."""
+    _, A, rl, ru, _, _ = lp
+    M, y, center, scale = rows
+    n, m = M.shape
+    key = np.empty(n)
+    for i in range(n):
+        key[i] = (y[i] - center[i]) / scale[i]
+        rl[i] = key[i]
+        ru[i] = key[i]
+        for j in range(m):
+            A[i, j] = -M[i, j] / scale[i]
+    return key
+
+
+@njit(cache=True)
+def solve_next_state(lp, volatile, rows, memory, max_iter, tol):
+    """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
+    (``setreps.next_state_lp``). The next state is written into the first n rows
+    (``write_next_state``, which gives the scaled state ``key``); the LP is solved by
+    ``dual_simplex_kernel`` from the stored basis whose key is nearest (index ``start``; -1:
+    the slack basis, when nothing is stored) with its stored inverse; an optimal basis is
+    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
+    to). Of the ``volatile`` columns of the model, those of the block whose entries equal the
+    stored block's are not replaced in the stored inverse (only this call writes them); the
+    others are. NO_START if nothing is stored and there is no slack basis."""
+    keys, statuses, inverses, ages, blocks, count, slot, slack = memory
+    M = rows[0]
+    A = lp[1]
+    n, m = M.shape
+    key = write_next_state(lp, rows)
+    nr = A.shape[0]
+    changed = volatile
+    if count > 0:
+        start = nearest_row(keys, count, key)
+        status = statuses[start]
+        inverse = inverses[start] if ages[start] >= 0 else np.zeros((0, 0))
+        age = max(ages[start], 0)
+        changed = np.empty(volatile.size, np.int64)
+        size = 0
+        for j in volatile:
+            same = j < m  # a column of the block: compare it with the stored one
+            if same:
+                for i in range(n):
+                    if A[i, j] != blocks[start, i, j]:
+                        same = False
+                        break
+            if not same:
+                changed[size] = j
+                size += 1
+        changed = changed[:size].copy()  # a C-contiguous array, as ``volatile`` (one signature)
+    elif slack.size > 0:
+        start, status, inverse, age = -1, slack, -np.eye(nr), 0
+    else:
+        return NO_START, np.zeros(A.shape[1]), np.nan, -1, key
+    code, v, st, _, _, Binv, age = dual_simplex_kernel(lp, (status, inverse, age, changed), max_iter, tol)
+    if code != OPTIMAL:
+        return code, v, np.nan, start, key
+    keys[slot] = key
+    statuses[slot] = st
+    inverses[slot] = Binv
+    ages[slot] = age
+    blocks[slot] = A[:n, :m]
+    return code, v, lp[0] @ v, start, key
