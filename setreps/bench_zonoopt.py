@@ -3,12 +3,12 @@ membership on the same sets, with the answers compared.
 
 The workload is the tail of Theorem 8 on the Dubins study of Section V-A: the last ``steps``
 backward steps (k = N-1 down to N-steps, from Lambda_N = T_x,N), each with the data Algorithm 1
-chose (A_k, B_k, c_k of eq. 7, T_x,k, T_u,k, w_bar = the radius of W(T_x,k, T_u,k)), replayed
+chose (A_k, B_k, c_k of eq. (7), T_x,k, T_u,k, w_bar = the radius of W(T_x,k, T_u,k)), replayed
 with fixed data by three chains of the one-step operator R_k of eq. (13):
 
 - ``setreps_chain``: the constrained-zonotope backend's operators, in the recursion's order
   (``setreps.recursion.one_step`` then ``backend.reduce``): the Vinod difference, the exact
-  affine map and sum (Scott et al. 2016, eqs. 11-12), the box intersection of eq. 13 on the
+  affine map and sum (Scott et al. 2016, eqs. (11)-(12)), the box intersection of eq. (13) on the
   faces the set reaches (n hull LPs per step decide which; the other faces are redundant and
   left out, exactly), and exact redundancy removal (no reduction budgets: the paper's variant).
 - ``setreps_algebra_chain``: the same formulas with no LP, and the box intersected on every
@@ -22,36 +22,40 @@ and Di Cairano (the one setreps uses: D = diag(1 - |[G; A]^+ [G_W; 0]| 1), G D, 
 when [G; A] is square and invertible; ``exact=True`` (the default) intersects the translates S + g and S - g
 per generator of W, which is exact but multiplies the generators by 2^(columns of W) per step
 (8 per step here), so it cannot run 15 steps; ``affine_map``, ``minkowski_sum`` and
-``intersection`` are exact (eqs. 11-13). Its optimization (``support``, ``contains_point``) is
+``intersection`` are exact (eqs. (11)-(13)). Its optimization (``support``, ``contains_point``) is
 ADMM at the default tolerances (``eps_prim`` 1e-3, ``eps_dual`` 1e-2): approximate. The
 answers here are therefore compared by exact LPs (HiGHS) on both chains' sets, and ZonoOpt's
 own ADMM answers are measured against those.
 
-ZonoOpt is an optional dependency (``pip install setreps[bench]``).
+ZonoOpt is an optional dependency (``pip install setreps[bench]``). The constrained-zonotope
+backend is loaded through the registry (``setreps.registry.load_class``): the core imports no
+backend module, and the sets here are that backend's values, used through their own methods.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
-from setreps_backends.constrained_zonotope import (
-    ConstrainedZonotope,
-    ConstrainedZonotopeBackend,
-    VinodDifference,
-    sample,
-)
-
+from .backend import SetBackend
 from .bench import Measurement, _timed
 from .boxes import Box
 from .errors import EmptyBackwardSetError, InputError, ShapeError
 from .geometry import gauge
 from .problem import TrackingProblem
 from .recursion import one_step, optimized_boxes
+from .registry import load_class
 from .run import backward_options, build_problem, make_backend
 from .studyfile import load_study
+
+#: The backend whose sets are compared with ZonoOpt's (by its registered name).
+BACKEND = "constrained_zonotope"
+#: A set of that backend: a constrained zonotope <c, G, A, b> (its ``ConstrainedZonotope``).
+ConstrainedZonotope = Any
 
 #: How to get ZonoOpt (the optional extra declared in pyproject.toml).
 ZONOOPT_HINT = "pip install setreps[bench]"
@@ -73,6 +77,13 @@ DELTAS = (-0.5, -0.1, -0.03, -0.01, -0.003, -0.001, -1e-4, 1e-4, 0.001, 0.003, 0
 #: A set computed on the backend's arrays counts as the same as another when their arrays
 #: agree to this (relative to the largest entry): the rounding of identical formulas.
 SAME_ARRAYS = 1e-12
+
+
+@lru_cache(maxsize=1)
+def cz_backend() -> SetBackend:
+    """The constrained-zonotope backend at its default options (Gamma0 = [G; A]^+ [I_n; 0] in
+    its difference, as ZonoOpt's), from the registry."""
+    return load_class(BACKEND)()
 
 
 def zonoopt_available() -> bool:
@@ -108,14 +119,14 @@ def from_zonoopt(z) -> ConstrainedZonotope:
     if z.is_0_1_form():
         z = z.copy()
         z.to_canonical_form()
-    return ConstrainedZonotope(np.asarray(z.c, float).ravel(), z.G.toarray(), z.A.toarray(),
-                               np.asarray(z.b, float).ravel())
+    return cz_backend().from_arrays({"c": np.asarray(z.c, float).ravel(), "G": z.G.toarray(), "A": z.A.toarray(),
+                                     "b": np.asarray(z.b, float).ravel()})
 
 
 @dataclass(frozen=True)
 class ReplayStep:
     """The fixed data of backward step k: the chosen T_x,k = x_k + [[-rx, rx]], T_u,k =
-    u_k + [[-ru, ru]], and w_bar (radius of W(T_x,k, T_u,k), eq. 13)."""
+    u_k + [[-ru, ru]], and w_bar (radius of W(T_x,k, T_u,k), eq. (13))."""
 
     k: int
     rx: np.ndarray
@@ -130,7 +141,7 @@ class Replay:
     ``sets[i + 1]`` = Lambda_{steps[i].k}."""
 
     problem: TrackingProblem
-    backend: ConstrainedZonotopeBackend
+    backend: SetBackend
     steps: list[ReplayStep]
     sets: list[ConstrainedZonotope]
 
@@ -152,7 +163,7 @@ def replay_data(steps: int = STEPS, study: str = "dubins") -> Replay:
     st = load_study(study)
     problem = build_problem(st)
     backend = make_backend(st, "constrained_zonotope")
-    if not isinstance(backend, ConstrainedZonotopeBackend):
+    if not isinstance(backend, load_class(BACKEND)):
         raise InputError(f"the ZonoOpt comparison needs the constrained_zonotope backend, got {backend.name!r}")
     if not 1 <= int(steps) <= problem.N:
         raise InputError(f"steps must lie in 1..N = {problem.N}, got {steps!r}")
@@ -184,17 +195,18 @@ def setreps_chain(replay: Replay) -> list[ConstrainedZonotope]:
 
 def setreps_algebra_chain(replay: Replay) -> ConstrainedZonotope:
     """The final set of eq. (13) by ZonoOpt's formulas on setreps' arrays, without any LP: the
-    Vinod difference, eqs. 11-12, and eq. 13 with the box <x_k, diag(rx)> on every coordinate
+    Vinod difference, eqs. (11)-(12), and eq. (13) with the box <x_k, diag(rx)> on every coordinate
     (the representation ZonoOpt builds, with its redundant faces)."""
+    be = cz_backend()
     s = replay.sets[0]
     for step in replay.steps:
-        phi = VinodDifference(s, s.lifted_pinv_rows())(step.w_bar)
+        phi = be.difference(s)(step.w_bar)
         if phi is None:
             raise EmptyBackwardSetError(f"ZonoOpt comparison, step k={step.k}: the algebra chain is empty",
                                         step=step.k)
         A_inv, t, Gu, box = replay.affine(step)
         pre = phi.affine_map(A_inv, t).minkowski_sum(np.zeros(s.dim), Gu)
-        s = pre.intersection(ConstrainedZonotope(box.center, np.diag(box.radius)))
+        s = pre.intersection(be.from_box(box))
     return s
 
 
@@ -272,7 +284,7 @@ def unit_directions(rng: np.random.Generator, count: int, n: int) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1)[:, None]
 
 
-def compare_sets(a: ConstrainedZonotope, b: ConstrainedZonotope, backend: ConstrainedZonotopeBackend,
+def compare_sets(a: ConstrainedZonotope, b: ConstrainedZonotope, backend: SetBackend,
                  rng: np.random.Generator, directions: int = DIRECTIONS, samples: int = SAMPLES,
                  radii: bool = True) -> SetComparison:
     """``SetComparison`` of a and b about a's centre (support LPs on one persistent model per
@@ -285,8 +297,8 @@ def compare_sets(a: ConstrainedZonotope, b: ConstrainedZonotope, backend: Constr
     rel = (ha - hb) / hb
     enc_a, enc_b = a.encoding(), b.encoding()
     out = SetComparison(directions, float(np.abs(rel).max()), float(rel.mean()),
-                        max(gauge(enc_b, x) for x in sample(a, rng, samples)),
-                        max(gauge(enc_a, x) for x in sample(b, rng, samples)))
+                        max(gauge(enc_b, x) for x in backend.sample(a, rng, samples)),
+                        max(gauge(enc_a, x) for x in backend.sample(b, rng, samples)))
     if radii:
         out.radius_a = float(backend.exact_inscribed_radius(a, c))
         out.radius_b = float(backend.exact_inscribed_radius(b, c))
