@@ -20,9 +20,9 @@ import pytest
 from setreps_backends.ellipsoid import EllipsoidBackend
 from setreps_backends.zonotope import Zonotope, ZonotopeBackend
 from setreps.boxes import Box
-from setreps.certify import (BOX_TOL, EXTREME_DIRECTIONS, GAUGE_TOL, BisectionGauge, LinearGauge,
-                             _separating_direction, _vertices, certify_run, format_report, load_run,
-                             robust_step)
+from setreps.certify import (BOX_TOL, EXTREME_DIRECTIONS, GAUGE_TOL, BisectionGauge, LinearGauge, box_vertices,
+                             certify_run, format_report, load_run, robust_step)
+from setreps.certify.checks import separating_direction
 from setreps.errors import InputError, StudyFileError, UnknownBackendError
 from setreps.geometry import gauge as lp_gauge
 from setreps.run import run_study
@@ -218,7 +218,7 @@ def test_robust_step_is_the_best_input_for_the_worst_vertex(rng):
         w = rng.uniform(0.0, 0.6, size=n) * np.abs(target.G).sum(axis=1)
         if case % 4 == 0:
             w[0] = 0.0  # a zero radius: fewer distinct vertices
-        V = _vertices(w)
+        V = box_vertices(w)
         assert len(V) == (2 if case % 4 == 0 else 4)
         U = Box(-rng.uniform(0.1, 1.0, size=m), rng.uniform(0.1, 1.0, size=m))
         f0 = target.c + rng.normal(size=n) * np.abs(target.G).sum(axis=1)
@@ -253,9 +253,9 @@ def test_separating_hyperplanes_for_non_polyhedral_sets():
     be = EllipsoidBackend()
     ball = be.from_arrays({"q": np.zeros(2), "L": np.eye(2)})
     corner = Box(np.array([0.8, 0.8]), np.array([2.0, 2.0]))  # meets the hull [-1, 1]^2, not the disc
-    assert _separating_direction(be, ball, corner) > 0
+    assert separating_direction(be, ball, corner) > 0
     touching = Box(np.array([0.5, 0.5]), np.array([2.0, 2.0]))  # (0.6, 0.6) is in both
-    assert _separating_direction(be, ball, touching) <= 0
+    assert separating_direction(be, ball, touching) <= 0
 
 
 # -- bad input ----------------------------------------------------------------------------------
