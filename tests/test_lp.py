@@ -186,5 +186,5 @@ def test_warm_start_lp_retries_numerical_trouble(monkeypatch):
     calls = _troubled(monkeypatch, failures=2)
     res = model.solve(*args)
     assert res.optimal and res.objective == pytest.approx(-1.5) and len(calls) == 3
-    assert res.attempt.fresh and calls[2][1] is not model.h  # the third attempt ran in a fresh instance
+    assert res.elsewhere and calls[2][1] is not model.h  # the third attempt ran in a fresh instance
     assert model.basis_status((2, 1)) is None

@@ -109,7 +109,7 @@ def _solve(model: HighsModel, where: str) -> tuple[np.ndarray | None, bool]:
         return None, True
     if not res.optimal:
         raise SolverError(f"{where}: {res.status}", status=res.status)
-    return res.x, not res.attempt.fresh
+    return res.x, not res.elsewhere
 
 
 class GaugeLP:

@@ -42,6 +42,8 @@ DUAL_SIMPLEX, PRIMAL_SIMPLEX = 1, 4
 INF = highspy.kHighsInf
 assert INF == np.inf, "setreps passes infinite bounds to HiGHS as IEEE infinity"
 TOLERANCES = ("primal_feasibility_tolerance", "dual_feasibility_tolerance")
+#: The value of a HiGHS option.
+OptionValue = bool | int | float | str
 
 _state = threading.local()
 _ENGINES = ("highspy", "linprog")
@@ -123,7 +125,7 @@ def option(h: highspy.Highs, name: str):
 
 
 @contextlib.contextmanager
-def options(h: highspy.Highs, values: Mapping[str, object]) -> Iterator[None]:
+def options(h: highspy.Highs, values: Mapping[str, OptionValue]) -> Iterator[None]:
     """HiGHS options ``values`` set on ``h`` within the block, the previous values after."""
     saved = {key: option(h, key) for key in values}
     for key, value in values.items():
@@ -168,6 +170,12 @@ class LPResult(NamedTuple):
     @property
     def optimal(self) -> bool:
         return self.status == "optimal"
+
+    @property
+    def elsewhere(self) -> bool:
+        """True if a fresh HiGHS instance answered (the attempt "fresh" of RETRIES): the LP's
+        own instance holds neither its basis nor its duals."""
+        return self.attempt is not None and self.attempt.fresh
 
 
 def pass_model(h: highspy.Highs, cost, lb, ub, row_lower, row_upper, start, index, value) -> None:
@@ -234,8 +242,8 @@ class Attempt(NamedTuple):
 #: 3. "fresh": the same LP in a fresh instance at HiGHS's default options, presolve and
 #:    scaling included (its basis is not kept);
 #: 4. "cleared": in the LP's own instance from scratch (basis and factorization cleared);
-#: 5. "other simplex": from scratch with the other simplex variant (dual if the LP uses
-#:    primal, else primal), at tolerances of at least DEFAULT_TOL.
+#: 5. "other simplex": from scratch with the other simplex variant (primal if the LP uses
+#:    the dual simplex, else dual), at tolerances of at least DEFAULT_TOL.
 #:
 #: If all fail, the last attempt's SolverError is raised.
 RETRIES: tuple[Attempt, ...] = (
@@ -274,7 +282,7 @@ def _try(lp: LoadedLP, attempt: Attempt) -> LPResult:
     h = lp.h
     if attempt.clear:
         h.clearSolver()
-    changes: dict[str, object] = {}
+    changes: dict[str, OptionValue] = {}
     if attempt.loosen:
         changes.update({key: DEFAULT_TOL for key in TOLERANCES if option(h, key) < DEFAULT_TOL})
     if attempt.other_simplex:

@@ -14,8 +14,8 @@ import highspy
 import numpy as np
 
 from .dense_simplex import NO_INVERSE, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, STATUS_ZERO, dual_simplex
-from .highs import (PRIMAL_SIMPLEX, Check, LPResult, current_engine, dense_to_csc, new_highs, pass_model,
-                    recycle_on_release, solve_lp, solve_with_retries)
+from .highs import (PRIMAL_SIMPLEX, Check, LPResult, OptionValue, current_engine, dense_to_csc, new_highs,
+                    pass_model, recycle_on_release, solve_lp, solve_with_retries)
 
 #: HiGHS feasibility tolerances of persistent models (``HighsModel``), below FEASIBILITY_TOL.
 MODEL_TOL = 1e-9
@@ -51,12 +51,12 @@ class HighsModel:
     #: FEASIBILITY_TOL; their rows come normalized (``setreps.tracking_lp``), so HiGHS's own
     #: scaling is skipped, and from the previous basis the primal simplex re-solves fastest
     #: (measured on the controller LPs). Models with other data pass their own ``options``.
-    DEFAULT_OPTIONS: dict[str, object] = {
+    DEFAULT_OPTIONS: dict[str, OptionValue] = {
         "primal_feasibility_tolerance": MODEL_TOL, "dual_feasibility_tolerance": MODEL_TOL,
         "simplex_scale_strategy": 0, "simplex_strategy": PRIMAL_SIMPLEX}
 
     def __init__(self, cost, A, row_lower, row_upper, lb, ub, *, where: str = "LP",
-                 options: dict[str, object] | None = None) -> None:
+                 options: dict[str, OptionValue] | None = None) -> None:
         self.where = where
         self.options = {**self.DEFAULT_OPTIONS, **(options or {})}
         self.A = np.array(A, dtype=float)
@@ -175,9 +175,9 @@ class HighsModel:
             return
         h = self._h
         if self._written is not None:
-            rows, cols = self._written
-            self._dirty_A[:rows, :cols] = True
-            self._dirty_rows[:rows] = True
+            nrows, ncols = self._written
+            self._dirty_A[:nrows, :ncols] = True
+            self._dirty_rows[:nrows] = True
             self._written = None
         if self._dirty_A.any():
             rows, cols = np.nonzero(self._dirty_A)
@@ -311,13 +311,13 @@ class WarmStartLP:
     Under ``lp_engine("linprog")`` every LP goes to ``scipy.optimize.linprog`` instead (the
     benchmark baseline)."""
 
-    def __init__(self, where: str = "LP", options: dict[str, object] | None = None) -> None:
+    def __init__(self, where: str = "LP", options: dict[str, OptionValue] | None = None) -> None:
         self.where = where
         self.options = dict(options or {})
         self._h: highspy.Highs | None = None
         self.ncols = 0
         self._data: tuple = ()
-        self._basis = None
+        self._basis: highspy.HighsBasis | None = None
         self._shape: tuple[int, int] | None = None
         self._status: tuple[np.ndarray, np.ndarray] | None = None
         self._holds_basis = False
@@ -342,7 +342,7 @@ class WarmStartLP:
         if self._basis is not None and shape == self._shape:
             h.setBasis(self._basis)
         result = solve_with_retries(self)
-        if result.attempt.fresh:  # HiGHS's own instance holds no basis of this LP
+        if result.elsewhere:  # HiGHS's own instance holds no basis of this LP
             h.clearSolver()
             self._status, self._holds_basis, self._basis = None, False, None
             return result
