@@ -4,16 +4,20 @@ A constrained zonotope (Scott, Raimondo, Marseglia, Braatz, Automatica 2016) is
 
     <c, G, A, b> = {c + G xi : A xi = b, ||xi||_inf <= 1}.
 
-Operators of the recursion (eq. 13) and how they relate to the exact result:
+Operators of the recursion (eq. (13)) and how they relate to the exact result:
 
 - ``difference``: S minus [[-w_bar, w_bar]] by the closed form of Yang, Zhang, Jeannin, Ozay
   (IEEE TCAD 2022, ref. [24]) / Vinod et al.: Gamma0 = [G; A]^+ [I_n; 0] once per step, then
   <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar). Inner; the CZ analogue of Lemma 6.
-- ``affine_map``, ``minkowski_sum``: exact (Scott et al. 2016, eqs. 11-12).
-- ``intersect_box``: the generalized intersection (Scott et al. 2016, eq. 13) with the box,
+- ``affine_map``, ``minkowski_sum``: exact (Scott et al. 2016, eqs. (11)-(12)).
+- ``intersect_box``: the generalized intersection (Scott et al. 2016, eq. (13)) with the box,
   restricted to the coordinates whose faces the set reaches (the others are redundant). The box
   is first shrunk by the centre offset left by A_k^{-1} (Lemma 2; ~1e-16), so the box is centred
   exactly at c and b stays 0; hence the tag is "inner" (it is exact when the centres agree).
+- ``candidate`` (the fused operator, all of eq. (13) for one candidate of Algorithm 1): the
+  composition of the above, with the hull LPs of the intersection solved on persistent models
+  that the step's ``VinodDifference`` holds and all its candidates share; tag "exact" (the
+  composition's set).
 - ``reduce``: exact redundancy removal, then the inner reductions of ``setreps_backends.cz_reduction``
   within the budgets ``max_generators`` / ``max_constraints``: by default "auto" (bounded by
   the dimension: ``auto_budgets``), or "none" for the paper's variant (no reduction: the
@@ -22,22 +26,22 @@ Operators of the recursion (eq. 13) and how they relate to the exact result:
   widths plus offsets, e.g. +3 on x3 for Dubins) or "inscribed" (the certified inscribed-box
   radius 1/||[G; A]^+ [I_n; 0]||_inf, the CZ analogue of footnote 5).
 
-Every set of the recursion is kept centred at the nominal state with b = 0 (notes §0.3, §2.2):
-it is then symmetric about c, the interval hull needs n LPs instead of 2n, and xi = 0 is
-always feasible (the Vinod difference cannot turn the set empty through its constraints).
+Every set of the recursion is kept centred at the nominal state with b = 0
+(docs/operators.md#cz-representation): it is then symmetric about c, the interval hull needs
+n LPs instead of 2n, and xi = 0 is always feasible (the Vinod difference cannot turn the set
+empty through its constraints).
 """
 
 from __future__ import annotations
 
-import weakref
 from collections import Counter
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import scipy.linalg
 
 from setreps.arrays import finite_array
-from setreps.backend import LinearEncoding, SetBackend, StepSolution, StepSolver, Tag
+from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolution, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
@@ -184,27 +188,27 @@ class ConstrainedZonotope:
 
     # -- exact operations (Scott et al. 2016) -------------------------------------------------------
     def affine_map(self, M: np.ndarray, t: np.ndarray) -> "ConstrainedZonotope":
-        """M <c, G, A, b> + t = <M c + t, M G, A, b> (eq. 11)."""
+        """M <c, G, A, b> + t = <M c + t, M G, A, b> (Scott et al. 2016, eq. (11))."""
         M = finite_array(M, "affine map matrix", (None, self.dim))
         t = finite_array(t, "affine map offset", (M.shape[0],))
         return ConstrainedZonotope._trusted(M @ self.c + t, M @ self.G, self.A, self.b)
 
     def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "ConstrainedZonotope":
-        """<c, G, A, b> + <c_z, G_z> = <c + c_z, [G, G_z], [A, 0], b> (eq. 12 with a zonotope)."""
+        """<c, G, A, b> + <c_z, G_z> = <c + c_z, [G, G_z], [A, 0], b> (Scott et al. 2016, eq. (12), with a zonotope)."""
         cz = finite_array(center, "zonotope center", (self.dim,))
         Gz = finite_array(generators, "zonotope generators", (self.dim, None))
         A = np.hstack([self.A, np.zeros((self.num_constraints, Gz.shape[1]))])
         return ConstrainedZonotope._trusted(self.c + cz, np.hstack([self.G, Gz]), A, self.b)
 
     def minkowski_sum_cz(self, other: "ConstrainedZonotope") -> "ConstrainedZonotope":
-        """<c1 + c2, [G1, G2], blkdiag(A1, A2), [b1; b2]> (eq. 12)."""
+        """<c1 + c2, [G1, G2], blkdiag(A1, A2), [b1; b2]> (Scott et al. 2016, eq. (12))."""
         A = scipy.linalg.block_diag(self.A, other.A) if (self.A.size or other.A.size) else \
             np.zeros((0, self.num_generators + other.num_generators))
         return ConstrainedZonotope._trusted(self.c + other.c, np.hstack([self.G, other.G]), A,
                                             np.r_[self.b, other.b])
 
     def intersection(self, other: "ConstrainedZonotope", R: np.ndarray | None = None) -> "ConstrainedZonotope":
-        """Generalized intersection {z in self : R z in other} (eq. 13):
+        """Generalized intersection {z in self : R z in other} (Scott et al. 2016, eq. (13)):
 
             <c1, [G1, 0], [[A1, 0], [0, A2], [R G1, -G2]], [b1; b2; c2 - R c1]>.
         """
@@ -246,8 +250,8 @@ class ConstrainedZonotope:
         return out
 
     def intersect_coordinates(self, rows: np.ndarray, radius: np.ndarray) -> "ConstrainedZonotope":
-        """Exact intersection with the slab |x_i - c_i| <= radius_i for i in ``rows``: eq. 13
-        with R = the selected rows of I and Y = <c_rows, diag(radius)> (one factor and one
+        """Exact intersection with the slab |x_i - c_i| <= radius_i for i in ``rows``: Scott et al.
+        2016, eq. (13), with R = the selected rows of I and Y = <c_rows, diag(radius)> (one factor and one
         equality per row; b gains zeros because the box is centred at c)."""
         rows = np.asarray(rows, dtype=int)
         k = rows.size
@@ -262,8 +266,9 @@ class ConstrainedZonotope:
         return ConstrainedZonotope._trusted(self.c, G, A, np.r_[self.b, np.zeros(k)])
 
     def intersect_box(self, box: Box) -> "ConstrainedZonotope":
-        """Exact intersection with any box (eq. 13 with Y = <center(box), diag(radius(box))>),
-        in the coordinates where the cheap outer bound c +- |G| 1 leaves the box."""
+        """Exact intersection with any box (Scott et al. 2016, eq. (13), with
+        Y = <center(box), diag(radius(box))>), in the coordinates where the cheap outer bound
+        c +- |G| 1 leaves the box."""
         if box.dim != self.dim:
             raise ShapeError(f"box of dimension {box.dim} for a constrained zonotope in R^{self.dim}")
         reach = np.abs(self.G).sum(axis=1)
@@ -362,7 +367,8 @@ class ConstrainedZonotope:
         return gamma0
 
     def inscribed_radius(self, x: np.ndarray | None = None) -> float:
-        """A certified rho with x + rho B_n inside the set (notes §2.4, after Vinod et al.):
+        """A certified rho with x + rho B_n inside the set (after Vinod et al.;
+        docs/operators.md#cz-inscribed-radius):
 
         with Gamma0 = [G; A]^+ [I_n; 0] and xi0 = [G; A]^+ [x - c; b] (so G xi0 = x - c and
         A xi0 = b), any y with ||y||_inf <= rho gives xi = xi0 + Gamma0 y with G xi = x + y - c,
@@ -423,14 +429,14 @@ def min_norm_solve(M: np.ndarray, R: np.ndarray) -> np.ndarray | None:
 
 
 def optimized_gamma(cz: ConstrainedZonotope, gamma0: np.ndarray) -> np.ndarray:
-    """A Gamma with G Gamma = I, A Gamma = 0 chosen by LP (notes §2.2; [P] Remark 3: other
-    generalized inverses trade computation for accuracy), instead of the least-norm
-    Gamma0 = [G; A]^+ [I; 0]:
+    """A Gamma with G Gamma = I, A Gamma = 0 chosen by LP (docs/operators.md#cz-difference;
+    [P] Remark 3: other generalized inverses trade computation for accuracy), instead of the
+    least-norm Gamma0 = [G; A]^+ [I; 0]:
 
     1. min t s.t. [G; A] Gamma = [I; 0], sum_j |Gamma_ij| <= t (the largest certified inscribed box
        1/t, and the smallest worst-case shrink of a factor by any w_bar);
     2. with that row bound (times 1 + GAMMA_SLACK), min sum_i v_i sum_j |Gamma_ij| (the total shrink,
-       v_i = the length of generator i, as in the weighted LP of notes §2.2).
+       v_i = the length of generator i, as in the weighted LP of docs/operators.md#cz-difference).
 
     Gamma = Gamma+ - Gamma- with Gamma+-, >= 0. The LP's point is then moved onto
     [G; A] Gamma = [I; 0] exactly (to rounding) by the least-norm correction, so the difference stays
@@ -675,7 +681,8 @@ class CZStepSolver:
 
 class _StepContext:
     """Everything ``difference(Lambda_{k+1})`` computes once: Gamma0, and (lazily) the hull LPs
-    of the candidate sets, which differ between candidates only in bounds.
+    of the candidate sets, which differ between candidates only in bounds (held by the step's
+    ``VinodDifference`` and used by the fused ``ConstrainedZonotopeBackend.candidate``).
 
     A candidate of eq. (13) is pre = c' + [M G D, G_u] [xi; v] with A D xi = b, then intersected
     with c' + [[-r, r]]. With xi' = D xi it is {c' + M G xi' + G_u v : A xi' = b, |xi'| <= d,
@@ -689,21 +696,23 @@ class _StepContext:
         self.base = base
         self.abs_gamma0 = np.abs(gamma0)
         self._hull: _HullModels | None = None
-        self._key: tuple | None = None
+        self._key: tuple[np.ndarray, np.ndarray] | None = None
 
-    def hull_models(self, M: np.ndarray, Gz: np.ndarray) -> "_HullModels | None":
-        """The hull models for pre-sets mapped by M with input generators parallel to Gz's."""
-        if self._hull is not None:
-            M0, Gz0 = self._key
-            if M0.shape == M.shape and np.array_equal(M0, M) and Gz0.shape == Gz.shape:
-                return self._hull
+    def hull_models(self, M: np.ndarray, Gz: np.ndarray) -> "tuple[_HullModels, np.ndarray] | None":
+        """(the hull models, s_u) for pre-sets mapped by M with input generators
+        Gz = G_u0 diag(s_u), where M and G_u0 are those of the first call (which builds the
+        models); None if M differs or Gz is not such a scaling."""
+        if self._key is None:
+            self._key = (np.array(M), np.array(Gz))
+            base = self.base
+            coeffs = np.hstack([M @ base.G, Gz])
+            A_eq = np.hstack([base.A, np.zeros((base.num_constraints, Gz.shape[1]))])
+            self._hull = _HullModels(coeffs, A_eq, base.b, symmetric=base.is_centered)
+        M0, Gz0 = self._key
+        if not (M0.shape == M.shape and np.array_equal(M0, M) and Gz0.shape == Gz.shape):
             return None
-        self._key = (np.array(M), np.array(Gz))
-        base = self.base
-        coeffs = np.hstack([M @ base.G, Gz])
-        A_eq = np.hstack([base.A, np.zeros((base.num_constraints, Gz.shape[1]))])
-        self._hull = _HullModels(coeffs, A_eq, base.b, symmetric=base.is_centered)
-        return self._hull
+        scale = _parallel_scale(Gz, Gz0)
+        return None if scale is None or self._hull is None else (self._hull, scale)
 
 
 class _HullModels:
@@ -788,8 +797,9 @@ class _HullModels:
         return bound + HULL_SLACK * (abs(bound) + float(np.abs(g) @ ub))
 
 
-class VinodDifference:
-    """w_bar -> S minus [[-w_bar, w_bar]] (Yang et al. 2022 / Vinod et al.; notes §2.2).
+class VinodDifference(StepDifference[ConstrainedZonotope]):
+    """w_bar -> S minus [[-w_bar, w_bar]] (Yang et al. 2022 / Vinod et al.;
+    docs/operators.md#cz-difference).
 
     With Gamma0 = [G; A]^+ [I_n; 0], Gamma = Gamma0 diag(w_bar) satisfies G Gamma = diag(w_bar) and
     A Gamma = 0, so <c, G D, A D, b> with D = diag(1 - |Gamma0| w_bar) is inside the exact
@@ -797,7 +807,8 @@ class VinodDifference:
     d_i + (|Gamma0| w_bar)_i = 1 in modulus. Same generators and constraints as S (factors with
     d_i <= DEAD_GENERATOR are fixed at 0). Gamma0 is computed once per step; a candidate costs a
     column scaling. The result is None when some d_i <= 0, or if [G; A] is rank deficient
-    (``gamma0`` None). ``empty`` is the batched test Algorithm 1 uses to skip candidates."""
+    (``gamma0`` None). ``empty`` is the batched test Algorithm 1 uses to skip candidates; ``ctx``
+    (None if rank deficient) holds the step's shared LP models (``_StepContext``)."""
 
     def __init__(self, minuend: ConstrainedZonotope, gamma0: np.ndarray | None) -> None:
         self.minuend = minuend
@@ -810,7 +821,9 @@ class VinodDifference:
             return np.ones(len(w_bars), bool)
         return (1.0 - w_bars @ self.ctx.abs_gamma0.T).min(axis=1) <= 0.0
 
-    def __call__(self, w_bar: np.ndarray, final: bool = False) -> ConstrainedZonotope | None:
+    def scaled(self, w_bar: np.ndarray) -> tuple[ConstrainedZonotope, np.ndarray] | None:
+        """(the difference, D): the set <c, G D, A D, b> (dead factors dropped) and the column
+        scaling d of all of S's factors, 0 where dropped; None where the call returns None."""
         if self.ctx is None:
             return None
         s = self.minuend
@@ -819,25 +832,14 @@ class VinodDifference:
             return None
         alive = d > DEAD_GENERATOR
         if alive.all():
-            out = ConstrainedZonotope._trusted(s.c, s.G * d, s.A * d, s.b)
-        else:
-            out = _drop_zero_rows(ConstrainedZonotope._trusted(s.c, s.G[:, alive] * d[alive],
-                                                               s.A[:, alive] * d[alive], s.b))
-            if out is None:
-                return None
-        # a weak reference: the sets outlive the step (phi is kept for the controller), the
-        # step's LP models must not
-        out._cache["trace"] = ("difference", weakref.ref(self.ctx), np.where(alive, d, 0.0))
-        return out
+            return ConstrainedZonotope._trusted(s.c, s.G * d, s.A * d, s.b), d
+        out = _drop_zero_rows(ConstrainedZonotope._trusted(s.c, s.G[:, alive] * d[alive],
+                                                           s.A[:, alive] * d[alive], s.b))
+        return None if out is None else (out, np.where(alive, d, 0.0))
 
-
-def _trace(s: ConstrainedZonotope) -> tuple | None:
-    """The derivation of s within the current step (see ``_StepContext``), if its context is
-    still alive."""
-    tr = s._cache.get("trace")
-    if tr is None or tr[1]() is None:
-        return None
-    return tr
+    def __call__(self, w_bar: np.ndarray, *, final: bool = False) -> ConstrainedZonotope | None:
+        scaled = self.scaled(w_bar)
+        return None if scaled is None else scaled[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -889,6 +891,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         # exact generalized intersection with the box shrunk by the centre offset (Lemma 2)
         "intersect_box": Tag.INNER,
         "reduce": Tag.INNER,
+        # the composition's set, by LP models shared between the candidates of a step
+        "candidate": Tag.EXACT,
     }
     options = {"size": "hull_product", "size_offsets": None, "max_generators": "auto",
                "max_constraints": "auto", "reduction": "eliminate_private+sum", "remove_redundant": True,
@@ -930,41 +934,75 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         return VinodDifference(minuend, gamma0)
 
     def affine_map(self, s: ConstrainedZonotope, M: np.ndarray, t: np.ndarray) -> ConstrainedZonotope:
-        out = s.affine_map(M, t)
-        tr = _trace(s)
-        if tr is not None and tr[0] == "difference":
-            out._cache["trace"] = ("affine", tr[1], tr[2], out.G.shape[1], np.asarray(M, float))
-        return out
+        return s.affine_map(M, t)
 
     def minkowski_sum(self, s: ConstrainedZonotope, center: np.ndarray, generators: np.ndarray) -> ConstrainedZonotope:
-        out = s.minkowski_sum(center, generators)
-        tr = _trace(s)
-        if tr is not None and tr[0] == "affine":
-            out._cache["trace"] = ("sum", tr[1], tr[2], tr[3], tr[4], np.asarray(generators, float))
-        return out
+        return s.minkowski_sum(center, generators)
 
     def intersect_box(self, s: ConstrainedZonotope, box: Box, *, final: bool = False) -> ConstrainedZonotope | None:
+        """s intersected with the box, exactly, after shrinking the box to be centred at s.c
+        (``_intersect``), with the hull LPs of a model built for s."""
+        return self._intersect(s, box, _own_hull(s))
+
+    def candidate(self, difference: StepDifference[ConstrainedZonotope], w_bar: np.ndarray, A_inv: np.ndarray,
+                  t: np.ndarray, input_generators: np.ndarray, box: Box, *,
+                  final: bool = False) -> tuple[ConstrainedZonotope, ConstrainedZonotope] | tuple[None, None]:
+        """eq. (13) for one candidate, as the composition computes it (Phi = ``difference(w_bar)``,
+        the exact affine map and sum, ``_intersect``), but with the hull LPs of the step's
+        persistent models (``_StepContext``), which see only bound changes from one candidate
+        to the next: the candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
+        |v| <= s_u}, with d the difference's column scaling and G_u = G_u0 diag(s_u) the input
+        generators (G_u0 those of the step's first candidate). Where the step's models do not
+        apply (another A_k^{-1}, input generators not a scaling of G_u0), a model built for the
+        candidate set; for a difference not made by this backend, the default composition."""
+        if not isinstance(difference, VinodDifference) or difference.ctx is None:
+            return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
+        scaled = difference.scaled(w_bar)
+        if scaled is None:
+            return None, None
+        phi, d = scaled
+        pre = phi.affine_map(A_inv, t).minkowski_sum(np.zeros(phi.dim), input_generators)
+        ctx = difference.ctx
+        M, Gz = np.asarray(A_inv, float), np.asarray(input_generators, float)
+
+        def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
+            shared = ctx.hull_models(M, Gz)
+            if shared is None:
+                return _own_hull(pre)(r, need_hull)
+            models, scale = shared
+            return models.radii(np.r_[d, scale], r, need_hull)
+
+        rset = self._intersect(pre, box, hull)
+        if rset is None:
+            return None, None
+        return rset, phi
+
+    def _intersect(self, s: ConstrainedZonotope, box: Box,
+                   hull: Callable[[np.ndarray, bool], tuple | None]) -> ConstrainedZonotope | None:
         """s intersected with the box, exactly, after shrinking the box to be centred at s.c.
 
         The offset o = |s.c - center(box)| left by A_k^{-1} (about 1e-16) is removed by Lemma 2:
-        s.c + [[-(r - o), r - o]] is inside the box. The hull of the result is computed by LPs
-        (n by symmetry) with every face present; the faces it stays away from are redundant and
-        are left out of the representation (exact). The faces it reaches are added by eq. 13
-        (one factor and one equality each, right-hand side 0). The hull is kept for ``size``.
-        Once the offset exceeds RECENTRE_AT the result is recentred at the box's centre x~_k
-        (``ConstrainedZonotope.recentred``, inner), so that the offset, amplified by A_k^{-1}
-        at every step, never compounds along the chain."""
+        s.c + [[-(r - o), r - o]] is inside the box. ``hull(r, need_hull)`` gives the hull of
+        the result by LPs (``_HullModels.radii``: n by symmetry) with every face present; the
+        faces it stays away from are redundant and are left out of the representation (exact).
+        The faces it reaches are added by eq. (13) of Scott et al. 2016 (one factor and one
+        equality each, right-hand side 0). The LP hull is kept for ``size``. Without the
+        hull_product size only the coordinates that the outer bound |G| 1 does not show inside
+        the box get an LP. Once the offset exceeds RECENTRE_AT the result is recentred at the
+        box's centre x~_k (``ConstrainedZonotope.recentred``, inner), so that the offset,
+        amplified by A_k^{-1} at every step, never compounds along the chain."""
         offset = np.abs(s.c - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
-            raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by {offset.max():.3g}")
+            raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by "
+                                f"{offset.max():.3g}")
         r = box.radius - offset
         if (r <= 0).any():
             return None
         need_hull = self.params["size"] == "hull_product"
-        hull = self._candidate_hull(s, r, need_hull)
-        if hull is None:
+        bounds = hull(r, need_hull)
+        if bounds is None:
             return None
-        lo, hi, reach = hull
+        lo, hi, reach = bounds
         rows = np.flatnonzero(reach >= r)
         out = s.intersect_coordinates(rows, r[rows])
         if need_hull:
@@ -972,23 +1010,6 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         if offset.max() > RECENTRE_AT * (1.0 + np.abs(s.c).max()):
             return out.recentred(box.center)
         return out
-
-    def _candidate_hull(self, s: ConstrainedZonotope, r: np.ndarray, need_hull: bool = True):
-        """Hull offsets of s intersected with s.c + [[-r, r]] (``_HullModels.radii``), by the
-        step's persistent models when s comes from this step's difference, else by a one-off
-        model. Without ``need_hull`` (size "inscribed") the coordinates that the outer bound
-        |G| 1 shows to be inside the box get no LP."""
-        tr = _trace(s)
-        if tr is not None and tr[0] == "sum":
-            _, ref, d, p_phi, M, Gz = tr
-            ctx = ref()
-            models = ctx.hull_models(M, Gz)
-            if models is not None:
-                scale = _parallel_scale(Gz, ctx._key[1])
-                if scale is not None:
-                    return models.radii(np.r_[d, scale], r, need_hull)
-        models = _HullModels(s.G, s.A, s.b, symmetric=s.is_centered)
-        return models.radii(np.ones(s.num_generators), r, need_hull)
 
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
         from .cz_reduction import reduce_cz
@@ -1009,6 +1030,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         return out[0], out[1]
 
     def size(self, s: ConstrainedZonotope) -> float:
+        """size~ of Algorithm 1: the inscribed radius, or the product of the hull widths (plus
+        ``size_offsets``). The widths are the set's own interval hull about c: the LP values
+        that ``_intersect`` kept with the set (``hull_estimate``, a cache of the value like
+        ``hull``), else the certified ``interval_hull``."""
         if self.params["size"] == "inscribed":
             return s.inscribed_radius()
         est = s._cache.get("hull_estimate")
@@ -1067,6 +1092,16 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         if objective in ("inf", "tracking"):
             return CZStepSolver(target, input_box, objective, u_nominal, self.interval_hull(target))
         return super().step_solver(target, input_box, objective, u_nominal)
+
+
+def _own_hull(s: ConstrainedZonotope) -> Callable[[np.ndarray, bool], tuple | None]:
+    """``_intersect``'s hull function by a model built for s alone (``_HullModels.radii`` with
+    s's factors in the unit box)."""
+    def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
+        models = _HullModels(s.G, s.A, s.b, symmetric=s.is_centered)
+        return models.radii(np.ones(s.num_generators), r, need_hull)
+
+    return hull
 
 
 def _parallel_scale(Gz: np.ndarray, Gz0: np.ndarray) -> np.ndarray | None:

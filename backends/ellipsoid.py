@@ -1,4 +1,5 @@
-"""Ellipsoid backend: the backward recursion of Theorem 8 over ellipsoids (notes/algorithms.md §4).
+"""Ellipsoid backend: the backward recursion of Theorem 8 over ellipsoids
+(docs/operators.md#ellipsoid).
 
 Set classes:
 
@@ -6,7 +7,7 @@ Set classes:
   Cholesky factor L of Q. Exact: affine map, support function, membership, volume, interval
   hull, 2-D projection, sampling.
 - ``Parallelotope(c, G)`` = c + G B_inf^n with G square and invertible. It exists so that
-  ``from_box`` is exact (Lambda_N = T_x,N of eq. 14 is a box, which no ellipsoid is): the first
+  ``from_box`` is exact (Lambda_N = T_x,N of eq. (14) is a box, which no ellipsoid is): the first
   backward step is exact up to the Minkowski sum, where the set becomes an ellipsoid.
 
 The operators of eq. (13), each exact or inner (a subset of the exact result):
@@ -15,13 +16,13 @@ The operators of eq. (13), each exact or inner (a subset of the exact result):
 | --- | --- | --- |
 | difference by [-w, w] | inner: homothetic shrink in the loop; for the chosen candidate also the exact maximum-volume inscribed ellipsoid (SDP), the larger volume wins | Lemma 6 (exact for a box) |
 | affine map | exact | exact |
-| + zonotope <c, G_u> | inner: closed-form best inner ellipsoid of a sum (notes §4.2) | the same, from its maximum-volume inscribed ellipsoid |
+| + zonotope <c, G_u> | inner: closed-form best inner ellipsoid of a sum (docs/operators.md#ellipsoid-sum) | the same, from its maximum-volume inscribed ellipsoid |
 | intersect co-centred box | inner: closed forms in the loop, the maximum-volume inscribed ellipsoid (SDP) for the chosen candidate | via its inscribed ellipsoid |
 | reduce | exact (fixed size) | exact |
 
 size~ (Algorithm 1) is the radius of the largest max-norm ball about the centre inside the
 set (closed form over sign patterns), the cross-backend common size. The controller problem
-(eq. 15) for an ellipsoidal target is an SOCP, solved exactly by ``EllipsoidStepSolver``.
+(eq. (15)) for an ellipsoidal target is an SOCP, solved exactly by ``EllipsoidStepSolver``.
 
 Policy (measured on studies/dubins.toml, N = 259, one run each on a shared 2-core VM): closed
 forms only, 3.6 s, inscribed radius of Lambda_0 0.0245; closed forms in the loop and the two
@@ -39,13 +40,13 @@ from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
 from math import gamma, pi
-from typing import Callable, Mapping, Union
+from typing import Mapping, Union
 
 import cvxpy as cp
 import numpy as np
 
 from setreps.arrays import finite_array
-from setreps.backend import LinearEncoding, SetBackend, StepSolver, Tag
+from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
@@ -96,7 +97,8 @@ def _shrunk(F: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Ellipsoid:
-    """E(q, Q) = {x : (x - q)^T Q^{-1} (x - q) <= 1} = q + L B2 with Q = L L^T (notes §4.1).
+    """E(q, Q) = {x : (x - q)^T Q^{-1} (x - q) <= 1} = q + L B2 with Q = L L^T
+    (docs/operators.md#ellipsoid).
 
     ``Q`` must be symmetric positive definite. ``Ellipsoid.from_factor(q, G)`` builds
     q + G B2 from any invertible square factor G without forming G G^T (better for thin sets).
@@ -290,7 +292,7 @@ EllipsoidSet = Union[Ellipsoid, Parallelotope]
 
 
 class EllipsoidBackend(SetBackend[EllipsoidSet]):
-    """Ellipsoids with guaranteed inner operators (module docstring; notes/algorithms.md §4).
+    """Ellipsoids with guaranteed inner operators (module docstring; docs/operators.md#ellipsoid).
 
     Options: ``solver`` ("auto", or one cvxpy conic solver with PSD and exponential cones for
     every SDP: "CLARABEL" or "SCS") and ``refine`` (solve the maximum-volume SDPs for the candidate chosen by
@@ -331,7 +333,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             raise InputError(f"the ellipsoid backend needs a full-dimensional box, got {box}")
         return Parallelotope(box.center, np.diag(box.radius))
 
-    def difference(self, minuend: EllipsoidSet) -> Callable[..., EllipsoidSet | None]:
+    def difference(self, minuend: EllipsoidSet) -> StepDifference[EllipsoidSet]:
         """The map w_bar -> inner(minuend minus [-w_bar, w_bar]); L^{-1} once per step.
 
         Ellipsoid: the homothetic shrink (``homothetic_scale``) over the distinct box vertices
@@ -339,8 +341,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
         also the maximum-volume inscribed ellipsoid (``DifferenceSDP``), checked by
         ``ball_image_radius`` and shrunk until it passes; the larger volume is returned.
-        Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box). The callable
-        offers the batched ``empty`` test of the contract (the same test as the call's)."""
+        Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box). Its batched
+        ``empty`` is the same test as the call's."""
         if isinstance(minuend, Parallelotope):
             abs_ginv = np.abs(minuend.Ginv)
 
@@ -350,8 +352,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                     return None
                 return Parallelotope(minuend.c, _shrunk(minuend.G * scale))
 
-            lemma6.empty = lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SCALE
-            return lemma6
+            return CallableDifference(
+                lemma6, lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SCALE)
         self._check_ellipsoid(minuend)
         Linv, L, q = minuend.Linv, minuend.L, minuend.q
         col_norms = np.sqrt((Linv**2).sum(axis=0))
@@ -379,8 +381,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                 return closed  # (a negligible box: the homothet is the maximum-volume set)
             return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
 
-        shrink.empty = lambda w_bars: np.array([empty(homothet(w)[0]) for w in w_bars], dtype=bool)
-        return shrink
+        return CallableDifference(shrink, lambda w_bars: np.array([empty(homothet(w)[0]) for w in w_bars],
+                                                                  dtype=bool))
 
     def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, limit: float,
                            closed: Ellipsoid) -> Ellipsoid:
@@ -425,8 +427,9 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         return Ellipsoid.from_factor(base + np.asarray(center, float), _shrunk(F))
 
     def intersect_box(self, s: EllipsoidSet, box: Box, *, final: bool = False) -> Ellipsoid | None:
-        """Inner ellipsoid of s intersected with a co-centred box (notes §4.4), recentred at the
-        box's centre x~_k (``Ellipsoid.recentred``, inner).
+        """Inner ellipsoid of s intersected with a co-centred box
+        (docs/operators.md#ellipsoid-box-intersection), recentred at the box's centre x~_k
+        (``Ellipsoid.recentred``, inner).
 
         In the loop: the best of the closed forms (``intersection_closed_forms``); with
         ``final`` and ``refine``: also the maximum-volume inscribed ellipsoid
@@ -544,7 +547,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         raise ShapeError(f"ellipsoid backend arrays need ('q', 'L'), ('q', 'Q') or ('c', 'G'); "
                          f"got {sorted(arrays)}")
 
-    # -- the controller (eq. 15) ---------------------------------------------------------------
+    # -- the controller (eq. (15)) -------------------------------------------------------------
     def linear_encoding(self, s: EllipsoidSet) -> LinearEncoding:
         if isinstance(s, Parallelotope):
             return s.encoding()

@@ -3,7 +3,7 @@
 The backward reachable sets of eq. (9) "can be evaluated exactly using polytopes" ([P]
 Section IV-C-1), at a cost that grows with every step. With the same candidate boxes, the
 exact R_k of eq. (13) contains every other backend's inner R_k, so this backend measures how
-much each representation gives away. Operators (notes/algorithms.md section 3):
+much each representation gives away. Operators (docs/operators.md#hpolytope):
 
 - ``difference``: P(H, h) minus [[-w_bar, w_bar]] = P(H, h - |H| w_bar), exact
   (Kolmanovsky and Gilbert 1998, Theorem 2.3); |H| is computed once per step.
@@ -16,7 +16,7 @@ much each representation gives away. Operators (notes/algorithms.md section 3):
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
   hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
 - ``size`` (Algorithm 1): the exact inscribed max-norm ball about x~_k,
-  min_i (h_i - H_i x~_k) / ||H_i||_1 (notes section 3.5).
+  min_i (h_i - H_i x~_k) / ||H_i||_1 (docs/operators.md#hpolytope).
 
 Floating-point safety. pycddlib-standalone computes in floating point, so no conversion is
 trusted unchecked: enumerated vertices must satisfy the rows (and are pulled inside along the
@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import cdd
 import numpy as np
@@ -41,7 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from setreps.arrays import finite_array
-from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.errors import ComputationError, InputError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import polygon_of_points
@@ -130,9 +130,9 @@ class HPolytope:
     """P(H, h) = {x : H x <= h} (rows stored with unit Euclidean norm).
 
     ``c``: the centre, a point of the interior about which P is centrally symmetric (every set
-    of the recursion is symmetric about x~_k, notes section 0.3); None if unknown (a Chebyshev
-    centre is then used where an interior point is needed). ``scale``: an optional estimate of
-    the hull radius, used only to condition the vertex enumeration.
+    of the recursion is symmetric about x~_k, docs/operators.md#symmetry); None if unknown (a
+    Chebyshev centre is then used where an interior point is needed). ``scale``: an optional
+    estimate of the hull radius, used only to condition the vertex enumeration.
     """
 
     H: np.ndarray
@@ -248,7 +248,7 @@ class HPolytope:
 
     def inscribed_radius(self, x: np.ndarray) -> float:
         """The largest rho with x + rho [-1, 1]^n inside P: min_i (h_i - H_i x)/||H_i||_1
-        (notes section 3.5; exact, redundant rows never bind below the true value)."""
+        (docs/operators.md#hpolytope; exact, redundant rows never bind below the true value)."""
         return max(0.0, float(np.min(self.slack(x) / np.abs(self.H).sum(axis=1))))
 
     def gauge(self, x: np.ndarray) -> float:
@@ -804,10 +804,10 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                       np.where(box.radius > 0, box.radius, 1.0))
         return P
 
-    def difference(self, minuend: HPolytope) -> Callable[..., HPolytope | None]:
+    def difference(self, minuend: HPolytope) -> StepDifference[HPolytope]:
         """P(H, h - |H| w_bar) (exact); |H| and the centre's slacks once per step. The result
         is empty iff the centre violates a row (the sets are symmetric about it); without a
-        declared centre an LP decides."""
+        declared centre an LP decides. The batched ``empty`` is the same test."""
         H, h = minuend.H, minuend.h
         absH = np.abs(H)
         c = minuend.c
@@ -835,8 +835,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                 return np.array([kolmanovsky_gilbert(w) is None for w in w_bars])
             return (slack0[None, :] - w_bars @ absH.T).min(axis=1) <= THIN_REL * slack0.max()
 
-        kolmanovsky_gilbert.empty = empty  # type: ignore[attr-defined]
-        return kolmanovsky_gilbert
+        return CallableDifference(kolmanovsky_gilbert, empty)
 
     def affine_map(self, s: HPolytope, M: np.ndarray, t: np.ndarray) -> HPolytope:
         return s.affine_map(M, t)
@@ -863,7 +862,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         return capped
 
     def size(self, s: HPolytope) -> float:
-        """The exact inscribed max-norm ball radius about the centre (notes section 3.5)."""
+        """The exact inscribed max-norm ball radius about the centre (docs/operators.md#hpolytope)."""
         return s.inscribed_radius(s.centre())
 
     # -- geometry ------------------------------------------------------------------------------

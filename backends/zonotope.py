@@ -17,7 +17,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from setreps.arrays import finite_array
-from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.backend import LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
@@ -38,7 +38,7 @@ CENTER_TOL = 1e-6
 #: Relative slack on the recentring shrink sigma of ``Zonotope.recentred`` (covers the rounding
 #: of G^+ (x - c) and of the scaled generators).
 RECENTRE_SLACK = 1e-9
-#: Primal and dual feasibility tolerance (eq. 11 in its O(1) scaled variables) for keeping
+#: Primal and dual feasibility tolerance (eq. (11) in its O(1) scaled variables) for keeping
 #: the previous optimal basis of the eq. (12) LP (``zonotope_kernels.eq11_basis_solution``).
 BASIS_TOL = 1e-9
 #: Largest C(p, n) for which ``volume`` evaluates the exact determinant sum.
@@ -263,7 +263,7 @@ def lp_difference(G: np.ndarray, Gp: np.ndarray, w_bar: np.ndarray, d0: np.ndarr
     return d if d.min() > 0 and weight @ d >= weight @ d0 else d0
 
 
-class Lemma6Difference:
+class Lemma6Difference(StepDifference[Zonotope]):
     """w_bar -> Z minus [[-w_bar, w_bar]] by Lemma 6 / eq. (10), with |G^+| computed once.
 
     With ``optimize``, calls with ``final=True`` replace the Moore-Penrose inverse by a
@@ -299,9 +299,9 @@ class Lemma6Difference:
 
 
 class ZonotopeBackend(SetBackend[Zonotope]):
-    """Zonotopes with the operators of Section IV-C (Lemma 6, eq. 12, inner order reduction).
+    """Zonotopes with the operators of Section IV-C (Lemma 6, eq. (12), inner order reduction).
 
-    Options: ``epsilon`` (eq. 12), ``order`` (o of Theorem 8), ``reduction`` (one of
+    Options: ``epsilon`` (eq. (12)), ``order`` (o of Theorem 8), ``reduction`` (one of
     ``REDUCTIONS``), ``difference`` ("lemma6", or "lp" for the LP-optimized generalized
     inverse of Remark 3 on the candidate Algorithm 1 chooses).
     """

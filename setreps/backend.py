@@ -10,8 +10,26 @@ accepts only the tags in ``ALLOWED_TAGS`` (exact, or inner = a SUBSET of the exa
 That is the invariant behind Theorem 8's guarantee, and ``check_contract`` refuses a backend
 that declares anything else (an outer approximation, or no tag at all).
 
+Every hook a backend may provide (docs/plugins.md, sections 1 and 3, says the same):
+
+- the operators of eq. (13) and eq. (14), each with its tag: ``from_box``, ``difference`` (tag
+  "pontryagin_difference"; it returns a ``StepDifference``, whose ``empty``, all False by
+  default, is the batched emptiness test of Algorithm 1), ``affine_map``, ``minkowski_sum``,
+  ``intersect_box``, ``reduce``;
+- the fused operator ``candidate`` (tag "candidate", declared only by a backend that overrides
+  it): all of eq. (13) for one candidate of Algorithm 1; the default is the composition of
+  the operators above;
+- ``size`` (size~ of Algorithm 1) and the class flags ``refines_final`` and
+  ``exact_inscribed``;
+- geometry and reporting: ``contains``, ``interval_hull``, ``inscribed_radius``,
+  ``complexity``, ``project``, ``sample``, ``to_arrays`` / ``from_arrays``, and the defaults
+  ``support``, ``exact_inscribed_radius``, ``volume``, ``center``;
+- the controller of eq. (15): ``linear_encoding`` (polyhedral sets) or ``step_solver``.
+
 Sets are immutable values; a backend is the policy object that owns the approximation
-parameters (epsilon of eq. 12, the order o, the size function, ...).
+parameters (epsilon of eq. (12), the order o, the size function, ...). Work shared between
+the candidates of one step lives in the ``StepDifference`` (made once per step) and is used by
+``candidate``; never in a set value.
 """
 
 from __future__ import annotations
@@ -19,7 +37,8 @@ from __future__ import annotations
 import abc
 import enum
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Generic, Mapping, NamedTuple, Protocol, TypeVar
+from typing import (Any, Callable, ClassVar, Collection, Generic, Mapping, NamedTuple, Protocol, TypeVar,
+                    runtime_checkable)
 
 import numpy as np
 
@@ -36,7 +55,9 @@ class Tag(str, enum.Enum):
 
 
 #: The operators of the recursion and the tags each may carry (the table in section 1 of
-#: docs/plugins.md).
+#: docs/plugins.md). The tag of "candidate" is relative to the composition of the other
+#: operators (which their own tags relate to the exact result): exact = the same set as the
+#: composition, inner = a subset of it.
 ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
     "from_box": frozenset({Tag.EXACT}),
     "pontryagin_difference": frozenset({Tag.EXACT, Tag.INNER}),
@@ -44,9 +65,14 @@ ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
     "minkowski_sum": frozenset({Tag.EXACT, Tag.INNER}),
     "intersect_box": frozenset({Tag.EXACT, Tag.INNER}),
     "reduce": frozenset({Tag.EXACT, Tag.INNER}),
+    "candidate": frozenset({Tag.EXACT, Tag.INNER}),
 }
+#: Tag keys a backend declares only if it overrides the ``SetBackend`` method of that name
+#: (the default is a composition of tagged operators).
+OPTIONAL_TAGS: frozenset[str] = frozenset({"candidate"})
 
 S = TypeVar("S")
+S_co = TypeVar("S_co", covariant=True)
 
 #: ``exact_inscribed_radius`` by LP only up to this dimension (2^(n-1) vertex groups).
 EXACT_INSCRIBED_MAX_DIM = 4
@@ -106,12 +132,64 @@ class StepSolver(Protocol):
     def solve_scaled(self, y: np.ndarray, M: np.ndarray, s_max: float) -> StepSolution | None: ...
 
 
+@runtime_checkable
+class StepDifference(Protocol[S_co]):
+    """Phi = S minus [[-w_bar, w_bar]] of eq. (13) for one minuend S = Lambda_{k+1}, as a map
+    of w_bar: what ``SetBackend.difference(S)`` returns, once per step of the recursion.
+
+    Everything that depends only on S (a pseudo-inverse, LP models shared by the candidates of
+    Algorithm 1) is computed by ``difference`` or kept here, never in a set value. A class that
+    subclasses this protocol inherits the default ``empty``; a plain callable of
+    ``(w_bar, final=False)`` is accepted too (``as_step_difference``).
+    """
+
+    def __call__(self, w_bar: np.ndarray, *, final: bool = False) -> S_co | None:
+        """S minus [[-w_bar, w_bar]] for w_bar (n,), or None if it is empty. ``final``: the
+        candidate Algorithm 1 chose, evaluated once more (``SetBackend.refines_final``)."""
+        ...
+
+    def empty(self, w_bars: np.ndarray) -> np.ndarray:
+        """(K, n) -> (K,) bool: True where the call would return None, exactly (Algorithm 1
+        skips the leading empty candidates without building them: their size is 0 either way).
+        The default says False everywhere (no batched test: every candidate is built)."""
+        return np.zeros(len(w_bars), dtype=bool)
+
+
+class CallableDifference(StepDifference[S_co]):
+    """A ``StepDifference`` made of functions: ``call(w_bar, final=...)`` and, optionally,
+    the batched ``empty(w_bars)`` (else the protocol's default)."""
+
+    __slots__ = ("_call", "_empty")
+
+    def __init__(self, call: Callable[..., S_co | None],
+                 empty: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self._call = call
+        self._empty = empty
+
+    def __call__(self, w_bar: np.ndarray, *, final: bool = False) -> S_co | None:
+        return self._call(w_bar, final=final)
+
+    def empty(self, w_bars: np.ndarray) -> np.ndarray:
+        if self._empty is None:
+            return super().empty(w_bars)
+        return self._empty(w_bars)
+
+
+def as_step_difference(difference: StepDifference[S] | Callable[..., S | None]) -> StepDifference[S]:
+    """What ``SetBackend.difference`` returned, as a ``StepDifference``: itself if it has the
+    protocol's methods, else (a plain callable of w_bar) a ``CallableDifference`` with the
+    default ``empty``."""
+    if isinstance(difference, StepDifference):
+        return difference
+    return CallableDifference(difference)
+
+
 class SetBackend(abc.ABC, Generic[S]):
     """Base class of set backends. Subclasses set ``name``, ``tags`` and ``options`` and
     implement the abstract methods; ``setreps.testing.check_backend`` is their conformance kit.
 
     ``options`` maps each option name to its default; the constructor accepts exactly those.
-    Options named in ``SHARED_OPTIONS`` (epsilon of eq. 12, the order o) may come from a study
+    Options named in ``SHARED_OPTIONS`` (epsilon of eq. (12), the order o) may come from a study
     file's ``[backward]`` table and are passed only to backends that declare them.
     """
 
@@ -134,22 +212,22 @@ class SetBackend(abc.ABC, Generic[S]):
                 f"known: {sorted(self.options)}")
         self.params: dict[str, Any] = {**self.options, **options}
 
-    # -- the operators of the recursion (eq. 13) -------------------------------------------------
+    # -- the operators of the recursion (eq. (13)) -----------------------------------------------
     @abc.abstractmethod
     def from_box(self, box: Box) -> S:
         """Lambda_N = T_x,N (exact)."""
 
     @abc.abstractmethod
-    def difference(self, minuend: S) -> Callable[..., S | None]:
+    def difference(self, minuend: S) -> StepDifference[S]:
         """The map ``w_bar -> minuend minus [[-w_bar, w_bar]]`` ("pontryagin_difference").
 
         Called once per step on Lambda_{k+1}; everything that depends only on it (e.g. a
-        pseudo-inverse) is computed here, not per candidate. The returned callable takes
-        ``w_bar`` (n,) and a keyword ``final`` and returns the set, or None if it is empty.
-        It may also offer ``empty(w_bars)``, a batched test ((K, n) -> (K,) bool, True where
-        the call would return None); Algorithm 1 then skips the leading empty candidates
-        without building them (their size is 0 either way), so it must agree with the call
-        exactly (``check_backend`` compares them on w_bars from small to wider than the set).
+        pseudo-inverse) is computed here, not per candidate. The returned ``StepDifference``
+        takes ``w_bar`` (n,) and a keyword ``final`` and returns the set, or None if it is
+        empty; its ``empty(w_bars)`` is the batched test of Algorithm 1, True exactly where the
+        call returns None (``check_backend`` compares them on w_bars from small to wider than
+        the set). ``CallableDifference`` makes one of functions; a plain callable is taken as
+        one without a batched test (``as_step_difference``).
         """
 
     @abc.abstractmethod
@@ -158,11 +236,40 @@ class SetBackend(abc.ABC, Generic[S]):
 
     @abc.abstractmethod
     def minkowski_sum(self, s: S, center: np.ndarray, generators: np.ndarray) -> S:
-        """s + <center, generators> (a zonotope; here the input term of eq. 13)."""
+        """s + <center, generators> (a zonotope; here the input term of eq. (13))."""
 
     @abc.abstractmethod
     def intersect_box(self, s: S, box: Box, *, final: bool = False) -> S | None:
-        """s intersected with a box centred at s's centre (eq. 12 for zonotopes); None if empty."""
+        """s intersected with a box centred at s's centre (eq. (12) for zonotopes); None if empty."""
+
+    def candidate(self, difference: StepDifference[S], w_bar: np.ndarray, A_inv: np.ndarray, t: np.ndarray,
+                  input_generators: np.ndarray, box: Box, *, final: bool = False) -> tuple[S, S] | tuple[None, None]:
+        """All of eq. (13) for one candidate (T_x, T_u) of Algorithm 1 ("candidate"):
+
+            Phi = S minus W(T_x, T_u) = difference(w_bar, final=final),
+            R_k = (A_k^{-1} Phi + t + <0, input_generators>) intersect T_x,
+
+        with ``difference`` this step's ``as_step_difference(self.difference(S))``,
+        ``A_inv`` = A_k^{-1}, t = -A_k^{-1}(c_k + B_k u~_k), ``input_generators`` =
+        A_k^{-1} B_k diag(r_u) (so A_k^{-1} Psi = t + <0, input_generators>) and ``box`` = T_x.
+        Returns (R_k, Phi), or (None, None) if a stage is empty. Phi must be the set
+        ``difference(w_bar, final=final)`` returns (the controller of eq. (15) recomputes its
+        target that way).
+
+        The default is the composition of ``affine_map``, ``minkowski_sum`` and
+        ``intersect_box``. A backend overrides it to share work between the stages and between
+        the candidates of a step (keeping that state in its ``StepDifference``, never in a set
+        value), and then declares the tag "candidate": exact if the result is the composition's
+        set, inner if it is a subset of it (``check_backend`` compares the two).
+        """
+        phi = difference(w_bar, final=final)
+        if phi is None:
+            return None, None
+        pre = self.minkowski_sum(self.affine_map(phi, A_inv, t), np.zeros(len(t)), input_generators)
+        rset = self.intersect_box(pre, box, final=final)
+        if rset is None:
+            return None, None
+        return rset, phi
 
     @abc.abstractmethod
     def reduce(self, s: S) -> S:
@@ -244,7 +351,7 @@ class SetBackend(abc.ABC, Generic[S]):
         """A point of s about which it is symmetric (the nominal state in the recursion)."""
         return self.interval_hull(s).center
 
-    # -- the controller (eq. 15) --------------------------------------------------------------
+    # -- the controller (eq. (15)) ------------------------------------------------------------
     def linear_encoding(self, s: S) -> LinearEncoding:
         """Linear constraints for the controller LP (polyhedral backends)."""
         raise ContractError(f"backend {self.name!r} has no linear encoding; override step_solver")
@@ -265,13 +372,24 @@ class SetBackend(abc.ABC, Generic[S]):
                 "tags": {op: Tag(t).value for op, t in self.tags.items()}, "params": self.params}
 
 
-def check_tags(name: str, tags: object) -> None:
-    """Refuse declared tags that are missing or not allowed for the recursion (exact or inner)."""
+def overridden_operators(backend: SetBackend | type[SetBackend]) -> frozenset[str]:
+    """The keys of ``OPTIONAL_TAGS`` whose method the backend (or class) overrides."""
+    cls = backend if isinstance(backend, type) else type(backend)
+    return frozenset(op for op in OPTIONAL_TAGS if getattr(cls, op) is not getattr(SetBackend, op))
+
+
+def check_tags(name: str, tags: object, overridden: Collection[str] = ()) -> None:
+    """Refuse declared tags that are missing or not allowed for the recursion (exact or inner).
+    A key of ``OPTIONAL_TAGS`` is required only if it is in ``overridden``; if declared, its tag
+    must be allowed all the same."""
     if not isinstance(tags, Mapping):
         raise ContractError(f"backend {name!r} declares no operator tags")
     for op, allowed in ALLOWED_TAGS.items():
         if op not in tags:
-            raise ContractError(f"backend {name!r} declares no tag for {op!r}")
+            if op in OPTIONAL_TAGS and op not in overridden:
+                continue
+            what = "overrides the fused operator but declares" if op in OPTIONAL_TAGS else "declares"
+            raise ContractError(f"backend {name!r} {what} no tag for {op!r}")
         try:
             tag = Tag(tags[op])
         except ValueError:
@@ -283,8 +401,10 @@ def check_tags(name: str, tags: object) -> None:
 
 
 def check_contract(backend: object) -> SetBackend:
-    """Refuse a backend whose declared tags are missing or not allowed (exact or inner)."""
+    """Refuse a backend whose declared tags are missing or not allowed (exact or inner),
+    including the tag of a fused operator it overrides (``overridden_operators``)."""
     if not isinstance(backend, SetBackend):
         raise ContractError(f"{backend!r} is not a setreps.backend.SetBackend")
-    check_tags(getattr(backend, "name", repr(backend)), getattr(backend, "tags", None))
+    check_tags(getattr(backend, "name", repr(backend)), getattr(backend, "tags", None),
+               overridden_operators(backend))
     return backend

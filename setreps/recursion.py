@@ -2,12 +2,16 @@
 
     Lambda_N = T_x,N,
     (T_x,k, T_u,k) = OptimizedBoxes_k(T_x,k, T_u,k, Lambda_{k+1}),
-    Lambda_k = OrderReduction(R_k(T_x,k, T_u,k, Lambda_{k+1}), o),                 (eq. 14)
+    Lambda_k = OrderReduction(R_k(T_x,k, T_u,k, Lambda_{k+1}), o),                 eq. (14)
 
 with the one-step operator of eq. (13),
 
     R_k(T_x, T_u, S) = (A_k^{-1}(Phi + Psi)) intersect T_x,
     Phi = S minus W(T_x, T_u),   Psi = -(c_k + B_k T_u).
+
+Each candidate of Algorithm 1 is one call of the backend's fused operator ``candidate`` (by
+default the composition of its difference, affine map, sum and intersection), with the
+backend's ``StepDifference`` of Lambda_{k+1} made once per step.
 
 Only the backend contract is used; every operator is exact or inner (``check_contract``), so
 every Lambda_k is a subset of the exact backward reachable set of eq. (9) through the chosen
@@ -25,7 +29,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .backend import SetBackend, check_contract
+from .backend import SetBackend, StepDifference, as_step_difference, check_contract
 from .boxes import Box
 from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
 from .problem import TrackingProblem
@@ -127,7 +131,7 @@ class ControllerTargets(SequenceABC):
 @dataclass
 class BackwardResult:
     """Lambda_0..Lambda_N, with per-step records; ``phi[k]`` = Lambda_{k+1} minus W(T_x,k, T_u,k)
-    (the target set of the controller of eq. 15: ``ControllerTargets``, or a list)."""
+    (the target set of the controller of eq. (15): ``ControllerTargets``, or a list)."""
 
     backend: SetBackend
     problem: TrackingProblem
@@ -161,25 +165,21 @@ class BackwardResult:
         return Box.from_center_radius(self.problem.traj.u[k], self.steps[k].ru, name=f"T_u,{k}")
 
 
-def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference, rx: np.ndarray,
-             ru: np.ndarray, w_bar: np.ndarray, *, final: bool = False):
-    """R_k(T_x, T_u, Lambda_{k+1}) of eq. (13) with ``difference`` = backend.difference(Lambda_{k+1}).
+def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference: StepDifference[Any],
+             rx: np.ndarray, ru: np.ndarray, w_bar: np.ndarray, *, final: bool = False) -> tuple[Any, Any]:
+    """R_k(T_x, T_u, Lambda_{k+1}) of eq. (13) for T_x = x~_k + [[-rx, rx]] and
+    T_u = u~_k + [[-ru, ru]], by the backend's fused operator ``candidate``, with
+    ``difference`` = backend.difference(Lambda_{k+1}) and w_bar the radius of W(T_x, T_u).
 
     Returns (R_k, Phi), or (None, None) if a stage is empty.
     """
-    lin, traj = problem.lin, problem.traj
-    phi = difference(w_bar, final=final)
-    if phi is None:
-        return None, None
-    A_inv, t, a_inv_b = lin.preimage(k)
-    pre = backend.affine_map(phi, A_inv, t)
-    pre = backend.minkowski_sum(pre, np.zeros(problem.system.n), a_inv_b * ru)
-    box = Box._of(traj.x[k] - rx, traj.x[k] + rx)
-    return backend.intersect_box(pre, box, final=final), phi
+    A_inv, t, a_inv_b = problem.lin.preimage(k)
+    x = problem.traj.x[k]
+    return backend.candidate(difference, w_bar, A_inv, t, a_inv_b * ru, Box._of(x - rx, x + rx), final=final)
 
 
 class CandidateErrorBoxes:
-    """w_bar = w + e(T_x, T_u) (eq. 8, Lemma 5) of the candidate boxes of Algorithm 1.
+    """w_bar = w + e(T_x, T_u) (eq. (8), Lemma 5) of the candidate boxes of Algorithm 1.
 
     The candidates of a step do not depend on Lambda_{k+1} (they are delta_sc^i times the tube
     radii), so the first ``block`` candidates of many steps (k, k-1, ..., as the recursion goes)
@@ -231,17 +231,14 @@ class CandidateErrorBoxes:
         self._rows.pop(k, None)
 
 
-def _leading_empty(errors: CandidateErrorBoxes, k: int, difference, count: int) -> int:
-    """i0: the number of leading candidates (of ``count``) whose difference is empty (0 if the
-    backend offers no batched ``empty`` test). Under the running maximum they would all be
-    accepted with size 0, so skipping them does not change Algorithm 1's choice."""
-    empty = getattr(difference, "empty", None)
-    if empty is None:
-        return 0
+def _leading_empty(errors: CandidateErrorBoxes, k: int, difference: StepDifference[Any], count: int) -> int:
+    """i0: the number of leading candidates (of ``count``) whose difference is empty by the
+    batched ``difference.empty`` (0 under its default). Under the running maximum they would
+    all be accepted with size 0, so skipping them does not change Algorithm 1's choice."""
     lo = 0
     while lo < count:
         w_bar = errors.rows(k, lo + errors.block)[lo:lo + errors.block]
-        flags = empty(w_bar)
+        flags = difference.empty(w_bar)
         if not flags.all():
             return lo + int(np.argmin(flags))
         lo += len(w_bar)
@@ -257,7 +254,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     the authors' follow-up code). Candidates whose set is empty have size 0 and scaling goes
     on. Error boxes of the candidates come from ``errors`` (batched interval evaluations,
     shared across steps by ``backward_recursion``); backend.difference(Lambda_{k+1}) is
-    prepared once for all candidates.
+    prepared once for all candidates, and each candidate is one call of the fused operator
+    ``backend.candidate`` (``one_step``).
 
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
     whether R_k and Phi come from the final refinement).
@@ -266,7 +264,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     if errors is None:
         errors = CandidateErrorBoxes(problem, factors, steps=1)
     count = len(factors)
-    difference = backend.difference(lambda_next)
+    difference = as_step_difference(backend.difference(lambda_next))
     best = (-1, None, None, None, None)
     m = -np.inf
     evaluated = 0

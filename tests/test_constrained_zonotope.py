@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
+from setreps_backends import constrained_zonotope as cz_module
 from setreps_backends import cz_reduction as czr
 from setreps_backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
 from setreps.boxes import Box
@@ -494,10 +495,15 @@ def test_options_are_validated():
         ConstrainedZonotopeBackend(order=30)
 
 
-def test_step_pipeline_matches_the_generic_path(rng):
-    """difference -> affine map -> sum -> intersect_box through the per-step warm-started hull
-    models gives the same set and hull as the one-off path on the explicit arrays."""
+def test_fused_candidate_matches_the_composition(rng, monkeypatch):
+    """eq. (13) by the fused ``candidate`` (the step's warm-started hull models, built once and
+    shared by the candidates) gives the same set and hull as the composition (difference,
+    affine map, sum, then intersect_box with a model built for each candidate set), on
+    candidates shrinking as Algorithm 1's do; and no set of the step keeps per-step state."""
+    built = []
+    monkeypatch.setattr(cz_module, "_HullModels", _counting(cz_module._HullModels, built))
     be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
+    steps = 0
     for rng_i, cz in cases(30, 30, centered=True):
         if cz.dim != 3:
             continue
@@ -506,18 +512,35 @@ def test_step_pipeline_matches_the_generic_path(rng):
         t = -M @ cz.c + rng_i.normal(size=3)
         x = M @ cz.c + t
         Gu = rng_i.normal(size=(3, 2)) * 0.1
+        shared_before = len(built)
         for scale in (1.0, 0.7, 0.49):
             w = 0.2 * scale * cz.inscribed_radius() * np.ones(3)
-            phi = diff(w)
-            pre = be.minkowski_sum(be.affine_map(phi, M, t), np.zeros(3), Gu * scale)
-            plain = ConstrainedZonotope(pre.c, pre.G, pre.A, pre.b)
-            hull = plain.interval_hull()
+            pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(3), Gu * scale)
+            hull = ConstrainedZonotope(pre.c, pre.G, pre.A, pre.b).interval_hull()
             box = Box(x - 0.8 * hull.radius, x + 0.8 * hull.radius)
-            fast, slow = be.intersect_box(pre, box), be.intersect_box(plain, box)
+            fast, phi = be.candidate(diff, w, M, t, Gu * scale, box)
+            slow = be.intersect_box(pre, box)
             assert fast.num_constraints == slow.num_constraints
             np.testing.assert_allclose(fast.A, slow.A)
             assert np.isclose(be.size(fast), be.size(slow), rtol=1e-6)
             np.testing.assert_allclose(fast.interval_hull().radius, slow.interval_hull().radius, rtol=1e-6)
+            np.testing.assert_array_equal(phi.G, diff(w).G)  # Phi is the difference's set
+            for out in (fast, phi):
+                assert set(out._cache) <= {"hull", "gamma0", "hull_estimate"}
+        # the composition built a model per candidate, the fused operator one for the step
+        assert len(built) - shared_before == 3 + 1
+        steps += 1
+    assert steps > 5
+
+
+def _counting(cls, built: list):
+    """``cls`` with each construction recorded in ``built``."""
+    class Counted(cls):
+        def __init__(self, *args, **kwargs):
+            built.append(self)
+            super().__init__(*args, **kwargs)
+
+    return Counted
 
 
 @pytest.mark.parametrize("objective", ["inf", "tracking", "interior"])
