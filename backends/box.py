@@ -2,7 +2,8 @@
 
 Lambda_k is a hyper-rectangle x~_k + [[-r, r]]. One step of eq. (13):
 
-- difference by [[-w_bar, w_bar]]: exact (radius r - w_bar);
+- difference by [[-w_bar, w_bar]]: exact (radius r - w_bar; empty where some w_bar_i > r_i, which
+  the batched ``empty`` of the ``StepDifference`` tests for many candidates at once);
 - A_k^{-1}(.): exact, but the image of a box is a parallelotope, so ``affine_map`` returns an
   ``AffineBox`` (M, t, box) that stands for {M x + t : x in box};
 - Minkowski sum of that parallelotope and the input zonotope: INNER, the box
@@ -20,11 +21,11 @@ It is also what a plugin author copies: see ``docs/plugins.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from typing import Mapping
 
 import numpy as np
 
-from setreps.backend import LinearEncoding, SetBackend, Tag
+from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
 
@@ -75,14 +76,14 @@ class BoxBackend(SetBackend[Box]):
     def from_box(self, box: Box) -> Box:
         return box
 
-    def difference(self, minuend: Box) -> Callable[..., Box | None]:
+    def difference(self, minuend: Box) -> StepDifference[Box]:
         c, r = minuend.center, minuend.radius
 
         def exact(w_bar: np.ndarray, final: bool = False) -> Box | None:
             rr = r - w_bar
             return None if (rr < 0).any() else Box(c - rr, c + rr)
 
-        return exact
+        return CallableDifference(exact, empty=lambda w_bars: (np.asarray(w_bars) > r).any(axis=1))
 
     def affine_map(self, s: Box | AffineBox, M: np.ndarray, t: np.ndarray) -> AffineBox:
         if isinstance(s, AffineBox):

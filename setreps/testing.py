@@ -1,4 +1,4 @@
-"""The conformance kit for set backends: ``check_backend(backend)``.
+"""The conformance kit for set backends: ``check_backend(backend)``, and its checks one by one.
 
 A plugin author runs it in their own tests, the way scikit-learn's ``check_estimator`` serves
 third-party estimators::
@@ -7,11 +7,22 @@ third-party estimators::
     def test_my_backend():
         check_backend(MyBackend())
 
+``check_backend`` runs every check and raises one AssertionError listing each check that
+failed. ``backend_checks(backend)`` yields the checks as (name, run) pairs, and the pytest
+decorator ``parametrize_with_checks([MyBackend()])`` makes one test per check (as
+scikit-learn's ``parametrize_with_checks``), so that pytest reports each failing check on its
+own::
+
+    from setreps.testing import parametrize_with_checks
+    @parametrize_with_checks([MyBackend()])
+    def test_my_backend(check):
+        check()
+
 It checks the contract (declared tags, shapes), soundness of every inner operator and
 exactness of every exact one on random cases (drawn by hypothesis with a fixed seed, so runs
 are reproducible), the controller constraints and serialization round trips. Every built-in
-backend passes it in the test suite. A failure raises ``AssertionError`` naming the check,
-the dimension and the case seed.
+backend passes it in the test suite. A failure names the check, the dimension and the case
+seed.
 
 Checks use only the public contract: ``sample`` (points of a set), ``contains`` and
 ``support`` (exact), so they hold the operators to their declared tags:
@@ -25,8 +36,9 @@ factor 1 + ``OUTSIDE_STEP`` about the centre is certified outside (its l^T x exc
 must be refused, the point stepped inward by the same factor must be accepted, and where the
 backend has a ``linear_encoding`` its answers agree with the exact membership LP
 (``setreps.geometry.gauge``) away from the boundary. The claims ``exact_inscribed_radius``,
-``volume`` and ``size`` and the batched ``empty(w_bars)`` hook of ``difference`` are checked
-against the same oracles.
+``volume`` and ``size`` and the batched ``empty(w_bars)`` of the ``StepDifference`` are checked
+against the same oracles, and a fused ``candidate`` operator (where the backend overrides it)
+against the composition of the backend's own operators, by its "candidate" tag.
 
 ``smoke_chain(backend)`` is a different test: the last steps of a real study (the built-in
 Dubins car by default) through Algorithm 1, reporting per step how much each operator of
@@ -38,11 +50,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
-from .backend import EXACT_INSCRIBED_MAX_DIM, LinearEncoding, SetBackend, Tag, check_contract
+from .backend import (
+    EXACT_INSCRIBED_MAX_DIM,
+    LinearEncoding,
+    SetBackend,
+    Tag,
+    as_step_difference,
+    check_contract,
+    overridden_operators,
+)
 from .boxes import Box
 from .errors import ContractError, EmptyBackwardSetError
 
@@ -362,9 +382,9 @@ def _check_contains(case: _Case) -> None:
 
 
 def _check_difference_empty(case: _Case) -> None:
-    """The batched ``empty(w_bars)`` hook of the difference callable, if offered, agrees with
-    the difference itself (True exactly where it returns None), on w_bars from small to wider
-    than the set; a difference by a box wider than the set must be empty."""
+    """The batched ``empty(w_bars)`` of the difference's ``StepDifference`` says True only
+    where the difference itself is None (Algorithm 1 skips those candidates unbuilt), on w_bars
+    from small to wider than the set; a difference by a box wider than the set must be empty."""
     be = case.be
     s = case.typical_set()
     c = be.center(s)
@@ -373,26 +393,97 @@ def _check_difference_empty(case: _Case) -> None:
     base = case.rng.uniform(0.3, 1.0, size=case.n)
     base /= base.max()
     w_bars = np.geomspace(1e-3, 1.5, 12)[:, None] * base * a
-    difference = be.difference(s)
+    difference = as_step_difference(be.difference(s))
     truth = np.array([difference(w) is None for w in w_bars])
     if not truth[-1]:
         raise case.fail("difference_empty", f"the difference by a box of radius {np.round(w_bars[-1], 6).tolist()}, "
                                             f"wider than the set (hull radius {np.round(a, 6).tolist()}), is not empty")
-    empty = getattr(difference, "empty", None)
-    if empty is None:
-        return
-    flags = np.asarray(empty(w_bars))
+    flags = np.asarray(difference.empty(w_bars))
     if flags.shape != (len(w_bars),) or flags.dtype != bool:
         raise case.fail("difference_empty", f"empty(w_bars) for w_bars of shape {w_bars.shape} must return a "
                                             f"({len(w_bars)},) bool array, got {flags.dtype} {flags.shape}")
-    wrong = np.flatnonzero(flags != truth)
+    wrong = np.flatnonzero(flags & ~truth)
     if wrong.size:
         i = int(wrong[0])
-        raise case.fail("difference_empty", f"empty(w_bars) says {bool(flags[i])} for w_bar = "
-                                            f"{np.round(w_bars[i], 6).tolist()}, but the difference "
-                                            f"{'is None' if truth[i] else 'is a set'} there (Algorithm 1 would "
-                                            "skip or keep the wrong candidates)")
+        raise case.fail("difference_empty", f"empty(w_bars) says True for w_bar = {np.round(w_bars[i], 6).tolist()}, "
+                                            "but the difference is a set there (Algorithm 1 would skip a non-empty "
+                                            "candidate)")
     case.report.count("difference_empty")
+
+
+#: Scalings of the first candidate's w_bar, input generators and box in ``_check_candidate``
+#: (the later candidates of Algorithm 1 are smaller boxes).
+CANDIDATE_SCALES = (1.0, 0.7, 0.49)
+
+
+def _check_candidate(case: _Case) -> None:
+    """The fused ``candidate`` of a backend that overrides it, against the composition of its
+    operators (the default ``SetBackend.candidate``), on candidates of one step as Algorithm 1
+    makes them: one ``StepDifference`` for all, and w_bar, the input generators and the box
+    shrinking from one to the next. Phi must be the difference's set; R_k must lie in the
+    composition's R_k (sampled points, by ``contains`` and, with a ``linear_encoding``, by the
+    exact membership LP; support functions), and equal it when the tag is exact."""
+    be = case.be
+    if "candidate" not in overridden_operators(be):
+        return
+    s = case.typical_set()
+    rho = be.inscribed_radius(s, be.center(s))
+    w0 = case.rng.uniform(0.05, 0.6, size=case.n) * rho
+    A_inv, t = case.invertible(), case.rng.normal(size=case.n)
+    G0 = 0.3 * case.rng.normal(size=(case.n, 2))
+    exact = Tag(be.tags["candidate"]) is Tag.EXACT
+    fused_difference = as_step_difference(be.difference(s))
+    composed_difference = as_step_difference(be.difference(s))
+    phi0 = composed_difference(w0)
+    if phi0 is None:
+        raise case.fail("candidate", f"the difference by a box of radius {w0} well inside an inscribed box of radius "
+                                     f"{rho} is empty")
+    pre0 = be.minkowski_sum(be.affine_map(phi0, A_inv, t), np.zeros(case.n), G0)
+    c = be.center(pre0)
+    hull = be.interval_hull(pre0)
+    r0 = np.maximum(hull.hi - c, c - hull.lo) * case.rng.uniform(0.4, 1.1, size=case.n)
+    for i, f in enumerate(CANDIDATE_SCALES):
+        box = Box(c - f * r0, c + f * r0)
+        args = (f * w0, A_inv, t, f * G0, box)
+        fused = be.candidate(fused_difference, *args)
+        composed = SetBackend.candidate(be, composed_difference, *args)
+        _compare_candidates(case, i, fused, composed, exact)
+    case.report.count("candidate")
+
+
+def _compare_candidates(case: _Case, i: int, fused: Any, composed: tuple[Any, Any], exact: bool) -> None:
+    """``_check_candidate`` for candidate i: (R_k, Phi) of the fused operator against the
+    composition's."""
+    from .geometry import gauge
+
+    be = case.be
+    if not (isinstance(fused, tuple) and len(fused) == 2) or (fused[0] is None) != (fused[1] is None):
+        raise case.fail("candidate", f"candidate {i}: must return (R_k, Phi) or (None, None), got {fused!r}")
+    (rset, phi), (rset_c, phi_c) = fused, composed
+    if rset_c is None:
+        if rset is not None:
+            raise case.fail("candidate", f"candidate {i}: a set where the composition's R_k is empty")
+        return
+    if rset is None:
+        if exact:
+            raise case.fail("candidate", f"candidate {i}: declared exact, but empty where the composition's R_k "
+                                         "is a set")
+        return
+    case.support_le("candidate", lambda l: be.support(phi, l), lambda l: be.support(phi_c, l),
+                    f"candidate {i}: Phi is the difference's set", equal=True)
+    pts = be.sample(rset, case.rng, 12)
+    case.points_in("candidate", rset_c, pts, f"candidate {i}: point of R_k in the composition's R_k")
+    enc = _encoding(be, rset_c)
+    if enc is not None:
+        worst = max(gauge(enc, p) for p in pts)
+        if worst > 1.0 + BOUNDARY_BAND:
+            raise case.fail("candidate", f"candidate {i}: a point of R_k has gauge {worst:.9g} > 1 in the "
+                                         "composition's R_k by the exact LP on linear_encoding")
+    case.support_le("candidate", lambda l: be.support(rset, l), lambda l: be.support(rset_c, l),
+                    f"candidate {i}: h_R <= h_R(composition)", equal=exact)
+    if exact:
+        case.points_in("candidate", rset, be.sample(rset_c, case.rng, 12),
+                       f"candidate {i}: point of the composition's R_k (declared exact)")
 
 
 def _shrunk(case: _Case, s: Any, lam: float) -> Any:
@@ -499,22 +590,27 @@ CHECKS: dict[str, Callable[[_Case], None]] = {
     "contains": _check_contains,
     "difference_empty": _check_difference_empty,
     "claims": _check_claims,
+    "candidate": _check_candidate,
 }
 
+#: A backend for the kit: an instance (shared by every check), or a factory of no arguments (a
+#: ``SetBackend`` class, a function) that builds a fresh instance for each check.
+BackendSpec = SetBackend | Callable[[], SetBackend]
 
-def check_backend(backend: SetBackend, *, dims: tuple[int, ...] = (2, 3), cases: int = 12,
-                  seed: int = 0, checks: tuple[str, ...] | None = None) -> CheckReport:
-    """Run the conformance checks on ``backend``; raise AssertionError on the first failure.
 
-    ``cases`` random cases per check and dimension, drawn by hypothesis with ``seed`` (the same
-    cases on every run). Returns which checks ran how often.
-    """
+def _instance(backend: BackendSpec) -> SetBackend:
+    """The instance ``backend`` stands for, refused with ContractError if its tags are not allowed."""
+    return check_contract(backend if isinstance(backend, SetBackend) else backend())
+
+
+def _run_cases(selected: dict[str, Callable[[_Case], None]], backend: SetBackend, dims: tuple[int, ...],
+               cases: int, seed: int, report: CheckReport) -> None:
+    """The ``selected`` checks on ``cases`` random cases per dimension of ``dims``, drawn by
+    hypothesis with ``seed`` (the same cases on every run: hypothesis derives its derandomized
+    draws from the source of ``run``, so editing ``run`` changes every case)."""
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
 
-    backend = check_contract(backend)
-    report = CheckReport(backend.name)
-    selected = {k: v for k, v in CHECKS.items() if checks is None or k in checks}
     for n in dims:
         @settings(max_examples=cases, derandomize=True, database=None, deadline=None,
                   suppress_health_check=list(HealthCheck), phases=(Phase.generate,))
@@ -524,7 +620,87 @@ def check_backend(backend: SetBackend, *, dims: tuple[int, ...] = (2, 3), cases:
                 check(_Case(backend, n, (seed * 1_000_003 + case_seed) % 2**32, report))
 
         run()
+
+
+def backend_checks(backend: BackendSpec, *, dims: tuple[int, ...] = (2, 3), cases: int = 12, seed: int = 0,
+                   checks: tuple[str, ...] | None = None,
+                   report: CheckReport | None = None) -> Iterator[tuple[str, Callable[[], None]]]:
+    """The checks of ``check_backend``, one at a time: (name, run) for each name of ``CHECKS``
+    (those in ``checks`` only, if given), where ``run()`` runs that check on ``cases`` random
+    cases per dimension and raises AssertionError naming the check, the dimension and the case
+    seed at its first failure (ContractError if the backend's tags are not allowed). Nothing
+    runs until ``run`` is called. ``report`` (if given) counts what ran."""
+    if checks is not None and set(checks) - set(CHECKS):
+        raise ValueError(f"unknown check(s) {sorted(set(checks) - set(CHECKS))}; known: {list(CHECKS)}")
+    for name, check in CHECKS.items():
+        if checks is None or name in checks:
+            yield name, _bound_check(name, check, backend, dims, cases, seed, report)
+
+
+def _bound_check(name: str, check: Callable[[_Case], None], backend: BackendSpec, dims: tuple[int, ...],
+                 cases: int, seed: int, report: CheckReport | None) -> Callable[[], None]:
+    """The check ``name`` on the instance ``backend`` stands for, as a function of no arguments."""
+    def run() -> None:
+        be = _instance(backend)
+        _run_cases({name: check}, be, dims, cases, seed, report if report is not None else CheckReport(be.name))
+
+    run.__name__ = run.__qualname__ = f"check_{name}"
+    return run
+
+
+def _describe(exc: BaseException) -> str:
+    """An exception as report lines: an AssertionError of the kit by its message, anything else
+    with its type; an exception group by its members."""
+    if isinstance(exc, BaseExceptionGroup):
+        return "\n".join(_describe(e) for e in exc.exceptions)
+    return str(exc) if isinstance(exc, AssertionError) else f"{type(exc).__name__}: {exc}"
+
+
+def check_backend(backend: BackendSpec, *, dims: tuple[int, ...] = (2, 3), cases: int = 12,
+                  seed: int = 0, checks: tuple[str, ...] | None = None) -> CheckReport:
+    """Run every conformance check on ``backend`` (``backend_checks``) and return which checks
+    ran how often; if any failed, raise one AssertionError listing every failed check (each
+    with its first failure: the check, the dimension and the case seed), chained to the first.
+
+    ``cases`` random cases per check and dimension, drawn by hypothesis with ``seed`` (the same
+    cases on every run). A backend whose tags are not allowed is refused with ContractError
+    before any check runs.
+    """
+    be = _instance(backend)
+    report = CheckReport(be.name)
+    failures: list[tuple[str, Exception]] = []
+    ran = 0
+    for name, run in backend_checks(backend, dims=dims, cases=cases, seed=seed, checks=checks, report=report):
+        ran += 1
+        try:
+            run()
+        except Exception as exc:  # every failing check is reported, not only the first
+            failures.append((name, exc))
+    if failures:
+        lines = [f"check_backend({be.name!r}): {len(failures)} of {ran} checks failed "
+                 f"({', '.join(name for name, _ in failures)}):"]
+        lines += [f"- {name}: " + _describe(exc).replace("\n", "\n  ") for name, exc in failures]
+        raise AssertionError("\n".join(lines)) from failures[0][1]
     return report
+
+
+def parametrize_with_checks(backends: "list[BackendSpec] | tuple[BackendSpec, ...]", **options: Any) -> Any:
+    """A pytest decorator (as scikit-learn's ``parametrize_with_checks``): the decorated test,
+    whose one argument is ``check``, runs once per backend and check of ``backend_checks``
+    (``options``: its keywords), with ids ``BACKEND-CHECK``, so that pytest reports each failing
+    check on its own::
+
+        @parametrize_with_checks([MyBackend()])
+        def test_my_backend(check):
+            check()
+    """
+    import pytest
+
+    params = []
+    for backend in backends:
+        name = (backend if isinstance(backend, SetBackend) else backend()).name
+        params += [pytest.param(run, id=f"{name}-{check}") for check, run in backend_checks(backend, **options)]
+    return pytest.mark.parametrize("check", params)
 
 
 #: The stages of eq. (13) in ``smoke_chain``'s ratios. ``affine_map`` is exact and its value
@@ -573,8 +749,8 @@ class SmokeReport:
 
 def _stage_ratios(be: SetBackend, problem: "TrackingProblem", k: int, lambda_next: Any, w_bar: np.ndarray,
                   rx: np.ndarray, ru: np.ndarray, final: bool) -> tuple[dict[str, float], Any]:
-    """The stages of eq. (13) (as ``setreps.recursion.one_step``, then the reduction), with
-    size after / size before of each; stops at the first empty stage (ratio 0). Returns the
+    """The stages of eq. (13) (the composition that is ``SetBackend.candidate``'s default,
+    then the reduction), with size after / size before of each; stops at the first empty stage (ratio 0). Returns the
     ratios and Lambda_k (None if a stage was empty)."""
     ratios: dict[str, float] = {}
     before = be.size(lambda_next)

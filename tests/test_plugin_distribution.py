@@ -7,14 +7,14 @@ the venv: its package is copied into a temporary folder with a ``*.dist-info`` w
 ``entry_points.txt`` is generated from the page's ``pyproject.toml``, and that folder goes on
 ``sys.path`` (in process) or ``PYTHONPATH`` (subprocesses). Then ``setreps backends`` lists
 it with its tags, ``setreps run --backend lean_zonotope`` uses it, the page's Python snippets
-run as written, it passes ``check_backend``, and a plugin declaring an OUTER tag is refused
-by ``setreps run`` with a ContractError. Every code block of the page is exercised here: the
-excerpts of backends/box.py are checked to be that file's code.
+run as written, its own tests (one per check of the conformance kit) pass under pytest, and a
+plugin declaring an OUTER tag is refused by ``setreps run`` with a ContractError. Every code
+block of the page is exercised here: the excerpts of backends/box.py are checked to be that
+file's code.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -117,10 +117,17 @@ class Plugin:
 
     def setreps(self, args: list[str]) -> subprocess.CompletedProcess:
         """``setreps ARGS`` in a subprocess that sees the plugin through PYTHONPATH."""
+        return self._python(["-m", "setreps.cli", *args])
+
+    def pytest(self, path: Path) -> subprocess.CompletedProcess:
+        """``pytest -v PATH`` in a subprocess that sees the plugin through PYTHONPATH."""
+        return self._python(["-m", "pytest", "-v", "-p", "no:cacheprovider", str(path)])
+
+    def _python(self, args: list[str]) -> subprocess.CompletedProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(self.site), *filter(None, [env.get("PYTHONPATH")])])
-        return subprocess.run([sys.executable, "-m", "setreps.cli", *args], capture_output=True,
-                              text=True, cwd=self.tmp, env=env, timeout=SUBPROCESS_TIMEOUT)
+        return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=self.tmp, env=env,
+                              timeout=SUBPROCESS_TIMEOUT)
 
 
 @pytest.fixture(scope="module")
@@ -225,12 +232,16 @@ def test_the_pages_python_runs_as_written(in_process, cli_run):
 
 
 @needs_external
-def test_the_plugin_passes_check_backend(in_process):
-    path = in_process.dist / "tests" / "test_conformance.py"
-    spec = importlib.util.spec_from_file_location("plugin_conformance", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    module.test_lean_zonotope_conforms()
+def test_the_plugins_own_tests_pass_one_per_check(plugin):
+    """The page's tests/test_conformance.py, run by pytest as the plugin's author runs it: one
+    test per check of the kit (``parametrize_with_checks``), and the smoke chain."""
+    from setreps.testing import CHECKS
+
+    done = plugin.pytest(plugin.dist / "tests" / "test_conformance.py")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"{len(CHECKS) + 1} passed" in done.stdout
+    for check in CHECKS:
+        assert f"test_lean_zonotope_conforms[lean_zonotope-{check}] PASSED" in done.stdout
 
 
 @needs_external
