@@ -7,6 +7,7 @@ import pytest
 import numpy as np
 
 from setreps_backends.box import BoxBackend
+from setreps.backend import CallableDifference
 from setreps.boxes import Box
 from setreps.registry import describe_all, get_backend
 from setreps.testing import check_backend, smoke_chain
@@ -79,18 +80,13 @@ class _BarelyWideContains(BoxBackend):
 
 
 class _WrongEmptyHook(BoxBackend):
-    """difference offers an empty(w_bars) hook that calls a candidate empty at half the radius."""
+    """difference's batched empty(w_bars) calls a candidate empty at half the radius."""
 
     name = "wrong_empty_hook"
 
     def difference(self, minuend):
-        exact = super().difference(minuend)
-
-        def difference(w_bar, final=False):
-            return exact(w_bar, final=final)
-
-        difference.empty = lambda w_bars: (np.asarray(w_bars) > 0.5 * minuend.radius).any(axis=1)
-        return difference
+        return CallableDifference(super().difference(minuend),
+                                  lambda w_bars: (np.asarray(w_bars) > 0.5 * minuend.radius).any(axis=1))
 
 
 class _InscribedScaled(BoxBackend):
