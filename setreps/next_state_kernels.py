@@ -6,11 +6,11 @@ The arguments are grouped as tuples (one compiled signature for every caller):
 - ``lp`` = (c, A, rl, ru, lb, ub): the controller LP as ``HighsModel.dense_lp`` gives it;
 - ``rows`` = (M, y, center, scale): the next state x+ = y + M u and the target's
   coordinates x = center + diag(scale) z (``setreps.controller_rows.TargetFrame``);
-- ``memory`` = (keys, statuses, inverses, ages, blocks, count, slot, slack): the stored
-  optimal bases (``NextStateLP``): per row i the scaled state ``keys[i]``, the basis
-  ``statuses[i]``, its B^{-1} ``inverses[i]`` (``ages[i]`` product-form updates old; < 0:
-  none) and the block A[:n, :m] it belongs to ``blocks[i]``; ``count`` rows are in use,
-  ``slot`` is the row the next one goes to, ``slack`` the slack basis (empty: none).
+- ``memory`` = (keys, statuses, inverses, ages, blocks, slack): the stored optimal bases
+  (``NextStateLP``): per row i the scaled state ``keys[i]``, the basis ``statuses[i]``, its
+  B^{-1} ``inverses[i]`` (``ages[i]`` product-form updates old; < 0: none) and the block
+  A[:n, :m] it belongs to ``blocks[i]``; ``slack`` is the slack basis (empty: none). The
+  first ``count`` rows are in use, and ``slot`` is the row the next one goes to.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def write_next_state(lp, rows) -> np.ndarray:
 
 
 @njit(cache=True)
-def solve_next_state(lp, volatile, rows, memory, max_iter, tol):
+def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol):
     """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
     (``setreps.next_state_lp``). The next state is written into the first n rows
     (``write_next_state``, which gives the scaled state ``key``); the LP is solved by
@@ -65,7 +65,7 @@ def solve_next_state(lp, volatile, rows, memory, max_iter, tol):
     to). Of the ``volatile`` columns of the model, those of the block whose entries equal the
     stored block's are not replaced in the stored inverse (only this call writes them); the
     others are. NO_START if nothing is stored and there is no slack basis."""
-    keys, statuses, inverses, ages, blocks, count, slot, slack = memory
+    keys, statuses, inverses, ages, blocks, slack = memory
     M = rows[0]
     A = lp[1]
     n, m = M.shape

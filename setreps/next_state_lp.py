@@ -91,6 +91,8 @@ class NextStateLP:
             slack = model.slack_basis()
             self._slack = np.zeros(0, np.int8) if slack is None else slack.status
             self._count = self._slot = 0
+            # the ``memory`` of the compiled kernel (``setreps.next_state_kernels``)
+            self._memory = (self._keys, self._status, self._inverse, self._age, self._block, self._slack)
         else:
             self._bases = BasisMemory()
 
@@ -124,10 +126,8 @@ class NextStateLP:
                 self._bases.store(rhs, res.basis)
             return res
         lp = model.dense_lp()
-        memory = (self._keys, self._status, self._inverse, self._age, self._block, self._count, self._slot,
-                  self._slack)
-        code, v, objective, start, key = solve_next_state(lp, model.volatile, self._rows(y, M), memory,
-                                                          DENSE_MAX_ITER, MODEL_TOL)
+        code, v, objective, start, key = solve_next_state(lp, model.volatile, self._rows(y, M), self._memory,
+                                                          self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL)
         model.dense_counts[CODES[code]] += 1
         if code == OPTIMAL:
             model.written(self.n, self.m, self._status[self._slot])

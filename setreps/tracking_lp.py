@@ -9,7 +9,8 @@ max-norm (``setreps.controller_rows``: thin sets stay well scaled). The variable
 
     z - diag(d)^{-1} M u = diag(d)^{-1} (y - c)      (n rows: only these change with x)
     Ex diag(d) z + El lam = e - Ex c,   Px diag(d) z + Pl lam - p1 s <= p0 - Px c,
-    0 <= s <= 1,  u in the input box,  objective rows for t.
+    0 <= s <= 1,  u in the input box,  -t <= u - ref <= t for "inf" and "tracking"
+    (``controller_rows.inf_norm_rows``).
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
 min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of

@@ -67,6 +67,7 @@ class HighsModel:
     def _load(self, cost, csc: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
         self._h: highspy.Highs | None = None
         self._cost = np.array(cost, dtype=float)
+        self._dense_lp = (self._cost, self.A, self.rl, self.ru, self.lb, self.ub)
         self.ncols = self._cost.size
         self._csc = csc  # the column form of the current A (None: not computed, or A changed)
         self._last_basis: np.ndarray | None = None
@@ -130,7 +131,7 @@ class HighsModel:
     def dense_lp(self) -> tuple[np.ndarray, ...]:
         """(cost, A, row_lower, row_upper, lb, ub): the dense copy the compiled path reads (the
         ``lp`` of ``dense_simplex``), and may write in place (then ``written`` is called)."""
-        return self._cost, self.A, self.rl, self.ru, self.lb, self.ub
+        return self._dense_lp
 
     @property
     def volatile(self) -> np.ndarray:
@@ -165,6 +166,7 @@ class HighsModel:
 
     def set_cost(self, cost: np.ndarray) -> None:
         self._cost = np.array(cost, dtype=float)
+        self._dense_lp = (self._cost, *self._dense_lp[1:])
         self._dirty_cost = True
 
     def sync(self) -> None:
