@@ -13,7 +13,7 @@ from __future__ import annotations
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from .backend import SetBackend, check_contract, check_tags
+from .backend import SetBackend, check_contract, check_tags, overridden_operators
 from .errors import BackendLoadError, ContractError, UnknownBackendError
 
 GROUP = "setreps.backends"
@@ -74,7 +74,7 @@ def describe_all() -> list[dict[str, Any]]:
                  "tags": {op: getattr(t, "value", t) for op, t in getattr(cls, "tags", {}).items()},
                  "options": dict(cls.options)}
         try:
-            check_tags(name, getattr(cls, "tags", None))
+            check_tags(name, getattr(cls, "tags", None), overridden_operators(cls))
         except ContractError as exc:
             entry["contract_error"] = str(exc)
         out.append(entry)
