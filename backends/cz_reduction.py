@@ -35,7 +35,8 @@ import scipy.linalg
 from setreps.errors import SolverError, StudyFileError
 from setreps.lp import solve_lp
 
-from .constrained_zonotope import ConstrainedZonotope, new_model, solve_model
+from .constrained_zonotope.models import new_model, solve_model
+from .constrained_zonotope.value import ConstrainedZonotope
 from .zonotope import REDUCTIONS
 
 #: Inner methods: constraint elimination, and the zonotope reductions used on [G; A].

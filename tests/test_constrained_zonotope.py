@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from setreps_backends import constrained_zonotope as cz_module
+from setreps_backends.constrained_zonotope import difference as cz_difference
 from setreps_backends import cz_reduction as czr
 from setreps_backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
 from setreps.boxes import Box
@@ -250,7 +250,7 @@ def test_sample_points_are_in_the_set(rng):
 def test_projection_is_inner_and_close(monkeypatch, tol):
     """Inside the true projection, and within PROJECTION_TOL of it: the area deficit is at most
     perimeter * tol * size; with a tiny tolerance the vertex enumeration is exact."""
-    import setreps_backends.constrained_zonotope as czmod
+    import setreps_backends.constrained_zonotope.projection as czmod
 
     if tol is not None:
         monkeypatch.setattr(czmod, "PROJECTION_TOL", tol)
@@ -501,7 +501,7 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
     affine map, sum, then intersect_box with a model built for each candidate set), on
     candidates shrinking as Algorithm 1's do; and no set of the step keeps per-step state."""
     built = []
-    monkeypatch.setattr(cz_module, "_HullModels", _counting(cz_module._HullModels, built))
+    monkeypatch.setattr(cz_difference, "_HullModels", _counting(cz_difference._HullModels, built))
     be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
     steps = 0
     for rng_i, cz in cases(30, 30, centered=True):
@@ -664,7 +664,7 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     """The default budgets are "auto" (bounded by the dimension); "none" is the unreduced
     variant, asked for explicitly. A recursion-shaped CZ past the budgets comes back within
     them by default (that the reductions are inner: ``test_reductions_are_inner``)."""
-    import setreps_backends.constrained_zonotope as czm
+    import setreps_backends.constrained_zonotope.options as czm
 
     for name, value in (("AUTO_GENERATORS", 8), ("AUTO_GENERATORS_PER_DIM", 2),
                         ("AUTO_CONSTRAINTS", 2), ("AUTO_CONSTRAINTS_PER_DIM", 1)):

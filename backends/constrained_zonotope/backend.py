@@ -1,0 +1,259 @@
+"""``ConstrainedZonotopeBackend``: the operators of eq. (13) on constrained zonotopes (the
+package docstring lists each operator's tag), its ``size`` and the controller hook."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
+from setreps.boxes import Box
+from setreps.errors import ContractError, ShapeError, StudyFileError
+
+from .controller import CZStepSolver
+from .difference import VinodDifference, _own_hull
+from .gamma import optimized_gamma
+from .options import GAMMAS, SIZES, auto_budgets
+from .projection import project, sample
+from .value import ConstrainedZonotope
+
+#: Co-centredness required by ``intersect_box`` (relative to 1 + |c|); the residual offset
+#: shrinks the box (Lemma 2); a larger offset is not rounding but a wrong operator.
+CENTER_TOL = 1e-6
+#: ``intersect_box`` recentres its result at the box's centre once the offset exceeds this
+#: (relative to 1 + |c|): below it, the recentring least squares is not worth its cost.
+RECENTRE_AT = 1e-12
+
+
+class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
+    """Constrained zonotopes: closed-form inner difference, exact intersection, inner reduction.
+
+    Options:
+    - ``size``: "hull_product" ([P] Section V-A) or "inscribed" (1/||[G; A]^+ [I; 0]||_inf).
+    - ``size_offsets``: per-coordinate offsets added to the hull widths ("hull_product"),
+      e.g. [0, 0, 3] for Dubins; None = zeros.
+    - ``max_generators``, ``max_constraints``: reduction budgets: a number, "auto" (the
+      default: ``auto_budgets`` of the dimension) or "none" (no reduction: the paper's variant,
+      whose complexity grows every step without bound; None means the same).
+    - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
+      ``setreps_backends.cz_reduction.METHODS``).
+    - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
+    - ``headroom``: when the constraints exceed their budget they are cut to
+      (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
+    - ``gamma``: "pinv" (the closed form [G; A]^+ [I; 0]) or "lp" (``optimized_gamma``: two LPs
+      per step with 2 p n variables; for reduced sets).
+    """
+
+    name = "constrained_zonotope"
+    description = ("constrained zonotopes <c, G, A, b>: closed-form inner difference (Yang et al. 2022), "
+                   "exact box intersection, inner reduction")
+    tags = {
+        "from_box": Tag.EXACT,
+        "pontryagin_difference": Tag.INNER,
+        "affine_map": Tag.EXACT,
+        "minkowski_sum": Tag.EXACT,
+        # exact generalized intersection with the box shrunk by the centre offset (Lemma 2)
+        "intersect_box": Tag.INNER,
+        "reduce": Tag.INNER,
+        # the composition's set, by LP models shared between the candidates of a step
+        "candidate": Tag.EXACT,
+    }
+    options = {"size": "hull_product", "size_offsets": None, "max_generators": "auto",
+               "max_constraints": "auto", "reduction": "eliminate_private+sum", "remove_redundant": True,
+               "headroom": 0.25, "gamma": "pinv"}
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        from ..cz_reduction import parse_methods
+
+        p = self.params
+        if p["size"] not in SIZES:
+            raise StudyFileError(f"constrained_zonotope size {p['size']!r}: expected one of {SIZES}")
+        if p["size_offsets"] is not None:
+            off = np.asarray(p["size_offsets"], dtype=float)
+            if off.ndim != 1 or not np.all(np.isfinite(off)) or np.any(off < 0):
+                raise StudyFileError(f"constrained_zonotope size_offsets must be non-negative numbers, "
+                                     f"got {p['size_offsets']!r}")
+        for key in ("max_generators", "max_constraints"):
+            v = p[key]
+            if v is not None and v not in ("auto", "none") and (
+                    isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
+                raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer, 'auto' or "
+                                     f"'none', got {v!r}")
+        self.methods = parse_methods(p["reduction"])
+        if p["gamma"] not in GAMMAS:
+            raise StudyFileError(f"constrained_zonotope gamma {p['gamma']!r}: expected one of {GAMMAS}")
+        if not 0.0 <= float(p["headroom"]) < 1.0:
+            raise StudyFileError(f"constrained_zonotope headroom must lie in [0, 1), got {p['headroom']!r}")
+
+    # -- recursion operators -------------------------------------------------------------------
+    def from_box(self, box: Box) -> ConstrainedZonotope:
+        return ConstrainedZonotope(box.center, np.diag(box.radius))
+
+    def difference(self, minuend: ConstrainedZonotope) -> "VinodDifference":
+        """S minus [[-w_bar, w_bar]] by ``VinodDifference`` (Gamma0 computed once here)."""
+        gamma0 = minuend.lifted_pinv_rows()
+        if gamma0 is not None and self.params["gamma"] == "lp":
+            gamma0 = optimized_gamma(minuend, gamma0)
+        return VinodDifference(minuend, gamma0)
+
+    def affine_map(self, s: ConstrainedZonotope, M: np.ndarray, t: np.ndarray) -> ConstrainedZonotope:
+        return s.affine_map(M, t)
+
+    def minkowski_sum(self, s: ConstrainedZonotope, center: np.ndarray, generators: np.ndarray) -> ConstrainedZonotope:
+        return s.minkowski_sum(center, generators)
+
+    def intersect_box(self, s: ConstrainedZonotope, box: Box, *, final: bool = False) -> ConstrainedZonotope | None:
+        """s intersected with the box, exactly, after shrinking the box to be centred at s.c
+        (``_intersect``), with the hull LPs of a model built for s."""
+        return self._intersect(s, box, _own_hull(s))
+
+    def candidate(self, difference: StepDifference[ConstrainedZonotope], w_bar: np.ndarray, A_inv: np.ndarray,
+                  t: np.ndarray, input_generators: np.ndarray, box: Box, *,
+                  final: bool = False) -> tuple[ConstrainedZonotope, ConstrainedZonotope] | tuple[None, None]:
+        """eq. (13) for one candidate, as the composition computes it (Phi = ``difference(w_bar)``,
+        the exact affine map and sum, ``_intersect``), but with the hull LPs of the step's
+        persistent models (``_StepContext``), which see only bound changes from one candidate
+        to the next: the candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
+        |v| <= s_u}, with d the difference's column scaling and G_u = G_u0 diag(s_u) the input
+        generators (G_u0 those of the step's first candidate). Where the step's models do not
+        apply (another A_k^{-1}, input generators not a scaling of G_u0), a model built for the
+        candidate set; for a difference not made by this backend, the default composition."""
+        if not isinstance(difference, VinodDifference) or difference.ctx is None:
+            return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
+        scaled = difference.scaled(w_bar)
+        if scaled is None:
+            return None, None
+        phi, d = scaled
+        pre = phi.affine_map(A_inv, t).minkowski_sum(np.zeros(phi.dim), input_generators)
+        ctx = difference.ctx
+        M, Gz = np.asarray(A_inv, float), np.asarray(input_generators, float)
+
+        def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
+            shared = ctx.hull_models(M, Gz)
+            if shared is None:
+                return _own_hull(pre)(r, need_hull)
+            models, scale = shared
+            return models.radii(np.r_[d, scale], r, need_hull)
+
+        rset = self._intersect(pre, box, hull)
+        if rset is None:
+            return None, None
+        return rset, phi
+
+    def _intersect(self, s: ConstrainedZonotope, box: Box,
+                   hull: Callable[[np.ndarray, bool], tuple | None]) -> ConstrainedZonotope | None:
+        """s intersected with the box, exactly, after shrinking the box to be centred at s.c.
+
+        The offset o = |s.c - center(box)| left by A_k^{-1} (about 1e-16) is removed by Lemma 2:
+        s.c + [[-(r - o), r - o]] is inside the box. ``hull(r, need_hull)`` gives the hull of
+        the result by LPs (``_HullModels.radii``: n by symmetry) with every face present; the
+        faces it stays away from are redundant and are left out of the representation (exact).
+        The faces it reaches are added by eq. (13) of Scott et al. 2016 (one factor and one
+        equality each, right-hand side 0). The LP hull is kept for ``size``. Without the
+        hull_product size only the coordinates that the outer bound |G| 1 does not show inside
+        the box get an LP. Once the offset exceeds RECENTRE_AT the result is recentred at the
+        box's centre x~_k (``ConstrainedZonotope.recentred``, inner), so that the offset,
+        amplified by A_k^{-1} at every step, never compounds along the chain."""
+        offset = np.abs(s.c - box.center)
+        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
+            raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by "
+                                f"{offset.max():.3g}")
+        r = box.radius - offset
+        if (r <= 0).any():
+            return None
+        need_hull = self.params["size"] == "hull_product"
+        bounds = hull(r, need_hull)
+        if bounds is None:
+            return None
+        lo, hi, reach = bounds
+        rows = np.flatnonzero(reach >= r)
+        out = s.intersect_coordinates(rows, r[rows])
+        if need_hull:
+            out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        if offset.max() > RECENTRE_AT * (1.0 + np.abs(s.c).max()):
+            return out.recentred(box.center)
+        return out
+
+    def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
+        from ..cz_reduction import reduce_cz
+
+        max_generators, max_constraints = self.budgets(s.dim)
+        return reduce_cz(s, self.methods, max_generators, max_constraints,
+                         remove_redundant=bool(self.params["remove_redundant"]),
+                         headroom=float(self.params["headroom"]))
+
+    def budgets(self, n: int) -> tuple[int | None, int | None]:
+        """(max_generators, max_constraints) for sets in R^n: the options resolved ("auto":
+        ``auto_budgets``; "none" or None: no reduction)."""
+        auto = auto_budgets(n)
+        out = []
+        for key, default in zip(("max_generators", "max_constraints"), auto):
+            v = self.params[key]
+            out.append(default if v == "auto" else None if v in (None, "none") else int(v))
+        return out[0], out[1]
+
+    def size(self, s: ConstrainedZonotope) -> float:
+        """size~ of Algorithm 1: the inscribed radius, or the product of the hull widths (plus
+        ``size_offsets``). The widths are the set's own interval hull about c: the LP values
+        that ``_intersect`` kept with the set (``hull_estimate``, a cache of the value like
+        ``hull``), else the certified ``interval_hull``."""
+        if self.params["size"] == "inscribed":
+            return s.inscribed_radius()
+        est = s._cache.get("hull_estimate")
+        if est is None:
+            hull = s.interval_hull()
+            lo, hi = hull.lo - s.c, hull.hi - s.c
+        else:
+            lo, hi = est
+        widths = hi - lo
+        off = self.params["size_offsets"]
+        if off is not None:
+            off = np.asarray(off, float)
+            if off.shape != widths.shape:
+                raise ShapeError(f"size_offsets has {off.size} entries for a set in R^{widths.size}")
+            widths = widths + off
+        return float(np.prod(widths))
+
+    # -- geometry ------------------------------------------------------------------------------
+    def contains(self, s: ConstrainedZonotope, x: np.ndarray, tol: float = 1e-9) -> bool:
+        return s.contains(x, tol)
+
+    def interval_hull(self, s: ConstrainedZonotope) -> Box:
+        return s.interval_hull()
+
+    def inscribed_radius(self, s: ConstrainedZonotope, x: np.ndarray) -> float:
+        return s.inscribed_radius(x)
+
+    def complexity(self, s: ConstrainedZonotope) -> dict[str, int]:
+        return {"generators": s.num_generators, "constraints": s.num_constraints}
+
+    def project(self, s: ConstrainedZonotope, dims: tuple[int, int]) -> np.ndarray:
+        return project(s, dims)
+
+    def sample(self, s: ConstrainedZonotope, rng: np.random.Generator, count: int) -> np.ndarray:
+        return sample(s, rng, count)
+
+    def center(self, s: ConstrainedZonotope) -> np.ndarray:
+        return s.c
+
+    def to_arrays(self, s: ConstrainedZonotope) -> dict[str, np.ndarray]:
+        return {"c": s.c, "G": s.G, "A": s.A, "b": s.b}
+
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> ConstrainedZonotope:
+        try:
+            return ConstrainedZonotope(arrays["c"], arrays["G"], arrays["A"], arrays["b"])
+        except KeyError as exc:
+            raise ShapeError(f"constrained zonotope arrays need 'c', 'G', 'A' and 'b', missing {exc}") from None
+
+    def linear_encoding(self, s: ConstrainedZonotope) -> LinearEncoding:
+        return s.encoding()
+
+    def step_solver(self, target: ConstrainedZonotope, input_box: Box, objective: str,
+                    u_nominal: np.ndarray) -> StepSolver:
+        """``CZStepSolver`` (factor bounds as column bounds) for "inf" and "tracking"; the generic
+        LP of ``setreps.tracking_lp`` for "interior" (its objective is the gauge)."""
+        if objective in ("inf", "tracking"):
+            return CZStepSolver(target, input_box, objective, u_nominal, self.interval_hull(target))
+        return super().step_solver(target, input_box, objective, u_nominal)
