@@ -22,8 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-#: Hull radii below this (relative to the largest) are floored, so the scaling stays finite.
-MIN_SCALE = 1e-12
+from .tolerances import MIN_SCALE
 
 
 class ScaledRows(NamedTuple):

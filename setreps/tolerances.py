@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lp import FEASIBILITY_TOL
-
+#: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution: the
+#: primal feasibility tolerance every HiGHS solve runs with (``setreps.lp``).
+FEASIBILITY_TOL = 1e-7
 #: A next state whose gauge in the controller's target is at most 1 + GAUGE_TOL counts as
 #: inside (solver precision); it is re-solved with the target scaled by that gauge.
 GAUGE_TOL = 1e-7
@@ -21,6 +22,9 @@ GAUGE_TOL = 1e-7
 #: state accepted by the controller can lie: the LP's row tolerance and the gauge tolerance,
 #: each of which can act on the factors and on the next state's coordinates.
 ACCEPTANCE = 2.0 * (FEASIBILITY_TOL + GAUGE_TOL)
+#: Hull radii below MIN_SCALE times the largest are floored when an LP is scaled into a set's
+#: own coordinates (the controller's target frame, the certifier's gauges), so every scale is > 0.
+MIN_SCALE = 1e-12
 #: Every state tube T_x,k (Theorem 4) is shrunk about x~_k by the factor 1 - SET_MARGIN.
 SET_MARGIN = 1e-6
 

@@ -57,7 +57,8 @@ backend rebuilt), ``gauges`` (the gauge of a point in a set: LPs, or bisection o
 """
 
 from .checks import BOX_TOL, DISTURBANCES, EXTREME_DIRECTIONS, MAX_LISTED, WITNESS_SAMPLES, Findings
-from .gauges import (BISECTION_STEPS, GAUGE_TOL, MIN_GAUGE, MIN_SCALE, BisectionGauge, GaugeLP, LinearGauge,
+from ..tolerances import GAUGE_TOL, MIN_SCALE
+from .gauges import (BISECTION_STEPS, MIN_GAUGE, BisectionGauge, GaugeLP, LinearGauge,
                      ScaledEncoding, box_vertices, robust_step, set_gauge)
 from .loading import MATCH_TOL, LoadedRun, load_run, run_controller
 from .report import certify_run, format_margin, format_report

@@ -14,7 +14,8 @@ from ..boxes import Box
 from ..errors import ControllerError, SolverError
 from ..geometry import support_point
 from ..lp.highs import solve_lp
-from .gauges import GAUGE_TOL, LinearGauge, box_vertices, robust_step
+from ..tolerances import GAUGE_TOL
+from .gauges import LinearGauge, box_vertices, robust_step
 from .loading import LoadedRun
 
 #: Relative slack of "interval hull inside a box" (the hull |G| 1 is rounded to nearest).

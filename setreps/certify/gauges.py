@@ -20,15 +20,12 @@ import numpy as np
 from ..backend import LinearEncoding, SetBackend
 from ..boxes import Box
 from ..errors import ContractError, SolverError
-from ..lp.highs import FEASIBILITY_TOL, LPResult
+from ..lp.highs import LPResult
 from ..lp.model import HighsModel
+# The LPs here run in coordinates scaled to each set (rows of unit max-norm, radii floored at
+# MIN_SCALE), where HiGHS's feasibility tolerance is relative to the set's size.
+from ..tolerances import FEASIBILITY_TOL, MIN_SCALE
 
-#: A point whose gauge is at most 1 + GAUGE_TOL counts as inside: the LPs here run in
-#: coordinates scaled to each set (rows of unit max-norm), where HiGHS's feasibility tolerance
-#: (1e-7, ``setreps.lp.highs.FEASIBILITY_TOL``) is relative to the set's size.
-GAUGE_TOL = 1e-7
-#: Hull radii below this (relative to the largest) are floored in the scaled coordinates.
-MIN_SCALE = 1e-12
 #: Gauges below this are reported as this: the perspective LP bounds t = 1/s by its inverse,
 #: which keeps it well scaled for points at (or within rounding of) the centre.
 MIN_GAUGE = 1e-6

@@ -13,7 +13,8 @@ import numpy as np
 
 from ..errors import InputError
 from .checks import DISTURBANCES, Findings, check_rollouts, check_sets, check_steps
-from .gauges import GAUGE_TOL, set_gauge
+from ..tolerances import GAUGE_TOL
+from .gauges import set_gauge
 from .loading import load_run, run_controller
 
 

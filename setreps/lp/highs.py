@@ -29,9 +29,8 @@ from scipy import sparse
 
 from ..errors import SolverError
 from ..memory import release_free_memory
+from ..tolerances import FEASIBILITY_TOL
 
-#: Largest constraint violation (scaled by 1 + |rhs|) accepted in a returned LP solution.
-FEASIBILITY_TOL = 1e-7
 #: HiGHS's default feasibility tolerances (what the retries loosen tighter ones to).
 DEFAULT_TOL = 1e-7
 #: A one-shot LP with more nonzeros is cleared from the reused HiGHS instance after its solve
