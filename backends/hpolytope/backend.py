@@ -1,0 +1,187 @@
+"""``HPolytopeBackend``: exact H-polytopes (Section IV-C-1), the yardstick for the inner
+backends; the package docstring lists each operator."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from setreps.arrays import finite_array
+from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
+from setreps.boxes import Box
+from setreps.errors import InputError, ShapeError, StudyFileError
+from setreps.geometry import polygon_of_points
+
+from .operators import intersect_box, minkowski_sum, pontryagin_box
+from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
+from .value import HPolytope
+
+
+def _positive_int_or_none(value: Any, name: str) -> int | None:
+    if value is None or value == 0:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise StudyFileError(f"hpolytope option {name} must be a positive integer or none (0), got {value!r}")
+    return int(value)
+
+
+class HPolytopeBackend(SetBackend[HPolytope]):
+    """Exact H-polytopes (Section IV-C-1): the yardstick for the inner backends.
+
+    Options: ``max_vertices``, ``max_facets`` (None or 0: exact, no cap). With a cap,
+    ``reduce`` replaces a set that exceeds it by an inner polytope within the budget that
+    contains the exact inscribed box (see ``hpolytope_ops.cap_polytope``), so its tag is inner;
+    without one it only removes redundant rows, and an instance tags it exact. Each cap is
+    recorded in ``cap_log`` (complexity and inscribed radius before and after).
+    """
+
+    name = "hpolytope"
+    description = "H-polytopes {x : H x <= h}: exact eq. (13) via pycddlib, optional inner vertex cap"
+    tags = {
+        "from_box": Tag.EXACT,
+        "pontryagin_difference": Tag.EXACT,
+        "affine_map": Tag.EXACT,
+        "minkowski_sum": Tag.EXACT,
+        "intersect_box": Tag.EXACT,
+        "reduce": Tag.INNER,  # exact on an instance without a cap (__init__)
+    }
+    options = {"max_vertices": None, "max_facets": None}
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.max_vertices = _positive_int_or_none(self.params["max_vertices"], "max_vertices")
+        self.max_facets = _positive_int_or_none(self.params["max_facets"], "max_facets")
+        if self.max_vertices is None and self.max_facets is None:
+            self.tags = {**type(self).tags, "reduce": Tag.EXACT}  # type: ignore[misc]
+        self.cap_log: list[dict[str, float]] = []
+
+    # -- recursion operators -------------------------------------------------------------------
+    def from_box(self, box: Box) -> HPolytope:
+        n = box.dim
+        P = HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[box.hi, -box.lo], box.center,
+                      np.where(box.radius > 0, box.radius, 1.0))
+        return P
+
+    def difference(self, minuend: HPolytope) -> StepDifference[HPolytope]:
+        """P(H, h - |H| w_bar) (exact); |H| and the centre's slacks once per step. The result
+        is empty iff the centre violates a row (the sets are symmetric about it); without a
+        declared centre an LP decides. The batched ``empty`` is the same test."""
+        H, h = minuend.H, minuend.h
+        absH = np.abs(H)
+        c = minuend.c
+        scale = minuend.hull_radius() if minuend.has_vertices() else minuend.scale
+        slack0 = minuend.slack(minuend.centre())
+
+        def kolmanovsky_gilbert(w_bar: np.ndarray, final: bool = False) -> HPolytope | None:
+            w = finite_array(w_bar, "w_bar", (minuend.dim,))
+            h_new = pontryagin_box(H, h, absH, w)
+            if c is not None:
+                slack = slack0 - absH @ w
+                if slack.min() <= THIN_REL * slack0.max():
+                    return None
+                return minuend.with_offsets(h_new, c, scale)
+            try:
+                out = HPolytope(H, h_new, None, scale)
+                out.centre()
+            except InputError:
+                return None
+            return out
+
+        def empty(w_bars: np.ndarray) -> np.ndarray:
+            """Batched: True where the difference is empty (or flat) for that w_bar."""
+            if c is None:
+                return np.array([kolmanovsky_gilbert(w) is None for w in w_bars])
+            return (slack0[None, :] - w_bars @ absH.T).min(axis=1) <= THIN_REL * slack0.max()
+
+        return CallableDifference(kolmanovsky_gilbert, empty)
+
+    def affine_map(self, s: HPolytope, M: np.ndarray, t: np.ndarray) -> HPolytope:
+        return s.affine_map(M, t)
+
+    def minkowski_sum(self, s: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
+        return minkowski_sum(s, center, generators)
+
+    def intersect_box(self, s: HPolytope, box: Box, *, final: bool = False) -> HPolytope | None:
+        return intersect_box(s, box)
+
+    def reduce(self, s: HPolytope) -> HPolytope:
+        """Redundancy removal (exact, certified), then the inner cap if one is set and exceeded."""
+        from ..hpolytope_ops import cap_polytope, remove_redundancy
+
+        out = remove_redundancy(s)
+        if self.max_vertices is None and self.max_facets is None:
+            return out
+        vr = out.vrep
+        if ((self.max_vertices is None or len(vr.vertices) <= self.max_vertices)
+                and (self.max_facets is None or vr.facets <= self.max_facets)):
+            return out
+        capped, record = cap_polytope(out, self.max_vertices, self.max_facets)
+        self.cap_log.append(record)
+        return capped
+
+    def size(self, s: HPolytope) -> float:
+        """The exact inscribed max-norm ball radius about the centre (docs/operators.md#hpolytope)."""
+        return s.inscribed_radius(s.centre())
+
+    # -- geometry ------------------------------------------------------------------------------
+    def contains(self, s: HPolytope, x: np.ndarray, tol: float = 1e-9) -> bool:
+        return s.gauge(x) <= 1.0 + tol
+
+    def interval_hull(self, s: HPolytope) -> Box:
+        V = s.vertices
+        return Box(V.min(axis=0), V.max(axis=0))
+
+    def inscribed_radius(self, s: HPolytope, x: np.ndarray) -> float:
+        return s.inscribed_radius(np.asarray(x, float))
+
+    def complexity(self, s: HPolytope) -> dict[str, int]:
+        vr = s.vrep
+        return {"facets": int(vr.facets), "vertices": int(len(vr.vertices))}
+
+    def project(self, s: HPolytope, dims: tuple[int, int]) -> np.ndarray:
+        return polygon_of_points(s.vertices[:, list(dims)])
+
+    def sample(self, s: HPolytope, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Half vertices, half random convex combinations of n + 1 random vertices."""
+        V = s.vertices
+        k_ext = count // 2
+        ext = V[rng.integers(0, len(V), size=k_ext)]
+        idx = rng.integers(0, len(V), size=(count - k_ext, s.dim + 1))
+        lam = rng.dirichlet(np.ones(s.dim + 1), size=count - k_ext)
+        return np.vstack([ext, np.einsum("kj,kjn->kn", lam, V[idx])])
+
+    def support(self, s: HPolytope, direction: np.ndarray) -> float:
+        """max over the vertices of d^T v (exact: the vertices are certified)."""
+        return float(np.max(s.vertices @ np.asarray(direction, float)))
+
+    def volume(self, s: HPolytope) -> float | None:
+        if s.dim > MAX_VOLUME_DIM or len(s.vertices) > MAX_VOLUME_VERTICES:
+            return None
+        try:
+            return float(ConvexHull(s.vertices).volume)
+        except QhullError:
+            return None
+
+    def center(self, s: HPolytope) -> np.ndarray:
+        return s.centre()
+
+    def to_arrays(self, s: HPolytope) -> dict[str, np.ndarray]:
+        out = {"H": s.H, "h": s.h}
+        if s.c is not None:
+            out["c"] = s.c
+        return out
+
+    def from_arrays(self, arrays: Mapping[str, np.ndarray]) -> HPolytope:
+        try:
+            return HPolytope(arrays["H"], arrays["h"], arrays.get("c"))
+        except KeyError as exc:
+            raise ShapeError(f"H-polytope arrays need 'H' and 'h', missing {exc}") from None
+
+    def linear_encoding(self, s: HPolytope) -> LinearEncoding:
+        """Px = H, p0 = H c0, p1 = h - H c0 about the centre c0; no lam (LinearEncoding)."""
+        c0 = s.centre()
+        F, n = s.H.shape
+        return LinearEncoding(Ex=np.zeros((0, n)), El=np.zeros((0, 0)), e=np.zeros(0), Px=s.H,
+                              Pl=np.zeros((F, 0)), p0=s.H @ c0, p1=s.slack(c0))

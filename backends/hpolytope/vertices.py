@@ -1,0 +1,228 @@
+"""The vertex bookkeeping of an H-polytope: ``VRep`` (vertices and their incidence), the
+qhull / pycddlib conversions in scaled coordinates z = (x - c) / d and ``enumerate_vertices``,
+whose vertices satisfy the rows (pulled inside along the ray to the centre)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import cdd
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
+
+from setreps.errors import ComputationError
+
+from .tolerances import INCIDENCE_TOL, REFINED, REFINE_TOL, ROW_MERGE, THIN_REL, VERTEX_MERGE, VERTEX_TOL, ZERO_ROW
+
+if TYPE_CHECKING:
+    from .value import HPolytope
+
+
+class PolytopeComputationError(ComputationError):
+    """A pycddlib conversion failed or did not pass its certificate (never turned into a set)."""
+
+
+@dataclass(frozen=True, eq=False)
+class VRep:
+    """Vertices of an HPolytope with their incidence (rows of H, in order).
+
+    ``incidence[i, j]`` (a dense boolean array: tens to hundreds of rows and vertices): vertex
+    j lies on row i (scaled slack <= INCIDENCE_TOL); ``keep``: the rows that are facets
+    (redundant rows are False); ``facets``: the number of distinct facets (near-identical rows
+    count once).
+    """
+
+    vertices: np.ndarray
+    incidence: np.ndarray
+    keep: np.ndarray
+
+    @cached_property
+    def facets(self) -> int:
+        return len({row.tobytes() for row in np.packbits(self.incidence[self.keep], axis=1)})
+
+
+def scaled_rows(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(c, d, A, b) with P = {c + d * z : A z <= b}, rows of A of unit norm."""
+    c = P.centre()
+    d = P.scale_hint()
+    A = P.H * d
+    b = P.slack(c)
+    norms = np.linalg.norm(A, axis=1)
+    return c, d, A / norms[:, None], b / norms
+
+
+def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
+    drop = np.zeros(len(Z), bool)
+    for i, j in sorted(cKDTree(Z).query_pairs(tol, p=np.inf)):
+        if not drop[i]:
+            drop[j] = True
+    return np.flatnonzero(~drop)
+
+
+def _shared_vertices(incidence: np.ndarray) -> np.ndarray:
+    """[i, j]: the number of vertices rows i and j share, as a BLAS product in float32
+    (exact for counts below 2^24)."""
+    X = incidence.astype(np.float32)
+    return X @ X.T
+
+
+def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Indices of the rows to keep when near-identical rows (unit normals and offsets within
+    ROW_MERGE, scaled) are merged: the tightest row of each cluster. Dropping a looser
+    near-duplicate can enlarge the set by about ROW_MERGE; every caller certifies the result."""
+    M = np.column_stack([A, b])
+    pairs = cKDTree(M).query_pairs(ROW_MERGE, p=np.inf, output_type="ndarray")
+    if pairs.size == 0:
+        return np.arange(len(b))
+    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(b),) * 2)
+    _, label = connected_components(graph, directed=False)
+    order = np.lexsort((b, label))  # by cluster, tightest first
+    first = np.r_[True, label[order][1:] != label[order][:-1]]
+    return np.sort(order[first])
+
+
+def cdd_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Vertices of the bounded polyhedron {z : A z <= b} by pycddlib (double description)."""
+    mat = cdd.matrix_from_array(np.column_stack([b, -A]), rep_type=cdd.RepType.INEQUALITY)
+    try:
+        gen = cdd.copy_generators(cdd.polyhedron_from_matrix(mat))
+    except Exception as exc:  # cddlib reports numerical failures as RuntimeError
+        raise PolytopeComputationError(f"pycddlib vertex enumeration failed: {exc!r}") from exc
+    arr = np.asarray(gen.array, dtype=float).reshape(-1, A.shape[1] + 1)
+    if arr.shape[0] == 0:
+        raise PolytopeComputationError("pycddlib vertex enumeration: no vertices (the set is empty)")
+    if gen.lin_set or np.any(arr[:, 0] != 1.0):
+        raise PolytopeComputationError("pycddlib vertex enumeration: the polyhedron is unbounded")
+    return arr[:, 1:]
+
+
+def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Vertices of {z : A z <= b} (0 in the interior) by qhull's halfspace intersection."""
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+    return hs.intersections
+
+
+def joggled_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """As ``qhull_vertices`` with qhull's joggled input ('QJ'): every facet simplicial, so no
+    precision error, at the price of vertices off by the joggle (checked and re-solved by
+    the caller). The last resort for degenerate sets."""
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), qhull_options="QJ")
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull halfspace intersection (joggled) failed: {exc}") from exc
+    return hs.intersections
+
+
+def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) with conv(Z) = {z : A z <= b} by pycddlib (to be certified by the caller)."""
+    mat = cdd.matrix_from_array(np.column_stack([np.ones(len(Z)), Z]), rep_type=cdd.RepType.GENERATOR)
+    try:
+        ineq = cdd.copy_inequalities(cdd.polyhedron_from_matrix(mat))
+    except Exception as exc:
+        raise PolytopeComputationError(f"pycddlib facet enumeration failed: {exc!r}") from exc
+    arr = np.asarray(ineq.array, dtype=float).reshape(-1, Z.shape[1] + 1)
+    if ineq.lin_set:
+        raise PolytopeComputationError("pycddlib facet enumeration: the points are not full-dimensional")
+    A, b = -arr[:, 1:], arr[:, 0]
+    nonzero = np.linalg.norm(A, axis=1) > ZERO_ROW
+    return A[nonzero], b[nonzero]
+
+
+def qhull_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) with conv(Z) = {z : A z <= b} by qhull (triangulated facets, duplicates merged)."""
+    try:
+        eq = ConvexHull(Z).equations
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
+    keep = merge_rows(eq[:, :-1], -eq[:, -1])  # the triangles of one facet: one row
+    return eq[keep, :-1], -eq[keep, -1]
+
+
+#: Vertex enumeration of every set: qhull. On the Dubins studies floating-point pycddlib
+#: alone missed facets that the certificate caught (its output depends on the row order in
+#: degenerate cases); qhull alone passed every certificate and is several times faster.
+FAST = (qhull_vertices,)
+#: After a failed certificate (or a failed FAST enumeration) the input is enumerated again
+#: by each, and the checked union of their vertices is used (a vertex is missed only if all
+#: miss it); qhull and cdd both fail on some 6-D sets that the joggled qhull resolves.
+ROBUST = (qhull_vertices, cdd_vertices, joggled_vertices)
+#: Facet enumeration (the cap's hulls), in the order tried.
+FACETS = (qhull_facets, cdd_facets)
+
+
+def _polish(Z: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices re-solved from the rows they lie on, then pulled inside; returns (Z, slack).
+
+    A vertex with slack above REFINED on some row within REFINE_TOL is re-solved by least
+    squares on those rows (accepted if of full rank and a correction below REFINE_TOL); then
+    every vertex is pulled onto the set along the ray from the centre 0 (z -> theta z)."""
+    n = A.shape[1]
+    AZ = A @ Z.T
+    slack = b[:, None] - AZ
+    on = np.abs(slack) <= REFINE_TOL
+    residual = np.where(on, np.abs(slack), 0.0).max(axis=0)
+    for j in np.flatnonzero(residual > REFINED):
+        rows = np.flatnonzero(on[:, j])
+        if rows.size < n:
+            continue
+        z, _, rank, _ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
+        if rank == n and np.max(np.abs(z - Z[j])) <= REFINE_TOL:
+            Z[j] = z
+            AZ[:, j] = A @ z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(AZ > 0, b[:, None] / AZ, np.inf)
+    theta = np.minimum(1.0, ratio.min(axis=0))
+    return Z * theta[:, None], b[:, None] - AZ * theta
+
+
+def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
+    """Vertices of P with their incidence.
+
+    The vertices of ``methods`` (their union) are checked against the rows (a point outside
+    by more than VERTEX_TOL means that enumeration is broken, and its output is discarded),
+    re-solved from their rows and pulled inside, so they are never outside P (a joggled
+    enumeration can add boundary points that are not vertices: harmless for the hull). A row is a
+    facet iff at least n vertices lie on it and its vertex set is not a proper subset of
+    another row's (the vertex set of a lower-dimensional face is).
+    """
+    c, d, A, b = scaled_rows(P)
+    n = P.dim
+    if b.min() <= THIN_REL * b.max():
+        raise PolytopeComputationError(
+            f"H-polytope is flat or its centre is on the boundary (scaled slack {b.min():.3g})")
+    found, errors = [], []
+    for method in methods:
+        try:
+            Z = method(A, b)
+        except PolytopeComputationError as exc:
+            errors.append(str(exc))
+            continue
+        worst = float(np.max(A @ Z.T - b[:, None])) if len(Z) else np.inf
+        if worst <= VERTEX_TOL:
+            found.append(Z)
+        else:
+            errors.append(f"{method.__name__}: a vertex lies outside the set by {worst:.3g} (scaled)")
+    if not found:
+        raise PolytopeComputationError("vertex enumeration failed: " + "; ".join(errors))
+    Z = np.vstack(found)
+    Z, slack = _polish(Z[_unique_points(Z, VERTEX_MERGE)], A, b)
+    unique = _unique_points(Z, VERTEX_MERGE)
+    Z, slack = Z[unique], slack[:, unique]
+    near = slack <= INCIDENCE_TOL
+    # loose incidence: keeping a redundant row or a spurious ridge is harmless, missing one not
+    count = near.sum(axis=1)
+    candidate = count >= n
+    common = _shared_vertices(near)
+    proper_subset = (common == count[:, None]) & (count[None, :] > count[:, None]) & candidate[None, :]
+    keep = candidate & ~proper_subset.any(axis=1)
+    V = c + Z * d
+    V.setflags(write=False)
+    return VRep(V, near, keep)
