@@ -11,16 +11,16 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
+from typing import Sequence
+
+from .errors import ContractError, InputError, SetrepsError, StudyFileError  # imports no NumPy
 
 # One BLAS thread per process: the sets are small, the machine's cores go to parallel runs,
 # and multi-threaded OpenBLAS was measured 20-30x slower on a shared 2-core machine. Set
 # before NumPy is imported by any command.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
-from pathlib import Path
-from typing import Sequence
-
-from .errors import ContractError, InputError, SetrepsError, StudyFileError
 
 
 #: Compiled (Numba) kernels every run uses, as (module file, function): their on-disk cache.
@@ -165,7 +165,8 @@ def _cmd_regress(args: argparse.Namespace) -> int:
         return 0
     failed = 0
     if args.action == "save":
-        for case, verdicts in regression.save(args.folder, select=args.select, include_slow=args.slow, rollouts=args.rollouts):
+        saved = regression.save(args.folder, select=args.select, include_slow=args.slow, rollouts=args.rollouts)
+        for case, verdicts in saved:
             print(f"{case.key}: saved ({verdicts['seconds']:.1f} s, ok={verdicts['ok']})", flush=True)
         return 0
     for case, verdicts, diffs in regression.check(args.folder, select=args.select, include_slow=args.slow,
@@ -196,7 +197,9 @@ def _cmd_backends(args: argparse.Namespace) -> int:
         for op, tag in e["tags"].items():
             print(f"    {op:<24} {tag}")
         if e.get("options"):
-            print(f"    options: {e['options']}")
+            print("    options:")
+            for name, o in e["options"].items():
+                print(f"      {name} = {o['default']!r}: {o['accepts']}")
         if e.get("contract_error"):
             print(f"    REFUSED by the recursion: {e['contract_error']}")
     return 0
@@ -258,7 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_scaling_arguments(bb)
     bb.set_defaults(func=_cmd_bench)
 
-    rg = sub.add_parser("regress", help="save the chains and verdicts of every built-in run, or check the code against them")
+    rg = sub.add_parser("regress",
+                        help="save the chains and verdicts of every built-in run, or check the code against them")
     rg.add_argument("action", choices=("save", "check"))
     rg.add_argument("folder", help="where the fingerprints are (save) or were saved (check)")
     rg.add_argument("--select", metavar="REGEX", help="only the cases whose key matches")

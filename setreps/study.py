@@ -109,13 +109,13 @@ class Comparison:
     def specs(self, out: Path) -> list[RunSpec]:
         keys = sorted(self.grid)
         combos = list(itertools.product(*(self.grid[k] for k in keys))) or [()]
-        specs = []
-        for i, (entry, combo) in enumerate(itertools.product(self.runs, combos)):
+        specs: list[RunSpec] = []
+        for entry, combo in itertools.product(self.runs, combos):
             overrides = dict(zip(keys, combo))
             suffix = "".join(f"_{k.split('.')[-1]}={v}" for k, v in overrides.items())
             run_id = f"{len(specs):03d}_{_slug(entry['label'])}{_slug(suffix)}"
-            specs.append(RunSpec(run_id, entry["label"], str(entry.get("study_path", self.study_path)), entry["backend"],
-                                 dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
+            specs.append(RunSpec(run_id, entry["label"], str(entry.get("study_path", self.study_path)),
+                                 entry["backend"], dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
                                  str(out / "runs" / run_id), self.volume_every, self.volume_samples,
                                  int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None))
         return specs
@@ -199,7 +199,7 @@ def _memory_limit_gb(value: Any, path: Path) -> float | None:
     return float(value) or None
 
 
-EXACT_PATH = ("from_box", "pontryagin_difference", "affine_map", "minkowski_sum", "intersect_box", "reduce")
+EXACT_PATH = ("from_box", "difference", "affine_map", "minkowski_sum", "intersect_box", "reduce")
 
 
 def _default_exact(runs: list[dict[str, Any]], study: Study) -> str | None:

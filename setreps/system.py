@@ -353,7 +353,7 @@ class System:
         worth shrinking in Algorithm 1 (delta_sc < 1)."""
         idx: set[int] = set()
         z = self.states + self.inputs
-        for (i, p, q), e in zip(self.hessian_entries, self.hessian_exprs):
+        for (_, p, q), e in zip(self.hessian_entries, self.hessian_exprs):
             idx.update((p, q))
             idx.update(z.index(s) for s in e.free_symbols)
         return tuple(sorted(idx))

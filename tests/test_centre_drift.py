@@ -34,8 +34,9 @@ def stable_problem():
 
 # the CZ's closed-form difference ([G; A]^+ [I; 0]) empties this chain at k = 51 for the method's
 # own reasons; its LP-optimized Gamma with a reduction reaches k = 0
-@pytest.mark.parametrize("backend, options", [("zonotope", {}), ("constrained_zonotope", {"gamma": "lp", "max_generators": 20, "max_constraints": 8}),
-                                              ("ellipsoid", {}), ("box", {})])
+@pytest.mark.parametrize("backend, options", [
+    ("zonotope", {}), ("constrained_zonotope", {"gamma": "lp", "max_generators": 20, "max_constraints": 8}),
+    ("ellipsoid", {}), ("box", {})])
 def test_long_stable_horizon_stays_centred(stable_problem, backend, options):
     be = get_backend(backend, **options)
     result = backward_recursion(stable_problem, be, BackwardOptions(nsc_max=10, delta_sc=[0.9, 0.9, 1]))

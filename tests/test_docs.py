@@ -104,7 +104,8 @@ def where(path: Path, line: int) -> str:
 
 def test_slug_follows_github():
     assert slug("1. The contract, and why it is what it is") == "1-the-contract-and-why-it-is-what-it-is"
-    assert slug("The outputs of a run: `steps.csv` and `summary.json`") == "the-outputs-of-a-run-stepscsv-and-summaryjson"
+    assert (slug("The outputs of a run: `steps.csv` and `summary.json`")
+            == "the-outputs-of-a-run-stepscsv-and-summaryjson")
     assert slug("H-polytopes: where the exact pipeline stops") == "h-polytopes-where-the-exact-pipeline-stops"
 
 

@@ -14,7 +14,8 @@ from tests.conftest import EXTERNAL, STUDIES
 
 RUNS = {
     "zono_vs_cz": [("zonotope (paper)", "zonotope", ""), ("CZ, no reduction (paper)", "constrained_zonotope", ""),
-                   ("CZ, inner reduction", "constrained_zonotope", "options = { max_generators = 60, max_constraints = 30 }")],
+                   ("CZ, inner reduction", "constrained_zonotope",
+                    "options = { max_generators = 60, max_constraints = 30 }")],
     "all_backends": [("zonotope", "zonotope", ""), ("box", "box", "")],
     "exact_yardstick": [("zonotope", "zonotope", ""),
                         ("zonotope merge", "zonotope", 'options = { reduction = "merge" }')],

@@ -47,7 +47,8 @@ def test_circular_and_missing_bases_are_named(tmp_path):
 
 
 def test_the_long_horizon_benchmark_study_is_the_library_quadrotor_in_1000_steps():
-    long, short = load_study(STUDIES / "bench" / "quadrotor12_n1000.toml"), load_study(STUDIES / "library" / "quadrotor12.toml")
+    long = load_study(STUDIES / "bench" / "quadrotor12_n1000.toml")
+    short = load_study(STUDIES / "library" / "quadrotor12.toml")
     assert long.system.n == short.system.n == 12
     assert long.spec.target.lo.tolist() == short.spec.target.lo.tolist()
     traj = NominalTrajectory.load(long.nominal["file"])

@@ -209,7 +209,8 @@ def test_runs_on_several_studies_in_one_comparison(tmp_path):
     spec = tmp_path / "two.toml"
     spec.write_text(f'name = "two"\nstudy = "{STUDIES / "dubins.toml"}"\nrollouts = 2\n'
                     '[[runs]]\nlabel = "dubins zonotope"\nbackend = "zonotope"\n'
-                    f'[[runs]]\nlabel = "car box"\nbackend = "box"\nstudy = "{STUDIES / "library" / "kinematic_car.toml"}"\n')
+                    '[[runs]]\nlabel = "car box"\nbackend = "box"\n'
+                    f'study = "{STUDIES / "library" / "kinematic_car.toml"}"\n')
     res = run_comparison(spec, tmp_path / "out", jobs=1)
     rows = res.runs.set_index("label")
     assert rows.loc["dubins zonotope", "study"] == "dubins" and rows.loc["car box", "study"] == "kinematic_car"

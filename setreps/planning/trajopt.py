@@ -14,9 +14,9 @@ a sparse nonlinear program, solved by IPOPT (linear solver MUMPS):
 with eta_k = (u_k - centre of U) / radius of U and eta_ref the same scaling of ``u_ref``. The
 margins are those of ``PlanningRegion.from_spec`` (``state_margin``, ``input_margin``; Xt may
 be deflated by its own ``target_margin``, ``trajopt_region``); the program tightens every set
-by a further ``BACKOFF`` of its margin, so the margins still hold after the replay below. An unsafe box B (centre c, radius r, inflated) restricts the
-coordinates R_B where it is narrower than the deflated Xo; "x outside B" is the smooth
-constraint
+by a further ``BACKOFF`` of its margin, so the margins still hold after the replay below. An
+unsafe box B (centre c, radius r, inflated) restricts the coordinates R_B where it is narrower
+than the deflated Xo; "x outside B" is the smooth constraint
 
     log( sum_{i in R_B} ((x_i - c_i) / r_i)^P ) >= log |R_B| + P log(1 + BACKOFF),
 
