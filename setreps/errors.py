@@ -81,6 +81,19 @@ class StudyFileError(InputError):
     """A study file has an unknown key, a value of the wrong type, or a missing entry."""
 
 
+class SetFileError(InputError):
+    """A set file in another tool's format (a CORA-layout .mat file, a ZonoOpt JSON file) lacks
+    a field, holds an array of the wrong shape, or holds a set that the format or the chosen
+    backend cannot represent (``setreps.exchange``); the message names the file, the variable
+    and the cause."""
+
+
+class SetClassError(SetFileError):
+    """A set in a file is of a class (CORA ``zonotope``, ``conZonotope``, ``polytope``,
+    ``ellipsoid``, ``interval``; ZonoOpt ``Zono``, ``ConZono``) that the chosen backend does
+    not hold exactly, or a backend's set has no counterpart in the format."""
+
+
 class UnknownBackendError(InputError, LookupError):
     """No set backend of that name is registered."""
 
