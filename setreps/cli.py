@@ -148,6 +148,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .exchange import export_run
+
+    print(f"saved to {export_run(args.run_dir, args.format, args.out)}")
+    return 0
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from .exchange import import_file, write_sets_npz
+    from .registry import get_backend
+
+    backend = get_backend(args.backend)
+    chain = import_file(args.file, args.format, backend, variable=args.variable, generator_tol=args.generator_tol)
+    for where, report in chain.cleaned.items():
+        print(f"{where}: dropped {report.generators_dropped} generators (a subset within Hausdorff distance "
+              f"{report.hausdorff_bound:.3g}) and {report.rows_dropped} duplicate rows")
+    print(f"N = {chain.N}: saved to {write_sets_npz(chain, backend, args.out)}")
+    return 0
+
+
 def _cmd_certify(args: argparse.Namespace) -> int:
     from .certify import certify_run, format_report
 
@@ -271,6 +291,22 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--slow", action="store_true", help="also the cases that take many minutes each")
     rg.add_argument("--list", action="store_true", help="print the case keys and stop")
     rg.set_defaults(func=_cmd_regress)
+
+    ex = sub.add_parser("export", help="write a run's chain (Lambda_k, Phi_k, the tubes) for CORA or ZonoOpt")
+    ex.add_argument("run_dir", help="an output folder of `setreps run` (or its sets.npz)")
+    ex.add_argument("--format", required=True, choices=("cora", "zonoopt"))
+    ex.add_argument("--out", required=True, help="cora: a .mat file; zonoopt: a folder of JSON files")
+    ex.set_defaults(func=_cmd_export)
+
+    im = sub.add_parser("import", help="read a CORA-layout .mat or ZonoOpt JSON set/chain into a sets.npz")
+    im.add_argument("file", help="cora: a .mat file; zonoopt: a JSON set file, or a chain folder")
+    im.add_argument("--format", required=True, choices=("cora", "zonoopt"))
+    im.add_argument("--backend", required=True, help="the backend whose sets the file's sets become")
+    im.add_argument("--out", required=True, help="the sets.npz to write (setreps.run.load_sets reads it)")
+    im.add_argument("--variable", help="cora: the .mat variable holding the set(s) (default: the only one)")
+    im.add_argument("--generator-tol", type=float, default=1e-12,
+                    help="drop generators this small relative to the largest (default 1e-12)")
+    im.set_defaults(func=_cmd_import)
 
     b = sub.add_parser("backends", help="list the registered backends and their operators' tags")
     b.add_argument("--json", action="store_true")
