@@ -170,8 +170,9 @@ def test_redundant_constraints(tmp_path: Path) -> None:
     assert_same_support(cz, exact, s, rng, 1e-9)
     hp = get_backend("hpolytope")
     H = np.vstack([np.eye(2), -np.eye(2)])
-    scipy.io.savemat(tmp_path / "p.mat", {"P": {"A": np.vstack([H, H[:1], [[1.0, 1.0]]]), "b": np.c_[[1, 1, 1, 1, 1, 5.0]],
-                                                "Ae": np.zeros((0, 2)), "be": np.zeros((0, 1))}})
+    polytope = {"A": np.vstack([H, H[:1], [[1.0, 1.0]]]), "b": np.c_[[1, 1, 1, 1, 1, 5.0]],
+                "Ae": np.zeros((0, 2)), "be": np.zeros((0, 1))}  # a duplicate row and an implied one
+    scipy.io.savemat(tmp_path / "p.mat", {"P": polytope})
     chain = load_cora(tmp_path / "p.mat", hp)
     assert chain.cleaned["P"].rows_dropped == 1
     (p,), _ = chain.values(hp)
@@ -223,7 +224,8 @@ def test_bad_input_is_named(tmp_path: Path) -> None:
     scipy.io.savemat(tmp_path / "shape.mat", {"Z": {"class": "zonotope", "c": np.ones((2, 1)), "G": np.eye(3)}})
     with pytest.raises(SetFileError, match="'G' has shape"):
         load_cora(tmp_path / "shape.mat", be)
-    scipy.io.savemat(tmp_path / "eq.mat", {"P": {"A": np.eye(2), "b": np.ones((2, 1)), "Ae": [[1.0, 0.0]], "be": [[0.0]]}})
+    scipy.io.savemat(tmp_path / "eq.mat",
+                     {"P": {"A": np.eye(2), "b": np.ones((2, 1)), "Ae": [[1.0, 0.0]], "be": [[0.0]]}})
     with pytest.raises(SetFileError, match="equality constraints"):
         load_cora(tmp_path / "eq.mat", get_backend("hpolytope"))
     scipy.io.savemat(tmp_path / "empty.mat", {"S": {"class": "conZonotope", "c": [[0.0]], "G": [[1.0]],

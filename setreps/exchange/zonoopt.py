@@ -97,8 +97,8 @@ def from_zonoopt(z: Any, *, interval: bool = False) -> SetData:
     """A ZonoOpt ``Zono`` / ``ConZono`` as a zonotope / conZonotope (in [-1, 1] form); with
     ``interval``, a ``Zono`` whose generators are along the axes as an interval."""
     if z.is_empty_set() or z.is_hybzono() or not (z.is_zono() or z.is_conzono()):
-        raise SetClassError(f"expected a ZonoOpt Zono or ConZono, got a {type(z).__name__} "
-                            f"({'empty set' if z.is_empty_set() else 'hybrid zonotope' if z.is_hybzono() else 'other'})")
+        what = "an empty set" if z.is_empty_set() else "a hybrid zonotope" if z.is_hybzono() else "another set"
+        raise SetClassError(f"expected a ZonoOpt Zono or ConZono, got {what} ({type(z).__name__})")
     if z.is_0_1_form():
         z = z.copy()
         z.convert_form()
