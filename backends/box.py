@@ -65,7 +65,7 @@ class BoxBackend(SetBackend[Box]):
     exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
-        "pontryagin_difference": Tag.EXACT,
+        "difference": Tag.EXACT,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.INNER,
         "intersect_box": Tag.INNER,  # exact when the centres agree exactly

@@ -32,15 +32,13 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from setreps.errors import SolverError, StudyFileError
+from setreps.errors import SolverError
 from setreps.lp import solve_lp
 
 from .constrained_zonotope.models import new_model, solve_model
 from .constrained_zonotope.value import ConstrainedZonotope
 from .zonotope import REDUCTIONS
 
-#: Inner methods: constraint elimination, and the zonotope reductions used on [G; A].
-METHODS = ("eliminate", "eliminate_private", *REDUCTIONS)
 #: Two rows of [A, b] are duplicates when, normalised, they agree to this many ulps.
 DUPLICATE_ULPS = 8.0
 #: A factor's bound is treated as implied by a row when the implied bound is at most 1 - this
@@ -63,19 +61,6 @@ ELIMINATION_MARGIN = 1e-9
 #: ``eliminate_private`` keeps a certified inscribed box of this fraction of the radius it
 #: started from (per call).
 KEEP_RADIUS = 0.995
-
-
-def parse_methods(spec: str | Sequence[str]) -> tuple[str, ...]:
-    """"eliminate+merge" or ["eliminate", "merge"] -> ("eliminate", "merge")."""
-    items = spec.split("+") if isinstance(spec, str) else list(spec)
-    items = [str(m).strip() for m in items if str(m).strip()]
-    bad = [m for m in items if m not in METHODS]
-    if bad or not items:
-        raise StudyFileError(f"constrained_zonotope reduction {spec!r}: expected methods from {METHODS} "
-                             "joined by '+'")
-    if sum(m in REDUCTIONS for m in items) > 1:
-        raise StudyFileError(f"constrained_zonotope reduction {spec!r}: at most one generator merging method")
-    return tuple(items)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -51,6 +51,7 @@ from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
+from setreps.options import Option
 
 from .ellipsoid_ops import (
     CONTAINMENT_MARGIN,
@@ -291,6 +292,15 @@ class Parallelotope:
 EllipsoidSet = Union[Ellipsoid, Parallelotope]
 
 
+#: The conic solvers of the SDPs ("auto": ``EllipsoidBackend._solver`` picks per problem).
+SOLVERS = ("auto", "CLARABEL", "SCS")
+
+
+def _solver_name(value: object) -> bool:
+    """``value`` names one of SOLVERS, in any case."""
+    return isinstance(value, str) and value.upper() in {s.upper() for s in SOLVERS}
+
+
 class EllipsoidBackend(SetBackend[EllipsoidSet]):
     """Ellipsoids with guaranteed inner operators (module docstring; docs/operators.md#ellipsoid).
 
@@ -305,20 +315,19 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
-        "pontryagin_difference": Tag.INNER,
+        "difference": Tag.INNER,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.INNER,
         "intersect_box": Tag.INNER,
         "reduce": Tag.EXACT,
     }
-    options = {"solver": "auto", "refine": True}
+    options = {"solver": Option("auto", accepts=_solver_name, accepts_text=f"one of {list(SOLVERS)} (any case)"),
+               "refine": Option(True, choices=(True, False))}
     refines_final = True
 
     def __init__(self, **options) -> None:
         super().__init__(**options)
-        solver = str(self.params["solver"]).upper()
-        if solver not in ("AUTO", "CLARABEL", "SCS"):
-            raise StudyFileError(f"ellipsoid solver {self.params['solver']!r}: expected auto, CLARABEL or SCS")
+        solver = self.params["solver"].upper()
         for name in (("CLARABEL", "SCS") if solver == "AUTO" else (solver,)):
             if name not in cp.installed_solvers():
                 raise StudyFileError(f"ellipsoid solver {name} is not installed")

@@ -38,7 +38,8 @@ from scipy.optimize import lsq_linear
 
 from setreps.backend import StepSolution
 from setreps.controller_rows import reference_input
-from setreps.errors import SolverError, StudyFileError
+from setreps.errors import SolverError
+from setreps.options import one_of
 from setreps.tracking_lp import OBJECTIVES
 
 #: Every closed-form inner result is scaled about its centre by (1 - ROUNDING_SHRINK): the
@@ -398,8 +399,7 @@ class EllipsoidStepSolver:
 
     def __init__(self, q: np.ndarray, Linv: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                  objective: str, u_nominal: np.ndarray) -> None:
-        if objective not in OBJECTIVES:
-            raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
+        one_of("controller objective", objective, OBJECTIVES)
         self.q, self.Linv = q, Linv
         self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
         self.objective = objective

@@ -20,9 +20,10 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.tolerances import needs_recentring
-from setreps.errors import ContractError, ShapeError, SolverError, StudyFileError
+from setreps.errors import ContractError, ShapeError, SolverError
 from setreps.geometry import gauge, zonotope_polygon
 from setreps.lp import WarmStartLP, solve_lp
+from setreps.options import Option
 
 from . import zonotope_kernels as kernels
 
@@ -310,24 +311,19 @@ class ZonotopeBackend(SetBackend[Zonotope]):
     description = "zonotopes c + G B_p: Lemma 6 difference, eq. (12) intersection LP, inner order reduction"
     tags = {
         "from_box": Tag.EXACT,
-        "pontryagin_difference": Tag.INNER,
+        "difference": Tag.INNER,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.EXACT,
         "intersect_box": Tag.INNER,
         "reduce": Tag.INNER,
     }
-    options = {"epsilon": 0.2, "order": 30, "reduction": "sum", "difference": "lemma6"}
+    options = {"epsilon": Option(0.2, number=float, low=0.0, low_open=True, high=1.0),  # eq. (12)
+               "order": Option(30, number=float, low=1.0),
+               "reduction": Option("sum", choices=tuple(sorted(REDUCTIONS))),
+               "difference": Option("lemma6", choices=("lemma6", "lp"))}
 
     def __init__(self, **options) -> None:
         super().__init__(**options)
-        if self.params["reduction"] not in REDUCTIONS:
-            raise StudyFileError(f"zonotope reduction {self.params['reduction']!r}: expected one of {sorted(REDUCTIONS)}")
-        if not 0 < float(self.params["epsilon"]) <= 1:
-            raise StudyFileError(f"eq. (12) needs epsilon in (0, 1], got {self.params['epsilon']}")
-        if float(self.params["order"]) < 1:
-            raise StudyFileError(f"the order o must be >= 1, got {self.params['order']}")
-        if self.params["difference"] not in ("lemma6", "lp"):
-            raise StudyFileError(f"zonotope difference {self.params['difference']!r}: expected 'lemma6' or 'lp'")
         # "lp": Algorithm 1 searches with Lemma 6 and re-evaluates its choice with the
         # LP-optimized generalized inverse of Remark 3
         self.refines_final = self.params["difference"] == "lp"

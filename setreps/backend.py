@@ -13,7 +13,7 @@ that declares anything else (an outer approximation, or no tag at all).
 Every hook a backend may provide (docs/plugins.md, sections 1 and 3, says the same):
 
 - the operators of eq. (13) and eq. (14), each with its tag: ``from_box``, ``difference`` (tag
-  "pontryagin_difference"; it returns a ``StepDifference``, whose ``empty``, all False by
+  "difference"; it returns a ``StepDifference``, whose ``empty``, all False by
   default, is the batched emptiness test of Algorithm 1), ``affine_map``, ``minkowski_sum``,
   ``intersect_box``, ``reduce``;
 - the fused operator ``candidate`` (tag "candidate", declared only by a backend that overrides
@@ -43,7 +43,8 @@ from typing import (Any, Callable, ClassVar, Collection, Generic, Mapping, Named
 import numpy as np
 
 from .boxes import Box
-from .errors import ContractError, StudyFileError
+from .errors import ContractError
+from .options import checked
 
 
 class Tag(str, enum.Enum):
@@ -60,7 +61,7 @@ class Tag(str, enum.Enum):
 #: composition, inner = a subset of it.
 ALLOWED_TAGS: dict[str, frozenset[Tag]] = {
     "from_box": frozenset({Tag.EXACT}),
-    "pontryagin_difference": frozenset({Tag.EXACT, Tag.INNER}),
+    "difference": frozenset({Tag.EXACT, Tag.INNER}),
     "affine_map": frozenset({Tag.EXACT}),
     "minkowski_sum": frozenset({Tag.EXACT, Tag.INNER}),
     "intersect_box": frozenset({Tag.EXACT, Tag.INNER}),
@@ -188,7 +189,10 @@ class SetBackend(abc.ABC, Generic[S]):
     """Base class of set backends. Subclasses set ``name``, ``tags`` and ``options`` and
     implement the abstract methods; ``setreps.testing.check_backend`` is their conformance kit.
 
-    ``options`` maps each option name to its default; the constructor accepts exactly those.
+    ``options`` maps each option name to an ``Option`` (its default and what it accepts; a bare
+    value is a default that accepts anything, ``setreps.options.declared``). The constructor
+    accepts exactly those names, checks every value (``setreps.options.checked``) and keeps
+    the values, name -> value, in ``params``.
     Options named in ``SHARED_OPTIONS`` (epsilon of eq. (12), the order o) may come from a study
     file's ``[backward]`` table and are passed only to backends that declare them.
     """
@@ -205,12 +209,7 @@ class SetBackend(abc.ABC, Generic[S]):
     SHARED_OPTIONS: ClassVar[tuple[str, ...]] = ("epsilon", "order")
 
     def __init__(self, **options: Any) -> None:
-        unknown = set(options) - set(self.options)
-        if unknown:
-            raise StudyFileError(
-                f"backend {self.name!r}: unknown option(s) {sorted(unknown)}; "
-                f"known: {sorted(self.options)}")
-        self.params: dict[str, Any] = {**self.options, **options}
+        self.params: dict[str, Any] = checked(f"backend {self.name!r}", self.options, options)
 
     # -- the operators of the recursion (eq. (13)) -----------------------------------------------
     @abc.abstractmethod
@@ -219,7 +218,7 @@ class SetBackend(abc.ABC, Generic[S]):
 
     @abc.abstractmethod
     def difference(self, minuend: S) -> StepDifference[S]:
-        """The map ``w_bar -> minuend minus [[-w_bar, w_bar]]`` ("pontryagin_difference").
+        """The map ``w_bar -> minuend minus [[-w_bar, w_bar]]`` ("difference").
 
         Called once per step on Lambda_{k+1}; everything that depends only on it (e.g. a
         pseudo-inverse) is computed here, not per candidate. The returned ``StepDifference``

@@ -31,6 +31,7 @@ from .backend import StepSolver
 from .boxes import Box
 from .errors import ControllerInfeasibleError, NotAffineInControlError, StateOutsideSetError, StudyFileError
 from .memory import release_free_memory
+from .options import one_of
 from .recursion import BackwardResult
 from .tolerances import GAUGE_TOL
 from .tracking_lp import OBJECTIVES
@@ -58,12 +59,9 @@ class TrackingController:
 
     def __init__(self, result: BackwardResult, relaxation: str = "affine", objective: str = "inf",
                  input_set: str = "tube") -> None:
-        if relaxation not in RELAXATIONS:
-            raise StudyFileError(f"controller relaxation {relaxation!r}: expected one of {RELAXATIONS}")
-        if objective not in OBJECTIVES:
-            raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
-        if input_set not in INPUT_SETS:
-            raise StudyFileError(f"controller input_set {input_set!r}: expected one of {INPUT_SETS}")
+        one_of("controller relaxation", relaxation, RELAXATIONS)
+        one_of("controller objective", objective, OBJECTIVES)
+        one_of("controller input_set", input_set, INPUT_SETS)
         problem = result.problem
         if relaxation == "affine" and not problem.system.is_affine_in_control:
             raise NotAffineInControlError(

@@ -15,6 +15,7 @@ from typing import Any
 
 from .backend import SetBackend, check_contract, check_tags, overridden_operators
 from .errors import BackendLoadError, ContractError, UnknownBackendError
+from .options import declared
 
 GROUP = "setreps.backends"
 
@@ -62,7 +63,8 @@ def accepted_options(cls: type[SetBackend], shared: dict[str, Any], own: dict[st
 
 
 def describe_all() -> list[dict[str, Any]]:
-    """One entry per registered backend: its tags, or the error that stops it from loading."""
+    """One entry per registered backend: its tags and its options (each one's default and what
+    it accepts, ``Option.describe``), or the error that stops it from loading."""
     out = []
     for name, ep in sorted(registered().items()):
         try:
@@ -72,7 +74,8 @@ def describe_all() -> list[dict[str, Any]]:
             continue
         entry = {"name": name, "target": ep.value, "description": cls.description,
                  "tags": {op: getattr(t, "value", t) for op, t in getattr(cls, "tags", {}).items()},
-                 "options": dict(cls.options)}
+                 "options": {k: {"default": o.default, "accepts": o.describe()}
+                             for k, o in declared(cls.options).items()}}
         try:
             check_tags(name, getattr(cls, "tags", None), overridden_operators(cls))
         except ContractError as exc:

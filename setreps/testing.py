@@ -188,18 +188,18 @@ def _check_difference(case: _Case) -> None:
     w = case.rng.uniform(0.05, 0.6, size=case.n) * rho
     d = be.difference(s)(w)
     if d is None:
-        raise case.fail("pontryagin_difference", f"empty for a box of radius {w} well inside an inscribed box of radius {rho}")
+        raise case.fail("difference", f"empty for a box of radius {w} well inside an inscribed box of radius {rho}")
     verts = np.array(list(product(*[(-a, a) for a in w])))
     for z in be.sample(d, case.rng, 8):
-        case.points_in("pontryagin_difference", s, z + verts, "z + v (v a vertex of W)")
-    exact = Tag(be.tags["pontryagin_difference"]) is Tag.EXACT
-    case.support_le("pontryagin_difference", lambda l: be.support(d, l) + np.abs(l) @ w,
+        case.points_in("difference", s, z + verts, "z + v (v a vertex of W)")
+    exact = Tag(be.tags["difference"]) is Tag.EXACT
+    case.support_le("difference", lambda l: be.support(d, l) + np.abs(l) @ w,
                     lambda l: be.support(s, l), "h_D + h_W <= h_S")
     if exact:
         # exact: a point of S whose box translate fits is in D (test the centre shifted a bit)
         z = c + 0.2 * rho * case.rng.uniform(-1, 1, size=case.n)
         if all(be.contains(s, z + v, tol=0) for v in verts) and not be.contains(d, z, tol=TOL):
-            raise case.fail("pontryagin_difference", "declared exact, but misses a point of the exact difference")
+            raise case.fail("difference", "declared exact, but misses a point of the exact difference")
 
 
 def _check_affine_map(case: _Case) -> None:
@@ -580,7 +580,7 @@ def _check_claims(case: _Case) -> None:
 
 CHECKS: dict[str, Callable[[_Case], None]] = {
     "from_box": _check_from_box,
-    "pontryagin_difference": _check_difference,
+    "difference": _check_difference,
     "affine_map": _check_affine_map,
     "minkowski_sum": _check_minkowski_sum,
     "intersect_box": _check_intersect_box,
@@ -706,7 +706,7 @@ def parametrize_with_checks(backends: "list[BackendSpec] | tuple[BackendSpec, ..
 #: The stages of eq. (13) in ``smoke_chain``'s ratios. ``affine_map`` is exact and its value
 #: need not be of the type ``size`` takes (the box backend's is an ``AffineBox``), so its stretch
 #: by A_k^{-1} is counted in the ``minkowski_sum`` stage that follows it.
-SMOKE_STAGES = ("pontryagin_difference", "minkowski_sum", "intersect_box", "reduce")
+SMOKE_STAGES = ("difference", "minkowski_sum", "intersect_box", "reduce")
 
 
 @dataclass
@@ -763,7 +763,7 @@ def _stage_ratios(be: SetBackend, problem: "TrackingProblem", k: int, lambda_nex
         return value is not None
 
     phi = be.difference(lambda_next)(w_bar, final=final)
-    if not record("pontryagin_difference", phi):
+    if not record("difference", phi):
         return ratios, None
     A_inv, t, a_inv_b = problem.lin.preimage(k)
     pre = be.minkowski_sum(be.affine_map(phi, A_inv, t), np.zeros(problem.system.n), a_inv_b * ru)

@@ -28,10 +28,11 @@ import numpy as np
 from .backend import LinearEncoding, StepSolution
 from .boxes import Box
 from .controller_rows import TargetFrame, inf_norm_rows, reference_input
-from .errors import SolverError, StudyFileError
+from .errors import SolverError
 from .lp.highs import FEASIBILITY_TOL, LPResult
 from .lp.model import HighsModel
 from .next_state_lp import NextStateLP
+from .options import one_of
 
 OBJECTIVES = ("inf", "tracking", "interior")
 
@@ -99,8 +100,7 @@ class LinearStepSolver:
 
     def __init__(self, enc: LinearEncoding, input_box: Box, objective: str, u_nominal: np.ndarray,
                  *, center: np.ndarray | None = None, scale: np.ndarray | None = None) -> None:
-        if objective not in OBJECTIVES:
-            raise StudyFileError(f"controller objective {objective!r}: expected one of {OBJECTIVES}")
+        one_of("controller objective", objective, OBJECTIVES)
         if center is None or scale is None:
             from .geometry import interval_hull
 

@@ -18,7 +18,7 @@ LOADABLE = [e["name"] for e in describe_all() if "error" not in e]
 @pytest.mark.parametrize("name", LOADABLE)
 def test_builtin_backend_conforms(name):
     report = check_backend(get_backend(name), cases=8)
-    assert set(report.checks) >= {"from_box", "pontryagin_difference", "affine_map", "minkowski_sum",
+    assert set(report.checks) >= {"from_box", "difference", "affine_map", "minkowski_sum",
                                   "intersect_box", "reduce", "geometry", "controller", "contains",
                                   "exact_inscribed_radius", "size"}
 
@@ -182,13 +182,13 @@ def test_a_lossy_but_sound_backend_passes_the_kit_and_fails_the_smoke_chain():
     with pytest.raises(AssertionError, match=r"(?s)collapsed at step k=\d+ .*the set shrank most at k=\d+, "
                                              r"in minkowski_sum") as info:
         smoke_chain(_LossySum())
-    assert "pontryagin_difference came out empty" in str(info.value)
+    assert "difference came out empty" in str(info.value)
 
 
 def test_the_smoke_chain_reports_every_stage():
     report = smoke_chain("box", steps=4)
     assert [st.k for st in report.steps] == [258, 257, 256, 255]
-    assert all(set(st.ratios) == {"pontryagin_difference", "minkowski_sum", "intersect_box", "reduce"}
+    assert all(set(st.ratios) == {"difference", "minkowski_sum", "intersect_box", "reduce"}
                for st in report.steps)
     k, op, ratio = report.worst()
     assert 0 < ratio < 1 and f"the set shrank most at k={k}, in {op}" in report.message()

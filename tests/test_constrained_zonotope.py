@@ -15,6 +15,7 @@ from scipy.spatial import ConvexHull
 from setreps_backends.constrained_zonotope import difference as cz_difference
 from setreps_backends import cz_reduction as czr
 from setreps_backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
+from setreps_backends.constrained_zonotope.options import METHODS
 from setreps.boxes import Box
 from setreps.errors import ContractError, NonFiniteError, ShapeError, StudyFileError
 from tests.conftest import external_study, needs_external
@@ -429,7 +430,7 @@ def reduction_case(rng: np.random.Generator, i: int, method: str) -> Constrained
     return random_cz(rng, n, KINDS[i % len(KINDS)], centered=bool(i % 2), nc=1 + i % 3)
 
 
-@pytest.mark.parametrize("method", czr.METHODS)
+@pytest.mark.parametrize("method", METHODS)
 def test_reductions_are_inner(method):
     rng = np.random.default_rng(20)
     for i in range(CASES // 2):
@@ -621,7 +622,7 @@ def test_intersection_is_exact_long():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", czr.METHODS)
+@pytest.mark.parametrize("method", METHODS)
 def test_reductions_are_inner_long(method):
     rng = np.random.default_rng(102)
     for i in range(SLOW_CASES):
@@ -682,7 +683,7 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     unreduced = ConstrainedZonotopeBackend(max_generators="none", max_constraints="none")
     assert unreduced.budgets(3) == (None, None)
     assert unreduced.reduce(cz).num_constraints > cons
-    with pytest.raises(StudyFileError, match="'auto' or 'none'"):
+    with pytest.raises(StudyFileError, match=r"max_generators = 'few': expected an integer >= 0 or one of \['auto', 'none', None\]"):
         ConstrainedZonotopeBackend(max_generators="few")
 
 

@@ -102,7 +102,7 @@ def test_conformance_kit():
     from setreps.testing import check_backend
 
     report = check_backend(EllipsoidBackend(), dims=(2, 3, 6), cases=8)
-    assert report.checks["pontryagin_difference"] == 24
+    assert report.checks["difference"] == 24
 
 
 def test_construction_and_bad_input():

@@ -189,7 +189,8 @@ def test_setreps_backends_lists_the_plugin_with_its_tags(plugin):
     (args, shown), = [c for c in console_commands(console[0]) if c[0] == ["backends"]]
     start = lines.index(shown[0])
     assert lines[start:start + len(shown)] == shown
-    assert "drop_tol" in lines[start + len(shown)]  # the options line
+    assert lines[start + len(shown)] == "    options:"
+    assert "      drop_tol = 0.001: a number >= 0" in lines[start + len(shown):]
     assert any(line.startswith("bloated_zonotope  (setreps_bloated.backend:") for line in lines)
 
 
@@ -225,7 +226,7 @@ def test_the_pages_python_runs_as_written(in_process, cli_run):
     assert load_class("lean_zonotope").__module__ == "setreps_lean.backend"
     namespace: dict = {}
     snippets = [text for lang, text in doc_blocks() if lang == "python" and not text.startswith("#")]
-    assert len(snippets) == 3
+    assert len(snippets) == 4
     for text in snippets:
         exec(compile(plugin.localize(text), str(DOC), "exec"), namespace)  # noqa: S102
     assert namespace["report"]["points_checked"] > 0

@@ -37,7 +37,7 @@ def test_run_writes_summary_steps_and_figure(tmp_path, monkeypatch):
 def test_backends_lists_tags(capsys):
     assert main(["backends"]) == 0
     text = capsys.readouterr().out
-    assert "zonotope" in text and "pontryagin_difference    inner" in text
+    assert "zonotope" in text and "difference               inner" in text
 
 
 def test_bad_study_exits_with_2(tmp_path, capsys):

@@ -9,12 +9,12 @@ import numpy as np
 
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
-from setreps.errors import ContractError, ShapeError, StudyFileError
+from setreps.errors import ContractError, ShapeError
 
 from .controller import CZStepSolver
 from .difference import VinodDifference, _own_hull
 from .gamma import optimized_gamma
-from .options import GAMMAS, SIZES, auto_budgets
+from .options import OPTIONS, auto_budgets, parse_methods
 from .projection import project, sample
 from .value import ConstrainedZonotope
 
@@ -29,7 +29,7 @@ RECENTRE_AT = 1e-12
 class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     """Constrained zonotopes: closed-form inner difference, exact intersection, inner reduction.
 
-    Options:
+    Options (declared, with what each accepts, in ``options.OPTIONS``):
     - ``size``: "hull_product" ([P] Section V-A) or "inscribed" (1/||[G; A]^+ [I; 0]||_inf).
     - ``size_offsets``: per-coordinate offsets added to the hull widths ("hull_product"),
       e.g. [0, 0, 3] for Dubins; None = zeros.
@@ -37,7 +37,7 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
       default: ``auto_budgets`` of the dimension) or "none" (no reduction: the paper's variant,
       whose complexity grows every step without bound; None means the same).
     - ``reduction``: the inner methods, applied in order, e.g. "eliminate+merge" (see
-      ``setreps_backends.cz_reduction.METHODS``).
+      ``options.METHODS``).
     - ``remove_redundant``: exact redundancy removal in ``reduce`` (does not change the set).
     - ``headroom``: when the constraints exceed their budget they are cut to
       (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
@@ -50,7 +50,7 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
                    "exact box intersection, inner reduction")
     tags = {
         "from_box": Tag.EXACT,
-        "pontryagin_difference": Tag.INNER,
+        "difference": Tag.INNER,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.EXACT,
         # exact generalized intersection with the box shrunk by the centre offset (Lemma 2)
@@ -59,33 +59,11 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         # the composition's set, by LP models shared between the candidates of a step
         "candidate": Tag.EXACT,
     }
-    options = {"size": "hull_product", "size_offsets": None, "max_generators": "auto",
-               "max_constraints": "auto", "reduction": "eliminate_private+sum", "remove_redundant": True,
-               "headroom": 0.25, "gamma": "pinv"}
+    options = OPTIONS
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
-        from ..cz_reduction import parse_methods
-
-        p = self.params
-        if p["size"] not in SIZES:
-            raise StudyFileError(f"constrained_zonotope size {p['size']!r}: expected one of {SIZES}")
-        if p["size_offsets"] is not None:
-            off = np.asarray(p["size_offsets"], dtype=float)
-            if off.ndim != 1 or not np.all(np.isfinite(off)) or np.any(off < 0):
-                raise StudyFileError(f"constrained_zonotope size_offsets must be non-negative numbers, "
-                                     f"got {p['size_offsets']!r}")
-        for key in ("max_generators", "max_constraints"):
-            v = p[key]
-            if v is not None and v not in ("auto", "none") and (
-                    isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
-                raise StudyFileError(f"constrained_zonotope {key} must be a non-negative integer, 'auto' or "
-                                     f"'none', got {v!r}")
-        self.methods = parse_methods(p["reduction"])
-        if p["gamma"] not in GAMMAS:
-            raise StudyFileError(f"constrained_zonotope gamma {p['gamma']!r}: expected one of {GAMMAS}")
-        if not 0.0 <= float(p["headroom"]) < 1.0:
-            raise StudyFileError(f"constrained_zonotope headroom must lie in [0, 1), got {p['headroom']!r}")
+        self.methods = parse_methods(self.params["reduction"])
 
     # -- recursion operators -------------------------------------------------------------------
     def from_box(self, box: Box) -> ConstrainedZonotope:

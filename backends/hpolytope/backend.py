@@ -11,20 +11,22 @@ from scipy.spatial import ConvexHull, QhullError
 from setreps.arrays import finite_array
 from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
-from setreps.errors import InputError, ShapeError, StudyFileError
+from setreps.errors import InputError, ShapeError
 from setreps.geometry import polygon_of_points
+from setreps.options import Option
 
 from .operators import intersect_box, minkowski_sum, pontryagin_box
 from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
 from .value import HPolytope
 
 
-def _positive_int_or_none(value: Any, name: str) -> int | None:
-    if value is None or value == 0:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise StudyFileError(f"hpolytope option {name} must be a positive integer or none (0), got {value!r}")
-    return int(value)
+#: A cap: a positive integer, or None / 0 (no cap: exact).
+_CAP = Option(None, choices=(None,), number=int, low=0)
+
+
+def _cap(value: int | None) -> int | None:
+    """A cap's value as ``reduce`` uses it: None for no cap (None or 0)."""
+    return int(value) if value else None
 
 
 class HPolytopeBackend(SetBackend[HPolytope]):
@@ -41,18 +43,18 @@ class HPolytopeBackend(SetBackend[HPolytope]):
     description = "H-polytopes {x : H x <= h}: exact eq. (13) via pycddlib, optional inner vertex cap"
     tags = {
         "from_box": Tag.EXACT,
-        "pontryagin_difference": Tag.EXACT,
+        "difference": Tag.EXACT,
         "affine_map": Tag.EXACT,
         "minkowski_sum": Tag.EXACT,
         "intersect_box": Tag.EXACT,
         "reduce": Tag.INNER,  # exact on an instance without a cap (__init__)
     }
-    options = {"max_vertices": None, "max_facets": None}
+    options = {"max_vertices": _CAP, "max_facets": _CAP}
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
-        self.max_vertices = _positive_int_or_none(self.params["max_vertices"], "max_vertices")
-        self.max_facets = _positive_int_or_none(self.params["max_facets"], "max_facets")
+        self.max_vertices = _cap(self.params["max_vertices"])
+        self.max_facets = _cap(self.params["max_facets"])
         if self.max_vertices is None and self.max_facets is None:
             self.tags = {**type(self).tags, "reduce": Tag.EXACT}  # type: ignore[misc]
         self.cap_log: list[dict[str, float]] = []

@@ -29,6 +29,7 @@ from scipy import sparse
 
 from ..errors import SolverError
 from ..memory import release_free_memory
+from ..options import one_of
 from ..tolerances import FEASIBILITY_TOL
 
 #: HiGHS's default feasibility tolerances (what the retries loosen tighter ones to).
@@ -51,8 +52,7 @@ _ENGINES = ("highspy", "linprog")
 @contextlib.contextmanager
 def lp_engine(name: str) -> Iterator[None]:
     """Route ``solve_lp`` to ``"highspy"`` (default) or ``"linprog"`` within the block."""
-    if name not in _ENGINES:
-        raise ValueError(f"unknown LP engine {name!r}; expected one of {_ENGINES}")
+    one_of("LP engine", name, _ENGINES)
     previous = getattr(_state, "engine", "highspy")
     _state.engine = name
     try:
