@@ -23,6 +23,12 @@ every row of |[T, s]| sums to at most 1, then
 ``remove_redundancy`` is exact: zero columns, zero and duplicated rows, dependent rows, and
 factors whose bound is implied by one constraint row (then that row eliminates the factor
 exactly, Scott et al. 2016, eqs. (27)-(29)).
+
+One module, one job: ``reduce_cz`` (the CZ backend's ``reduce``) and the reductions it chains,
+which all act on the lifted rows [G; A] and are interleaved by its budget logic (an elimination
+method makes room for the generator budget, "eliminate" finishes what "eliminate_private"
+skipped); the method names and their parser are options of the backend
+(``setreps_backends.constrained_zonotope.options``).
 """
 
 from __future__ import annotations
