@@ -36,9 +36,9 @@ class CZStepSolver:
     Every returned input is checked on the exact data, by the compiled path of
     ``HighsModel.solve_warm`` on these rows or here; a point that misses them is repaired
     (``_repaired``: HiGHS's basis polished in double precision, else HiGHS from scratch at
-    REPAIR_TOL), else the generic LP answers (its own checks), else SolverError. ``gauge`` (only needed when no input exists) goes to the
-    generic LP of ``setreps.tracking_lp``, built on first use. The reported gauge is max |lam|,
-    an upper bound of the target's gauge at x+."""
+    REPAIR_TOL), else the generic LP answers (its own checks), else SolverError. ``gauge``
+    (only needed when no input exists) goes to the generic LP of ``setreps.tracking_lp``, built
+    on first use. The reported gauge is max |lam|, an upper bound of the target's gauge at x+."""
 
     def __init__(self, target: ConstrainedZonotope, input_box: Box, objective: str, u_nominal: np.ndarray,
                  hull: Box) -> None:
