@@ -108,7 +108,8 @@ def _controller_calls(result, study, steps: int, per_step: int, seed: int):
     chosen = np.sort(rng.choice(result.N, size=min(steps, result.N), replace=False))
     ks = np.repeat(chosen, per_step)
     xs = [x for k in chosen for x in result.backend.sample(result.sets[k], rng, per_step)]
-    times, builds = [], []
+    times: list[float] = []
+    builds: list[float] = []
     compiled: Counter[str] = Counter()
     for x, k in zip(xs, ks):
         t0 = time.perf_counter()

@@ -6,7 +6,7 @@ common subexpressions shared (``sympy.cse``).
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import sympy as sp
@@ -116,7 +116,7 @@ def compile_interval(
     for sym, sub in replacements:
         lines.append(f"    {sym.name} = {printer(sub)}")
     lines.append("    return [" + ", ".join(printer(r) for r in reduced) + "]")
-    namespace = {"_K": printer.constants, "_F": iv.FUNCTIONS, "_ipow": iv.ipow}
+    namespace: dict[str, Any] = {"_K": printer.constants, "_F": iv.FUNCTIONS, "_ipow": iv.ipow}
     exec(compile("\n".join(lines), "<setreps interval code>", "exec"), namespace)  # noqa: S102
     raw = namespace["_fn"]
 

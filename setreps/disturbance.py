@@ -167,6 +167,7 @@ def evaluate_scale(study: Study | str | Path, backend: str, s: float, *,
         row["outcome"] = "x0_outside"
         row["rollout_cpu_seconds"] = 0.0
         return row
+    assert run.controller is not None  # a run without an error has built its controller
     cpu0 = time.process_time()
     reports = [run_rollouts(run.controller, rollouts, seed=seed + i, modes=ROLLOUT_MODES,
                             initial=initial, include_zero=False)

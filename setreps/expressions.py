@@ -52,7 +52,7 @@ def number_to_sympy(value: float | int) -> sp.Expr:
     return sp.Rational(repr(float(value)))
 
 
-def parse_expression(text: str, names: Mapping[str, sp.Expr], *, where: str = "expression") -> sp.Expr:
+def parse_expression(text: str | float, names: Mapping[str, sp.Expr], *, where: str = "expression") -> sp.Expr:
     """Parse ``text`` into a sympy expression over ``names`` (symbols or numbers).
 
     ``where`` names the place in the study file for the error message.

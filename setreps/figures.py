@@ -39,7 +39,7 @@ from .studyfile import builtin_studies_dir  # noqa: E402
 
 #: The paper's reported figures (Section V; MATLAB 2019a on an AMD Ryzen 5 2500U, the CZ run on
 #: an Intel i7-10510U).
-PAPER = {
+PAPER: dict[str, dict[str, float | str]] = {
     "dubins": {"N": 260, "planning_s": 28.0, "tubes_s": 0.03, "brs_s": 36.0, "cz_brs_s": 2142.0,
                "controller_ms": 15.0},
     "quadrotor": {"N": 1190, "planning_s": 7.0, "tubes_s": 0.05, "brs_s": 144.0,
@@ -173,8 +173,8 @@ def make_figures(out: str | Path = "paper_figs", runs_dir: str | Path = "runs/fi
     redraw_figure(quad_dir, out / FILES[2], "Fig. 3: planar quadrotor, zonotopic backward reachable sets")
     steps = pd.concat([zc_steps, all_steps[~all_steps["label"].isin(zc_steps["label"])]], ignore_index=True)
     size_over_k(steps, out / FILES[3], "Dubins car: size of Lambda_k over k, every backend")
-    planning = _planning_seconds() if planning else {}
-    (out / FILES[4]).write_text("# setreps against the paper\n\n" + comparison_table(zc_runs, quad, planning))
+    planning_seconds = _planning_seconds() if planning else {}
+    (out / FILES[4]).write_text("# setreps against the paper\n\n" + comparison_table(zc_runs, quad, planning_seconds))
     (out / FILES[5]).write_text("# Zonotopes vs constrained zonotopes over k (Dubins, Section V-A)\n\n"
                                 + zono_vs_cz_table(zc_steps).to_markdown(index=False, floatfmt=".4g") + "\n")
     cols = [c for c in ("label", "N", "lambda0_contains_x0", "brs_seconds", "controller_ms_median",

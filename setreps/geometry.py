@@ -45,6 +45,7 @@ def gauge(enc: LinearEncoding, x: np.ndarray) -> float:
         return np.inf
     if not res.optimal:
         raise SolverError(f"membership gauge LP: {res.status}", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     return float(res.x[-1])
 
 
@@ -59,6 +60,7 @@ def support_point(enc: LinearEncoding, direction: np.ndarray) -> np.ndarray:
                    enc.e if enc.e.size else None, lb=-np.inf, ub=np.inf, where="support LP")
     if not res.optimal:
         raise SolverError(f"support LP: {res.status} (empty or unbounded set?)", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     return res.x[:n]
 
 
@@ -149,6 +151,7 @@ def exact_inscribed_radius(enc: LinearEncoding, x: np.ndarray, *, symmetric: boo
         return 0.0
     if not res.optimal:
         raise SolverError(f"inscribed box LP: {res.status}", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     return float(res.x[0])
 
 

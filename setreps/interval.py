@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from fractions import Fraction
-from typing import Callable
+from typing import Callable, TypeVar
 
 import numpy as np
 
@@ -29,14 +29,18 @@ _NEG = -np.inf
 _POS = np.inf
 
 
-def _down(x: np.ndarray, ulps: int = 1) -> np.ndarray:
+#: A float array or a NumPy float scalar: _down and _up return the same kind.
+_Float = TypeVar("_Float", np.ndarray, np.float64)
+
+
+def _down(x: _Float, ulps: int = 1) -> _Float:
     with np.errstate(over="ignore"):  # -max float -> -inf is the right outward step
         for _ in range(ulps):
             x = np.nextafter(x, _NEG)
     return x
 
 
-def _up(x: np.ndarray, ulps: int = 1) -> np.ndarray:
+def _up(x: _Float, ulps: int = 1) -> _Float:
     with np.errstate(over="ignore"):  # max float -> inf is the right outward step
         for _ in range(ulps):
             x = np.nextafter(x, _POS)

@@ -104,7 +104,7 @@ class ControllerTargets(SequenceABC):
     def __len__(self) -> int:
         return len(self.steps)
 
-    def __getitem__(self, k):  # type: ignore[override]
+    def __getitem__(self, k: int | np.integer | slice) -> Any:
         if isinstance(k, slice):
             return [self[i] for i in range(*k.indices(len(self)))]
         k = int(k) + (len(self) if int(k) < 0 else 0)

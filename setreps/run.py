@@ -34,7 +34,7 @@ from .trajectory import NominalTrajectory, load_nominal_file
 @dataclass
 class RunResult:
     """Everything one run produced; ``error`` is set (and later stages missing) if a stage
-    failed with a ``ComputationError``."""
+    failed with a ``ComputationError`` or a ``ContractError``."""
 
     study: Study
     backend: SetBackend
@@ -44,7 +44,7 @@ class RunResult:
     report: RolloutReport | None
     summary: dict[str, Any]
     steps: pd.DataFrame
-    error: ComputationError | None = None
+    error: ComputationError | ContractError | None = None
     files: dict[str, Path] = field(default_factory=dict)
 
 
@@ -178,7 +178,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     summary["controllability"] = controllability_report(problem)
     result = controller = report = None
     steps = pd.DataFrame()
-    error: ComputationError | None = None
+    error: ComputationError | ContractError | None = None
     try:
         t0 = time.perf_counter()
         result = backward_recursion(problem, be, backward_options(study, progress))

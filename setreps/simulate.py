@@ -129,7 +129,7 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     failures: list[dict] = []
     names = [s.name for s in system.states]
 
-    def record(r: int, outcome: str, k: int, where: str = "", i: int | None = None, amount: float = np.nan,
+    def record(r: int | np.integer, outcome: str, k: int, where: str = "", i: int | None = None, amount: float = np.nan,
                detail: str = "") -> None:
         failures.append({"rollout": int(r), "mode": plan[r], "outcome": outcome, "step": int(k), "set": where,
                          "coordinate": None if i is None else names[i], "amount": float(amount),

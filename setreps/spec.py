@@ -76,10 +76,10 @@ class ReachAvoidSpec:
 
     def is_safe(self, x: np.ndarray) -> np.ndarray | bool:
         """x in Xo \\ Xu (batched over points)."""
-        ok = self.operating.contains(x)
+        ok = np.asarray(self.operating.contains(x))
         for box in self.unsafe:
-            ok = ok & ~box.contains(x)
-        return ok
+            ok = ok & ~np.asarray(box.contains(x))
+        return bool(ok) if ok.ndim == 0 else ok
 
     def with_disturbance(self, w: np.ndarray) -> "ReachAvoidSpec":
         """The same specification with W = [[-w, w]]."""

@@ -324,26 +324,30 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
             vol, vol_se, vol_kind = [], [], []
             rng = np.random.default_rng(spec.seed)
             for k, x in enumerate(run.result.sets):
-                if not (spec.volume_every and k % spec.volume_every == 0):
-                    vol.append(np.nan), vol_se.append(np.nan), vol_kind.append("")
-                    continue
-                exact, why = measured("volume", be.volume, x)
-                if not np.isnan(exact):
-                    vol.append(exact), vol_se.append(0.0), vol_kind.append("exact")
-                elif not why:
-                    try:
-                        v, se = monte_carlo_volume(be, x, rng, spec.volume_samples)
-                        vol.append(v), vol_se.append(se), vol_kind.append("monte_carlo")
-                    except ComputationError as exc:
-                        vol.append(np.nan), vol_se.append(np.nan), vol_kind.append(f"failed: {exc}")
-                else:
-                    vol.append(np.nan), vol_se.append(np.nan), vol_kind.append(f"failed: {why}")
+                entry: tuple[float, float, str] = (np.nan, np.nan, "")
+                if spec.volume_every and k % spec.volume_every == 0:
+                    exact, why = measured("volume", be.volume, x)
+                    if not np.isnan(exact):
+                        entry = (exact, 0.0, "exact")
+                    elif not why:
+                        try:
+                            v, se = monte_carlo_volume(be, x, rng, spec.volume_samples)
+                            entry = (v, se, "monte_carlo")
+                        except ComputationError as exc:
+                            entry = (np.nan, np.nan, f"failed: {exc}")
+                    else:
+                        entry = (np.nan, np.nan, f"failed: {why}")
+                vol.append(entry[0])
+                vol_se.append(entry[1])
+                vol_kind.append(entry[2])
             steps["volume"], steps["volume_se"], steps["volume_kind"] = vol, vol_se, vol_kind
     except (SetrepsError, ValueError, OSError) as exc:
         row["error"] = f"{type(exc).__name__}: {exc}"
         row["ok"] = False
     except MemoryError:
-        row["error"] = f"MemoryError: the run exceeded its memory cap of {spec.memory_limit_bytes / 2**30:.3g} GiB"
+        cap = spec.memory_limit_bytes
+        row["error"] = ("MemoryError: the run ran out of memory" if cap is None
+                        else f"MemoryError: the run exceeded its memory cap of {cap / 2**30:.3g} GiB")
         row["ok"] = False
     except Exception as exc:  # a bug in one run must not lose the sweep
         row["error"] = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
@@ -354,8 +358,8 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
         steps.insert(1, "label", spec.label)
         steps.insert(2, "study", Path(spec.study_path).stem)
         steps.insert(3, "backend", spec.backend)
-        for k, v in spec.overrides.items():
-            steps[f"param:{k}"] = v
+        for key, value in spec.overrides.items():
+            steps[f"param:{key}"] = value
     return {"row": row, "steps": steps.to_dict(orient="list")}
 
 
@@ -420,11 +424,13 @@ def run_comparison(comparison: Comparison | str | Path, out: str | Path, *,
     finally:
         if own:
             executor.shutdown()
-    for i, exc in died.items():
-        results[i] = _rerun_alone(specs[i], exc) if own else _died_row(specs[i], exc)
-    runs = pd.DataFrame([r["row"] for r in results])
-    steps = pd.concat([pd.DataFrame(r["steps"]) for r in results if r["steps"]], ignore_index=True) \
-        if any(r["steps"] for r in results) else pd.DataFrame()
+    for i, err in died.items():
+        results[i] = _rerun_alone(specs[i], err) if own else _died_row(specs[i], err)
+    done = [r for r in results if r is not None]
+    assert len(done) == len(specs)  # each run either returned or died and got its row above
+    runs = pd.DataFrame([r["row"] for r in done])
+    steps = pd.concat([pd.DataFrame(r["steps"]) for r in done if r["steps"]], ignore_index=True) \
+        if any(r["steps"] for r in done) else pd.DataFrame()
     add_fraction_of_exact(runs, steps, comp.exact)
     write_tables(comp, runs, steps, out)
     return ComparisonResult(comp, runs, steps, out)

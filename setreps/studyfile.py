@@ -71,7 +71,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool]]] = {
     "plot": {"dims": ((list,), False)},
 }
 
-DEFAULTS = {
+DEFAULTS: dict[str, dict[str, Any]] = {
     "backward": {"alpha": 0.99, "nsc_max": 1000},
     "controller": {"relaxation": "affine", "objective": "inf", "input_set": "tube"},
     "simulation": {"rollouts": 100, "disturbances": ["uniform", "vertex"], "initial": "nominal", "seed": 0},

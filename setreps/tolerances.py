@@ -39,4 +39,4 @@ RECENTRE_ULPS = 4.0
 def needs_recentring(offset: np.ndarray, center: np.ndarray) -> bool:
     """Whether a centre offset is more than rounding (``RECENTRE_ULPS``)."""
     scale = 1.0 + float(np.abs(center).max(initial=0.0))
-    return float(np.abs(offset).max(initial=0.0)) > RECENTRE_ULPS * np.finfo(float).eps * scale
+    return bool(float(np.abs(offset).max(initial=0.0)) > RECENTRE_ULPS * np.finfo(float).eps * scale)

@@ -181,7 +181,8 @@ def _plan_trajopt(system: System, spec: ReachAvoidSpec, seed: int,
                 "target_margin": (region.target.lo - spec.target.lo)}
     meta = {
         "planner": TRAJOPT, "seed": seed, "options": {k: _jsonable(v) for k, v in resolved.items()},
-        **result.info, "system": system.name, **_versions(), "casadi_version": casadi.__version__,
+        **result.info, "system": system.name, **_versions(),
+        "casadi_version": casadi.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
     }
     return _validated(NominalTrajectory(result.x, result.u, meta), system, spec, TRAJOPT)
 

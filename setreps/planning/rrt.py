@@ -205,8 +205,8 @@ class Tree:
         while node >= 0:
             chain.append(node)
             node = int(self._parent[node])
-        chain = np.array(chain[::-1])
-        return self._x[chain].copy(), self._u[chain[1:]].copy()
+        order = np.array(chain[::-1])
+        return self._x[order].copy(), self._u[order[1:]].copy()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -199,7 +199,7 @@ class PlanarQuadrotorSteering(SteeringLaw):
     sample_dims = (0, 1)
 
     @dataclass(frozen=True)
-    class Options:
+    class Options(SteeringLaw.Options):
         """speed: cruise speed of the reference (m/s; sets N). kp, kd: position PD gains
         (1/s^2, 1/s). ka, kw: attitude PD gains (1/s^2, 1/s). min_steps: shortest extension."""
 
@@ -209,6 +209,8 @@ class PlanarQuadrotorSteering(SteeringLaw):
         ka: float = 400.0
         kw: float = 40.0
         min_steps: int = 10
+
+    options: "PlanarQuadrotorSteering.Options"
 
     def __init__(self, system: System, spec: ReachAvoidSpec, region: PlanningRegion,
                  options: "PlanarQuadrotorSteering.Options") -> None:
