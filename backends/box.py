@@ -28,10 +28,8 @@ import numpy as np
 from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
+from setreps.tolerances import CENTER_TOL
 
-#: Co-centredness required for the box intersection (relative to 1 + |c|); below it the
-#: offset is rounding and the result is the largest box about the box's centre inside both.
-CENTER_TOL = 1e-6
 
 
 @dataclass(frozen=True, eq=False)

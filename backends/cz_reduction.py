@@ -40,6 +40,7 @@ import scipy.linalg
 
 from setreps.errors import SolverError
 from setreps.lp import solve_lp
+from setreps.tolerances import DEAD_GENERATOR, RANK_TOL
 
 from .constrained_zonotope.models import new_model, solve_model
 from .constrained_zonotope.value import ConstrainedZonotope
@@ -54,10 +55,6 @@ IMPLIED_MARGIN = 64 * np.finfo(float).eps
 #: the mismatch of its right-hand side, are below this (relative): dropping it changes the set
 #: by no more than the rounding of the representation itself.
 DEPENDENT_TOL = 64 * np.finfo(float).eps
-#: |R_ii| of the pivoted QR of A^T below this (relative) flags a row as possibly dependent.
-RANK_TOL = 1e-10
-#: Shrink factors delta below this are treated as 0 (the factor is fixed at 0: a subset).
-DEAD_FACTOR = 1e-12
 #: ``eliminate_constraints`` keeps every factor at least this fraction of the largest uniform
 #: shrink (the role of alpha_min in eq. (12)).
 ELIMINATION_FLOOR = 0.5
@@ -354,7 +351,7 @@ def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = K
     rows = ~lp.removed
     keep = np.ones(s.num_generators, bool)
     keep[slacks[lp.removed]] = False
-    keep &= lp.u > DEAD_FACTOR
+    keep &= lp.u > DEAD_GENERATOR
     u = lp.u[keep]
     return _make(s.c, s.G[:, keep] * u, s.A[np.ix_(rows, keep)] * u, s.b[rows])
 
@@ -454,7 +451,7 @@ def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZono
     lhs = absK @ delta
     theta = min(1.0, float(np.min(room_p / np.maximum(lhs, 1e-300), initial=1.0)))
     delta = delta * theta
-    alive = delta > DEAD_FACTOR
+    alive = delta > DEAD_GENERATOR
     c = s.c + s.G @ xi0
     b = s.b[other] - s.A[other] @ xi0
     return _make(c, G_new[:, alive] * delta[alive], A_new[:, alive] * delta[alive], b)

@@ -48,7 +48,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
-from setreps.tolerances import needs_recentring
+from setreps.tolerances import CENTER_TOL, needs_recentring
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
 from setreps.options import Option
@@ -73,14 +73,10 @@ from .ellipsoid_ops import (
     triangular_inverse,
 )
 
-#: Co-centredness required by ``intersect_box`` (relative to 1 + |q|): the box is shrunk by any
-#: residual offset (Lemma 2) and the result recentred (``Ellipsoid.recentred``); a larger offset
-#: is not rounding but a wrong operator.
-CENTER_TOL = 1e-6
 #: Relative asymmetry |Q - Q^T| tolerated in a user-given shape matrix (it is symmetrized).
 SYMMETRY_TOL = 1e-10
 #: A Minkowski difference whose homothetic shrink leaves less than this is reported empty.
-MIN_SCALE = 1e-9
+MIN_SHRINK = 1e-9
 #: Box coordinates whose half-width moves a point of the normalized minuend by at most this
 #: (w_i ||L^{-1} e_i|| <= NEGLIGIBLE_REACH, e.g. the one-ulp radii that stand for exact zeros)
 #: leave the vertex enumeration; their total reach is subtracted from the shrink instead
@@ -357,12 +353,12 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
 
             def lemma6(w_bar: np.ndarray, final: bool = False) -> Parallelotope | None:
                 scale = 1.0 - abs_ginv @ np.asarray(w_bar, float)
-                if scale.min() <= MIN_SCALE:
+                if scale.min() <= MIN_SHRINK:
                     return None
                 return Parallelotope(minuend.c, _shrunk(minuend.G * scale))
 
             return CallableDifference(
-                lemma6, lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SCALE)
+                lemma6, lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SHRINK)
         self._check_ellipsoid(minuend)
         Linv, L, q = minuend.Linv, minuend.L, minuend.q
         col_norms = np.sqrt((Linv**2).sum(axis=0))
@@ -379,7 +375,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return homothetic_scale(images) - slack, images, slack
 
         def empty(s: float) -> bool:
-            return s <= MIN_SCALE or s < least
+            return s <= MIN_SHRINK or s < least
 
         def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
             s, images, slack = homothet(w_bar)

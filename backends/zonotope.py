@@ -19,7 +19,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
-from setreps.tolerances import needs_recentring
+from setreps.tolerances import CENTER_TOL, DEAD_GENERATOR, RANK_TOL, needs_recentring
 from setreps.errors import ContractError, ShapeError, SolverError
 from setreps.geometry import gauge, zonotope_polygon
 from setreps.lp import WarmStartLP, solve_lp
@@ -27,15 +27,6 @@ from setreps.options import Option
 
 from . import zonotope_kernels as kernels
 
-#: Singular values of G below this (relative to the largest) count as zero: a zonotope whose
-#: generator matrix loses rank is not full-dimensional and Lemma 6 / Lemma 7 do not apply.
-RANK_TOL = 1e-10
-#: Generators scaled by less than this by Lemma 6 are dropped (a subset, so still inner).
-DEAD_GENERATOR = 1e-12
-#: Co-centredness required by Lemma 7 (relative to 1 + |c|): the box is shrunk by any residual
-#: offset (Lemma 2) and the result recentred (``Zonotope.recentred``); a larger offset is not
-#: rounding but a wrong operator.
-CENTER_TOL = 1e-6
 #: Relative slack on the recentring shrink sigma of ``Zonotope.recentred`` (covers the rounding
 #: of G^+ (x - c) and of the scaled generators).
 RECENTRE_SLACK = 1e-9

@@ -30,6 +30,19 @@ SET_MARGIN = 1e-6
 
 assert SET_MARGIN > ACCEPTANCE, "the margin must cover what the controller accepts"
 
+#: Co-centredness an eq. (12)-type intersection requires of its input (offset of the set's
+#: centre from the box's, relative to 1 + |c|): the residual offset shrinks the box (Lemma 2)
+#: and the result is recentred; a larger offset is not rounding but a wrong operator
+#: (ContractError). Used by every backend whose intersection needs a centre.
+CENTER_TOL = 1e-6
+#: Singular values (or |R_ii| of a pivoted QR) below RANK_TOL times the largest count as zero:
+#: the matrix is then rank deficient and a closed form that needs full rank (Lemma 6, Lemma 7,
+#: the CZ difference, the CZ constraint rows) does not apply.
+RANK_TOL = 1e-10
+#: Generators (or factors) scaled by less than DEAD_GENERATOR are dropped, i.e. their factor
+#: fixed at 0: a subset, so still inner.
+DEAD_GENERATOR = 1e-12
+
 #: An offset of a set's centre from x~_k of at most this many ulps of (1 + |x~_k|) is left as
 #: it is; a larger one is removed by recentring (eq. 12 needs co-centred sets, and the offset
 #: would otherwise be amplified by A_k^{-1} at every step).

@@ -254,7 +254,8 @@ def test_eq12_previous_basis_is_kept_only_when_optimal():
     near the last one solved, an accepted basis gives a feasible point with HiGHS's optimal
     value of eq. (12); on LPs far from it the basis is rejected (and HiGHS solves)."""
     from setreps_backends import zonotope_kernels as kernels
-    from setreps_backends.zonotope import BASIS_TOL, CENTER_TOL, RANK_TOL
+    from setreps.tolerances import CENTER_TOL, RANK_TOL
+    from setreps_backends.zonotope import BASIS_TOL
     from setreps.lp import solve_lp
 
     rng = np.random.default_rng(8)

@@ -10,6 +10,7 @@ import numpy as np
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
+from setreps.tolerances import CENTER_TOL
 
 from .controller import CZStepSolver
 from .difference import VinodDifference, _own_hull
@@ -18,9 +19,6 @@ from .options import OPTIONS, auto_budgets, parse_methods
 from .projection import project, sample
 from .value import ConstrainedZonotope
 
-#: Co-centredness required by ``intersect_box`` (relative to 1 + |c|); the residual offset
-#: shrinks the box (Lemma 2); a larger offset is not rounding but a wrong operator.
-CENTER_TOL = 1e-6
 #: ``intersect_box`` recentres its result at the box's centre once the offset exceeds this
 #: (relative to 1 + |c|): below it, the recentring least squares is not worth its cost.
 RECENTRE_AT = 1e-12

@@ -13,12 +13,11 @@ from setreps.backend import StepDifference
 from setreps.errors import SolverError
 from setreps.lp.highs import LPResult
 from setreps.lp.model import HighsModel
+from setreps.tolerances import DEAD_GENERATOR
 
 from .models import HULL_SLACK, new_model, solve_model
 from .value import ConstrainedZonotope
 
-#: Factors scaled by less than this by the difference are dropped (fixing xi_j = 0: a subset).
-DEAD_GENERATOR = 1e-12
 #: A box face counts as reached (and is intersected with) when the hull radius of the
 #: intersected set is within this relative distance of it. A face that the set stays away from
 #: by more is redundant (the centre lies in the set, so by convexity the set would reach the

@@ -14,13 +14,10 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError
-from setreps.tolerances import needs_recentring
+from setreps.tolerances import RANK_TOL, needs_recentring
 
 from .models import FactorLP, new_model, solve_model
 
-#: |R_ii| of the pivoted QR of [G; A]^T below this (relative to the largest) counts as zero:
-#: [G; A] is then not of full row rank and the closed-form difference does not apply.
-RANK_TOL = 1e-10
 #: The Cholesky route to [G; A]^+ is used when the Gram factor's diagonal spans less than
 #: 1/GRAM_TOL (condition of [G; A] below ~1e7) ...
 GRAM_TOL = 1e-7

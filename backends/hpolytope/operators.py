@@ -12,7 +12,7 @@ from setreps.boxes import Box
 from setreps.errors import InputError
 
 from .hull import certify
-from .tolerances import CENTER_TOL, THIN_REL, TINY_GENERATOR, ZERO_ROW
+from .tolerances import COCENTRED_TOL, THIN_REL, TINY_GENERATOR, ZERO_ROW
 from .value import HPolytope
 from .vertices import FAST, ROBUST, PolytopeComputationError, VRep, _shared_vertices
 
@@ -79,7 +79,7 @@ def intersect_box(P: HPolytope, box: Box) -> HPolytope | None:
     H = np.vstack([P.H[~implied], np.eye(n), -np.eye(n)])
     h = np.r_[P.h[~implied], hi, -lo]
     d = np.minimum(P.hull_radius() if P.has_vertices() else P.scale_hint(), br)
-    if P.c is not None and np.all(np.abs(P.c - bc) <= CENTER_TOL * (1.0 + np.abs(bc))):
+    if P.c is not None and np.all(np.abs(P.c - bc) <= COCENTRED_TOL * (1.0 + np.abs(bc))):
         slack = np.r_[P.slack(P.c), br]
         if slack.min() <= THIN_REL * max(float(slack.max()), 0.0) or br.min() <= 0:
             return None

@@ -49,7 +49,7 @@ VERTEX_MERGE = 1e-10
 #: Generators shorter than this (scaled) are skipped in the Minkowski sum (a subset, inner).
 TINY_GENERATOR = 1e-12
 #: Co-centredness of a box and a set, relative to the size of their coordinates.
-CENTER_TOL = 1e-9
+COCENTRED_TOL = 1e-9
 #: ``volume`` runs qhull on the vertices only up to this dimension and vertex count.
 MAX_VOLUME_DIM = 6
 MAX_VOLUME_VERTICES = 20_000

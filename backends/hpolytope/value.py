@@ -12,7 +12,7 @@ from setreps.arrays import finite_array
 from setreps.errors import InputError, SolverError
 from setreps.lp import solve_lp
 
-from .tolerances import CENTER_TOL, THIN_REL, UNIT_ROW, ZERO_ROW
+from .tolerances import COCENTRED_TOL, THIN_REL, UNIT_ROW, ZERO_ROW
 from .vertices import FAST, ROBUST, PolytopeComputationError, VRep, enumerate_vertices
 
 
@@ -53,7 +53,7 @@ class HPolytope:
         if self.c is not None:
             c = finite_array(self.c, "H-polytope centre c", (n,))
             viol = float(np.max(H @ c - h))
-            if viol > CENTER_TOL * (1.0 + float(np.abs(h).max())):
+            if viol > COCENTRED_TOL * (1.0 + float(np.abs(h).max())):
                 raise InputError(f"H-polytope: the centre violates a row by {viol:.3g}")
             object.__setattr__(self, "c", c)
         if self.scale is not None:
