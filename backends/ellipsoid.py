@@ -48,7 +48,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
-from setreps.tolerances import CENTER_TOL, needs_recentring
+from setreps.tolerances import CENTER_TOL, needs_recentering
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
 from setreps.options import Option
@@ -158,7 +158,7 @@ class Ellipsoid:
         """M E(q, Q) + t = E(M q + t, M Q M^T) (exact for invertible M)."""
         return Ellipsoid.from_factor(M @ self.q + t, M @ self.L)
 
-    def recentred(self, x: np.ndarray) -> "Ellipsoid | None":
+    def recentered(self, x: np.ndarray) -> "Ellipsoid | None":
         """An inner ellipsoid of E centred at x: x + (1 - sigma) L B2 with
         sigma = ||L^{-1}(x - q)|| (rounded up), or None if sigma >= 1.
 
@@ -167,7 +167,7 @@ class Ellipsoid:
         (amplified by A_k^{-1} at every step) never compounds along the chain."""
         x = np.asarray(x, float)
         d = x - self.q
-        if not needs_recentring(d, self.q):
+        if not needs_recentering(d, self.q):
             return self
         sigma = float(self.gauge(x)) * (1.0 + ROUNDING_SHRINK) + np.finfo(float).eps
         if sigma >= 1.0:
@@ -434,16 +434,16 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     def intersect_box(self, s: EllipsoidSet, box: Box, *, final: bool = False) -> Ellipsoid | None:
         """Inner ellipsoid of s intersected with a co-centred box
         (docs/operators.md#ellipsoid-box-intersection), recentred at the box's centre x~_k
-        (``Ellipsoid.recentred``, inner).
+        (``Ellipsoid.recentered``, inner).
 
         In the loop: the best of the closed forms (``intersection_closed_forms``); with
         ``final`` and ``refine``: also the maximum-volume inscribed ellipsoid
         (``IntersectionSDP``), rescaled to pass the exact containment check, larger volume wins.
         A parallelotope is replaced by its inscribed ellipsoid first."""
-        out = self._intersect_about_centre(s, box, final)
-        return None if out is None else out.recentred(box.center)
+        out = self._intersect_about_center(s, box, final)
+        return None if out is None else out.recentered(box.center)
 
-    def _intersect_about_centre(self, s: EllipsoidSet, box: Box, final: bool) -> Ellipsoid | None:
+    def _intersect_about_center(self, s: EllipsoidSet, box: Box, final: bool) -> Ellipsoid | None:
         """``intersect_box`` about the centre q of s, with the box about q inside ``box``."""
         if isinstance(s, Parallelotope):
             s = Ellipsoid.from_factor(s.c, s.G)

@@ -86,7 +86,7 @@ def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
     n = P.dim
     if max_vertices < 2 ** n:
         raise StudyFileError(f"hpolytope max_vertices must be at least 2^n = {2 ** n} (the inscribed box)")
-    c = P.centre()
+    c = P.center()
     V = P.vertices
     corners = c + P.inscribed_radius(c) * np.array(list(product((-1.0, 1.0), repeat=n)))
     corners = c + (corners - c) * pull_factor(P, corners)[:, None]
@@ -131,7 +131,7 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     n = P.dim
     if max_facets < 2 * n:
         raise StudyFileError(f"hpolytope max_facets must be at least 2n = {2 * n} (the interval hull)")
-    c = P.centre()
+    c = P.center()
     V = P.vertices
     lo, hi = V.min(axis=0), V.max(axis=0)
     rows = np.flatnonzero(P.vrep.keep)
@@ -167,7 +167,7 @@ def cap_polytope(P: HPolytope, max_vertices: int | None, max_facets: int | None)
         Q = vertex_cap(Q, max_vertices)
     if max_facets is not None and Q.vrep.facets > max_facets:
         Q = facet_cap(Q, max_facets)
-    vr, c = P.vrep, P.centre()
+    vr, c = P.vrep, P.center()
     record = {"facets_before": vr.facets, "vertices_before": len(vr.vertices),
               "facets_after": Q.vrep.facets, "vertices_after": len(Q.vertices),
               "radius_before": P.inscribed_radius(c), "radius_after": Q.inscribed_radius(c)}

@@ -19,7 +19,7 @@ import numpy as np
 from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
-from setreps.tolerances import CENTER_TOL, DEAD_GENERATOR, RANK_TOL, needs_recentring
+from setreps.tolerances import CENTER_TOL, DEAD_GENERATOR, RANK_TOL, needs_recentering
 from setreps.errors import ContractError, ShapeError, SolverError
 from setreps.geometry import gauge, zonotope_polygon
 from setreps.lp import WarmStartLP, solve_lp
@@ -27,9 +27,9 @@ from setreps.options import Option
 
 from . import zonotope_kernels as kernels
 
-#: Relative slack on the recentring shrink sigma of ``Zonotope.recentred`` (covers the rounding
+#: Relative slack on the recentring shrink sigma of ``Zonotope.recentered`` (covers the rounding
 #: of G^+ (x - c) and of the scaled generators).
-RECENTRE_SLACK = 1e-9
+RECENTER_SLACK = 1e-9
 #: Primal and dual feasibility tolerance (eq. (11) in its O(1) scaled variables) for keeping
 #: the previous optimal basis of the eq. (12) LP (``zonotope_kernels.eq11_basis_solution``).
 BASIS_TOL = 1e-9
@@ -88,7 +88,7 @@ class Zonotope:
     def hull_radius(self) -> np.ndarray:
         return np.abs(self.G).sum(axis=1)
 
-    def recentred(self, x: np.ndarray) -> "Zonotope | None":
+    def recentered(self, x: np.ndarray) -> "Zonotope | None":
         """An inner zonotope of Z centred at x: x + (1 - sigma) G B_p with
         sigma = ||G^+ (x - c)||_inf, or None if sigma >= 1 (x is not inside Z's interior).
 
@@ -100,12 +100,12 @@ class Zonotope:
         the offset compound along the chain."""
         x = np.asarray(x, float)
         d = x - self.c
-        if not needs_recentring(d, self.c):
+        if not needs_recentering(d, self.c):
             return self
         Gp = self.pinv
         if Gp is None:
             return None
-        sigma = float(np.abs(Gp @ d).max()) * (1.0 + RECENTRE_SLACK) + np.finfo(float).eps
+        sigma = float(np.abs(Gp @ d).max()) * (1.0 + RECENTER_SLACK) + np.finfo(float).eps
         if sigma >= 1.0:
             return None
         out = Zonotope._computed(x.copy(), (1.0 - sigma) * self.G)
@@ -346,7 +346,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         also for the thin sets of long horizons (no scaling is needed and primal simplex is
         fastest). The box used is the one about s.c inside ``box`` (Lemma 2), and the LP's
         point is scaled so that eq. (11) holds exactly (``zonotope_kernels``). The result is
-        recentred at the box's centre x~_k (``Zonotope.recentred``, inner), so the rounding
+        recentred at the box's centre x~_k (``Zonotope.recentered``, inner), so the rounding
         offset of one step never compounds along the chain."""
         status, offset, G, Gp, r, cost, lower, value = kernels.eq11_setup(
             s.c, s.G, box.lo, box.hi, self._epsilon, CENTER_TOL, RANK_TOL)
@@ -360,14 +360,14 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             kept, x = kernels.eq11_basis_solution(G, Gp, r, lower[0], *basis, BASIS_TOL)
             if kept:
                 self.lp_counts["basis_kept"] += 1
-                return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, x, r)).recentred(box.center)
+                return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, x, r)).recentered(box.center)
         upper, row_lower, row_upper = _eq11_constants(p + n)
         res = self._lp.solve(cost, lower, upper, row_lower, row_upper, *_eq11_pattern(n, p), value)
         if not res.optimal:
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         self.lp_counts["solved"] += 1
-        return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r)).recentred(box.center)
+        return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r)).recentered(box.center)
 
     def reduce(self, s: Zonotope) -> Zonotope:
         alive = np.abs(s.G).sum(axis=0) > 0

@@ -5,7 +5,7 @@ most ACCEPTANCE times the target's hull radius outside its target (per coordinat
 tube of Theorem 4 is shrunk about x~_k by the factor 1 - SET_MARGIN > ACCEPTANCE, so what it
 accepts lies in Theorem 4's tube (in Xo minus Xu, in Xt at k = N), which the verdict checks
 exactly; inputs are clipped into their box. Centres of intersected sets are recentred at x~_k
-whenever their offset is more than rounding (``needs_recentring``).
+whenever their offset is more than rounding (``needs_recentering``).
 """
 
 from __future__ import annotations
@@ -46,10 +46,10 @@ DEAD_GENERATOR = 1e-12
 #: An offset of a set's centre from x~_k of at most this many ulps of (1 + |x~_k|) is left as
 #: it is; a larger one is removed by recentring (eq. 12 needs co-centred sets, and the offset
 #: would otherwise be amplified by A_k^{-1} at every step).
-RECENTRE_ULPS = 4.0
+RECENTER_ULPS = 4.0
 
 
-def needs_recentring(offset: np.ndarray, center: np.ndarray) -> bool:
-    """Whether a centre offset is more than rounding (``RECENTRE_ULPS``)."""
+def needs_recentering(offset: np.ndarray, center: np.ndarray) -> bool:
+    """Whether a centre offset is more than rounding (``RECENTER_ULPS``)."""
     scale = 1.0 + float(np.abs(center).max(initial=0.0))
-    return bool(float(np.abs(offset).max(initial=0.0)) > RECENTRE_ULPS * np.finfo(float).eps * scale)
+    return bool(float(np.abs(offset).max(initial=0.0)) > RECENTER_ULPS * np.finfo(float).eps * scale)

@@ -21,7 +21,7 @@ from .value import ConstrainedZonotope
 
 #: ``intersect_box`` recentres its result at the box's centre once the offset exceeds this
 #: (relative to 1 + |c|): below it, the recentring least squares is not worth its cost.
-RECENTRE_AT = 1e-12
+RECENTER_AT = 1e-12
 
 
 class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
@@ -129,8 +129,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         The faces it reaches are added by eq. (13) of Scott et al. 2016 (one factor and one
         equality each, right-hand side 0). The LP hull is kept for ``size``. Without the
         hull_product size only the coordinates that the outer bound |G| 1 does not show inside
-        the box get an LP. Once the offset exceeds RECENTRE_AT the result is recentred at the
-        box's centre x~_k (``ConstrainedZonotope.recentred``, inner), so that the offset,
+        the box get an LP. Once the offset exceeds RECENTER_AT the result is recentred at the
+        box's centre x~_k (``ConstrainedZonotope.recentered``, inner), so that the offset,
         amplified by A_k^{-1} at every step, never compounds along the chain."""
         offset = np.abs(s.c - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
@@ -148,8 +148,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         out = s.intersect_coordinates(rows, r[rows])
         if need_hull:
             out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
-        if offset.max() > RECENTRE_AT * (1.0 + np.abs(s.c).max()):
-            return out.recentred(box.center)
+        if offset.max() > RECENTER_AT * (1.0 + np.abs(s.c).max()):
+            return out.recentered(box.center)
         return out
 
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:

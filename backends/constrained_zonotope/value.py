@@ -14,7 +14,7 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError
-from setreps.tolerances import RANK_TOL, needs_recentring
+from setreps.tolerances import RANK_TOL, needs_recentering
 
 from .models import FactorLP, new_model, solve_model
 
@@ -121,7 +121,7 @@ class ConstrainedZonotope:
         b = np.r_[self.b, other.b, other.c - R @ self.c]
         return ConstrainedZonotope._trusted(self.c, np.hstack([self.G, np.zeros((self.dim, p2))]), A, b)
 
-    def recentred(self, x: np.ndarray) -> "ConstrainedZonotope | None":
+    def recentered(self, x: np.ndarray) -> "ConstrainedZonotope | None":
         """An inner CZ of <c, G, A, 0> centred at x: <x, (1 - sigma) G, A, 0>, with
         sigma = ||eta||_inf for the least-norm eta with G eta = x - c, A eta = 0 (rounded up);
         None if no such eta exists or sigma >= 1.
@@ -131,7 +131,7 @@ class ConstrainedZonotope:
         the recursion: every intersection is about the centre)."""
         x = np.asarray(x, float)
         d = x - self.c
-        if not needs_recentring(d, self.c):
+        if not needs_recentering(d, self.c):
             return self
         if self.b.any():
             raise ContractError("recentring a constrained zonotope needs b = 0")

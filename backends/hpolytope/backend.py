@@ -74,7 +74,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         absH = np.abs(H)
         c = minuend.c
         scale = minuend.hull_radius() if minuend.has_vertices() else minuend.scale
-        slack0 = minuend.slack(minuend.centre())
+        slack0 = minuend.slack(minuend.center())
 
         def kolmanovsky_gilbert(w_bar: np.ndarray, final: bool = False) -> HPolytope | None:
             w = finite_array(w_bar, "w_bar", (minuend.dim,))
@@ -86,7 +86,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                 return minuend.with_offsets(h_new, c, scale)
             try:
                 out = HPolytope(H, h_new, None, scale)
-                out.centre()
+                out.center()
             except InputError:
                 return None
             return out
@@ -125,7 +125,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
 
     def size(self, s: HPolytope) -> float:
         """The exact inscribed max-norm ball radius about the centre (docs/operators.md#hpolytope)."""
-        return s.inscribed_radius(s.centre())
+        return s.inscribed_radius(s.center())
 
     # -- geometry ------------------------------------------------------------------------------
     def contains(self, s: HPolytope, x: np.ndarray, tol: float = 1e-9) -> bool:
@@ -167,7 +167,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
             return None
 
     def center(self, s: HPolytope) -> np.ndarray:
-        return s.centre()
+        return s.center()
 
     def to_arrays(self, s: HPolytope) -> dict[str, np.ndarray]:
         out = {"H": s.H, "h": s.h}
@@ -183,7 +183,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
 
     def linear_encoding(self, s: HPolytope) -> LinearEncoding:
         """Px = H, p0 = H c0, p1 = h - H c0 about the centre c0; no lam (LinearEncoding)."""
-        c0 = s.centre()
+        c0 = s.center()
         F, n = s.H.shape
         return LinearEncoding(Ex=np.zeros((0, n)), El=np.zeros((0, 0)), e=np.zeros(0), Px=s.H,
                               Pl=np.zeros((F, 0)), p0=s.H @ c0, p1=s.slack(c0))

@@ -31,7 +31,7 @@ def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
     ``PolytopeComputationError`` if the excess exceeds VERIFY_TOL (a facet of P is wrong: the
     enumeration of its input missed a ridge)."""
     vr = P.vrep
-    c, d = P.centre(), P.scale_hint()
+    c, d = P.center(), P.scale_hint()
     Zp = (points - c) / d
     Zv = (vr.vertices - c) / d
     _, _, A, b = scaled_rows(P)
@@ -121,7 +121,7 @@ def _hull_distance(Z: np.ndarray, z: np.ndarray) -> float:
 
 def pull_factor(P: HPolytope, V: np.ndarray) -> np.ndarray:
     """Per point, the largest theta <= 1 with c + theta (v - c) in P."""
-    c = P.centre()
+    c = P.center()
     num = (V - c) @ P.H.T
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(num > 0, P.slack(c)[None, :] / num, np.inf)

@@ -86,7 +86,7 @@ def intersect_box(P: HPolytope, box: Box) -> HPolytope | None:
         return HPolytope(H, h, P.c, d)
     try:
         out = HPolytope(H, h, None, np.maximum(d, THIN_REL * max(float(d.max()), 1e-300)))
-        out.centre()
+        out.center()
     except InputError:
         return None
     return out

@@ -83,12 +83,12 @@ class HPolytope:
     def rows(self) -> int:
         return self.H.shape[0]
 
-    def centre(self) -> np.ndarray:
+    def center(self) -> np.ndarray:
         """``c``, or the Chebyshev centre (Boyd and Vandenberghe section 8.5.1) if c is None."""
         if self.c is not None:
             return self.c
         if "chebyshev" not in self._cache:
-            self._cache["chebyshev"] = chebyshev_centre(self.H, self.h)
+            self._cache["chebyshev"] = chebyshev_center(self.H, self.h)
         return self._cache["chebyshev"]
 
     @property
@@ -116,7 +116,7 @@ class HPolytope:
 
     def hull_radius(self) -> np.ndarray:
         """Per coordinate, max |x_i - c_i| over the set (from the vertices)."""
-        return np.abs(self.vertices - self.centre()).max(axis=0)
+        return np.abs(self.vertices - self.center()).max(axis=0)
 
     def scale_hint(self) -> np.ndarray:
         """Per-coordinate scaling for the enumeration: the hull radius when the vertices are
@@ -144,7 +144,7 @@ class HPolytope:
 
     def gauge(self, x: np.ndarray) -> float:
         """min s with x in c + s (P - c) (inf if x is not in any scaling)."""
-        c = self.centre()
+        c = self.center()
         denom = self.slack(c)
         num = self.H @ (np.asarray(x, float) - c)
         return float(np.max(num / denom))
@@ -177,7 +177,7 @@ class HPolytope:
         return out
 
 
-def chebyshev_centre(H: np.ndarray, h: np.ndarray) -> np.ndarray:
+def chebyshev_center(H: np.ndarray, h: np.ndarray) -> np.ndarray:
     """argmax r s.t. H x + r ||H_i||_2 <= h (an LP; raises if P is empty or unbounded)."""
     F, n = H.shape
     norms = np.linalg.norm(H, axis=1)
@@ -194,7 +194,7 @@ def chebyshev_centre(H: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 def _lp_hull_radius(P: HPolytope) -> np.ndarray:
     """max |x_i - c_i| over P by 2n LPs."""
-    c = P.centre()
+    c = P.center()
     n = P.dim
     out = np.empty(n)
     for i in range(n):

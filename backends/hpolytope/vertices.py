@@ -47,7 +47,7 @@ class VRep:
 
 def scaled_rows(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(c, d, A, b) with P = {c + d * z : A z <= b}, rows of A of unit norm."""
-    c = P.centre()
+    c = P.center()
     d = P.scale_hint()
     A = P.H * d
     b = P.slack(c)
