@@ -34,6 +34,12 @@ class ConstrainedZonotope:
     """
 
     __slots__ = ("c", "G", "A", "b", "_cache")
+    c: np.ndarray
+    G: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    #: lazily computed derived values ("hull", "hull_estimate", "gamma0"), set once each
+    _cache: dict[str, Any]
 
     def __init__(self, c: object, G: object, A: object | None = None, b: object | None = None) -> None:
         c = finite_array(c, "constrained zonotope center", (None,))
