@@ -221,8 +221,8 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
         for b in range(Ib.size):
             l = Ib[b]
             acc = 1.0 if i == l else 0.0
-            for j in J1:
-                acc -= Q[i, j] * P[j, l]
+            for jt in J1:
+                acc -= Q[i, jt] * P[jt, l]
             K[a, b] = acc
         for b in range(J2.size):
             K[a, Ib.size + b] = Q[i, J2[b]]
@@ -240,8 +240,8 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
     for b in range(Ib.size):
         l = Ib[b]
         acc = r[l]
-        for j in J1:
-            acc -= P[j, l]
+        for jt in J1:
+            acc -= P[jt, l]
         rhs_d[b] = acc
     for b in range(J2.size):
         rhs_d[Ib.size + b] = 1.0
@@ -261,11 +261,11 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
         v[p + Ib[b]] = u[b]
     for b in range(J2.size):
         v[J2[b]] = u[Ib.size + b]
-    for j in J1:
+    for jt in J1:
         acc = 1.0
         for i in range(n):
-            acc -= P[j, i] * v[p + i]
-        v[j] = acc
+            acc -= P[jt, i] * v[p + i]
+        v[jt] = acc
     for j in range(p):
         if v[j] < alpha_min - tol:
             return False, none
@@ -291,11 +291,11 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
         z[Tn[a]] = w[a]
     for a in range(J4.size):
         y[J4[a]] = w[Tn.size + a]
-    for j in J1:
+    for jt in J1:
         acc = 1.0
         for i in range(n):
-            acc -= Q[i, j] * z[i]
-        y[j] = acc
+            acc -= Q[i, jt] * z[i]
+        y[jt] = acc
     for i in range(n):
         if z[i] < -tol:
             return False, none

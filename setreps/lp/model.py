@@ -188,7 +188,8 @@ class HighsModel:
             self._dirty_A[:] = False
         if self._dirty_rows.any():
             rows = np.flatnonzero(self._dirty_rows).astype(np.int32)
-            h.changeRowsBounds(rows.size, rows, self.rl[rows], self.ru[rows])
+            # highspy binds changeRowsBounds but its stubs omit it
+            h.changeRowsBounds(rows.size, rows, self.rl[rows], self.ru[rows])  # type: ignore[attr-defined]
             self._dirty_rows[:] = False
         if self._dirty_cols.any():
             cols = np.flatnonzero(self._dirty_cols).astype(np.int32)
@@ -379,7 +380,8 @@ class WarmStartLP:
                 return None  # the last solve failed: HiGHS no longer holds that basis
             # HighsBasis.col_status is a list of enum objects (slow to read); this is an array
             # of basic variables: column j as j, the slack of row i as -1 - i
-            status, basic = self.h.getBasicVariables()
+            # highspy binds getBasicVariables but its stubs omit it
+            status, basic = self.h.getBasicVariables()  # type: ignore[attr-defined]
             if status != highspy.HighsStatus.kOk:
                 return None
             cols = np.zeros(shape[0], bool)
