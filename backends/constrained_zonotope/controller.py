@@ -94,6 +94,7 @@ class CZStepSolver:
         if not res.optimal:
             raise SolverError(f"CZ controller LP: {res.status}", status=res.status)
         v = res.x
+        assert v is not None  # an optimal LP has a solution
         if not res.certified and self._violation(v, y, M) > FEASIBILITY_TOL:
             repaired = self._repaired(y, M)
             if repaired is None:
@@ -117,7 +118,10 @@ class CZStepSolver:
             return None
         finally:
             h.clearSolver()
-        if not res.optimal or self._violation(res.x, y, M) > FEASIBILITY_TOL:
+        if not res.optimal:
+            return None
+        assert res.x is not None  # an optimal LP has a solution
+        if self._violation(res.x, y, M) > FEASIBILITY_TOL:
             return None
         return res.x
 

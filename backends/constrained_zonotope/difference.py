@@ -77,10 +77,12 @@ class _HullModels:
         norms = np.abs(C).max(axis=1) if q else np.zeros(n)
         self.cost_scale = np.where(norms > 0, norms, 1.0)
         costs = [[-s * C[i] / self.cost_scale[i] for s in self.signs] for i in range(n)]
-        first = new_model(costs[0][0], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
-                          where="constrained zonotope hull LP") if n else None
-        self.models = [[first if (i, j) == (0, 0) else first.with_cost(cost) for j, cost in enumerate(row)]
-                       for i, row in enumerate(costs)]
+        self.models: list[list[HighsModel]] = []
+        if n:
+            first = new_model(costs[0][0], self.rows_exact, rl, ru, -np.ones(q), np.ones(q),
+                              where="constrained zonotope hull LP")
+            self.models = [[first if (i, j) == (0, 0) else first.with_cost(cost) for j, cost in enumerate(row)]
+                           for i, row in enumerate(costs)]
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)
@@ -121,6 +123,7 @@ class _HullModels:
                     raise SolverError(f"constrained zonotope hull LP: {res.status}", status=res.status)
                 self._starts[model] = res.basis
                 first = model if first is None else first
+                assert res.objective is not None  # an optimal LP has an objective value
                 val = -res.objective * self.cost_scale[i]
                 vals.append(val)
                 if val < r[i] * (1.0 - ACTIVE_TOL):

@@ -52,6 +52,7 @@ def optimized_gamma(cz: ConstrainedZonotope, gamma0: np.ndarray) -> np.ndarray:
         return gamma0
     if not first.optimal:
         return gamma0
+    assert first.x is not None  # an optimal LP has a solution
     t_star = float(first.x[-1]) * (1.0 + GAMMA_SLACK)
     v = np.linalg.norm(cz.G, axis=0)
     v = v / v.max() if v.max() > 0 else np.ones(p)
@@ -62,6 +63,7 @@ def optimized_gamma(cz: ConstrainedZonotope, gamma0: np.ndarray) -> np.ndarray:
     except SolverError:
         second = first
     x = second.x if second.optimal else first.x
+    assert x is not None  # an optimal LP's solution: second's if optimal, else first's
     gamma = (x[:p * n] - x[p * n:2 * p * n]).reshape(n, p).T
     correction = min_norm_solve(M, E - M @ gamma)
     if correction is None:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from setreps.errors import SolverError
-from setreps.lp.highs import LPResult
+from setreps.lp.highs import LPResult, OptionValue
 from setreps.lp.model import HighsModel
 
 if TYPE_CHECKING:
@@ -29,7 +29,7 @@ HIGHS_SMALL = 1e-9
 #: fastest after the bound changes these models see; scaling, since their rows are not
 #: normalized). ``setreps.lp.HighsModel`` defaults to primal simplex without scaling, tuned
 #: for the core's row-normalized controller LP.
-MODEL_OPTIONS = {"simplex_strategy": 1, "simplex_scale_strategy": 2,
+MODEL_OPTIONS: dict[str, OptionValue] = {"simplex_strategy": 1, "simplex_scale_strategy": 2,
                  "primal_feasibility_tolerance": 1e-7, "dual_feasibility_tolerance": 1e-7}
 #: HiGHS's primal simplex (for models whose objective changes between solves).
 PRIMAL_SIMPLEX = 4
@@ -65,10 +65,10 @@ class FactorLP:
         # only the cost changes: the last optimal basis stays primal feasible
         self.model.h.setOptionValue("simplex_strategy", PRIMAL_SIMPLEX)
 
-    def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> tuple[LPResult, float] | None:
+    def _solve(self, g: np.ndarray, allow_infeasible: bool = False) -> tuple[np.ndarray, float] | None:
         """Solve max g^T xi with the cost scaled to unit max-norm (HiGHS's tolerances are
         absolute: a 1e-5 small set would otherwise look dual feasible from the start).
-        Returns the result and the scale."""
+        Returns the optimal xi and the scale; None if infeasible and ``allow_infeasible``."""
         g = np.asarray(g, float)
         scale = float(np.abs(g).max()) if g.size else 0.0
         scale = scale if scale > 0 else 1.0
@@ -78,21 +78,24 @@ class FactorLP:
             return None
         if not res.optimal:
             raise SolverError(f"constrained zonotope support LP: {res.status} (empty set?)", status=res.status)
-        return res, scale
+        assert res.x is not None  # an optimal LP has a solution
+        return res.x, scale
 
     def maximize(self, g: np.ndarray, allow_infeasible: bool = False) -> np.ndarray | None:
         """The optimal factors xi (a vertex of the factor polytope)."""
         out = self._solve(g, allow_infeasible)
-        return None if out is None else np.clip(out[0].x, -1.0, 1.0)
+        return None if out is None else np.clip(out[0], -1.0, 1.0)
 
     def certified_max(self, g: np.ndarray) -> float:
         """An upper bound on max g^T xi that holds exactly: with the row duals y of the solve,
         g^T xi = (g - A^T y)^T xi + y^T b <= ||g - A^T y||_1 + y^T b for every feasible xi."""
         g = np.asarray(g, float)
-        res, scale = self._solve(g)
+        out = self._solve(g)
+        assert out is not None  # without allow_infeasible an infeasible LP raises
+        x, scale = out
         y = -np.asarray(self.model.h.getSolution().row_dual, float) * scale
         bound = float(np.abs(g - self.A.T @ y).sum() + y @ self.b)
-        primal = float(g @ res.x)
+        primal = float(g @ x)
         # HiGHS' sign convention gives the tight certificate; any y gives a valid bound
         best = max(bound, primal)
         return best + HULL_SLACK * (abs(best) + float(np.abs(g).sum()))

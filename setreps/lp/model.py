@@ -160,7 +160,7 @@ class HighsModel:
         self.rl[rows], self.ru[rows] = lower, upper
         self._dirty_rows[rows] = True
 
-    def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+    def set_col_bounds(self, cols: np.ndarray | slice, lower: np.ndarray, upper: np.ndarray) -> None:
         self.lb[cols], self.ub[cols] = lower, upper
         self._dirty_cols[cols] = True
 
