@@ -69,7 +69,7 @@ class BoxBackend(SetBackend[Box]):
         "intersect_box": Tag.INNER,  # exact when the centres agree exactly
         "reduce": Tag.EXACT,
     }
-    options: dict = {}
+    options = {}
 
     def from_box(self, box: Box) -> Box:
         return box
@@ -81,7 +81,8 @@ class BoxBackend(SetBackend[Box]):
             rr = r - w_bar
             return None if (rr < 0).any() else Box(c - rr, c + rr)
 
-        return CallableDifference(exact, empty=lambda w_bars: (np.asarray(w_bars) > r).any(axis=1))
+        # numpy's stubs type any(axis=1) as a scalar or an array; it is an array here
+        return CallableDifference(exact, empty=lambda w_bars: (np.asarray(w_bars) > r).any(axis=1))  # type: ignore[arg-type,return-value]
 
     def affine_map(self, s: Box | AffineBox, M: np.ndarray, t: np.ndarray) -> AffineBox:
         if isinstance(s, AffineBox):
@@ -113,7 +114,8 @@ class BoxBackend(SetBackend[Box]):
 
     def contains(self, s: Box | AffineBox, x: np.ndarray, tol: float = 1e-9) -> bool:
         if isinstance(s, AffineBox):
-            s, x = s.box, np.linalg.solve(s.M, np.asarray(x, float) - s.t)
+            x = np.linalg.solve(s.M, np.asarray(x, float) - s.t)
+            s = s.box
         # on the gauge: x in the box scaled by 1 + tol about its centre
         return bool(np.all(np.abs(np.asarray(x, float) - s.center) <= (1.0 + tol) * s.radius))
 

@@ -230,8 +230,10 @@ class SetBackend(abc.ABC, Generic[S]):
         """
 
     @abc.abstractmethod
-    def affine_map(self, s: S, M: np.ndarray, t: np.ndarray) -> S:
-        """{M x + t : x in s} for invertible M (exact)."""
+    def affine_map(self, s: S, M: np.ndarray, t: np.ndarray) -> Any:
+        """{M x + t : x in s} for invertible M (exact). Usually an S; it may be an intermediate
+        value that this backend's ``minkowski_sum`` (and ``contains``, ``interval_hull``)
+        accepts instead (the box backend's ``AffineBox``, docs/plugins.md)."""
 
     @abc.abstractmethod
     def minkowski_sum(self, s: S, center: np.ndarray, generators: np.ndarray) -> S:
