@@ -300,8 +300,10 @@ def compare_sets(a: ConstrainedZonotope, b: ConstrainedZonotope, backend: SetBac
                         max(gauge(enc_b, x) for x in backend.sample(a, rng, samples)),
                         max(gauge(enc_a, x) for x in backend.sample(b, rng, samples)))
     if radii:
-        out.radius_a = float(backend.exact_inscribed_radius(a, c))
-        out.radius_b = float(backend.exact_inscribed_radius(b, c))
+        ra, rb = backend.exact_inscribed_radius(a, c), backend.exact_inscribed_radius(b, c)
+        # None (above EXACT_INSCRIBED_MAX_DIM, or no linear encoding) stays "not computed"
+        out.radius_a = None if ra is None else float(ra)
+        out.radius_b = None if rb is None else float(rb)
     return out
 
 

@@ -142,7 +142,9 @@ class TrackingController:
         x = np.asarray(x, dtype=float)
         if not 0 <= k < self.result.N:
             raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
-        out = self._attempt(self.step_solver(k), x, k, self.relaxation != "affine", False)
+        solver = self.step_solver(k)
+        assert solver is not None  # step_solver returns None only with fallback=True
+        out = self._attempt(solver, x, k, self.relaxation != "affine", False)
         if isinstance(out, ControlOutcome):
             return self._clipped(out, k)
         gauge = out

@@ -56,6 +56,7 @@ class BasisMemory:
         """The stored basis whose key is nearest to ``key`` (None if none is stored)."""
         if not self._bases:
             return None
+        assert self._keys is not None  # allocated by the first store
         return self._bases[nearest_row(self._keys, len(self._bases), key)]
 
     def store(self, key: np.ndarray, basis) -> None:

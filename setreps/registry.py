@@ -65,7 +65,7 @@ def accepted_options(cls: type[SetBackend], shared: dict[str, Any], own: dict[st
 def describe_all() -> list[dict[str, Any]]:
     """One entry per registered backend: its tags and its options (each one's default and what
     it accepts, ``Option.describe``), or the error that stops it from loading."""
-    out = []
+    out: list[dict[str, Any]] = []
     for name, ep in sorted(registered().items()):
         try:
             cls = load_class(name)

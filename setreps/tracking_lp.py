@@ -110,8 +110,9 @@ class LinearStepSolver:
         self.frame = TargetFrame.of(center, scale)
         ne, npr = enc.e.size, enc.p0.size
         self.eq, self.e, _, _ = self.frame.rows(enc.Ex.reshape(ne, n), enc.El.reshape(ne, q), enc.e)
-        self.pr, self.p0, self.p1, _ = self.frame.rows(enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q), enc.p0,
-                                                       enc.p1)
+        self.pr, self.p0, p1, _ = self.frame.rows(enc.Px.reshape(npr, n), enc.Pl.reshape(npr, q), enc.p0, enc.p1)
+        assert p1 is not None  # the rows' extra column, given as enc.p1
+        self.p1: np.ndarray = p1
         self.n, self.m, self.q = n, m, q
         self.objective, self.input_box = objective, input_box
         self.ref = reference_input(objective, u_nominal, m)
@@ -184,6 +185,7 @@ class LinearStepSolver:
             raise SolverError(f"{what}: {res.status}", status=res.status)
         if res.certified:  # checked on this model's rows and bounds at MODEL_TOL already
             return res.x
+        assert res.x is not None  # an optimal LP has a solution
         A, rl = mdl.model.A, mdl.model.rl
         return self._checked(mdl, res.x, rl[:self.n], -A[:self.n, :self.m])
 
