@@ -200,7 +200,9 @@ def exact_chain(problem: TrackingProblem, steps: Sequence[StepRecord],
     for k in range(N - 1, -1 if last is None else max(-1, N - 1 - last), -1):
         t0 = time.perf_counter()
         rec = steps[k]
-        rset, _ = one_step(be, problem, k, be.difference(sets[k + 1]), rec.rx, rec.ru, rec.w_bar)
+        minuend = sets[k + 1]
+        assert minuend is not None  # sets[N] before the loop, then each iteration's sets[k]
+        rset, _ = one_step(be, problem, k, be.difference(minuend), rec.rx, rec.ru, rec.w_bar)
         if rset is None:
             raise EmptyBackwardSetError(f"exact chain: R_{k} is empty along the given boxes", step=k)
         sets[k] = be.reduce(rset)

@@ -249,6 +249,7 @@ def lp_difference(G: np.ndarray, Gp: np.ndarray, w_bar: np.ndarray, d0: np.ndarr
                    where="LP-optimized generalized inverse (Remark 3)")
     if not res.optimal:
         return d0
+    assert res.x is not None  # an optimal LP has a solution
     gamma = (res.x[:p * n] - res.x[p * n:2 * p * n]).reshape(p, n)
     gamma = gamma + Gp @ (np.diag(w_bar) - G @ gamma)  # exactly onto G Gamma = diag(w_bar)
     d = np.minimum(res.x[2 * p * n:], 1.0 - np.abs(gamma).sum(axis=1))
@@ -282,6 +283,7 @@ class Lemma6Difference(StepDifference[Zonotope]):
         if low <= 0.0:
             return None
         if final and self.optimize:
+            assert self.Gp is not None  # abs_gp, checked above, is set exactly when Gp is
             scale = lp_difference(self.G, self.Gp, w_bar, scale)
             low = scale.min()
         if low > DEAD_GENERATOR:
@@ -367,6 +369,7 @@ class ZonotopeBackend(SetBackend[Zonotope]):
             raise SolverError(f"intersection LP of eq. (12): {res.status} (it is always feasible)",
                               status=res.status)
         self.lp_counts["solved"] += 1
+        assert res.x is not None  # an optimal LP has a solution
         return Zonotope._computed(s.c, kernels.eq11_finish(G, Gp, res.x, r)).recentered(box.center)
 
     def reduce(self, s: Zonotope) -> Zonotope:

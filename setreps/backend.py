@@ -202,8 +202,9 @@ class SetBackend(abc.ABC, Generic[S]):
     tags: ClassVar[Mapping[str, Tag]]
     options: ClassVar[Mapping[str, Any]] = {}
     #: If True, the recursion re-evaluates the candidate chosen by Algorithm 1 with
-    #: ``final=True`` (the backend may then spend more effort, e.g. an SDP).
-    refines_final: ClassVar[bool] = False
+    #: ``final=True`` (the backend may then spend more effort, e.g. an SDP). A class flag, or
+    #: set per instance from an option (the zonotope backend's ``difference="lp"``).
+    refines_final: bool = False
     #: True if ``inscribed_radius`` is the exact largest inscribed box (not only a bound).
     exact_inscribed: ClassVar[bool] = False
     SHARED_OPTIONS: ClassVar[tuple[str, ...]] = ("epsilon", "order")

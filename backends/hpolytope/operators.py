@@ -53,6 +53,7 @@ def add_segment(P: HPolytope, g: np.ndarray) -> HPolytope:
             return certify(out, np.vstack([vr.vertices + g, vr.vertices - g]))
         except PolytopeComputationError as exc:
             error = exc
+    assert error is not None  # each of the two attempts returned or set it
     raise error
 
 

@@ -187,6 +187,7 @@ def chebyshev_center(H: np.ndarray, h: np.ndarray) -> np.ndarray:
         raise InputError("H-polytope: the set is empty (Chebyshev centre LP infeasible)")
     if not res.optimal:
         raise SolverError(f"Chebyshev centre LP: {res.status} (is the set bounded?)", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     if res.x[-1] <= 0:
         raise InputError("H-polytope: the set has no interior (Chebyshev radius 0)")
     return res.x[:n]
@@ -205,6 +206,7 @@ def _lp_hull_radius(P: HPolytope) -> np.ndarray:
             res = solve_lp(cost, P.H, P.h, lb=-np.inf, ub=np.inf, where="H-polytope hull LP")
             if not res.optimal:
                 raise SolverError(f"H-polytope hull LP: {res.status} (is the set bounded?)", status=res.status)
+            assert res.x is not None  # an optimal LP has a solution
             best = max(best, sign * (res.x[i] - c[i]))
         out[i] = best
     return out

@@ -88,7 +88,8 @@ def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def cdd_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Vertices of the bounded polyhedron {z : A z <= b} by pycddlib (double description)."""
-    mat = cdd.matrix_from_array(np.column_stack([b, -A]), rep_type=cdd.RepType.INEQUALITY)
+    # pycddlib's stubs ask for nested sequences; it reads a 2-D array as well
+    mat = cdd.matrix_from_array(np.column_stack([b, -A]), rep_type=cdd.RepType.INEQUALITY)  # type: ignore[arg-type]
     try:
         gen = cdd.copy_generators(cdd.polyhedron_from_matrix(mat))
     except Exception as exc:  # cddlib reports numerical failures as RuntimeError
@@ -123,7 +124,9 @@ def joggled_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A, b) with conv(Z) = {z : A z <= b} by pycddlib (to be certified by the caller)."""
-    mat = cdd.matrix_from_array(np.column_stack([np.ones(len(Z)), Z]), rep_type=cdd.RepType.GENERATOR)
+    # pycddlib's stubs ask for nested sequences; it reads a 2-D array as well
+    mat = cdd.matrix_from_array(np.column_stack([np.ones(len(Z)), Z]),  # type: ignore[arg-type]
+                                rep_type=cdd.RepType.GENERATOR)
     try:
         ineq = cdd.copy_inequalities(cdd.polyhedron_from_matrix(mat))
     except Exception as exc:
