@@ -528,8 +528,9 @@ def _check_exact_inscribed(case: _Case, s: Any, enc: LinearEncoding | None) -> N
         if case.n <= EXACT_INSCRIBED_MAX_DIM:
             bigger = x + rho * (1.0 + INSCRIBED_STEP) * signs
             if all(be.contains(s, v, tol=TOL) for v in bigger):
-                raise case.fail("exact_inscribed_radius", f"declared exact, but the box {1 + INSCRIBED_STEP:g} times "
-                                                          f"larger (radius {rho * (1 + INSCRIBED_STEP):.9g}) still fits")
+                raise case.fail("exact_inscribed_radius",
+                                f"declared exact, but the box {1 + INSCRIBED_STEP:g} times larger "
+                                f"(radius {rho * (1 + INSCRIBED_STEP):.9g}) still fits")
     case.report.count("exact_inscribed_radius")
 
 
@@ -611,7 +612,7 @@ def _run_cases(selected: dict[str, Callable[[_Case], None]], backend: SetBackend
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
 
-    for n in dims:
+    def cases_in(n: int) -> Callable[[], None]:
         @settings(max_examples=cases, derandomize=True, database=None, deadline=None,
                   suppress_health_check=list(HealthCheck), phases=(Phase.generate,))
         @given(st.integers(min_value=0, max_value=2**31 - 1))
@@ -619,7 +620,10 @@ def _run_cases(selected: dict[str, Callable[[_Case], None]], backend: SetBackend
             for check in selected.values():
                 check(_Case(backend, n, (seed * 1_000_003 + case_seed) % 2**32, report))
 
-        run()
+        return run
+
+    for n in dims:
+        cases_in(n)()
 
 
 def backend_checks(backend: BackendSpec, *, dims: tuple[int, ...] = (2, 3), cases: int = 12, seed: int = 0,

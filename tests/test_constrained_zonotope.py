@@ -257,7 +257,7 @@ def test_projection_is_inner_and_close(monkeypatch, tol):
         monkeypatch.setattr(czmod, "PROJECTION_TOL", tol)
     tol = czmod.PROJECTION_TOL
     be = ConstrainedZonotopeBackend()
-    for rng_i, cz in cases(7, 40):
+    for _, cz in cases(7, 40):
         pts = cz_points(cz)[:, :2]
         hull = ConvexHull(pts)
         poly = be.project(cz, (0, 1))
@@ -673,7 +673,8 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     cz = random_recursion_cz(rng, 3)
     for _ in range(3):  # grow it past the patched budgets
         reach = np.abs(cz.G).sum(axis=1)
-        cz = cz.intersect_coordinates(np.arange(3), 0.7 * reach).minkowski_sum(np.zeros(3), 0.1 * rng.normal(size=(3, 2)))
+        cz = cz.intersect_coordinates(np.arange(3), 0.7 * reach)
+        cz = cz.minkowski_sum(np.zeros(3), 0.1 * rng.normal(size=(3, 2)))
     default = ConstrainedZonotopeBackend()
     gens, cons = czm.auto_budgets(3)
     assert default.budgets(3) == (gens, cons) == (8, 3)
@@ -683,7 +684,8 @@ def test_default_reduction_bounds_the_complexity(rng, monkeypatch):
     unreduced = ConstrainedZonotopeBackend(max_generators="none", max_constraints="none")
     assert unreduced.budgets(3) == (None, None)
     assert unreduced.reduce(cz).num_constraints > cons
-    with pytest.raises(StudyFileError, match=r"max_generators = 'few': expected an integer >= 0 or one of \['auto', 'none', None\]"):
+    with pytest.raises(StudyFileError,
+                       match=r"max_generators = 'few': expected an integer >= 0 or one of \['auto', 'none', None\]"):
         ConstrainedZonotopeBackend(max_generators="few")
 
 

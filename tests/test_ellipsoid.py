@@ -321,7 +321,7 @@ def test_difference_sdp_is_the_maximum_volume_set():
     assert best * (1 - 1e-3) <= area <= best * 1.01
     assert refined.log_det_factor > closed.log_det_factor + np.log(1.3)
     # refined is never smaller than the closed form, on random cases
-    for rng, q, G, E in cases(5, 40):
+    for rng, _, _, E in cases(5, 40):
         w = subtrahend(rng, E)
         a, b = be.difference(E)(w), be.difference(E)(w, final=True)
         if a is not None:
@@ -427,7 +427,7 @@ def test_intersection_sdp_is_the_maximum_volume_set():
     box = Box(np.full(3, -0.4), np.full(3, 0.4))
     for final in (False, True):
         np.testing.assert_allclose(be.intersect_box(E, box, final=final).Q, 0.16 * np.eye(3), rtol=1e-6)
-    for rng, q, G, E in cases(8, 40):
+    for rng, q, _, E in cases(8, 40):
         r = E.hull_radius() * rng.uniform(0.2, 1.0, size=E.dim)
         box = Box(q - r, q + r)
         a, b = be.intersect_box(E, box), be.intersect_box(E, box, final=True)

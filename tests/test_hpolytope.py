@@ -174,13 +174,13 @@ def test_vertex_enumeration_matches_brute_force():
 def test_unbounded_and_flat_sets_raise_typed_errors():
     P = HPolytope([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]], [1.0, 1.0, 1.0], [0.0, 0.0])
     with pytest.raises(ComputationError):
-        P.vertices
+        _ = P.vertices
     thin = HPolytope(np.vstack([np.eye(2), -np.eye(2)]), [1.0, 1e-13, 1.0, 1e-13], [0.0, 0.0])
     np.testing.assert_allclose(np.sort(thin.vertices[:, 1]), [-1e-13, -1e-13, 1e-13, 1e-13])  # scaled
     N = np.array([[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]])
     flat = HPolytope(N, [1e-13, 1e-13, 1.0, 1.0], [0.0, 0.0])  # thin across a diagonal
     with pytest.raises(PolytopeComputationError, match="flat"):
-        flat.vertices
+        _ = flat.vertices
     assert HPolytopeBackend().difference(HPolytope(N, [1e-3, 1e-3, 1.0, 1.0], [0.0, 0.0]))(np.full(2, 1e-3)) is None
     be = HPolytopeBackend()
     with pytest.raises(StudyFileError):
@@ -226,7 +226,7 @@ def test_difference_is_exact_both_ways():
 def test_affine_map_is_exact():
     for rng, n, kind in cases(3, 60):
         P = random_polytope(rng, n, kind)
-        P.vertices  # the image carries the mapped vertices
+        _ = P.vertices  # the image carries the mapped vertices
         M = np.eye(n) + 0.5 * rng.normal(size=(n, n))
         t = rng.normal(size=n)
         R = P.affine_map(M, t)
@@ -400,7 +400,8 @@ def test_reduce_without_cap_is_exact_and_with_cap_records_the_loss():
     P = recursion_shaped(rng, 3, 3)
     exact = HPolytopeBackend().reduce(P)
     for d in directions(rng, 3, 10):
-        assert abs(lp_support(exact.H, exact.h, d) - lp_support(P.H, P.h, d)) <= 1e-7 * (1 + abs(lp_support(P.H, P.h, d)))
+        inner = lp_support(P.H, P.h, d)
+        assert abs(lp_support(exact.H, exact.h, d) - inner) <= 1e-7 * (1 + abs(inner))
     be = HPolytopeBackend(max_vertices=12)
     capped = be.reduce(P)
     assert len(capped.vertices) <= 12 and len(be.cap_log) == 1

@@ -140,7 +140,8 @@ def test_the_retry_policy_makes_its_attempts_in_order(monkeypatch):
                                                          "other simplex"]
     (_, h1, o1), (_, h2, o2), (_, h3, o3), (_, h4, o4), (_, h5, o5) = calls
     assert h1 is h2 is h4 is h5 is m.h and h3 is not m.h
-    assert o1["primal_feasibility_tolerance"] == o4["primal_feasibility_tolerance"] == own["primal_feasibility_tolerance"]
+    key = "primal_feasibility_tolerance"
+    assert o1[key] == o4[key] == own[key]
     assert own["primal_feasibility_tolerance"] == 1e-9  # the model's (MODEL_TOL), tighter than DEFAULT_TOL
     assert o2["primal_feasibility_tolerance"] == o2["dual_feasibility_tolerance"] == highs.DEFAULT_TOL
     assert o3["presolve"] == "on" and o3["simplex_strategy"] == 1 and o1["presolve"] == "off"

@@ -38,7 +38,8 @@ def test_checked_fills_defaults_and_refuses_unknown_names():
     assert checked("zonotope", table, {}) == {"reduction": "sum", "anything": [1, 2]}
     assert checked("zonotope", table, {"anything": "x"})["anything"] == "x"  # a bare default accepts any value
     assert defaults(table) == {"reduction": "sum", "anything": [1, 2]}
-    with pytest.raises(StudyFileError, match=r"zonotope: unknown option\(s\) \['oder'\]; known: \['anything', 'reduction'\]"):
+    with pytest.raises(StudyFileError,
+                       match=r"zonotope: unknown option\(s\) \['oder'\]; known: \['anything', 'reduction'\]"):
         checked("zonotope", table, {"oder": 3})
     with pytest.raises(StudyFileError, match="reduction = 'girard'"):
         checked("zonotope", table, {"reduction": "girard"})

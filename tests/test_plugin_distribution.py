@@ -90,7 +90,7 @@ class Plugin:
         self.site = tmp / "site"
         self.site.mkdir()
         blocks = doc_blocks()
-        for lang, text in blocks:
+        for _, text in blocks:
             first, _, rest = text.partition("\n")
             if first.startswith(FILE_MARK):
                 path = self.src / first[len(FILE_MARK):].strip()

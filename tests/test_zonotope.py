@@ -145,7 +145,7 @@ def test_tighter_reductions_beat_cora_sum_on_random_sets():
 
 def test_size_is_an_inscribed_box_footnote5():
     be = ZonotopeBackend()
-    for rng, z in cases(5, 60):
+    for _, z in cases(5, 60):
         rho = be.size(z)
         H, h = zonotope_hrep(z.c, z.G)
         assert inside_hrep(H, h, z.c + rho * box_vertices(np.ones(z.dim))).all()

@@ -5,6 +5,7 @@ and closed-loop rollouts; violations and margins are collected in ``Findings``."
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Callable
 
 import numpy as np
@@ -90,6 +91,7 @@ def _min_gauge_over_box(gauge: LinearGauge, box: Box) -> tuple[float, np.ndarray
         return np.inf, None
     if not res.optimal:
         raise SolverError(f"certificate unsafe-box LP: {res.status}", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     return float(res.x[-1]), se.c + se.d * res.x[:n]
 
 
@@ -291,16 +293,16 @@ def check_rollouts(run: LoadedRun, gauges: list, controller, findings: Findings,
             live[r] = False
 
     for r in range(count):
-        guarded(lambda: visit(r, 0, Z[r]), r, 0)
+        guarded(partial(visit, r, 0, Z[r]), r, 0)
     steps: Any = range(N)
     if show:
         from tqdm import tqdm
 
         steps = tqdm(steps, desc=f"certify: {count} rollouts", unit="k", leave=False)
     for k in steps:
-        for r in np.flatnonzero(live):
-            guarded(lambda: advance(r, k), r, k)
-    for r in np.flatnonzero(live):
+        for r in np.flatnonzero(live).tolist():
+            guarded(partial(advance, r, k), r, k)
+    for r in np.flatnonzero(live).tolist():
         if not spec.target.contains(Z[r]):
             report(r, "rollout_target", N, Z[r], f"z_{N} is not in Xt")
     return int(bad.sum())

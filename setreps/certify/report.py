@@ -123,7 +123,8 @@ def format_report(report: dict[str, Any]) -> str:
         "  seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in report["seconds"].items()),
     ]
     if report["violations"]:
-        lines.append("  violations by check: " + ", ".join(f"{k} {v}" for k, v in report["violations_by_check"].items()))
+        by_check = report["violations_by_check"].items()
+        lines.append("  violations by check: " + ", ".join(f"{k} {v}" for k, v in by_check))
         for v in report["violation_list"][:10]:
             where = f" (rollout {v['rollout']}, {v['disturbance']})" if "rollout" in v else ""
             lines.append(f"    k={v['k']} {v['check']}{where}: {v['detail']}")

@@ -178,7 +178,8 @@ def _point_and_duals(A, Binv, basic, st, lo, hi, cost, x, d, tol):
     """The basic solution x and the reduced costs d of the basis B (columns ``basic`` of
     [A, -I]) from its inverse Binv, in place. SINGULAR if Binv does not solve B x_B = rhs and
     B^T y = c_B to INVERSE_TOL (checked as K x = 0 and d_B = 0, without forming B), BAD_BASIS
-    if a nonbasic status is not at a finite bound (or free at zero), else OPTIMAL or NOT_DUAL_FEASIBLE by the signs of d."""
+    if a nonbasic status is not at a finite bound (or free at zero), else OPTIMAL or
+    NOT_DUAL_FEASIBLE by the signs of d."""
     nr, nv = A.shape
     total = nv + nr
     for j in range(total):  # x_N: at their bounds (or free at zero)
