@@ -31,6 +31,9 @@ completed runs (``fit_exponent``), with the largest local exponent between neigh
 
 The heavy imports (the toolkit, pandas, matplotlib) are inside the functions: the command line
 builds its parser with ``add_arguments`` for every command.
+
+One module of about 600 lines on purpose: it is one benchmark (the family, the isolated worker
+process, the sweep, the fit and its report), each part small and all sharing ``RunRow``.
 """
 
 from __future__ import annotations

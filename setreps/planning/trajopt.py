@@ -41,6 +41,10 @@ the inputs are replayed in closed loop, u_k = clip(u*_k - K_k (x_k - x*_k)) into
 with the time-varying LQR gains K_k of the linearization A_k = D_x f, B_k = D_u f along the
 optimized plan. The replayed trajectory must keep every margin (checked with
 ``PlanningRegion``) and pass ``NominalTrajectory.validate``; otherwise ``PlanningError``.
+
+One module of about 580 lines on purpose: the transcription, the initial guess, the retries and
+the replays all index the same stacked decision vector of one nonlinear program, whose layout
+would otherwise have to travel between modules.
 """
 
 from __future__ import annotations
