@@ -467,9 +467,10 @@ class EllipsoidStepSolver:
             if val > s_max * s_max:
                 return None
         else:
-            u = self._min_norm(a, K, s_max)
-            if u is None:
+            found = self._min_norm(a, K, s_max)
+            if found is None:
                 return None
+            u = found
         return self._verified(u, y, M, s_max)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
