@@ -179,13 +179,14 @@ def _implied_bound_row(s: ConstrainedZonotope) -> tuple[int, int] | None:
 
 def remove_redundancy(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
     """The same set with fewer generators/constraints (exact); None if it is found empty."""
-    out: ConstrainedZonotope | None = s
+    out = s
     while True:
         before = (out.num_generators, out.num_constraints)
         for step in (_drop_zero, _drop_duplicates):
-            out = step(out)
-            if out is None:
+            stepped = step(out)
+            if stepped is None:
                 return None
+            out = stepped
         pick = _implied_bound_row(out)
         while pick is not None:
             out = eliminate_exact(out, *pick)
@@ -193,7 +194,7 @@ def remove_redundancy(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
         if (out.num_generators, out.num_constraints) == before:
             break
     if out.num_constraints and out.lifted_pinv_rows() is None:
-        out = _drop_dependent(out)
+        return _drop_dependent(out)
     return out
 
 
@@ -341,6 +342,7 @@ def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = K
             continue
         if not res.optimal:
             raise SolverError(f"CZ constraint elimination bounds LP: {res.status}", status=res.status)
+        assert res.x is not None  # an optimal LP has a solution
         u_new = np.clip(res.x, 0.0, lp.u[cols])
         total = float(coef[cols] @ u_new) + fixed
         if total > cap:  # rounding of the LP: shrink a hair more, below the lower bounds if need be
@@ -368,7 +370,8 @@ def _choose_rows(s: ConstrainedZonotope, count: int) -> tuple[np.ndarray, np.nda
     rho = (np.abs(s.b) + absA.sum(axis=1) - amax) / np.maximum(amax, 1e-300)
     order = np.argsort(rho, kind="stable")
     W = s.A[order].copy()
-    rows, pivots = [], []
+    rows: list[int] = []
+    pivots: list[int] = []
     used = np.zeros(s.num_generators, bool)
     for k, i in enumerate(order):
         if len(rows) == count:
@@ -399,6 +402,7 @@ def interior_factors(s: ConstrainedZonotope) -> np.ndarray:
                    where="CZ interior point LP")
     if not res.optimal:
         raise SolverError(f"CZ interior point LP: {res.status} (is the set empty?)", status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     return np.clip(res.x[:p], -1.0, 1.0)
 
 
@@ -446,6 +450,7 @@ def eliminate_constraints(s: ConstrainedZonotope, count: int) -> ConstrainedZono
     if not res.optimal:
         raise SolverError(f"CZ inner constraint elimination LP: {res.status} (the uniform delta is feasible)",
                           status=res.status)
+    assert res.x is not None  # an optimal LP has a solution
     delta = np.clip(res.x, 0.0, room_f)
     # exact feasibility of the row-sum rule, whatever the solver's tolerance
     lhs = absK @ delta
@@ -484,6 +489,7 @@ def reduce_cz(s: ConstrainedZonotope, methods: Sequence[str], max_generators: in
     for method in methods:
         if method in ("eliminate", "eliminate_private"):
             if limit_c is not None and out.num_constraints > limit_c:
+                assert target_c is not None  # set whenever limit_c is
                 if method == "eliminate_private":
                     out = eliminate_private(out, out.num_constraints - target_c)
                 # rows without a private slack, or that eliminate_private had to skip

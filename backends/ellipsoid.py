@@ -391,10 +391,11 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
 
     def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, limit: float,
                            closed: Ellipsoid) -> Ellipsoid:
-        key = images.shape
+        n, V = images.shape
+        key = (n, V)
         sdp = self._difference_sdp.get(key)
         if sdp is None:
-            sdp = self._difference_sdp[key] = DifferenceSDP(*key, self._solver("difference", key[0]))
+            sdp = self._difference_sdp[key] = DifferenceSDP(n, V, self._solver("difference", n))
         C, status = sdp.solve(images)
         self.stats[f"difference_sdp_{status}"] += 1
         if C is None:
@@ -476,7 +477,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return closed
         # exact containment of q + L_new B2: in E iff ||L^{-1} L_new||_2 <= 1, in the box iff
         # every row norm ||L_new_i|| <= r_i; rescale so both hold with the margin
-        worst = max(np.linalg.norm(s.Linv @ L_new, 2), float((np.sqrt((L_new**2).sum(axis=1)) / r).max()))
+        worst = max(float(np.linalg.norm(s.Linv @ L_new, 2)), float((np.sqrt((L_new**2).sum(axis=1)) / r).max()))
         t = min(1.0, (1.0 - CONTAINMENT_MARGIN) / worst)
         if t < 1.0:
             self.stats["intersection_sdp_rescaled"] += 1

@@ -94,6 +94,7 @@ def _solve(model: HighsModel, where: str) -> tuple[np.ndarray | None, bool]:
     every attempt is a SolverError."""
 
     def check(res: LPResult) -> LPResult | None:
+        assert res.x is not None  # solve_with_retries checks optimal results only
         if _residual(model, res.x) <= FEASIBILITY_TOL:
             return res
         polished = model.polish()
@@ -155,6 +156,7 @@ class GaugeLP:
             hi[r] = np.r_[np.zeros(ne), se.p1[~single]]
         r0 = V * rows_v
         if m:
+            assert input_box is not None  # m > 0 only with an input box
             A[r0:r0 + m, self.iu] = np.eye(m)  # u~ - t hi <= 0
             A[r0:r0 + m, self.it] = -input_box.hi
             A[r0 + m:, self.iu] = -np.eye(m)  # t lo - u~ <= 0
