@@ -253,7 +253,8 @@ class _FactorBounds:
 
     def activity(self, row: int, slack: int) -> tuple[float, np.ndarray | None]:
         """Certified max |xi_slack| over the set with that slack's bound dropped, and the
-        coefficients c >= 0 of the certificate (inf and None where the LP is unbounded): max |xi_slack| <= sum_j c_j u_j for every
+        coefficients c >= 0 of the certificate (inf and None where the LP is unbounded):
+        max |xi_slack| <= sum_j c_j u_j for every
         bound vector u (LP duality: multipliers y of the kept rows, y_row chosen so that the
         free slack's reduced cost is exactly 0; the rows already removed get y = 0)."""
         col = np.array([slack])

@@ -12,13 +12,16 @@ Set classes:
 
 The operators of eq. (13), each exact or inner (a subset of the exact result):
 
-| operator | ellipsoid | parallelotope |
-| --- | --- | --- |
-| difference by [-w, w] | inner: homothetic shrink in the loop; for the chosen candidate also the exact maximum-volume inscribed ellipsoid (SDP), the larger volume wins | Lemma 6 (exact for a box) |
-| affine map | exact | exact |
-| + zonotope <c, G_u> | inner: closed-form best inner ellipsoid of a sum (docs/operators.md#ellipsoid-sum) | the same, from its maximum-volume inscribed ellipsoid |
-| intersect co-centred box | inner: closed forms in the loop, the maximum-volume inscribed ellipsoid (SDP) for the chosen candidate | via its inscribed ellipsoid |
-| reduce | exact (fixed size) | exact |
+- difference by [-w, w]: ellipsoid, inner: homothetic shrink in the loop; for the chosen
+  candidate also the exact maximum-volume inscribed ellipsoid (SDP), the larger volume wins;
+  parallelotope: Lemma 6 (exact for a box).
+- affine map: exact for both.
+- + zonotope <c, G_u>: ellipsoid, inner: closed-form best inner ellipsoid of a sum
+  (docs/operators.md#ellipsoid-sum); parallelotope: the same, from its maximum-volume
+  inscribed ellipsoid.
+- intersect co-centred box: ellipsoid, inner: closed forms in the loop, the maximum-volume
+  inscribed ellipsoid (SDP) for the chosen candidate; parallelotope: via its inscribed ellipsoid.
+- reduce: exact (fixed size) for both.
 
 size~ (Algorithm 1) is the radius of the largest max-norm ball about the centre inside the
 set (closed form over sign patterns), the cross-backend common size. The controller problem

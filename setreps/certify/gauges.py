@@ -269,7 +269,8 @@ def box_vertices(w: np.ndarray) -> np.ndarray:
     return np.array(list(product(*[(-wi, wi) if wi > 0 else (0.0,) for wi in np.asarray(w, float)])))
 
 
-def robust_step(gauge: LinearGauge, input_box: Box, vertices: np.ndarray) -> Callable[..., tuple[float, np.ndarray | None]]:
+def robust_step(gauge: LinearGauge, input_box: Box,
+                vertices: np.ndarray) -> Callable[..., tuple[float, np.ndarray | None]]:
     """Property (iii) at one x, exactly, for f = f0(x) + f1(x) u: the map (f0, f1) -> (s*, u*)
     with s* = min over u in T_u,k of max over the vertices v of W of the gauge of
     f0 + f1 u + v in Lambda_{k+1} (one u for every disturbance): s* <= 1 iff some u in T_u,k
