@@ -1,7 +1,7 @@
 """Ellipsoid backend: the backward recursion of Theorem 8 over ellipsoids
 (docs/operators.md#ellipsoid).
 
-Set classes:
+Set classes (``setreps_backends.ellipsoid_sets``):
 
 - ``Ellipsoid(q, Q)`` = {x : (x - q)^T Q^{-1} (x - q) <= 1} = q + L B2, stored with the
   Cholesky factor L of Q. Exact: affine map, support function, membership, volume, interval
@@ -40,18 +40,14 @@ survives. CLARABEL solves the 3-D SDPs in ~5 ms; on the 6-D difference SDP it re
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
-from functools import cached_property
-from math import gamma, pi
-from typing import Mapping, Union
+from typing import Mapping
 
 import cvxpy as cp
 import numpy as np
 
-from setreps.arrays import finite_array
 from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
-from setreps.tolerances import CENTER_TOL, needs_recentering
+from setreps.tolerances import CENTER_TOL
 from setreps.errors import ContractError, InputError, ShapeError, StudyFileError
 from setreps.geometry import zonotope_polygon
 from setreps.options import Option
@@ -68,16 +64,13 @@ from .ellipsoid_ops import (
     homothetic_scale,
     inner_zonotope_sum,
     intersection_closed_forms,
-    log_abs_det_lower,
     lower_factor,
-    orthant_signs,
     resolved,
     support_signs,
-    triangular_inverse,
 )
 
-#: Relative asymmetry |Q - Q^T| tolerated in a user-given shape matrix (it is symmetrized).
-SYMMETRY_TOL = 1e-10
+from .ellipsoid_sets import Ellipsoid, EllipsoidSet, Parallelotope, shrunk
+
 #: A Minkowski difference whose homothetic shrink leaves less than this is reported empty.
 MIN_SHRINK = 1e-9
 #: Box coordinates whose half-width moves a point of the normalized minuend by at most this
@@ -87,208 +80,8 @@ MIN_SHRINK = 1e-9
 NEGLIGIBLE_REACH = 1e-13
 #: With solver "auto", the difference SDP goes to SCS from this dimension on (CLARABEL below).
 AUTO_SCS_DIM = 4
-#: Vertices of the polygon inscribed in a projected ellipse (inscribed: inside the set).
-POLYGON_VERTICES = 128
 
 
-def _shrunk(F: np.ndarray) -> np.ndarray:
-    return (1.0 - ROUNDING_SHRINK) * F
-
-
-@dataclass(frozen=True, eq=False)
-class Ellipsoid:
-    """E(q, Q) = {x : (x - q)^T Q^{-1} (x - q) <= 1} = q + L B2 with Q = L L^T
-    (docs/operators.md#ellipsoid).
-
-    ``Q`` must be symmetric positive definite. ``Ellipsoid.from_factor(q, G)`` builds
-    q + G B2 from any invertible square factor G without forming G G^T (better for thin sets).
-    """
-
-    q: np.ndarray
-    Q: np.ndarray
-    L: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        q = finite_array(self.q, "ellipsoid center", (None,))
-        n = q.size
-        Q = finite_array(self.Q, "ellipsoid shape matrix", (n, n))
-        if np.abs(Q - Q.T).max(initial=0.0) > SYMMETRY_TOL * max(np.abs(Q).max(initial=0.0), 1e-300):
-            raise InputError("ellipsoid shape matrix is not symmetric")
-        try:
-            L = np.linalg.cholesky(0.5 * (Q + Q.T))
-        except np.linalg.LinAlgError:
-            raise InputError("ellipsoid shape matrix is not positive definite (the set must be "
-                             "full-dimensional)") from None
-        if lower_factor(L) is None:
-            raise InputError("ellipsoid shape matrix is numerically singular")
-        self._set(q, L)
-
-    def _set(self, q: np.ndarray, L: np.ndarray) -> None:
-        L = np.array(L, dtype=float)
-        L.setflags(write=False)
-        Q = L @ L.T
-        Q.setflags(write=False)
-        object.__setattr__(self, "q", q)
-        object.__setattr__(self, "L", L)
-        object.__setattr__(self, "Q", Q)
-
-    @classmethod
-    def from_factor(cls, q: np.ndarray, G: np.ndarray) -> "Ellipsoid":
-        """q + G B2 = E(q, G G^T) for an invertible square G (its Cholesky factor by QR)."""
-        q = finite_array(q, "ellipsoid center", (None,))
-        G = finite_array(G, "ellipsoid factor", (q.size, q.size))
-        L = lower_factor(G)
-        if L is None:
-            raise InputError("ellipsoid factor is rank deficient (the set must be full-dimensional)")
-        self = object.__new__(cls)
-        self._set(q, L)
-        return self
-
-    @property
-    def dim(self) -> int:
-        return self.q.size
-
-    @cached_property
-    def Linv(self) -> np.ndarray:
-        return triangular_inverse(self.L)
-
-    @property
-    def log_det_factor(self) -> float:
-        """log det L = log vol(E) - log vol(B2)."""
-        return log_abs_det_lower(self.L)
-
-    def affine_map(self, M: np.ndarray, t: np.ndarray) -> "Ellipsoid":
-        """M E(q, Q) + t = E(M q + t, M Q M^T) (exact for invertible M)."""
-        return Ellipsoid.from_factor(M @ self.q + t, M @ self.L)
-
-    def recentered(self, x: np.ndarray) -> "Ellipsoid | None":
-        """An inner ellipsoid of E centred at x: x + (1 - sigma) L B2 with
-        sigma = ||L^{-1}(x - q)|| (rounded up), or None if sigma >= 1.
-
-        For ||z|| <= 1 - sigma, x + L z = q + L (L^{-1}(x - q) + z) with the bracket in B2.
-        ``intersect_box`` recentres each step at x~_k, so the rounding offset of the centre
-        (amplified by A_k^{-1} at every step) never compounds along the chain."""
-        x = np.asarray(x, float)
-        d = x - self.q
-        if not needs_recentering(d, self.q):
-            return self
-        sigma = float(self.gauge(x)) * (1.0 + ROUNDING_SHRINK) + np.finfo(float).eps
-        if sigma >= 1.0:
-            return None
-        return Ellipsoid.from_factor(x.copy(), (1.0 - sigma) * self.L)
-
-    def support(self, directions: np.ndarray) -> np.ndarray | float:
-        """h_E(l) = l^T q + ||L^T l|| (batched over rows of ``directions``)."""
-        d = np.asarray(directions, float)
-        return d @ self.q + np.linalg.norm(d @ self.L, axis=-1)
-
-    def gauge(self, x: np.ndarray) -> np.ndarray | float:
-        """||L^{-1}(x - q)||: <= 1 exactly on E (batched over rows)."""
-        z = (np.asarray(x, float) - self.q) @ self.Linv.T
-        return np.linalg.norm(z, axis=-1)
-
-    def hull_radius(self) -> np.ndarray:
-        """Half-widths of the interval hull: sqrt(Q_ii) = ||L_i||."""
-        return np.sqrt((self.L**2).sum(axis=1))
-
-    def volume(self) -> float:
-        n = self.dim
-        return float(pi ** (n / 2) / gamma(n / 2 + 1) * np.exp(self.log_det_factor))
-
-    def inscribed_radius(self, x: np.ndarray) -> float:
-        """The largest rho with x + rho [-1, 1]^n inside E (exact).
-
-        The box is inside E iff its vertices are; for the vertex direction b = L^{-1} sigma and
-        a = L^{-1}(x - q), ||a + rho b|| <= 1 holds exactly for rho in [0, rho_sigma] with
-        rho_sigma the positive root of ||b||^2 rho^2 + 2 (a.b) rho + ||a||^2 - 1 = 0. About
-        the centre (a = 0) this is 1 / max over the 2^(n-1) sign patterns of ||L^{-1} sigma||."""
-        a = self.Linv @ (np.asarray(x, float) - self.q)
-        a2 = float(a @ a)
-        if a2 >= 1.0:
-            return 0.0
-        B = orthant_signs(self.dim, half=not np.any(a)) @ self.Linv.T
-        b2 = (B**2).sum(axis=1)
-        ab = B @ a
-        rho = (-ab + np.sqrt(ab**2 + b2 * (1.0 - a2))) / b2
-        return float(rho.min())
-
-    def polygon(self, dims: tuple[int, int]) -> np.ndarray:
-        """A polygon inscribed in the projection of E on ``dims`` (counter-clockwise).
-
-        The projection is the ellipse E(q_P, P Q P^T) (exact); its POLYGON_VERTICES boundary
-        points are joined, so the polygon lies inside the projected set."""
-        idx = list(dims)
-        F = np.linalg.cholesky(self.Q[np.ix_(idx, idx)])
-        theta = np.linspace(0.0, 2.0 * pi, POLYGON_VERTICES, endpoint=False)
-        return self.q[idx] + np.column_stack([np.cos(theta), np.sin(theta)]) @ F.T
-
-    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
-        """Half boundary points q + L d/||d||, half uniform interior points."""
-        n = self.dim
-        d = rng.normal(size=(count, n))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        k_bd = count // 2
-        radius = np.r_[np.ones(k_bd), rng.uniform(size=count - k_bd) ** (1.0 / n)]
-        return self.q + (d * radius[:, None]) @ self.L.T
-
-
-@dataclass(frozen=True, eq=False)
-class Parallelotope:
-    """P = c + G B_inf^n with G (n, n) invertible: a zonotope with n generators."""
-
-    c: np.ndarray
-    G: np.ndarray
-
-    def __post_init__(self) -> None:
-        c = finite_array(self.c, "parallelotope center", (None,))
-        G = finite_array(self.G, "parallelotope generators", (c.size, c.size))
-        if lower_factor(G) is None:
-            raise InputError("parallelotope generators are rank deficient")
-        object.__setattr__(self, "c", c)
-        object.__setattr__(self, "G", G)
-
-    @property
-    def dim(self) -> int:
-        return self.c.size
-
-    @cached_property
-    def Ginv(self) -> np.ndarray:
-        return np.linalg.inv(self.G)
-
-    def affine_map(self, M: np.ndarray, t: np.ndarray) -> "Parallelotope":
-        return Parallelotope(M @ self.c + t, M @ self.G)
-
-    def gauge(self, x: np.ndarray) -> np.ndarray | float:
-        """||G^{-1}(x - c)||_inf (batched over rows)."""
-        return np.abs((np.asarray(x, float) - self.c) @ self.Ginv.T).max(axis=-1)
-
-    def inscribed_radius(self, x: np.ndarray) -> float:
-        """The largest rho with x + rho [-1, 1]^n inside P (exact): row i of G^{-1} needs
-        |a_i| + rho ||(G^{-1})_i||_1 <= 1, a = G^{-1}(x - c)."""
-        a = np.abs(self.Ginv @ (np.asarray(x, float) - self.c))
-        if a.max() >= 1.0:
-            return 0.0
-        return float(((1.0 - a) / np.abs(self.Ginv).sum(axis=1)).min())
-
-    def volume(self) -> float:
-        return float(2.0**self.dim * abs(np.linalg.det(self.G)))
-
-    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
-        """Half vertices (random sign patterns), half uniform points."""
-        k_ext = count // 2
-        lam = np.vstack([rng.choice((-1.0, 1.0), size=(k_ext, self.dim)),
-                         rng.uniform(-1.0, 1.0, size=(count - k_ext, self.dim))])
-        return self.c + lam @ self.G.T
-
-    def encoding(self) -> LinearEncoding:
-        """{x : -s <= G^{-1}(x - c) <= s} (for the controller LP of setreps.tracking_lp)."""
-        n = self.dim
-        H = np.vstack([self.Ginv, -self.Ginv])
-        return LinearEncoding(Ex=np.zeros((0, n)), El=np.zeros((0, 0)), e=np.zeros(0), Px=H,
-                              Pl=np.zeros((2 * n, 0)), p0=H @ self.c, p1=np.ones(2 * n))
-
-
-EllipsoidSet = Union[Ellipsoid, Parallelotope]
 
 
 #: The conic solvers of the SDPs ("auto": ``EllipsoidBackend._solver`` picks per problem).
@@ -358,7 +151,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                 scale = 1.0 - abs_ginv @ np.asarray(w_bar, float)
                 if scale.min() <= MIN_SHRINK:
                     return None
-                return Parallelotope(minuend.c, _shrunk(minuend.G * scale))
+                return Parallelotope(minuend.c, shrunk(minuend.G * scale))
 
             return CallableDifference(
                 lemma6, lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SHRINK)
@@ -384,7 +177,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             s, images, slack = homothet(w_bar)
             if empty(s):
                 return None
-            closed = Ellipsoid.from_factor(q, _shrunk(s * L))
+            closed = Ellipsoid.from_factor(q, shrunk(s * L))
             if not (final and self.params["refine"]) or not images.any():
                 return closed  # (a negligible box: the homothet is the maximum-volume set)
             return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
@@ -433,7 +226,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         G1 = s.L if isinstance(s, Ellipsoid) else s.G
         base = s.q if isinstance(s, Ellipsoid) else s.c
         F = inner_zonotope_sum(G1, np.asarray(generators, float))
-        return Ellipsoid.from_factor(base + np.asarray(center, float), _shrunk(F))
+        return Ellipsoid.from_factor(base + np.asarray(center, float), shrunk(F))
 
     def intersect_box(self, s: EllipsoidSet, box: Box, *, final: bool = False) -> Ellipsoid | None:
         """Inner ellipsoid of s intersected with a co-centred box
@@ -465,7 +258,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         F = intersection_closed_forms(s.L, s.Linv, r)
         if not resolved(F, q):
             return None
-        closed = Ellipsoid.from_factor(q, _shrunk(F))
+        closed = Ellipsoid.from_factor(q, shrunk(F))
         if not (final and self.params["refine"]):
             return closed
         n = s.dim
