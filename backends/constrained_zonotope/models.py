@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from setreps.errors import SolverError
-from setreps.lp.highs import LPResult, OptionValue
+from setreps.lp.highs import DUAL_SIMPLEX, PRIMAL_SIMPLEX, LPResult, OptionValue
 from setreps.lp.model import HighsModel
+from setreps.tolerances import FEASIBILITY_TOL
 
 if TYPE_CHECKING:
     from .value import ConstrainedZonotope
@@ -29,10 +30,9 @@ HIGHS_SMALL = 1e-9
 #: fastest after the bound changes these models see; scaling, since their rows are not
 #: normalized). ``setreps.lp.HighsModel`` defaults to primal simplex without scaling, tuned
 #: for the core's row-normalized controller LP.
-MODEL_OPTIONS: dict[str, OptionValue] = {"simplex_strategy": 1, "simplex_scale_strategy": 2,
-                 "primal_feasibility_tolerance": 1e-7, "dual_feasibility_tolerance": 1e-7}
-#: HiGHS's primal simplex (for models whose objective changes between solves).
-PRIMAL_SIMPLEX = 4
+MODEL_OPTIONS: dict[str, OptionValue] = {"simplex_strategy": DUAL_SIMPLEX, "simplex_scale_strategy": 2,
+                                         "primal_feasibility_tolerance": FEASIBILITY_TOL,
+                                         "dual_feasibility_tolerance": FEASIBILITY_TOL}
 
 
 def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsModel:
