@@ -48,11 +48,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
     run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
-                    on_error="record")
+                    on_error="record", losses=args.losses)
     s = run.summary
     keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
             "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
-            "inscribed_radius_lambda0", "inscribed_radius_exact_lambda0", "error"]
+            "inscribed_radius_lambda0", "inscribed_radius_exact_lambda0", "losses_seconds", "error"]
     for key in keys:
         if key in s:
             value = s[key]
@@ -61,6 +61,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"{'controllability':>30}: {s['controllability']['text']}")
     if "diagnosis" in s:
         print(f"{'why':>30}: {s['diagnosis']['text']}")
+    if run.losses is not None:
+        cols = ["operator", "steps_exact", "cumulative_median", "cumulative_min", "geomean_min", "worst_k"]
+        print(run.losses.summary[cols].to_string(index=False, float_format="%.4g"))
     print(f"{'outputs':>30}: {out}")
     if isinstance(run.error, ContractError):  # a backend that breaks the contract (as in main)
         return 2
@@ -235,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default runs/STUDY_BACKEND)")
     r.add_argument("--rollouts", type=int, help="closed-loop rollouts (default: the study's)")
     r.add_argument("--seed", type=int, help="seed of the rollouts (default: the study's)")
+    r.add_argument("--losses", action="store_true",
+                   help="also the loss attribution per step and operator (docs/losses.md)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("compare", help="a comparison: study x backends x parameter grid -> tables")

@@ -22,6 +22,7 @@ from .backend import SetBackend
 from .controllability import controllability_report
 from .controller import TrackingController
 from .errors import ComputationError, ContractError, EmptyBackwardSetError, StudyFileError
+from .losses import LossReport, chain_losses
 from .memory import release_free_memory
 from .problem import TrackingProblem, prepare_problem
 from .recursion import BackwardOptions, BackwardResult, backward_recursion
@@ -46,6 +47,7 @@ class RunResult:
     steps: pd.DataFrame
     error: ComputationError | ContractError | None = None
     files: dict[str, Path] = field(default_factory=dict)
+    losses: LossReport | None = None  # the loss attribution (``setreps.losses``), if asked for
 
 
 def load_nominal(study: Study, seed: int | None = None) -> NominalTrajectory:
@@ -150,7 +152,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
               rollouts_count: int | None = None, seed: int | None = None,
               out: str | Path | None = None, progress: bool | None = None,
               on_error: str = "raise", figure: bool = True,
-              backend_options: dict[str, Any] | None = None) -> RunResult:
+              backend_options: dict[str, Any] | None = None, losses: bool = False) -> RunResult:
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
@@ -212,7 +214,11 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     summary["ok"] = bool(error is None and summary.get("lambda0_contains_x0") and report is not None
                          and summary["unsafe"] == 0 and summary["missed_target"] == 0
                          and summary["infeasible"] == 0)
-    run = RunResult(study, be, problem, result, controller, report, summary, steps, error)
+    loss_report = None
+    if losses and result is not None:
+        loss_report = chain_losses(result)
+        summary["losses_seconds"] = loss_report.seconds
+    run = RunResult(study, be, problem, result, controller, report, summary, steps, error, losses=loss_report)
     if out is not None:
         release_free_memory()  # the rollouts' freed LP models, before the figure's allocations
         write_outputs(run, Path(out), figure=figure)
@@ -222,7 +228,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
 
 
 def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
-    """summary.json, steps.csv, sets.npz (every Lambda_k, serialized) and figure.png."""
+    """summary.json, steps.csv, sets.npz (every Lambda_k, serialized), figure.png and, with
+    ``run.losses``, losses.csv, losses_summary.csv and losses.png."""
     out.mkdir(parents=True, exist_ok=True)
     run.files["summary"] = out / "summary.json"
     run.files["summary"].write_text(json.dumps(run.summary, indent=2, default=_json_default) + "\n")
@@ -237,6 +244,10 @@ def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
     if shown is not None:
         run.files["rollout"] = out / "rollout.npy"
         np.save(run.files["rollout"], shown)
+    if run.losses is not None:
+        from .losses import write_losses
+
+        run.files.update(write_losses(run.losses, out, f"{run.study.title}: {run.backend.name}, losses per operator"))
     if figure:
         from .plotting import figure_run
 
