@@ -11,6 +11,7 @@ A comparison file (TOML)::
     volume_every = 10                # exact / Monte Carlo volume at every 10th k (0: never)
     exact = "H-polytope (exact)"     # optional: the yardstick run of "fraction of exact"
     memory_limit_gb = 8              # optional: address-space cap of each run (default below)
+    losses = true                    # optional: every run's loss attribution (docs/losses.md)
 
     [[runs]]
     label = "zonotope"
@@ -29,7 +30,8 @@ and ``disturbance_scale`` (W scaled about 0).
 Each run writes its own folder (summary.json, steps.csv, sets.npz, figure.png). The
 comparison writes ``runs.csv/.md`` (one row per run, failures included with their error),
 ``steps.csv/.md`` (one row per run and k) and ``manifest.json`` (versions, git revision,
-seed, machine, inputs).
+seed, machine, inputs); with ``losses = true`` also ``losses.csv`` (every run's per-operator
+summary of ``setreps.losses``) and ``losses.md`` (those summaries side by side, one column per run).
 
 "Fraction of exact" (Section IV-C-1: polytopes evaluate eq. (9) exactly): every run's exact
 inscribed-box radius of Lambda_k about x~_k, and its volume where measured, divided by the
@@ -68,7 +70,7 @@ from .errors import ComputationError, InputError, SetrepsError, StudyFileError
 from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
-                   "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb"}
+                   "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb", "losses"}
 RUN_KEYS = {"label", "backend", "options", "study"}
 
 
@@ -88,6 +90,7 @@ class RunSpec:
     volume_every: int
     volume_samples: int
     memory_limit_bytes: int | None = None
+    losses: bool = False
 
 
 @dataclass
@@ -103,6 +106,7 @@ class Comparison:
     volume_samples: int
     exact: str | None = None
     memory_limit_gb: float | None = None
+    losses: bool = False
     path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -117,7 +121,8 @@ class Comparison:
             specs.append(RunSpec(run_id, entry["label"], str(entry.get("study_path", self.study_path)),
                                  entry["backend"], dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
                                  str(out / "runs" / run_id), self.volume_every, self.volume_samples,
-                                 int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None))
+                                 int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None,
+                                 self.losses))
         return specs
 
 
@@ -173,12 +178,15 @@ def load_comparison(path: str | Path) -> Comparison:
     exact = data.get("exact", _default_exact(runs, study_obj) if one_study else None)
     if exact is not None and exact not in labels:
         raise StudyFileError(f"{path.name}: exact = {exact!r} is not the label of a run; labels: {labels}")
+    losses = data.get("losses", False)
+    if not isinstance(losses, bool):
+        raise StudyFileError(f"{path.name}: losses must be true or false, got {losses!r}")
     return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
                       runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
                       seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
                       volume_samples=int(data.get("volume_samples", 400)), exact=exact,
                       memory_limit_gb=_memory_limit_gb(data.get("memory_limit_gb"), path),
-                      path=path, raw=data)
+                      losses=losses, path=path, raw=data)
 
 
 #: Share of the machine's memory that the runs of a sweep may use together.
@@ -301,19 +309,24 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
     row: dict[str, Any] = {"run": spec.run_id, "label": spec.label, "study": Path(spec.study_path).stem,
                            "backend": spec.backend,
                            **{f"param:{k}": v for k, v in spec.overrides.items()}}
-    steps = pd.DataFrame()
+    steps = losses = pd.DataFrame()
     try:
         study = load_study(spec.study_path)
         options = _apply_overrides(study, spec, load_class(spec.backend))
         t0 = time.perf_counter()
         run = run_study(study, spec.backend, rollouts_count=spec.rollouts, seed=spec.seed,
-                        out=spec.out, progress=False, on_error="record", backend_options=options)
+                        out=spec.out, progress=False, on_error="record", backend_options=options,
+                        losses=spec.losses)
         row["wall_seconds"] = time.perf_counter() - t0
         s = run.summary
+        if run.losses is not None:
+            losses = run.losses.summary.copy()
+            losses.insert(0, "run", spec.run_id)
+            losses.insert(1, "label", spec.label)
         for key in ("N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds", "controller_ms_median",
                     "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
                     "inscribed_radius_lambda0", "inscribed_radius_exact_lambda0", "size_lambda0",
-                    "error", "ok"):
+                    "losses_seconds", "error", "ok"):
             if key in s:
                 row[key] = s[key]
         row["backend_params"] = json.dumps(run.backend.params, default=str, sort_keys=True)
@@ -360,7 +373,7 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
         steps.insert(3, "backend", spec.backend)
         for key, value in spec.overrides.items():
             steps[f"param:{key}"] = value
-    return {"row": row, "steps": steps.to_dict(orient="list")}
+    return {"row": row, "steps": steps.to_dict(orient="list"), "losses": losses.to_dict(orient="list")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -433,7 +446,31 @@ def run_comparison(comparison: Comparison | str | Path, out: str | Path, *,
         if any(r["steps"] for r in done) else pd.DataFrame()
     add_fraction_of_exact(runs, steps, comp.exact)
     write_tables(comp, runs, steps, out)
+    if comp.losses:
+        write_losses_tables([pd.DataFrame(r.get("losses", {})) for r in done], out)
     return ComparisonResult(comp, runs, steps, out)
+
+
+#: The per-operator figures ``losses.md`` puts side by side (one table each).
+LOSS_FIGURES = ("cumulative_median", "cumulative_min", "geomean_min")
+
+
+def write_losses_tables(summaries: list[pd.DataFrame], out: Path) -> None:
+    """losses.csv (every run's per-operator summary of ``setreps.losses``, stacked) and
+    losses.md (for each of LOSS_FIGURES, operators down, runs across)."""
+    table = pd.concat([s for s in summaries if not s.empty], ignore_index=True) \
+        if any(not s.empty for s in summaries) else pd.DataFrame(columns=["run", "label", "operator"])
+    table.to_csv(out / "losses.csv", index=False)
+    from .losses import OPERATORS
+
+    across = "label" if not table.duplicated(["label", "operator"]).any() else "run"  # a grid repeats labels
+    parts = []
+    for figure in LOSS_FIGURES:
+        if figure in table:
+            wide = table.pivot(index="operator", columns=across, values=figure)
+            wide = wide.reindex([op for op in OPERATORS if op in wide.index])
+            parts.append(f"### {figure}\n\n" + wide.to_markdown(floatfmt=".4g") + "\n")
+    (out / "losses.md").write_text("\n".join(parts))
 
 
 def _rerun_alone(spec: RunSpec, exc: BaseException) -> dict[str, Any]:

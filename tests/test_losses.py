@@ -16,7 +16,6 @@ from setreps.problem import prepare_problem
 from setreps.recursion import backward_recursion
 from setreps.registry import get_backend
 from setreps.run import save_sets
-from tests.conftest import EXTERNAL, STUDIES, needs_external
 from tests.integrator import from_states, integrator_spec, integrator_system, straight_path
 
 
@@ -124,22 +123,65 @@ def test_ellipsoid_reports_its_in_box_loss_and_why_the_rest_is_missing(losses_of
     assert not diff["exact_available"].iloc[-1] and "linear encoding" in diff["reason"].iloc[-1]
 
 
-@needs_external
-def test_cli_writes_losses_and_keeps_sets_identical(tmp_path):
-    study = (STUDIES / "external" / "dubins_xu_61.toml").read_text()
-    path = tmp_path / "study.toml"
-    path.write_text(study.replace("../../../shared/external", str(EXTERNAL)))
+INTEGRATOR_STUDY = """name = "integrator"
+title = "planar integrator"
+[system]
+states = ["x1", "x2"]
+inputs = ["u1", "u2"]
+dynamics = ["x1 + u1", "x2 + u2"]
+[spec]
+operating = [[0, 10], [0, 10]]
+unsafe = [[[4, 6], [0, 3]], [[4, 6], [7, 10]]]
+target = [[8, 9.5], [4, 6]]
+initial = [[1, 1], [5, 5]]
+inputs = [[-1, 1], [-1, 1]]
+disturbance = [0.01, 0.01]
+[nominal]
+file = "nominal.npz"
+[backward]
+alpha = 0.99
+[simulation]
+rollouts = 2
+"""
+
+
+@pytest.fixture
+def integrator_study(tmp_path):
+    from_states(straight_path(12)).save(tmp_path / "nominal.npz")
+    path = tmp_path / "integrator.toml"
+    path.write_text(INTEGRATOR_STUDY)
+    return path
+
+
+def test_cli_writes_losses_and_keeps_sets_identical(integrator_study, tmp_path):
     plain, measured = tmp_path / "plain", tmp_path / "losses"
-    assert main(["run", str(path), "--backend", "box", "--rollouts", "2", "--out", str(plain)]) in (0, 1)
-    assert main(["run", str(path), "--backend", "box", "--rollouts", "2", "--out", str(measured),
-                 "--losses"]) in (0, 1)
+    assert main(["run", str(integrator_study), "--backend", "zonotope", "--out", str(plain)]) == 0
+    assert main(["run", str(integrator_study), "--backend", "zonotope", "--out", str(measured), "--losses"]) == 0
     assert (plain / "sets.npz").read_bytes() == (measured / "sets.npz").read_bytes()
     assert not (plain / "losses.csv").exists()
     table = pd.read_csv(measured / "losses.csv")
     assert {"k", "operator", "ratio_min", "ratio_median", "volume_ratio", "exact_available", "reason"} <= set(table)
-    assert len(table) == 61 * 5
+    assert len(table) == 12 * 5
     summary = pd.read_csv(measured / "losses_summary.csv")
     assert list(summary["operator"]) == ["difference", "affine_map", "minkowski_sum", "intersect_box", "reduce"]
     assert json.loads((measured / "summary.json").read_text())["losses_seconds"] > 0
     img = imread(measured / "losses.png")
     assert img.shape[0] > 300 and img.std() > 0.05
+
+
+def test_compare_puts_the_loss_summaries_side_by_side(integrator_study, tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from setreps.study import run_comparison
+
+    spec = tmp_path / "cmp.toml"
+    spec.write_text('name = "mini"\nstudy = "integrator.toml"\nrollouts = 2\nlosses = true\n'
+                    '[[runs]]\nlabel = "box"\nbackend = "box"\n'
+                    '[[runs]]\nlabel = "zonotope"\nbackend = "zonotope"\n')
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        res = run_comparison(spec, tmp_path / "out", executor=pool, progress=False)
+    table = pd.read_csv(tmp_path / "out" / "losses.csv")
+    assert set(table["label"]) == {"box", "zonotope"} and len(table) == 10
+    text = (tmp_path / "out" / "losses.md").read_text()
+    assert "### cumulative_min" in text and "zonotope" in text
+    assert (res.runs["losses_seconds"] > 0).all()
