@@ -59,12 +59,13 @@ from .ellipsoid_ops import (
     DifferenceSDP,
     EllipsoidStepSolver,
     IntersectionSDP,
-    ball_image_radius,
+    cauchy_schwarz_difference,
     fit_scale,
-    homothetic_scale,
+    homothetic_scales,
     inner_zonotope_sum,
     intersection_closed_forms,
     lower_factor,
+    orthant_signs,
     resolved,
     support_signs,
 )
@@ -93,17 +94,83 @@ def _solver_name(value: object) -> bool:
     return isinstance(value, str) and value.upper() in {s.upper() for s in SOLVERS}
 
 
+class EllipsoidDifference(StepDifference[Ellipsoid]):
+    """Phi = E minus [-w_bar, w_bar] for one minuend E = q + L B2 (docs/operators.md#ellipsoid-difference),
+    the ``StepDifference`` of ``EllipsoidBackend.difference``: L^{-1}, its column norms and
+    the resolution bound once per step, and A_k = (A_k^{-1})^{-1} for the fused candidate
+    (``forward``).
+
+    The call: the homothet q + s L B2 (``homothetic_scales``, the same function as the
+    batched ``empty``), coordinates of negligible reach bounded separately (see
+    NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
+    also the refinement of ``EllipsoidBackend._refine_difference``; the larger volume wins.
+    """
+
+    def __init__(self, backend: "EllipsoidBackend", minuend: Ellipsoid) -> None:
+        self.backend, self.minuend = backend, minuend
+        self.Linv = minuend.Linv
+        self.col_norms = np.sqrt((self.Linv**2).sum(axis=0))
+        self.signs = orthant_signs(minuend.dim).T
+        # resolved(s L, q) of ellipsoid_ops, for every s at once: s sigma_min(L) >= this
+        self.least = (RESOLUTION * (1.0 + np.abs(minuend.q).max())
+                      / np.linalg.svd(minuend.L, compute_uv=False)[-1])
+        self._A_inv: np.ndarray | None = None
+        self._A = np.zeros((0, 0))
+
+    def scales(self, w_bars: np.ndarray) -> np.ndarray:
+        """(K, n) -> (K,): the homothetic scale of each w_bar, less the slack of its
+        negligible coordinates (triangle inequality bound)."""
+        W = np.asarray(w_bars, float)
+        reach = W * self.col_norms  # ||L^{-1} w_i e_i||: what coordinate i can move a point
+        small = reach <= NEGLIGIBLE_REACH
+        slack = np.where(small, reach, 0.0).sum(axis=1)
+        return homothetic_scales(self.Linv, np.where(small, 0.0, W), self.signs) - slack
+
+    def _empty(self, s: np.ndarray) -> np.ndarray:
+        return (s <= MIN_SHRINK) | (s < self.least)
+
+    def empty(self, w_bars: np.ndarray) -> np.ndarray:
+        return self._empty(self.scales(np.asarray(w_bars, float).reshape(len(w_bars), -1)))
+
+    def __call__(self, w_bar: np.ndarray, *, final: bool = False) -> Ellipsoid | None:
+        w_bar = np.asarray(w_bar, float)
+        s = self.scales(w_bar[None, :])
+        if self._empty(s)[0]:
+            return None
+        E = self.minuend
+        closed = Ellipsoid.from_lower(E.q, shrunk(float(s[0]) * E.L))
+        if not (final and self.backend.params["refine"]):
+            return closed
+        reach = w_bar * self.col_norms
+        small = reach <= NEGLIGIBLE_REACH
+        if small.all():
+            return closed  # a negligible box: the homothet is the maximum-volume set
+        generators = (self.Linv * w_bar)[:, ~small]
+        images = (self.Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
+        limit = 1.0 - CONTAINMENT_MARGIN - float(reach[small].sum())
+        return self.backend._refine_difference(E, generators, images, limit, closed)
+
+    def forward(self, A_inv: np.ndarray) -> np.ndarray:
+        """A_k = (A_k^{-1})^{-1}, computed once per distinct A_inv (the candidates of a step share it)."""
+        if self._A_inv is None or not np.array_equal(self._A_inv, A_inv):
+            self._A_inv = np.array(A_inv, float)
+            self._A = np.linalg.inv(self._A_inv)
+        return self._A
+
+
 class EllipsoidBackend(SetBackend[EllipsoidSet]):
     """Ellipsoids with guaranteed inner operators (module docstring; docs/operators.md#ellipsoid).
 
-    Options: ``solver`` ("auto", or one cvxpy conic solver with PSD and exponential cones for
-    every SDP: "CLARABEL" or "SCS") and ``refine`` (solve the maximum-volume SDPs for the candidate chosen by
-    Algorithm 1; False keeps the closed forms only). ``stats`` counts how the refinements went.
+    Options: ``refine`` (refine the difference of the candidate chosen by Algorithm 1; False
+    keeps the homothetic shrink only), ``sdp`` (refine by the maximum-volume SDPs of the
+    difference and the intersection instead of the Cauchy-Schwarz family) and ``solver``
+    (the SDPs' cvxpy conic solver, with PSD and exponential cones: "auto", "CLARABEL" or
+    "SCS"). ``stats`` counts how the refinements went.
     """
 
     name = "ellipsoid"
-    description = ("ellipsoids q + L B2: homothetic / max-volume SDP difference, closed-form inner "
-                   "sum, closed-form / max-volume SDP intersection, exact SOCP controller")
+    description = ("ellipsoids q + L B2: homothetic / Cauchy-Schwarz family difference, closed-form inner "
+                   "sum and intersection (max-volume SDPs as an option), exact SOCP controller")
     exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
@@ -112,9 +179,11 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         "minkowski_sum": Tag.INNER,
         "intersect_box": Tag.INNER,
         "reduce": Tag.EXACT,
+        "candidate": Tag.EXACT,
     }
     options = {"solver": Option("auto", accepts=_solver_name, accepts_text=f"one of {list(SOLVERS)} (any case)"),
-               "refine": Option(True, choices=(True, False))}
+               "refine": Option(True, choices=(True, False)),
+               "sdp": Option(False, choices=(True, False))}
     refines_final = True
 
     def __init__(self, **options) -> None:
@@ -137,11 +206,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     def difference(self, minuend: EllipsoidSet) -> StepDifference[EllipsoidSet]:
         """The map w_bar -> inner(minuend minus [-w_bar, w_bar]); L^{-1} once per step.
 
-        Ellipsoid: the homothetic shrink (``homothetic_scale``) over the distinct box vertices
-        (``support_signs``), coordinates of negligible reach bounded separately (see
-        NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
-        also the maximum-volume inscribed ellipsoid (``DifferenceSDP``), checked by
-        ``ball_image_radius`` and shrunk until it passes; the larger volume is returned.
+        Ellipsoid: ``EllipsoidDifference`` (the homothetic shrink, with ``final`` and
+        ``refine`` also the Cauchy-Schwarz family or, with ``sdp``, the maximum-volume SDP).
         Parallelotope: Lemma 6, <c, G diag(1 - |G^{-1}| w_bar)> (exact for a box). Its batched
         ``empty`` is the same test as the call's."""
         if isinstance(minuend, Parallelotope):
@@ -156,64 +222,44 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             return CallableDifference(
                 lemma6, lambda w_bars: (1.0 - np.asarray(w_bars, float) @ abs_ginv.T).min(axis=1) <= MIN_SHRINK)
         self._check_ellipsoid(minuend)
-        Linv, L, q = minuend.Linv, minuend.L, minuend.q
-        col_norms = np.sqrt((Linv**2).sum(axis=0))
-        # resolved(s L, q) of ellipsoid_ops, for every s at once: s sigma_min(L) >= this
-        least = RESOLUTION * (1.0 + np.abs(q).max()) / np.linalg.svd(L, compute_uv=False)[-1]
+        return EllipsoidDifference(self, minuend)
 
-        def homothet(w_bar: np.ndarray) -> tuple[float, np.ndarray, float]:
-            """(s, the distinct vertex images, the slack of the negligible coordinates)."""
-            w_bar = np.asarray(w_bar, float)
-            reach = w_bar * col_norms  # ||L^{-1} w_i e_i||: what coordinate i can move a point
-            small = reach <= NEGLIGIBLE_REACH
-            slack = float(reach[small].sum())  # triangle inequality bound of the small part
-            images = (Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
-            return homothetic_scale(images) - slack, images, slack
-
-        def empty(s: float) -> bool:
-            return s <= MIN_SHRINK or s < least
-
-        def shrink(w_bar: np.ndarray, final: bool = False) -> Ellipsoid | None:
-            s, images, slack = homothet(w_bar)
-            if empty(s):
-                return None
-            closed = Ellipsoid.from_factor(q, shrunk(s * L))
-            if not (final and self.params["refine"]) or not images.any():
-                return closed  # (a negligible box: the homothet is the maximum-volume set)
-            return self._refine_difference(minuend, images, 1.0 - CONTAINMENT_MARGIN - slack, closed)
-
-        return CallableDifference(shrink, lambda w_bars: np.array([empty(homothet(w)[0]) for w in w_bars],
-                                                                  dtype=bool))
-
-    def _refine_difference(self, minuend: Ellipsoid, images: np.ndarray, limit: float,
+    def _refine_difference(self, minuend: Ellipsoid, generators: np.ndarray, images: np.ndarray, limit: float,
                            closed: Ellipsoid) -> Ellipsoid:
+        """The larger of ``closed`` and the refined difference: the Cauchy-Schwarz family
+        (``cauchy_schwarz_difference``) or, with ``sdp``, the SDP (``DifferenceSDP``), either
+        verified on the factor actually stored (``ball_image_radius``, ``fit_scale``)."""
         n, V = images.shape
-        key = (n, V)
-        sdp = self._difference_sdp.get(key)
-        if sdp is None:
-            sdp = self._difference_sdp[key] = DifferenceSDP(n, V, self._solver("difference", n))
-        C, status = sdp.solve(images)
-        self.stats[f"difference_sdp_{status}"] += 1
+        if self.params["sdp"]:
+            sdp = self._difference_sdp.get((n, V))
+            if sdp is None:
+                sdp = self._difference_sdp[(n, V)] = DifferenceSDP(n, V, self._solver("difference", n))
+            C, status = sdp.solve(images)
+            self.stats[f"difference_sdp_{status}"] += 1
+            kind = "difference_sdp"
+        else:
+            C = cauchy_schwarz_difference(generators)
+            kind = "difference_family"
         if C is None:
-            self.stats["difference_sdp_failed"] += 1
+            self.stats[f"{kind}_failed"] += 1
             return closed
         L_new = lower_factor(minuend.L @ C)
         if L_new is None:
-            self.stats["difference_sdp_failed"] += 1
+            self.stats[f"{kind}_failed"] += 1
             return closed
         # verify on the factor actually stored: E' + v inside E for every vertex v
         K = minuend.Linv @ L_new
         t = fit_scale(images, K, limit)
         if t < 1.0:
-            self.stats["difference_sdp_shrunk"] += 1
-        if t <= 0.0 or ball_image_radius(images, t * K).max() > limit:
-            self.stats["difference_sdp_failed"] += 1
+            self.stats[f"{kind}_shrunk"] += 1
+        if t <= 0.0:  # (fit_scale has checked t * K against the limit)
+            self.stats[f"{kind}_failed"] += 1
             return closed
-        refined = Ellipsoid.from_factor(minuend.q, t * L_new)
+        refined = Ellipsoid.from_lower(minuend.q, t * L_new)
         if refined.log_det_factor <= closed.log_det_factor or not resolved(refined.L, minuend.q):
             self.stats["difference_closed_form_kept"] += 1
             return closed
-        self.stats["difference_sdp_used"] += 1
+        self.stats[f"{kind}_used"] += 1
         return refined
 
     def affine_map(self, s: EllipsoidSet, M: np.ndarray, t: np.ndarray) -> EllipsoidSet:
@@ -223,28 +269,57 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         """Inner ellipsoid of s + <center, generators> (``inner_zonotope_sum``). A
         parallelotope enters through its maximum-volume inscribed ellipsoid c + G B2 (the
         affine image of the cube's inscribed ball)."""
-        G1 = s.L if isinstance(s, Ellipsoid) else s.G
-        base = s.q if isinstance(s, Ellipsoid) else s.c
-        F = inner_zonotope_sum(G1, np.asarray(generators, float))
+        if isinstance(s, Ellipsoid):
+            G1, G1inv, base = s.L, s.Linv, s.q
+        else:
+            G1, G1inv, base = s.G, s.Ginv, s.c
+        F, _ = inner_zonotope_sum(G1, G1inv, np.asarray(generators, float))
         return Ellipsoid.from_factor(base + np.asarray(center, float), shrunk(F))
+
+    def candidate(self, difference: StepDifference[EllipsoidSet], w_bar: np.ndarray, A_inv: np.ndarray,
+                  t: np.ndarray, input_generators: np.ndarray, box: Box, *,
+                  final: bool = False) -> tuple[Ellipsoid, EllipsoidSet] | tuple[None, None]:
+        """eq. (13) for one candidate, fused (the same sets as the composition of the
+        operators, tag "candidate" exact): for an ellipsoidal Phi = q + L_phi B2, the affine
+        image q' + A_k^{-1} L_phi B2 enters the sum as the factor F1 = A_k^{-1} L_phi with
+        F1^{-1} = L_phi^{-1} A_k (A_k = (A_k^{-1})^{-1} once per step, ``EllipsoidDifference``),
+        the sum returns its factor F and F^{-1} (``inner_zonotope_sum``), and the intersection
+        takes them as they are: no Cholesky factor in between. A parallelotope Phi (the first
+        step) and the SDP path (``sdp``, ``final``) take the composition."""
+        if not isinstance(difference, EllipsoidDifference) or (final and self.params["sdp"]):
+            return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
+        phi = difference(w_bar, final=final)
+        if phi is None:
+            return None, None
+        A = difference.forward(A_inv)
+        center = A_inv @ phi.q + t
+        F1 = A_inv @ phi.L
+        F, Finv = inner_zonotope_sum(F1, phi.Linv @ A, np.asarray(input_generators, float))
+        F = shrunk(F)
+        out = self._intersect_factor(center, F, Finv / (1.0 - ROUNDING_SHRINK), box, final=False)
+        if out is None:
+            return None, None
+        rset = out.recentered(box.center)
+        return (None, None) if rset is None else (rset, phi)
 
     def intersect_box(self, s: EllipsoidSet, box: Box, *, final: bool = False) -> Ellipsoid | None:
         """Inner ellipsoid of s intersected with a co-centred box
         (docs/operators.md#ellipsoid-box-intersection), recentred at the box's centre x~_k
         (``Ellipsoid.recentered``, inner).
 
-        In the loop: the best of the closed forms (``intersection_closed_forms``); with
-        ``final`` and ``refine``: also the maximum-volume inscribed ellipsoid
+        The best of the closed forms (``intersection_closed_forms``); with ``final``,
+        ``refine`` and ``sdp`` also the maximum-volume inscribed ellipsoid
         (``IntersectionSDP``), rescaled to pass the exact containment check, larger volume wins.
         A parallelotope is replaced by its inscribed ellipsoid first."""
-        out = self._intersect_about_center(s, box, final)
-        return None if out is None else out.recentered(box.center)
-
-    def _intersect_about_center(self, s: EllipsoidSet, box: Box, final: bool) -> Ellipsoid | None:
-        """``intersect_box`` about the centre q of s, with the box about q inside ``box``."""
         if isinstance(s, Parallelotope):
             s = Ellipsoid.from_factor(s.c, s.G)
-        q = s.q
+        out = self._intersect_factor(s.q, s.L, s.Linv, box, final, whole=s)
+        return None if out is None else out.recentered(box.center)
+
+    def _intersect_factor(self, q: np.ndarray, F: np.ndarray, Finv: np.ndarray, box: Box,
+                          final: bool, whole: Ellipsoid | None = None) -> Ellipsoid | None:
+        """``intersect_box`` of E = q + F B2 (F any invertible factor, Finv its inverse) about
+        its centre q, with the box about q inside ``box``; ``whole``: E as a set, if made."""
         offset = np.abs(q - box.center)
         if offset.max() > CENTER_TOL * (1.0 + np.abs(q).max()):
             raise ContractError(f"intersect_box needs co-centred sets; the centres differ by {offset.max():.3g}")
@@ -253,15 +328,20 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         r = np.minimum(box.hi - q, q - box.lo)
         if (r <= 0).any():
             return None
-        if np.all(s.hull_radius() <= r * (1.0 - ROUNDING_SHRINK)):
-            return s  # E inside the box: exact
-        F = intersection_closed_forms(s.L, s.Linv, r)
-        if not resolved(F, q):
+        if np.all(np.sqrt((F**2).sum(axis=1)) <= r * (1.0 - ROUNDING_SHRINK)):
+            return whole if whole is not None else Ellipsoid.from_factor(q, F)  # E inside the box: exact
+        G = intersection_closed_forms(F, Finv, r)
+        if not resolved(G, q):
             return None
-        closed = Ellipsoid.from_factor(q, shrunk(F))
-        if not (final and self.params["refine"]):
+        closed = Ellipsoid.from_factor(q, shrunk(G))
+        if not (final and self.params["refine"] and self.params["sdp"]):
             return closed
-        n = s.dim
+        return self._refine_intersection(closed, Ellipsoid.from_factor(q, F), r)
+
+    def _refine_intersection(self, closed: Ellipsoid, s: Ellipsoid, r: np.ndarray) -> Ellipsoid:
+        """The larger of ``closed`` and the SDP's maximum-volume ellipsoid of s intersected with
+        q + [-r, r] (``IntersectionSDP``), rescaled to pass the exact containment check."""
+        q, n = s.q, s.dim
         sdp = self._intersection_sdp.get(n)
         if sdp is None:
             sdp = self._intersection_sdp[n] = IntersectionSDP(n, self._solver("intersection", n))

@@ -65,6 +65,12 @@ T_TOL = 1e-10
 VERIFY_TOL = 1e-9
 #: SDP statuses whose answer is worth checking (the check decides, not the status).
 SDP_USABLE = ("optimal", "optimal_inaccurate")
+#: Newton steps of ``cauchy_schwarz_difference`` (it stops earlier when the Newton decrement
+#: is below FAMILY_DECREMENT; each iterate is a valid member, so the cap only costs volume).
+FAMILY_NEWTON_STEPS = 30
+#: The Newton decrement (grad^T H^{-1} grad) below which ``cauchy_schwarz_difference`` stops:
+#: the log-volume is then within about half of it of the family's maximum.
+FAMILY_DECREMENT = 1e-10
 
 
 @lru_cache(maxsize=None)
@@ -155,8 +161,9 @@ def ball_image_radius(A: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def fit_scale(A: np.ndarray, K: np.ndarray, limit: float) -> float:
-    """A t in [0, 1] with max_v max_{||u|| <= 1} ||a_v + t K u|| <= limit, as large as one
-    secant step allows (1 if t = 1 passes, 0 if none is found).
+    """A t in [0, 1] with max_v max_{||u|| <= 1} ||a_v + t K u|| <= limit (checked by
+    ``ball_image_radius`` on t K), as large as one secant step allows (1 if t = 1 passes, 0 if
+    none is found).
 
     f(t) = max_v max_u ||a_v + t K u|| is convex in t, so f(t) <= (1 - t) f(0) + t f(1) and the
     t at which this chord reaches ``limit`` is feasible; it is re-checked anyway."""
@@ -175,16 +182,87 @@ def fit_scale(A: np.ndarray, K: np.ndarray, limit: float) -> float:
 # ---------------------------------------------------------------------------------------------
 
 
-def homothetic_scale(vertex_images: np.ndarray) -> float:
-    """s = 1 - max_v ||L^{-1} v|| (docs/operators.md#ellipsoid-difference): E(q, s^2 Q) + box
-    inside E(q, Q).
+def homothetic_scales(Linv: np.ndarray, W: np.ndarray, signs: np.ndarray) -> np.ndarray:
+    """s = 1 - max_v ||L^{-1} v|| (docs/operators.md#ellipsoid-difference) for each row w of
+    W (K, n): E(q, s^2 Q) + [-w, w] inside E(q, Q). ``signs`` (n, V): sign patterns, one of
+    each +-pair of the vertices v = diag(w) sigma (``orthant_signs(n).T``; vertices that
+    coincide where w_i = 0 give equal images).
 
     Proof: for z = q + s L u (||u|| <= 1) and a box vertex v, ||L^{-1}(z + v - q)|| <=
     s + ||L^{-1} v|| <= 1; the box is the convex hull of its vertices and E is convex. The
     maximum of the convex ||L^{-1} w|| over the box is at a vertex, and by symmetry one of
-    each +-pair suffices, so ``vertex_images`` holds the 2^(n-1) columns L^{-1} diag(w) sigma.
-    The shrink is exact within the homothets of E."""
-    return 1.0 - float(np.sqrt((vertex_images**2).sum(axis=0)).max())
+    each +-pair suffices. The shrink is exact within the homothets of E."""
+    images = (Linv[None, :, :] * W[:, None, :]) @ signs  # (K, n, V): L^{-1} diag(w) sigma
+    return 1.0 - np.sqrt((images**2).sum(axis=1).max(axis=1))
+
+
+def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
+    """A factor C (lower triangular) with C B2 + G B_inf^k inside B2
+    (docs/operators.md#ellipsoid-difference), or None if no member of the family below was
+    found. G (n, k): the normalized box generators L^{-1} w_j e_j (columns g_j).
+
+    The family: for weights theta_j > 0 with theta_0 = 1 - sum theta_j > 0 and
+    S(theta) = I - G diag(theta)^{-1} G^T positive definite, C C^T = theta_0 S(theta). Inner:
+    C B2 + G B_inf lies in B2 iff ||C^T l|| + sum_j |g_j^T l| <= ||l|| for every l (support
+    functions), and by Cauchy-Schwarz (a_0 + sum a_j)^2 <= a_0^2 / theta_0 + sum a_j^2 / theta_j
+    = l^T S l + l^T G diag(theta)^{-1} G^T l = ||l||^2.
+
+    The weights theta (k entries, theta_0 = 1 - sum theta_j) maximize the concave
+    f(theta) = n log theta_0 + log det S(theta), S = I - G diag(theta)^{-1} G^T, over the open
+    simplex where S is positive definite, by Newton's method with a backtracking line search
+    (every iterate stays feasible, so every iterate's set is inner). With B = G^T S^{-1} G:
+
+        df/dtheta_j = -n / theta_0 + B_jj / theta_j^2,
+        d2f/dtheta_j dtheta_l = -n / theta_0^2 - B_jl^2 / (theta_j^2 theta_l^2) - delta_jl 2 B_jj / theta_j^3.
+
+    The start is theta_j = tau ||g_j|| with tau = sqrt(mu / sum ||g_j||), mu the largest
+    eigenvalue of sum_j ||g_j|| gh_j gh_j^T (gh_j = g_j / ||g_j||): feasible iff
+    mu sum ||g_j|| < 1 (else None)."""
+    n, k = G.shape
+    norms = np.sqrt((G**2).sum(axis=0))
+    total = float(norms.sum())
+    if total <= 0.0:
+        return None
+    mu = float(np.linalg.eigvalsh((G / norms) @ G.T)[-1])
+    if mu * total >= 1.0:
+        return None
+    theta = np.sqrt(mu / total) * norms
+
+    def value(th: np.ndarray) -> tuple[float, np.ndarray | None]:
+        th0 = 1.0 - th.sum()
+        if th0 <= 0.0 or th.min() <= 0.0:
+            return -np.inf, None
+        try:
+            R = np.linalg.cholesky(np.eye(n) - (G / th) @ G.T)
+        except np.linalg.LinAlgError:
+            return -np.inf, None
+        return n * np.log(th0) + 2.0 * float(np.log(np.diag(R)).sum()), R
+
+    f, R = value(theta)
+    if R is None:
+        return None
+    for _ in range(FAMILY_NEWTON_STEPS):
+        th0 = 1.0 - theta.sum()
+        Y = np.linalg.solve(R, G)  # R^{-1} G: B = Y^T Y
+        B = Y.T @ Y
+        diag = np.diag(B)
+        grad = -n / th0 + diag / theta**2
+        t2 = theta**2
+        H = -n / th0**2 - B**2 / np.outer(t2, t2) - np.diag(2.0 * diag / theta**3)
+        step = np.linalg.solve(H, -grad)
+        slope = float(grad @ step)
+        if slope <= FAMILY_DECREMENT:
+            break
+        alpha = 1.0
+        while alpha > 1e-8:
+            f_new, R_new = value(theta + alpha * step)
+            if f_new >= f + 0.25 * alpha * slope:
+                break
+            alpha *= 0.5
+        else:
+            break
+        theta, f, R = theta + alpha * step, f_new, R_new
+    return np.sqrt(1.0 - theta.sum()) * R
 
 
 class DifferenceSDP:
@@ -268,21 +346,34 @@ def _solve_symmetric(problem: cp.Problem, C: cp.Variable, solver: str) -> tuple[
 # ---------------------------------------------------------------------------------------------
 
 
-def inner_sum_factor(G1: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, float]:
+def inner_sum_factor(G1: np.ndarray, G1inv: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """The best inner ellipsoid of (G1 B2) + (G2 B2) among {(G1 + G2 S) B2 : ||S|| <= 1}
     (docs/operators.md#ellipsoid-sum): with the thin SVD G1^{-1} G2 = U Sigma V^T and S = V U^T,
 
-        F = G1 + G2 V U^T = G1 (I + U Sigma U^T),   log|det F| = log|det G1| + sum log(1 + sigma_i).
+        F = G1 + G2 V U^T = G1 (I + U Sigma U^T),   log|det F| = log|det G1| + sum log(1 + sigma_i),
 
-    Inner: F u = G1 u + G2 (S u) with ||S u|| <= ||u||. G1 (n, n) invertible, G2 (n, m).
-    Returns (F, log|det F| - log|det G1|)."""
-    M = np.linalg.solve(G1, G2)
+    and F^{-1} = (I - U diag(sigma / (1 + sigma)) U^T) G1^{-1} (U has orthonormal columns).
+    Inner: F u = G1 u + G2 (S u) with ||S u|| <= ||u||. G1 (n, n) invertible with its inverse
+    G1inv, G2 (n, m). Returns (F, F^{-1}, log|det F| - log|det G1|); one generator (m = 1)
+    needs no SVD (sigma = ||M||, U = M / sigma)."""
+    M = G1inv @ G2
+    if M.shape[1] == 1:
+        sigma = float(np.sqrt((M**2).sum()))
+        if sigma == 0.0:
+            return G1, G1inv, 0.0
+        u = M / sigma
+        F = G1 + G2 @ u.T
+        Finv = G1inv - (sigma / (1.0 + sigma)) * (u @ (u.T @ G1inv))
+        return F, Finv, float(np.log1p(sigma))
     U, sig, Vt = np.linalg.svd(M, full_matrices=False)
-    return G1 + G2 @ (Vt.T @ U.T), float(np.log1p(sig).sum())
+    F = G1 + G2 @ (Vt.T @ U.T)
+    Finv = G1inv - (U * (sig / (1.0 + sig))) @ (U.T @ G1inv)
+    return F, Finv, float(np.log1p(sig).sum())
 
 
-def inner_zonotope_sum(G1: np.ndarray, Gz: np.ndarray) -> np.ndarray:
-    """A factor F with F B2 inside (G1 B2) + (Gz B_inf^p) (an ellipsoid plus a zonotope).
+def inner_zonotope_sum(G1: np.ndarray, G1inv: np.ndarray, Gz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A factor F with F B2 inside (G1 B2) + (Gz B_inf^p) (an ellipsoid plus a zonotope), and
+    F^{-1} (G1inv = G1^{-1}).
 
     Candidates (the largest volume wins): (i) the zonotope replaced by its inscribed
     ellipsoid Gz B2 (inside Gz B_inf, since B2 inside B_inf; for p = 2 generators this is the
@@ -291,38 +382,45 @@ def inner_zonotope_sum(G1: np.ndarray, Gz: np.ndarray) -> np.ndarray:
     given and in the reversed order. Each candidate is inner by the same argument."""
     Gz = Gz[:, np.abs(Gz).sum(axis=0) > 0]
     if Gz.shape[1] == 0:
-        return G1
-    best, best_gain = inner_sum_factor(G1, Gz)
+        return G1, G1inv
+    best, best_inv, best_gain = inner_sum_factor(G1, G1inv, Gz)
     if Gz.shape[1] > 1:
         for order in (range(Gz.shape[1]), range(Gz.shape[1] - 1, -1, -1)):
-            F, gain = G1, 0.0
+            F, Finv, gain = G1, G1inv, 0.0
             for j in order:
-                F, g = inner_sum_factor(F, Gz[:, j:j + 1])
+                F, Finv, g = inner_sum_factor(F, Finv, Gz[:, j:j + 1])
                 gain += g
             if gain > best_gain:
-                best, best_gain = F, gain
-    return best
+                best, best_inv, best_gain = F, Finv, gain
+    return best, best_inv
 
 
-def intersection_closed_forms(L: np.ndarray, Linv: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """The largest-volume of three closed-form inner ellipsoids of E(x~, L L^T) intersected
-    with x~ + [-r, r] (docs/operators.md#ellipsoid-box-intersection), as a factor F (the set is x~ + F B2):
+def intersection_closed_forms(F: np.ndarray, Finv: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The largest-volume of three closed-form inner ellipsoids of E = x~ + F B2 intersected
+    with x~ + [-r, r] (docs/operators.md#ellipsoid-box-intersection), as a factor (the set is
+    x~ + factor B2); F is any invertible factor of E (L, or F = L O with O orthogonal: every
+    quantity below depends on F F^T only), Finv its inverse:
 
-    (a) s L, s = min(1, min_i r_i / ||L_i||) (||L_i|| = sqrt(Q_ii) = half-width of E along e_i);
-    (b) t diag(r), t = min(1, 1 / ||L^{-1} diag(r)||_2) (the box's MVIE, shrunk into E);
-    (c) tau diag(d) L, d_i = min(1, r_i / ||L_i||), tau = min(1, 1 / ||L^{-1} diag(d) L||_2)
+    (a) s F, s = min(1, min_i r_i / ||F_i||) (||F_i|| = sqrt(Q_ii) = half-width of E along e_i);
+    (b) t diag(r), t = min(1, 1 / ||F^{-1} diag(r)||_2) (the box's MVIE, shrunk into E);
+    (c) tau diag(d) F, d_i = min(1, r_i / ||F_i||), tau = min(1, 1 / ||F^{-1} diag(d) F||_2)
         (each axis cut to the box, then shrunk back into E).
 
-    Inner: F B2 lies in the box iff ||F_i|| <= r_i for every row i (support along +-e_i), and
-    in E iff ||L^{-1} F||_2 <= 1; each candidate is scaled to meet both."""
-    half = np.sqrt((L**2).sum(axis=1))
+    Inner: G B2 lies in the box iff ||G_i|| <= r_i for every row i (support along +-e_i), and
+    in E iff ||F^{-1} G||_2 <= 1; each candidate is scaled to meet both. The volumes are
+    compared through log|det|: n log s + log|det F|, n log t + sum log r_i and
+    n log tau + sum log d_i + log|det F|."""
+    n = r.size
+    half = np.sqrt((F**2).sum(axis=1))
     d = np.minimum(1.0, r / half)
-    cand = [d.min() * L]
-    cand.append(min(1.0, 1.0 / np.linalg.norm(Linv * r, 2)) * np.diag(r))
-    Fd = d[:, None] * L
-    cand.append(min(1.0, 1.0 / np.linalg.norm(Linv @ Fd, 2)) * Fd)
-    logdets = [np.linalg.slogdet(F)[1] for F in cand]
-    return cand[int(np.argmax(logdets))]
+    log_det = np.linalg.slogdet(F)[1]
+    t = min(1.0, 1.0 / np.linalg.norm(Finv * r, 2))
+    Fd = d[:, None] * F
+    tau = min(1.0, 1.0 / np.linalg.norm(Finv @ Fd, 2))
+    logdets = (n * np.log(d.min()) + log_det, n * np.log(t) + np.log(r).sum(),
+               n * np.log(tau) + np.log(d).sum() + log_det)
+    best = int(np.argmax(logdets))
+    return d.min() * F if best == 0 else t * np.diag(r) if best == 1 else tau * Fd
 
 
 # ---------------------------------------------------------------------------------------------

@@ -87,6 +87,18 @@ class Ellipsoid:
         self._set(q, L)
         return self
 
+    @classmethod
+    def from_lower(cls, q: np.ndarray, L: np.ndarray) -> "Ellipsoid":
+        """q + L B2 for L already lower triangular with a positive diagonal (a positive
+        multiple of another ellipsoid's factor): no factorization."""
+        q = finite_array(q, "ellipsoid center", (None,))
+        L = finite_array(L, "ellipsoid factor", (q.size, q.size))
+        if not (np.all(np.diag(L) > 0.0) and not np.triu(L, 1).any()):
+            raise InputError("Ellipsoid.from_lower needs a lower triangular factor with a positive diagonal")
+        self = object.__new__(cls)
+        self._set(q, L)
+        return self
+
     @property
     def dim(self) -> int:
         return self.q.size

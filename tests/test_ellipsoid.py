@@ -291,7 +291,7 @@ def test_difference_is_inner(be, final):
 
 
 def test_difference_sdp_is_the_maximum_volume_set():
-    be = EllipsoidBackend()
+    be = EllipsoidBackend(sdp=True)
     # a ball minus a cube: by symmetry the MVIE is the homothet, radius 1 - w sqrt(n)
     E = Ellipsoid(np.zeros(3), np.eye(3))
     out = be.difference(E)(np.full(3, 0.1), final=True)
@@ -328,10 +328,51 @@ def test_difference_sdp_is_the_maximum_volume_set():
             assert b.log_det_factor >= a.log_det_factor - 1e-12
 
 
+def test_difference_family_is_near_the_maximum_volume_set():
+    """The Cauchy-Schwarz family (the default refinement): the homothet where that is the
+    MVIE (a ball minus a cube), within 2% of the brute-force MVIE area of a flat ellipse
+    minus a square, and never below the closed form."""
+    be = EllipsoidBackend()
+    E = Ellipsoid(np.zeros(3), np.eye(3))
+    out = be.difference(E)(np.full(3, 0.1), final=True)
+    np.testing.assert_allclose(np.linalg.eigvalsh(out.Q), (1 - 0.1 * np.sqrt(3)) ** 2, rtol=1e-5)
+    E = Ellipsoid(np.zeros(2), np.diag([1.0, 0.01]))
+    w = np.array([0.05, 0.05])
+    refined = be.difference(E)(w, final=True)
+    sdp = EllipsoidBackend(sdp=True).difference(E)(w, final=True)
+    assert sdp.log_det_factor + np.log(0.98) <= refined.log_det_factor <= sdp.log_det_factor + 1e-6
+    assert be.stats["difference_family_used"] >= 1
+    for rng, _, _, E in cases(5, 40):
+        w = subtrahend(rng, E)
+        a, b = be.difference(E)(w), be.difference(E)(w, final=True)
+        if a is not None:
+            assert b.log_det_factor >= a.log_det_factor - 1e-12
+
+
+def test_difference_family_answers_are_checked(monkeypatch):
+    """A family answer that violates containment (here inflated on purpose) is shrunk until
+    the check passes; no member found falls back to the closed form."""
+    from setreps_backends import ellipsoid as ell
+
+    be = EllipsoidBackend()
+    E = Ellipsoid(np.zeros(2), np.diag([1.0, 0.04]))
+    w = np.array([0.1, 0.05])
+    honest = ops.cauchy_schwarz_difference
+    monkeypatch.setattr(ell, "cauchy_schwarz_difference", lambda G: 1.05 * honest(G))
+    out = be.difference(E)(w, final=True)
+    assert be.stats["difference_family_shrunk"] >= 1
+    rng = np.random.default_rng(0)
+    for v in box_vertices(w):
+        assert np.all(oracle_gauge(np.zeros(2), np.diag([1.0, 0.2]), be.sample(out, rng, 200) + v) <= 1 + TOL)
+    monkeypatch.setattr(ell, "cauchy_schwarz_difference", lambda G: None)
+    np.testing.assert_array_equal(be.difference(E)(w, final=True).L, be.difference(E)(w).L)
+    assert be.stats["difference_family_failed"] >= 1
+
+
 def test_difference_sdp_answers_are_checked(monkeypatch):
     """An SDP answer that violates containment is shrunk until it passes; a failed solve
     falls back to the closed form. Neither is ever returned unchecked."""
-    be = EllipsoidBackend()
+    be = EllipsoidBackend(sdp=True)
     E = Ellipsoid(np.zeros(2), np.diag([1.0, 0.04]))
     w = np.array([0.1, 0.05])
     honest = ops.DifferenceSDP.solve
@@ -392,8 +433,14 @@ def test_minkowski_sum_is_inner(be):
 def test_minkowski_sum_of_concentric_balls_is_exact(be):
     # B(0, 1) + B(0, 2) = B(0, 3): the closed form (docs/operators.md#ellipsoid-sum) is exact
     # for homothetic ellipsoids
-    out = ops.inner_sum_factor(np.eye(3), 2 * np.eye(3))
+    out = ops.inner_sum_factor(np.eye(3), np.eye(3), 2 * np.eye(3))
     np.testing.assert_allclose(out[0], 3 * np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(out[1], np.eye(3) / 3, atol=1e-14)  # its inverse
+    # one generator: the closed form without an SVD, and its inverse
+    G1 = np.array([[2.0, 0.0], [0.5, 1.0]])
+    F, Finv, gain = ops.inner_sum_factor(G1, np.linalg.inv(G1), np.array([[0.3], [-0.2]]))
+    np.testing.assert_allclose(F @ Finv, np.eye(2), atol=1e-14)
+    assert gain == pytest.approx(np.log1p(np.linalg.norm(np.linalg.solve(G1, [0.3, -0.2]))))
     # a disc plus a unit square's inscribed disc
     E = Ellipsoid(np.zeros(2), np.eye(2))
     np.testing.assert_allclose(be.minkowski_sum(E, np.zeros(2), np.eye(2)).Q, 4 * np.eye(2), rtol=1e-10)
@@ -421,7 +468,7 @@ def test_intersection_is_inner(be, final):
 
 
 def test_intersection_sdp_is_the_maximum_volume_set():
-    be = EllipsoidBackend()
+    be = EllipsoidBackend(sdp=True)
     # unit ball and the cube of radius 0.4: the MVIE is the cube's inscribed ball
     E = Ellipsoid(np.zeros(3), np.eye(3))
     box = Box(np.full(3, -0.4), np.full(3, 0.4))
