@@ -13,28 +13,33 @@ Set classes (``setreps_backends.ellipsoid_sets``):
 The operators of eq. (13), each exact or inner (a subset of the exact result):
 
 - difference by [-w, w]: ellipsoid, inner: homothetic shrink in the loop; for the chosen
-  candidate also the exact maximum-volume inscribed ellipsoid (SDP), the larger volume wins;
+  candidate also the Cauchy-Schwarz family (a closed-form inner family, its weights by
+  Newton's method; docs/operators.md#ellipsoid-difference), verified, the larger volume wins;
   parallelotope: Lemma 6 (exact for a box).
 - affine map: exact for both.
 - + zonotope <c, G_u>: ellipsoid, inner: closed-form best inner ellipsoid of a sum
   (docs/operators.md#ellipsoid-sum); parallelotope: the same, from its maximum-volume
   inscribed ellipsoid.
-- intersect co-centred box: ellipsoid, inner: closed forms in the loop, the maximum-volume
-  inscribed ellipsoid (SDP) for the chosen candidate; parallelotope: via its inscribed ellipsoid.
+- intersect co-centred box: ellipsoid, inner: closed forms; for the chosen candidate in
+  n >= INTERSECTION_MVIE_DIM also the maximum-volume inscribed ellipsoid by a barrier method
+  (``intersection_mvie``), checked exactly; parallelotope: via its inscribed ellipsoid.
 - reduce: exact (fixed size) for both.
+- the fused ``candidate``: the composition of the above without a Cholesky factor between
+  the sum and the intersection (exact: the same sets).
+
+Option ``sdp``: the chosen candidate's difference and intersection by the maximum-volume
+SDPs (cvxpy, ``DifferenceSDP``, ``IntersectionSDP``) instead, as before the closed forms.
 
 size~ (Algorithm 1) is the radius of the largest max-norm ball about the centre inside the
 set (closed form over sign patterns), the cross-backend common size. The controller problem
 (eq. (15)) for an ellipsoidal target is an SOCP, solved exactly by ``EllipsoidStepSolver``.
 
-Policy (measured on studies/dubins.toml, N = 259, one run each on a shared 2-core VM): closed
-forms only, 3.6 s, inscribed radius of Lambda_0 0.0245; closed forms in the loop and the two
-SDPs for the chosen candidate (the default), 4.9 s, 0.0311; the SDPs for every candidate,
-67 s (under load), 0.0277 (larger sets at most k, but Algorithm 1's local maximum then picks
-differently near k = 0). On the 6-D quadrotor the closed forms alone lose Lambda_k after 46
-steps (the homothetic shrink is isotropic and the sets are thin), with the SDPs the chain
-survives. CLARABEL solves the 3-D SDPs in ~5 ms; on the 6-D difference SDP it returns
-"optimal_inaccurate" after 0.1-0.6 s where SCS takes ~50 ms, hence solver "auto".
+Policy: docs/results/benchmarks.md has the times and Lambda_0 sizes of the default and of
+``sdp``. On the 6-D quadrotor the homothetic shrink alone loses Lambda_k after 46 steps (it
+is isotropic and the sets are thin), and the family without the intersection refinement after
+44; with both refinements the chain survives. CLARABEL solves the 3-D SDPs in ~5 ms; on the
+6-D difference SDP it returns "optimal_inaccurate" after 0.1-0.6 s where SCS takes ~50 ms,
+hence solver "auto".
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ from .ellipsoid_ops import (
     homothetic_scales,
     inner_zonotope_sum,
     intersection_closed_forms,
+    intersection_mvie,
     lower_factor,
     orthant_signs,
     resolved,
@@ -79,6 +85,14 @@ MIN_SHRINK = 1e-9
 #: leave the vertex enumeration; their total reach is subtracted from the shrink instead
 #: (triangle inequality), which halves the vertex count per such coordinate.
 NEGLIGIBLE_REACH = 1e-13
+#: Without ``sdp``, the chosen candidate's intersection is refined by ``intersection_mvie``
+#: from this dimension on (measured: on the 3-D Dubins study the closed forms give the larger
+#: Lambda_0, inscribed radius 0.0382 against 0.0310, at half the CPU time; on the 6-D quadrotor the chain
+#: needs the maximum-volume set, with the closed forms alone it is lost 44 steps from the end).
+INTERSECTION_MVIE_DIM = 4
+#: ``intersection_mvie`` starts at the closed form's normalized factor times this (strictly
+#: feasible: the closed form meets every constraint with equality at most).
+MVIE_START = 0.9
 #: With solver "auto", the difference SDP goes to SCS from this dimension on (CLARABEL below).
 AUTO_SCS_DIM = 4
 
@@ -296,7 +310,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         F1 = A_inv @ phi.L
         F, Finv = inner_zonotope_sum(F1, phi.Linv @ A, np.asarray(input_generators, float))
         F = shrunk(F)
-        out = self._intersect_factor(center, F, Finv / (1.0 - ROUNDING_SHRINK), box, final=False)
+        out = self._intersect_factor(center, F, Finv / (1.0 - ROUNDING_SHRINK), box, final)
         if out is None:
             return None, None
         rset = out.recentered(box.center)
@@ -334,34 +348,44 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         if not resolved(G, q):
             return None
         closed = Ellipsoid.from_factor(q, shrunk(G))
-        if not (final and self.params["refine"] and self.params["sdp"]):
+        if not (final and self.params["refine"] and (self.params["sdp"] or q.size >= INTERSECTION_MVIE_DIM)):
             return closed
-        return self._refine_intersection(closed, Ellipsoid.from_factor(q, F), r)
+        return self._refine_intersection(closed, q, F, Finv, r, G)
 
-    def _refine_intersection(self, closed: Ellipsoid, s: Ellipsoid, r: np.ndarray) -> Ellipsoid:
-        """The larger of ``closed`` and the SDP's maximum-volume ellipsoid of s intersected with
-        q + [-r, r] (``IntersectionSDP``), rescaled to pass the exact containment check."""
-        q, n = s.q, s.dim
-        sdp = self._intersection_sdp.get(n)
-        if sdp is None:
-            sdp = self._intersection_sdp[n] = IntersectionSDP(n, self._solver("intersection", n))
-        C, status = sdp.solve(s.L / r[:, None])
-        self.stats[f"intersection_sdp_{status}"] += 1
-        L_new = lower_factor(s.L @ C) if C is not None else None
+    def _refine_intersection(self, closed: Ellipsoid, q: np.ndarray, F: np.ndarray, Finv: np.ndarray,
+                             r: np.ndarray, G: np.ndarray) -> Ellipsoid:
+        """The larger of ``closed`` (factor G) and the maximum-volume ellipsoid of q + F B2
+        intersected with q + [-r, r]: in z = F^{-1}(x - q) the slabs |p_i^T z| <= 1 with
+        P = diag(r)^{-1} F, by ``IntersectionSDP`` (``sdp``) or ``intersection_mvie`` (started
+        at the closed form scaled by MVIE_START), rescaled to pass the exact containment check."""
+        n = q.size
+        P = F / r[:, None]
+        if self.params["sdp"]:
+            sdp = self._intersection_sdp.get(n)
+            if sdp is None:
+                sdp = self._intersection_sdp[n] = IntersectionSDP(n, self._solver("intersection", n))
+            C, status = sdp.solve(P)
+            self.stats[f"intersection_sdp_{status}"] += 1
+            kind = "intersection_sdp"
+        else:
+            C0 = MVIE_START * (Finv @ G)
+            C = intersection_mvie(P, C0 @ C0.T)
+            kind = "intersection_mvie"
+        L_new = lower_factor(F @ C) if C is not None else None
         if L_new is None:
-            self.stats["intersection_sdp_failed"] += 1
+            self.stats[f"{kind}_failed"] += 1
             return closed
-        # exact containment of q + L_new B2: in E iff ||L^{-1} L_new||_2 <= 1, in the box iff
+        # exact containment of q + L_new B2: in E iff ||F^{-1} L_new||_2 <= 1, in the box iff
         # every row norm ||L_new_i|| <= r_i; rescale so both hold with the margin
-        worst = max(float(np.linalg.norm(s.Linv @ L_new, 2)), float((np.sqrt((L_new**2).sum(axis=1)) / r).max()))
+        worst = max(float(np.linalg.norm(Finv @ L_new, 2)), float((np.sqrt((L_new**2).sum(axis=1)) / r).max()))
         t = min(1.0, (1.0 - CONTAINMENT_MARGIN) / worst)
         if t < 1.0:
-            self.stats["intersection_sdp_rescaled"] += 1
-        refined = Ellipsoid.from_factor(q, t * L_new)
+            self.stats[f"{kind}_rescaled"] += 1
+        refined = Ellipsoid.from_lower(q, t * L_new)
         if refined.log_det_factor <= closed.log_det_factor or not resolved(refined.L, q):
             self.stats["intersection_closed_form_kept"] += 1
             return closed
-        self.stats["intersection_sdp_used"] += 1
+        self.stats[f"{kind}_used"] += 1
         return refined
 
     def reduce(self, s: EllipsoidSet) -> EllipsoidSet:

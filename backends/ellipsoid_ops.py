@@ -71,6 +71,14 @@ FAMILY_NEWTON_STEPS = 30
 #: The Newton decrement (grad^T H^{-1} grad) below which ``cauchy_schwarz_difference`` stops:
 #: the log-volume is then within about half of it of the family's maximum.
 FAMILY_DECREMENT = 1e-10
+#: ``intersection_mvie``: the barrier weight t grows by this factor per centring; the method
+#: stops when the duality gap bound 2n / t (of log det X) is below BARRIER_GAP; each centring
+#: takes at most BARRIER_NEWTON_STEPS Newton steps and stops at a Newton decrement below
+#: 2 BARRIER_NEWTON_TOL.
+BARRIER_GROWTH = 20.0
+BARRIER_GAP = 1e-5
+BARRIER_NEWTON_STEPS = 30
+BARRIER_NEWTON_TOL = 1e-8
 
 
 @lru_cache(maxsize=None)
@@ -302,6 +310,70 @@ class DifferenceSDP:
         """(C symmetric PSD, or None if the solver gave no usable answer; the status)."""
         self.vertices.value = vertex_images
         return _solve_symmetric(self.problem, self.C, self.solver)
+
+
+def intersection_mvie(P: np.ndarray, X0: np.ndarray) -> np.ndarray | None:
+    """The maximum-volume ellipsoid X^{1/2} B2 inside B2 and the slabs |p_i^T z| <= 1
+    (P = (p_i^T), the problem of ``IntersectionSDP``) by a barrier method
+    (docs/operators.md#ellipsoid-box-intersection), returned as a factor C (C C^T = X), or None
+    if the iteration fails. X0: a strictly feasible start (0 < X0, X0 < I, p_i^T X0 p_i < 1).
+
+    In X = C C^T the problem is max log det X s.t. X <= I and p_i^T X p_i <= 1 (C B2 lies in
+    the slab iff ||C^T p_i|| <= 1, in B2 iff X <= I). For t = 1, BARRIER_GROWTH, ... the
+    centring problem min -t log det X - log det(I - X) - sum_i log(1 - p_i^T X p_i) is solved
+    by Newton's method (the Hessian is t X^{-1} (x) X^{-1} + (I - X)^{-1} (x) (I - X)^{-1} +
+    sum_i vec(p_i p_i^T) vec(p_i p_i^T)^T / s_i^2 on vec X, positive definite; a backtracking
+    line search keeps every iterate strictly feasible) until the barrier's gap, 2n / t, is
+    below BARRIER_GAP. Every iterate is feasible, so the answer is inner whatever the
+    accuracy; the caller still checks it exactly."""
+    n = P.shape[0]
+    eye = np.eye(n)
+    pp = np.einsum("ia,ib->iab", P, P).reshape(n, n * n)  # rows vec(p_i p_i^T)
+
+    def barrier(X: np.ndarray, t: float) -> float:
+        try:
+            cx, cy = np.linalg.cholesky(X), np.linalg.cholesky(eye - X)
+        except np.linalg.LinAlgError:
+            return np.inf
+        slack = 1.0 - pp @ X.reshape(-1)
+        if slack.min() <= 0.0:
+            return np.inf
+        return float(-2.0 * t * np.log(np.diag(cx)).sum() - 2.0 * np.log(np.diag(cy)).sum()
+                     - np.log(slack).sum())
+
+    X, t = X0, 1.0
+    value = barrier(X, t)
+    if not np.isfinite(value):
+        return None
+    while True:
+        for _ in range(BARRIER_NEWTON_STEPS):
+            Xi, Yi = np.linalg.inv(X), np.linalg.inv(eye - X)
+            slack = 1.0 - pp @ X.reshape(-1)
+            grad = (-t * Xi + Yi).reshape(-1) + (pp / slack[:, None]).sum(axis=0)
+            H = t * np.kron(Xi, Xi) + np.kron(Yi, Yi) + (pp / slack[:, None] ** 2).T @ pp
+            step = -np.linalg.solve(H, grad)
+            decrement = -float(grad @ step)
+            if decrement <= 2.0 * BARRIER_NEWTON_TOL:
+                break
+            D = step.reshape(n, n)
+            D = 0.5 * (D + D.T)
+            alpha = 1.0
+            while alpha > 1e-10:
+                new = barrier(X + alpha * D, t)
+                if new <= value - 0.25 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            else:
+                return None
+            X, value = X + alpha * D, new
+        if 2.0 * n / t <= BARRIER_GAP:
+            break
+        t *= BARRIER_GROWTH
+        value = barrier(X, t)
+    vals, vecs = np.linalg.eigh(X)
+    if vals.min() <= 0.0:
+        return None
+    return vecs * np.sqrt(vals)
 
 
 class IntersectionSDP:

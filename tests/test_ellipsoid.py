@@ -482,6 +482,20 @@ def test_intersection_sdp_is_the_maximum_volume_set():
     assert be.stats["intersection_sdp_used"] > 0
 
 
+def test_intersection_mvie_matches_the_sdp():
+    """The barrier method of ``intersection_mvie`` (the default refinement in n >= 4) reaches
+    the SDP's log-volume to 1e-4, and its answer passes the exact containment check."""
+    be, ref = EllipsoidBackend(), EllipsoidBackend(sdp=True)
+    for rng, q, G, E in cases(9, 12, dims=(6,)):
+        r = E.hull_radius() * rng.uniform(0.2, 0.9, size=6)
+        box = Box(q - r, q + r)
+        a, b = be.intersect_box(E, box, final=True), ref.intersect_box(E, box, final=True)
+        assert a.log_det_factor >= b.log_det_factor - 1e-4
+        assert np.all(a.hull_radius() <= r * (1 + TOL))
+        assert np.linalg.norm(np.linalg.solve(G, a.L), 2) <= 1 + TOL
+    assert be.stats["intersection_mvie_used"] > 0
+
+
 def test_intersection_of_a_parallelotope_and_empty_cases(be):
     P = Parallelotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
     out = be.intersect_box(P, Box([-0.5, -0.5], [0.5, 0.5]), final=True)
