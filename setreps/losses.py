@@ -36,7 +36,7 @@ from scipy import sparse
 
 from .backend import LinearEncoding, SetBackend
 from .boxes import Box
-from .errors import ComputationError, ContractError, SolverError
+from .errors import ComputationError, ContractError, InputError, SolverError
 from .geometry import _bound_rows
 from .lp import solve_lp
 from .recursion import BackwardResult, StepRecord
@@ -101,8 +101,10 @@ def lp_supports(enc: LinearEncoding, c: np.ndarray, R: np.ndarray, shifts: np.nd
 
     with ``cut`` subtracted from the right-hand sides of the inequality rows (the Pontryagin
     difference of an H-form). The coordinates are scaled by R (the input's hull radius), so a
-    thin set is an LP of O(1) rows. One-shot HiGHS LPs (``setreps.lp.solve_lp``); a status
-    other than optimal is a ``SolverError``, never a value."""
+    thin set is an LP of O(1) rows. One-shot HiGHS LPs (``setreps.lp.solve_lp``; a persistent
+    model re-solved from the previous basis was slower on these LPs, 2-30 s against 3 s for the
+    18 directions of a quadrotor step); a status other than optimal is a ``SolverError``, never
+    a value."""
     n, q = enc.n, enc.q
     ne, npr = enc.e.size, enc.p0.size
     Ex, El = enc.Ex.reshape(ne, n), enc.El.reshape(ne, q)
@@ -311,14 +313,16 @@ def fresh_backend(backend: SetBackend) -> SetBackend:
     return type(backend)(**backend.params)
 
 
-def chain_losses(result: BackwardResult) -> LossReport:
-    """The losses of every step of a completed chain (k = N-1..0); a step whose re-run fails
-    is a row per operator with the reason."""
+def chain_losses(result: BackwardResult, every: int = 1) -> LossReport:
+    """The losses of the steps k = N-1..0 of a completed chain with k a multiple of ``every``
+    (1: every step); a step whose re-run fails is a row per operator with the reason."""
+    if every < 1:
+        raise InputError(f"losses every {every} steps: needs a positive integer")
     t0 = time.perf_counter()
     backend = fresh_backend(result.backend)
     directions = loss_directions(result.problem.system.n)
     rows: list[dict[str, Any]] = []
-    for k in range(result.N - 1, -1, -1):
+    for k in [k for k in range(result.N - 1, -1, -1) if k % every == 0]:
         try:
             rows.extend(m.row(k) for m in step_losses(backend, result, k, directions))
         except ComputationError as exc:
@@ -335,8 +339,8 @@ def _recursion_order(column: pd.Series) -> pd.Series:
 
 
 def summarize(table: pd.DataFrame) -> pd.DataFrame:
-    """Per operator over the chain: the cumulative factor (the product of the step ratios,
-    median and min over the directions) and its geometric mean per step, the worst step, the
+    """Per operator over the chain: the cumulative factor (the product of the ratios of the
+    measured steps, median and min over the directions) and its geometric mean per step, the worst step, the
     steps measured, the cumulative volume factor where every step has one, and for the
     difference the mean linearization share of w_bar."""
     out = []

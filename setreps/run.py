@@ -152,7 +152,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
               rollouts_count: int | None = None, seed: int | None = None,
               out: str | Path | None = None, progress: bool | None = None,
               on_error: str = "raise", figure: bool = True,
-              backend_options: dict[str, Any] | None = None, losses: bool = False) -> RunResult:
+              backend_options: dict[str, Any] | None = None, losses: bool = False,
+              losses_every: int = 1) -> RunResult:
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
@@ -216,8 +217,9 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
                          and summary["infeasible"] == 0)
     loss_report = None
     if losses and result is not None:
-        loss_report = chain_losses(result)
+        loss_report = chain_losses(result, losses_every)
         summary["losses_seconds"] = loss_report.seconds
+        summary["losses_every"] = losses_every
     run = RunResult(study, be, problem, result, controller, report, summary, steps, error, losses=loss_report)
     if out is not None:
         release_free_memory()  # the rollouts' freed LP models, before the figure's allocations

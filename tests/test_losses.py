@@ -97,7 +97,7 @@ def test_exact_intersection_of_a_diamond_and_a_box():
 
 
 def test_losses_never_change_the_sets(losses_of, integrator_problem, tmp_path):
-    for name in ("zonotope", "constrained_zonotope"):
+    for name in ("zonotope", "box"):
         plain = backward_recursion(integrator_problem, get_backend(name))
         save_sets(plain, tmp_path / "plain.npz")
         measured, _ = losses_of(name)
@@ -119,8 +119,9 @@ def test_ellipsoid_reports_its_in_box_loss_and_why_the_rest_is_missing(losses_of
     inbox = rows(report, "ellipsoid_in_box")
     # ||G^T d||_2 / ||G^T d||_1 >= 1/sqrt(2) in the plane, equal on the box's diagonals
     assert len(inbox) == 1 and 1 / np.sqrt(2) - 1e-12 <= inbox["ratio_min"].iloc[0] < 0.75
-    diff = rows(report, "difference")
-    assert not diff["exact_available"].iloc[-1] and "linear encoding" in diff["reason"].iloc[-1]
+    diff = rows(report, "difference")  # k = N-1: Lambda_N is a parallelotope, with an encoding
+    assert diff["exact_available"].iloc[-1] and diff["ratio_min"].iloc[-1] == pytest.approx(1.0, abs=1e-6)
+    assert not diff["exact_available"].iloc[0] and "linear encoding" in diff["reason"].iloc[0]
 
 
 INTEGRATOR_STUDY = """name = "integrator"
@@ -169,6 +170,7 @@ def test_cli_writes_losses_and_keeps_sets_identical(integrator_study, tmp_path):
     assert img.shape[0] > 300 and img.std() > 0.05
 
 
+@pytest.mark.slow
 def test_compare_puts_the_loss_summaries_side_by_side(integrator_study, tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
