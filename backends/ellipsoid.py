@@ -292,7 +292,7 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
 
     def candidate(self, difference: StepDifference[EllipsoidSet], w_bar: np.ndarray, A_inv: np.ndarray,
                   t: np.ndarray, input_generators: np.ndarray, box: Box, *,
-                  final: bool = False) -> tuple[Ellipsoid, EllipsoidSet] | tuple[None, None]:
+                  final: bool = False) -> tuple[EllipsoidSet, EllipsoidSet] | tuple[None, None]:
         """eq. (13) for one candidate, fused (the same sets as the composition of the
         operators, tag "candidate" exact): for an ellipsoidal Phi = q + L_phi B2, the affine
         image q' + A_k^{-1} L_phi B2 enters the sum as the factor F1 = A_k^{-1} L_phi with

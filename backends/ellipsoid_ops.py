@@ -269,6 +269,8 @@ def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
             alpha *= 0.5
         else:
             break
+        if R_new is None:
+            break
         theta, f, R = theta + alpha * step, f_new, R_new
     return np.sqrt(1.0 - theta.sum()) * R
 
