@@ -6,7 +6,9 @@ small array operations whose NumPy call overhead (microseconds each) exceeded th
 arithmetic. The kernels below do that arithmetic in one compiled call each (Numba, cached on
 disk after the first run); ``setreps_backends.zonotope`` keeps the mathematics in its docstrings and
 calls these. Sizes are small (n <= ~10 rows), so plain loops are used where LAPACK would
-only add call overhead; the QR factorization itself is LAPACK's (through ``np.linalg.qr``).
+only add call overhead, the QR and LU factorizations included: Numba's bindings of
+``np.linalg.qr`` and ``np.linalg.solve`` alone took about 9 s to compile, which the first run
+on a machine pays before its first backward step.
 """
 
 from __future__ import annotations
@@ -24,6 +26,58 @@ _F = types.float64
 OK, NOT_COCENTRED, EMPTY = 0, 1, 2
 
 
+@njit((types.Array(types.float64, 2, "C"),), cache=True)
+def householder_qr(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The thin QR factorization A = Q R of a p x n matrix, p >= n (Householder reflections,
+    LAPACK's geqrf algorithm unblocked; A is overwritten): Q (p x n) with orthonormal columns,
+    R (n x n) upper triangular, with a zero diagonal entry where a column of A depends on the
+    ones before it. A loop instead of ``np.linalg.qr`` for the compile time of its binding."""
+    p, n = A.shape
+    V = np.zeros((p, n))  # the reflectors H_k = I - 2 v v^T / v^T v, v = V[k:, k]
+    for k in range(n):
+        norm = 0.0
+        for i in range(k, p):
+            norm += A[i, k] * A[i, k]
+        norm = np.sqrt(norm)
+        if norm == 0.0:
+            continue
+        alpha = -norm if A[k, k] >= 0.0 else norm
+        for i in range(k, p):
+            V[i, k] = A[i, k]
+        V[k, k] -= alpha
+        vv = 0.0
+        for i in range(k, p):
+            vv += V[i, k] * V[i, k]
+        for j in range(k, n):
+            s = 0.0
+            for i in range(k, p):
+                s += V[i, k] * A[i, j]
+            s *= 2.0 / vv
+            for i in range(k, p):
+                A[i, j] -= s * V[i, k]
+    R = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            R[i, j] = A[i, j]
+    Q = np.zeros((p, n))
+    for j in range(n):
+        Q[j, j] = 1.0
+    for k in range(n - 1, -1, -1):  # Q = H_0 ... H_{n-1} I[:, :n]
+        vv = 0.0
+        for i in range(k, p):
+            vv += V[i, k] * V[i, k]
+        if vv == 0.0:
+            continue
+        for j in range(n):
+            s = 0.0
+            for i in range(k, p):
+                s += V[i, k] * Q[i, j]
+            s *= 2.0 / vv
+            for i in range(k, p):
+                Q[i, j] -= s * V[i, k]
+    return Q, R
+
+
 @njit((_M, _F), cache=True)
 def pinv_qr(G: np.ndarray, rank_tol: float) -> tuple[np.ndarray, bool]:
     """(G^+, True) = (Q R^{-T}, True) from the Householder QR G^T = Q R, for full-row-rank G
@@ -32,7 +86,7 @@ def pinv_qr(G: np.ndarray, rank_tol: float) -> tuple[np.ndarray, bool]:
     n, p = G.shape
     if p < n or n == 0:
         return np.empty((0, 0)), False
-    q, r = np.linalg.qr(G.T)  # q (p, n), r (n, n)
+    q, r = householder_qr(G.T.copy())  # q (p, n), r (n, n)
     for j in range(n):
         if r[j, j] == 0.0:
             return np.empty((0, 0)), False
@@ -92,14 +146,18 @@ def eq11_setup(c: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray, eps
         r[i] = (hi[i] - lo[i]) / 2.0 - d
     if offset > center_tol * (1.0 + scale):
         return NOT_COCENTRED, offset, np.empty((0, 0)), np.empty((0, 0)), r, np.empty(0), np.empty(0), np.empty(0)
-    alive = np.zeros(p_all, np.bool_)
+    alive = np.zeros(p_all, np.int64)
+    p = 0
     for j in range(p_all):
         for i in range(n):
             if G[i, j] != 0.0:
-                alive[j] = True
+                alive[p] = j
+                p += 1
                 break
-    Ga = G[:, alive]  # a contiguous copy
-    n, p = Ga.shape
+    Ga = np.empty((n, p))  # a contiguous copy of G without its zero columns
+    for b in range(p):
+        for i in range(n):
+            Ga[i, b] = G[i, alive[b]]
     gp, ok = pinv_qr(Ga, rank_tol)
     if not ok or r.min() <= 0.0:
         return EMPTY, offset, Ga, gp, r, np.empty(0), np.empty(0), np.empty(0)
@@ -171,8 +229,85 @@ def eq11_finish(Ga: np.ndarray, gp: np.ndarray, x: np.ndarray, r: np.ndarray) ->
     return out
 
 
-@njit((_M, _M, _V, _F, types.Array(types.boolean, 1, "A", readonly=True),
-       types.Array(types.boolean, 1, "A", readonly=True), _F), cache=True)
+_W = types.Array(types.float64, 2, "C")
+_I = types.Array(types.int64, 1, "C")
+
+
+@njit((_W, _I), cache=True)
+def lu_factor(K: np.ndarray, piv: np.ndarray) -> float:
+    """LU factorization with partial pivoting, in place: P K = L U with L unit lower triangular
+    (below the diagonal of K) and U upper triangular (on and above it), ``piv[k]`` the row
+    swapped with row k at step k. Returns |det K| = prod |U_kk| (0 for a singular K).
+
+    A plain loop instead of ``np.linalg.solve``: the same algorithm as LAPACK's getrf for
+    these small systems, and Numba compiles it in a fraction of a second where its LAPACK
+    binding takes several (the first run on a machine pays that compilation)."""
+    n = K.shape[0]
+    det = 1.0
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(K[i, k]) > abs(K[p, k]):
+                p = i
+        piv[k] = p
+        if p != k:
+            for j in range(n):
+                K[k, j], K[p, j] = K[p, j], K[k, j]
+        det *= abs(K[k, k])
+        if K[k, k] == 0.0:
+            return 0.0
+        for i in range(k + 1, n):
+            K[i, k] /= K[k, k]
+            m = K[i, k]
+            for j in range(k + 1, n):
+                K[i, j] -= m * K[k, j]
+    return det
+
+
+@njit((_W, _I, types.Array(types.float64, 1, "C"), types.boolean), cache=True)
+def lu_solve(LU: np.ndarray, piv: np.ndarray, b: np.ndarray, transpose: bool) -> np.ndarray:
+    """The solution x of K x = b (or K^T x = b if ``transpose``) from ``lu_factor``'s P K = L U."""
+    n = LU.shape[0]
+    x = b.copy()
+    if not transpose:
+        for k in range(n):  # P b, then L y = P b
+            x[k], x[piv[k]] = x[piv[k]], x[k]
+        for i in range(n):
+            for j in range(i):
+                x[i] -= LU[i, j] * x[j]
+        for i in range(n - 1, -1, -1):  # U x = y
+            for j in range(i + 1, n):
+                x[i] -= LU[i, j] * x[j]
+            x[i] /= LU[i, i]
+        return x
+    for i in range(n):  # K^T = U^T L^T P: U^T z = b, L^T y = z, x = P^T y
+        for j in range(i):
+            x[i] -= LU[j, i] * x[j]
+        x[i] /= LU[i, i]
+    for i in range(n - 1, -1, -1):
+        for j in range(i + 1, n):
+            x[i] -= LU[j, i] * x[j]
+    for k in range(n - 1, -1, -1):
+        x[k], x[piv[k]] = x[piv[k]], x[k]
+    return x
+
+
+_B = types.Array(types.boolean, 1, "A", readonly=True)
+
+
+@njit((_B, types.boolean, _B, types.boolean), cache=True)
+def _where(a: np.ndarray, a_value: bool, b: np.ndarray, b_value: bool) -> np.ndarray:
+    """The indices i with a[i] == a_value and b[i] == b_value, in increasing order."""
+    out = np.empty(a.size, np.int64)
+    count = 0
+    for i in range(a.size):
+        if a[i] == a_value and b[i] == b_value:
+            out[count] = i
+            count += 1
+    return out[:count]
+
+
+@njit((_M, _M, _V, _F, _B, _B, _F), cache=True)
 def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min: float,
                         col_basic: np.ndarray, row_tight: np.ndarray, tol: float):
     """(True, x) if the basis (col_basic, row_tight) is optimal for the eq. (12) LP of
@@ -196,11 +331,11 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
     basic_xi = col_basic[p:]
     tight_eta = row_tight[:p]
     tight_xi = row_tight[p:]
-    J1 = np.flatnonzero(basic_eta & tight_eta)
-    J2 = np.flatnonzero(basic_eta & ~tight_eta)
-    J4 = np.flatnonzero(~basic_eta & tight_eta)
-    Ib = np.flatnonzero(basic_xi)
-    Tn = np.flatnonzero(tight_xi)
+    J1 = _where(basic_eta, True, tight_eta, True)
+    J2 = _where(basic_eta, True, tight_eta, False)
+    J4 = _where(basic_eta, False, tight_eta, True)
+    Ib = _where(basic_xi, True, basic_xi, True)
+    Tn = _where(tight_xi, True, tight_xi, True)
     s = J2.size + Ib.size
     if s != J4.size + Tn.size or s > 3 * n + 3:
         return False, none
@@ -245,14 +380,11 @@ def eq11_basis_solution(Ga: np.ndarray, gp: np.ndarray, r: np.ndarray, alpha_min
         rhs_d[b] = acc
     for b in range(J2.size):
         rhs_d[Ib.size + b] = 1.0
-    if s > 0:
-        if abs(np.linalg.det(K)) < 1e-12:
-            return False, none
-        u = np.linalg.solve(K, rhs_p)
-        w = np.linalg.solve(K.T.copy(), rhs_d)
-    else:
-        u = np.empty(0)
-        w = np.empty(0)
+    piv = np.empty(s, dtype=np.int64)
+    if s > 0 and lu_factor(K, piv) < 1e-12:  # K is overwritten by its LU factors
+        return False, none
+    u = lu_solve(K, piv, rhs_p, False)
+    w = lu_solve(K, piv, rhs_d, True)
     # primal point
     v = np.empty(p + n)
     v[:p] = alpha_min
