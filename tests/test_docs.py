@@ -137,3 +137,14 @@ def test_no_citation_of_notes_outside_the_repository():
                 found.append(f"{where(path, number)}: {line.strip()}")
     assert not found, ("cites notes that are not in the repository (point to docs/operators.md "
                        "instead):\n" + "\n".join(found))
+
+
+def test_the_plugin_guide_states_the_kits_tolerances():
+    """docs/plugins.md quotes the kit's tolerance and its outside probe with their values."""
+    from setreps import testing
+
+    text = (ROOT / "docs" / "plugins.md").read_text(encoding="utf-8")
+    tol = re.search(r"`setreps\.testing\.TOL` = ([0-9.e-]+)", text)
+    step = re.search(r"probed ([0-9.e-]+) beyond the boundary\s*\(`OUTSIDE_STEP`\)", text)
+    assert tol and float(tol.group(1)) == testing.TOL
+    assert step and float(step.group(1)) == testing.OUTSIDE_STEP
