@@ -48,8 +48,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
     run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
-                    on_error="record", losses=args.losses or args.losses_every is not None,
-                    losses_every=args.losses_every or 1)
+                    on_error="record",
+                    losses=args.losses or args.losses_every is not None or args.losses_yardstick is not None,
+                    losses_every=args.losses_every or 1, losses_yardstick=args.losses_yardstick)
     s = run.summary
     keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
             "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
@@ -243,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also the loss attribution per step and operator (docs/losses.md)")
     r.add_argument("--losses-every", type=int, metavar="K",
                    help="the loss attribution at every K-th step only (k a multiple of K; implies --losses)")
+    r.add_argument("--losses-yardstick", metavar="BACKEND",
+                   help="also the chain against BACKEND's through the same boxes, e.g. hpolytope (implies --losses)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("compare", help="a comparison: study x backends x parameter grid -> tables")

@@ -34,12 +34,13 @@ import numpy as np
 import pandas as pd
 from scipy import sparse
 
-from .backend import LinearEncoding, SetBackend
+from .backend import LinearEncoding, SetBackend, Tag, as_step_difference
 from .boxes import Box
 from .errors import ComputationError, ContractError, InputError, SolverError
 from .geometry import _bound_rows
 from .lp import solve_lp
-from .recursion import BackwardResult, StepRecord
+from .recursion import BackwardResult, StepRecord, one_step
+from .study import EXACT_PATH
 
 #: Random unit directions besides the n axis directions, drawn from this seed.
 RANDOM_DIRECTIONS = 12
@@ -300,11 +301,13 @@ def _linearization_share(w: np.ndarray, rec: StepRecord) -> float:
 @dataclass
 class LossReport:
     """``table``: one row per step and operator (COLUMNS); ``summary``: one row per operator;
-    ``seconds``: what the attribution cost."""
+    ``seconds``: what the attribution cost; ``yardstick``: ``same_box_yardstick``'s table, if
+    asked for."""
 
     table: pd.DataFrame
     summary: pd.DataFrame
     seconds: float
+    yardstick: pd.DataFrame | None = None
 
 
 def fresh_backend(backend: SetBackend) -> SetBackend:
@@ -336,6 +339,41 @@ def chain_losses(result: BackwardResult, every: int = 1) -> LossReport:
 def _recursion_order(column: pd.Series) -> pd.Series:
     """Sort key: k as is, an operator by its place in the step (OPERATORS)."""
     return column.map(OPERATORS.index) if column.name == "operator" else column
+
+
+def same_box_yardstick(result: BackwardResult, exact: SetBackend) -> pd.DataFrame:
+    """The chain of eq. (14) by ``exact`` (a backend whose operators are all exact: the uncapped
+    H-polytope) through the boxes the run's Algorithm 1 chose (T_x,k, T_u,k and w_bar of each
+    ``StepRecord``), and per k the run's Lambda_k against it: the support ratios in the
+    directions of ``loss_directions`` (min, median) and the exact inscribed radii's ratio.
+    This is the chain's distance to the exact sets on the same boxes, which the per-operator
+    losses of ``chain_losses`` attribute; the steps stop where the exact chain stops (an error
+    of ``exact``, its reason in the last row)."""
+    inexact = [op for op in EXACT_PATH if exact.tags.get(op) != Tag.EXACT]
+    if inexact:
+        raise InputError(f"{exact.name} is no yardstick: its {', '.join(inexact)} is not exact (a cap?)")
+    problem, be = result.problem, result.backend
+    directions = loss_directions(problem.system.n)
+    S = exact.from_box(problem.tubes.state_box(result.N))
+    rows: list[dict[str, Any]] = []
+    for k in range(result.N - 1, -1, -1):
+        rec = result.steps[k]
+        try:
+            rset, _ = one_step(exact, problem, k, as_step_difference(exact.difference(S)), rec.rx, rec.ru, rec.w_bar)
+            if rset is None:
+                raise ContractError(f"{exact.name}: the exact set through the run's boxes is empty at step {k}")
+            S = exact.reduce(rset)
+            x = problem.traj.x[k]
+            ratio = supports(be, result.sets[k], directions, x) / supports(exact, S, directions, x)
+            radius = be.exact_inscribed_radius(result.sets[k], x)
+            radius_exact = exact.exact_inscribed_radius(S, x)
+        except ComputationError as exc:
+            rows.append({"k": k, "reason": f"{type(exc).__name__}: {exc}"})
+            break
+        rows.append({"k": k, "ratio_min": float(ratio.min()), "ratio_median": float(np.median(ratio)),
+                     "radius_fraction": np.nan if radius is None or not radius_exact else radius / radius_exact,
+                     "reason": ""})
+    return pd.DataFrame(rows, columns=["k", "ratio_min", "ratio_median", "radius_fraction", "reason"])
 
 
 def summarize(table: pd.DataFrame) -> pd.DataFrame:
@@ -378,7 +416,7 @@ def figure_losses(report: LossReport, path: str | Path, title: str) -> None:
         if len(s):
             ax.semilogy(s["k"], np.clip(1.0 - s["ratio_min"].to_numpy(float), 1e-16, None), label=op, lw=1.2)
     ax.set_ylabel("1 - min support ratio")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     d = t[t["operator"] == "difference"]
@@ -393,9 +431,13 @@ def figure_losses(report: LossReport, path: str | Path, title: str) -> None:
 
 
 def write_losses(report: LossReport, out: Path, title: str) -> dict[str, Path]:
-    """losses.csv, losses_summary.csv and losses.png in ``out``."""
+    """losses.csv, losses_summary.csv, losses.png and, with a yardstick, losses_yardstick.csv
+    in ``out``."""
     files = {"losses": out / "losses.csv", "losses_summary": out / "losses_summary.csv",
              "losses_figure": out / "losses.png"}
+    if report.yardstick is not None:
+        files["losses_yardstick"] = out / "losses_yardstick.csv"
+        report.yardstick.to_csv(files["losses_yardstick"], index=False)
     report.table.to_csv(files["losses"], index=False)
     report.summary.to_csv(files["losses_summary"], index=False)
     figure_losses(report, files["losses_figure"], title)

@@ -22,7 +22,7 @@ from .backend import SetBackend
 from .controllability import controllability_report
 from .controller import TrackingController
 from .errors import ComputationError, ContractError, EmptyBackwardSetError, StudyFileError
-from .losses import LossReport, chain_losses
+from .losses import LossReport, chain_losses, same_box_yardstick
 from .memory import release_free_memory
 from .problem import TrackingProblem, prepare_problem
 from .recursion import BackwardOptions, BackwardResult, backward_recursion
@@ -153,7 +153,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
               out: str | Path | None = None, progress: bool | None = None,
               on_error: str = "raise", figure: bool = True,
               backend_options: dict[str, Any] | None = None, losses: bool = False,
-              losses_every: int = 1) -> RunResult:
+              losses_every: int = 1, losses_yardstick: str | None = None) -> RunResult:
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
@@ -219,6 +219,10 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     if losses and result is not None:
         loss_report = chain_losses(result, losses_every)
         summary["losses_seconds"] = loss_report.seconds
+        if losses_yardstick is not None:
+            t0 = time.perf_counter()
+            loss_report.yardstick = same_box_yardstick(result, make_backend(study, losses_yardstick))
+            summary["losses_yardstick_seconds"] = time.perf_counter() - t0
         summary["losses_every"] = losses_every
     run = RunResult(study, be, problem, result, controller, report, summary, steps, error, losses=loss_report)
     if out is not None:
@@ -249,7 +253,7 @@ def write_outputs(run: RunResult, out: Path, *, figure: bool = True) -> None:
     if run.losses is not None:
         from .losses import write_losses
 
-        run.files.update(write_losses(run.losses, out, f"{run.study.title}: {run.backend.name}, losses per operator"))
+        run.files.update(write_losses(run.losses, out, f"{run.study.name}: {run.backend.name}, loss per operator"))
     if figure:
         from .plotting import figure_run
 

@@ -67,7 +67,7 @@ def test_inner_operators_measure_at_most_one(losses_of):
 def test_lemma6_on_a_hexagon_loses_its_closed_form():
     """<0, [e1, e2, (1, 1)]> minus [[-w, w]]^2: Lemma 6 scales the generators by
     (1 - w, 1 - w, 1 - 2w/3), so h(e1) = 2 - 5w/3, while the exact difference has h(e1) = 2 - w."""
-    from backends.zonotope import Zonotope
+    from setreps_backends.zonotope import Zonotope
 
     be = get_backend("zonotope")
     S = Zonotope(np.zeros(2), np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]))
@@ -86,7 +86,7 @@ def test_lemma6_on_a_hexagon_loses_its_closed_form():
 
 def test_exact_intersection_of_a_diamond_and_a_box():
     """|x1| + |x2| <= 1 with [[-0.5, 0.5]]^2: h((1, 1)) = 1 (the box's corner is outside)."""
-    from backends.zonotope import Zonotope
+    from setreps_backends.zonotope import Zonotope
     from setreps.boxes import Box
 
     be = get_backend("zonotope")
@@ -187,3 +187,14 @@ def test_compare_puts_the_loss_summaries_side_by_side(integrator_study, tmp_path
     text = (tmp_path / "out" / "losses.md").read_text()
     assert "### cumulative_min" in text and "zonotope" in text
     assert (res.runs["losses_seconds"] > 0).all()
+
+
+def test_same_box_yardstick_of_an_exact_chain_is_one(losses_of):
+    from setreps.errors import InputError
+    from setreps.losses import same_box_yardstick
+
+    result, _ = losses_of("zonotope")  # the integrator: every zonotope operator is exact here
+    table = same_box_yardstick(result, get_backend("hpolytope"))
+    assert len(table) == 12 and np.allclose(table["ratio_min"], 1.0, atol=1e-9)
+    with pytest.raises(InputError, match="no yardstick"):
+        same_box_yardstick(result, get_backend("hpolytope", max_facets=10))
