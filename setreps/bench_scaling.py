@@ -21,13 +21,15 @@ timed by ``setreps.bench.bench_controller`` (median milliseconds per call over s
 from Lambda_k at a few steps k, as many per step as the lockstep rollouts). Memory: the
 worker's resident high-water mark (``ru_maxrss``) after the recursion and after the
 controller, and the recursion's own share (the high-water mark after it less the resident
-size before it). A backend whose run exceeded the cap, or whose next run is predicted to
-(from the growth fitted so far), is not run at the larger sizes of that sweep; both are rows
-of the table with the reason.
+size before it). A backend whose run exceeded the cap or failed (other than by an emptied
+chain), or whose next run is predicted to exceed it (from the growth fitted so far), is not run
+at the larger sizes of that sweep; both are rows of the table with the reason.
 
-Exponents: least squares of log(seconds) on log(n), resp. log(N), over each backend's
-completed runs (``fit_exponent``), with the largest local exponent between neighbouring sizes
-(growing local exponents are the mark of faster than polynomial growth).
+Exponents: least squares of log(seconds per backward step) on log(n), resp. of log(seconds
+per step times N) on log(N), over each backend's timed runs (``fit_exponent``), with the largest
+local exponent between neighbouring sizes (growing local exponents are the mark of faster than
+polynomial growth). A run whose chain empties (``EMPTIED``) is timed over the steps it computed:
+the cost per step is measured whether or not the backend keeps the set, and the sweep goes on.
 
 The heavy imports (the toolkit, pandas, matplotlib) are inside the functions: the command line
 builds its parser with ``add_arguments`` for every command.
@@ -85,6 +87,11 @@ CZ_GENERATORS_PER_N, CZ_CONSTRAINTS_PER_N = 20, 5
 HPOLYTOPE_CAP = {"max_facets": 100, "max_vertices": 200}
 
 SWEEP_N, SWEEP_HORIZON = "n", "N"
+#: The status of a run whose chain emptied (EmptyBackwardSetError): its steps are timed, it has
+#: no Lambda_0 and no controller figure; the sweep goes on past it.
+EMPTIED = "emptied"
+#: The runs whose recursion time enters the fits.
+MEASURED = ("ok", "x~_0 not in Lambda_0", EMPTIED)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -179,6 +186,11 @@ class RunRow:
     status: str = "not run"
     brs_seconds: float = math.nan
     brs_cpu_seconds: float = math.nan
+    #: Backward steps of eq. (14) computed (N, or fewer where the chain emptied), and the
+    #: recursion's wall time per step: the quantity the growth exponents are fitted to.
+    steps: int = 0
+    brs_seconds_per_step: float = math.nan
+    emptied_at: float = math.nan
     controller_ms_median: float = math.nan
     controller_linprog_ms_median: float = math.nan
     rss_before_brs_mb: float = math.nan
@@ -205,7 +217,8 @@ def _peak_rss_mb() -> float:
 def _worker(request: RunRequest, conn: Any, memory_cap_gb: float) -> None:
     """Measure one run and send its results through ``conn``: a ``("brs", dict)`` message after
     the recursion, then ``("controller", dict)``, or ``("error", dict)`` for an exception."""
-    from .bench import _timed, bench_controller
+    from .bench import bench_controller
+    from .errors import EmptyBackwardSetError
     from .recursion import backward_recursion
     from .run import backward_options, make_backend
     from .study import address_space_cap
@@ -219,10 +232,21 @@ def _worker(request: RunRequest, conn: Any, memory_cap_gb: float) -> None:
             setup = time.perf_counter() - t0
             stage = "brs"
             before = _rss_mb()
-            wall, cpu, result = _timed(lambda: backward_recursion(problem, backend, backward_options(study, False)), 1)
+            w0, c0 = time.perf_counter(), time.process_time()
+            try:
+                result = backward_recursion(problem, backend, backward_options(study, False))
+            except EmptyBackwardSetError as exc:  # the steps done are measured; the chain is lost
+                wall, cpu, k = time.perf_counter() - w0, time.process_time() - c0, int(exc.step)
+                conn.send(("emptied", {"brs_seconds": wall, "brs_cpu_seconds": cpu, "setup_seconds": setup,
+                                       "steps": request.N - k, "brs_seconds_per_step": wall / (request.N - k),
+                                       "emptied_at": k, "peak_rss_mb": _peak_rss_mb(),
+                                       "error": f"{type(exc).__name__}: {str(exc).split('. ')[0]}"}))
+                return
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
             x0 = problem.traj.x[0]
             peak = _peak_rss_mb()
             conn.send(("brs", {"brs_seconds": wall, "brs_cpu_seconds": cpu, "setup_seconds": setup,
+                               "steps": request.N, "brs_seconds_per_step": wall / request.N,
                                "rss_before_brs_mb": before, "peak_rss_brs_mb": peak,
                                "brs_rss_growth_mb": peak - before,
                                "lambda0_contains_x0": bool(backend.contains(result.sets[0], x0)),
@@ -268,6 +292,9 @@ def measure(request: RunRequest, cap_seconds: float, context: Any,
                 setattr(row, key, value)
             if kind == "error":
                 row.status = "error"
+                break
+            if kind == "emptied":
+                row.status = EMPTIED
                 break
             if kind == "brs":
                 stage = "controller"
@@ -338,8 +365,8 @@ def run_sweep(sweep: str, backends: Sequence[str], sizes: Sequence[int], fixed: 
             if progress:
                 print(f"[scaling] {backend} n={n} N={N}: {row.status}, BRS {row.brs_seconds:.3g} s, controller "
                       f"{row.controller_ms_median:.3g} ms, peak {row.peak_rss_mb:.0f} MB {row.error}", flush=True)
-            if row.status == "ok":
-                done.append((size, row.brs_seconds))
+            if row.status in MEASURED:
+                done.append((size, row.brs_seconds_per_step * N))
             elif row.status == "time cap":
                 stop = f"not run: the run at {sweep} = {size} exceeded the {cap_seconds:g} s cap"
             else:
@@ -355,13 +382,18 @@ def exponents_table(table: "pd.DataFrame") -> "pd.DataFrame":
     out = []
     for (sweep, backend), group in table.groupby(["sweep", "backend"], sort=False):
         ok = group[group.status == "ok"]
-        sizes = ok[sweep].to_numpy()
-        brs, _ = fit_exponent(sizes, ok.brs_seconds) if len(ok) else (math.nan, math.nan)
-        ctl, _ = fit_exponent(sizes, ok.controller_ms_median) if len(ok) else (math.nan, math.nan)
-        mem, _ = fit_exponent(sizes, ok.peak_rss_mb) if len(ok) else (math.nan, math.nan)
-        local = local_exponents(sizes, ok.brs_seconds.to_numpy()) if len(ok) > 1 else np.array([])
-        out.append({"sweep": f"vs {sweep}", "backend": backend, "runs_fitted": len(ok),
+        timed = group[group.status.isin(MEASURED)]
+        sizes, ok_sizes = timed[sweep].to_numpy(), ok[sweep].to_numpy()
+        # over n: seconds per backward step (the runs whose chain emptied count with the steps
+        # they computed); over N: the recursion's seconds
+        per = timed.brs_seconds_per_step if sweep == SWEEP_N else timed.brs_seconds_per_step * timed.N
+        brs, _ = fit_exponent(sizes, per) if len(timed) else (math.nan, math.nan)
+        ctl, _ = fit_exponent(ok_sizes, ok.controller_ms_median) if len(ok) else (math.nan, math.nan)
+        mem, _ = fit_exponent(sizes, timed.peak_rss_mb) if len(timed) else (math.nan, math.nan)
+        local = local_exponents(sizes, per.to_numpy()) if len(timed) > 1 else np.array([])
+        out.append({"sweep": f"vs {sweep}", "backend": backend, "runs_fitted": len(timed),
                     "sizes": ", ".join(str(int(s)) for s in sorted(sizes)),
+                    "emptied": ", ".join(str(int(s)) for s in sorted(group[group.status == EMPTIED][sweep])),
                     "brs_exponent": brs, "brs_max_local_exponent": local.max() if local.size else math.nan,
                     "controller_exponent": ctl, "peak_rss_exponent": mem})
     return pd.DataFrame(out)
@@ -432,17 +464,20 @@ def plot_scaling(table: "pd.DataFrame", path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, sweep, label in ((axes[0], SWEEP_N, "state dimension n"), (axes[1], SWEEP_HORIZON, "horizon N")):
-        part = table[(table.sweep == sweep) & (table.status == "ok")]
+        part = table[(table.sweep == sweep) & table.status.isin(MEASURED)]
         fixed = (f"N = {int(table[table.sweep == sweep].N.iloc[0])}" if sweep == SWEEP_N
                  else f"n = {int(table[table.sweep == sweep].n.iloc[0])}") if (table.sweep == sweep).any() else ""
         for backend, group in part.groupby("backend", sort=False):
             group = group.sort_values(sweep)
-            p, _ = fit_exponent(group[sweep], group.brs_seconds)
+            ms = 1e3 * group.brs_seconds_per_step
+            p, _ = fit_exponent(group[sweep], ms)
             tag = f" (slope {p:.2f})" if not math.isnan(p) else ""
-            ax.loglog(group[sweep], group.brs_seconds, "o-", label=f"{backend}{tag}")
+            line, = ax.loglog(group[sweep], ms, "o-", label=f"{backend}{tag}")
+            emptied = group.status == EMPTIED
+            ax.loglog(group[sweep][emptied], ms[emptied], "x", color=line.get_color(), markersize=9)
         ax.set_xlabel(label)
-        ax.set_ylabel("backward recursion [s]")
-        ax.set_title(f"BRS time against {label} ({fixed})")
+        ax.set_ylabel("backward recursion per step [ms]")
+        ax.set_title(f"BRS time per step against {label} ({fixed}; x: chain emptied)", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -450,7 +485,8 @@ def plot_scaling(table: "pd.DataFrame", path: Path) -> None:
     plt.close(fig)
 
 
-TABLE_COLUMNS = ["backend", "n", "N", "status", "brs_seconds", "brs_cpu_seconds", "controller_ms_median",
+TABLE_COLUMNS = ["backend", "n", "N", "status", "steps", "brs_seconds", "brs_cpu_seconds", "brs_seconds_per_step",
+                 "controller_ms_median",
                  "controller_linprog_ms_median", "peak_rss_mb", "brs_rss_growth_mb", "lambda0_contains_x0",
                  "inscribed_radius_lambda0", "complexity_lambda0", "error"]
 
@@ -492,15 +528,20 @@ def scaling_markdown(table: "pd.DataFrame", exponents: "pd.DataFrame", config: S
         "the calls are timed (`setreps.bench.bench_controller`), with the same LPs by scipy's "
         "`linprog` beside it where the solver is an LP. peak_rss_mb: the worker's resident "
         "high-water mark (interpreter and imports included); brs_rss_growth_mb: the recursion's "
-        "share (high-water mark after it less the resident size before it). A backend is not run "
-        "at the sizes after a run that exceeded the cap or failed, nor where the power law fitted "
+        "share (high-water mark after it less the resident size before it). A run whose chain "
+        f"empties (status `{EMPTIED}`: EmptyBackwardSetError, a loss of the backend or the system, "
+        "not a cost) is timed over the `steps` it computed and has no controller figure; the "
+        "sweep goes on past it. A backend is not run "
+        "at the sizes after a run that exceeded the cap or failed otherwise, nor where the power law fitted "
         "to its smaller runs predicts more than the cap; those rows say so. The machine is a "
         "shared 2-core container with other jobs beside it: read the exponents, not the third "
         "digit.\n\n"
         "## Growth exponents\n\n"
-        "Least squares of log(time) on log(size) over each backend's completed runs "
-        "(brs_max_local_exponent: the steepest slope between neighbouring sizes; a local "
-        "exponent that keeps growing would mean faster than polynomial growth).\n\n"
+        "Least squares of log(time) on log(size) over each backend's timed runs (against n: "
+        "the recursion's seconds per backward step, so that a chain that emptied counts with the "
+        "steps it computed; against N: seconds per step times N; `emptied` lists the sizes whose "
+        "chain emptied). brs_max_local_exponent: the steepest slope between neighbouring sizes; a "
+        "local exponent that keeps growing would mean faster than polynomial growth.\n\n"
         f"{md(exponents)}\n\n"
         f"![scaling]({image})\n\n"
         "## Runs\n\n" + "\n".join(sweeps))

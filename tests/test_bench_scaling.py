@@ -61,3 +61,55 @@ def test_the_command_writes_the_page(tmp_path):
     assert "`setreps bench --scaling --quick --scaling-backends box --scaling-n 2`" in page
     assert (tmp_path / "scaling.png").stat().st_size > 0
     assert (tmp_path / "scaling.csv").read_text().count("\n") == 4  # a header line and 3 runs
+
+
+class _Pipe:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, message):
+        self.sent.append(message)
+
+    def close(self):
+        pass
+
+
+def test_a_chain_that_empties_is_timed_over_its_steps(monkeypatch):
+    import setreps.recursion
+
+    from setreps.bench_scaling import EMPTIED, RunRequest, _worker
+    from setreps.errors import EmptyBackwardSetError
+
+    def empties(problem, backend, options):
+        raise EmptyBackwardSetError("Theorem 8, step k=15: no candidate. Lambda_16 kept ...", step=15)
+
+    monkeypatch.setattr(setreps.recursion, "backward_recursion", empties)
+    pipe = _Pipe()
+    _worker(RunRequest("n", "box", 2, 20), pipe, 6.0)
+    (kind, values), = pipe.sent
+    assert kind == EMPTIED and values["emptied_at"] == 15 and values["steps"] == 5
+    assert values["brs_seconds_per_step"] == pytest.approx(values["brs_seconds"] / 5)
+    assert values["error"] == "EmptyBackwardSetError: Theorem 8, step k=15: no candidate"
+
+
+def test_the_sweep_goes_on_past_an_emptied_chain_and_fits_its_steps(monkeypatch):
+    import setreps.bench_scaling as bs
+
+    def fake(request, cap_seconds, context):
+        per = 1e-3 * request.n ** 2  # seconds per step: an exponent of 2 in n
+        emptied = request.n == 4
+        steps = 50 if emptied else request.N
+        return bs.RunRow(request.sweep, request.backend, request.n, request.N,
+                         status=bs.EMPTIED if emptied else "ok", steps=steps, brs_seconds=per * steps,
+                         brs_seconds_per_step=per, controller_ms_median=math.nan if emptied else 0.1 * request.n,
+                         peak_rss_mb=200.0)
+
+    monkeypatch.setattr(bs, "measure", fake)
+    rows = bs.run_sweep("n", ["box"], [2, 4, 6, 8], 200, 120.0, context=None, progress=False)
+    assert [r.status for r in rows] == ["ok", bs.EMPTIED, "ok", "ok"]
+    import pandas as pd
+
+    fits = exponents_table(pd.DataFrame([vars(r) for r in rows]))
+    (fit,) = fits.to_dict("records")
+    assert fit["runs_fitted"] == 4 and fit["emptied"] == "4"
+    assert fit["brs_exponent"] == pytest.approx(2.0) and fit["controller_exponent"] == pytest.approx(1.0)
