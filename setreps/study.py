@@ -70,7 +70,7 @@ from .errors import ComputationError, InputError, SetrepsError, StudyFileError
 from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
-                   "volume_samples", "runs", "grid", "figures", "exact", "memory_limit_gb", "losses"}
+                   "volume_samples", "runs", "grid", "exact", "memory_limit_gb", "losses"}
 RUN_KEYS = {"label", "backend", "options", "study"}
 
 

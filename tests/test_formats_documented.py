@@ -1,8 +1,11 @@
-"""docs/steps_columns.md documents every column of steps.csv and every key of summary.json.
+"""The formats a user reads or writes are documented, name by name.
 
-Two real runs of the main study write the outputs: a passing zonotope run, and a box run whose
-recursion empties (which writes the failure keys). A column or key that the code writes and the
-data dictionary does not name fails here, with its name.
+- docs/steps_columns.md: every column of steps.csv and every key of summary.json. Two real runs
+  of the main study write the outputs: a passing zonotope run, and a box run whose recursion
+  empties (which writes the failure keys).
+- docs/comparisons.md: every key a comparison file (`setreps compare`) and its [[runs]] accept.
+
+A name that the code writes or accepts and the page does not name fails here, with its name.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import pytest
 
 from setreps.cli import main
 
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "steps_columns.md"
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+PAGE = DOCS / "steps_columns.md"
 #: A documented name: a backticked word in the first cell of a table row.
 ROW = re.compile(r"^\|([^|]*)\|")
 NAME = re.compile(r"`([\w*]+)`")
@@ -81,3 +85,13 @@ def test_every_summary_key_is_documented(runs, run):
 
 def test_a_missing_name_is_found():
     assert undocumented(["k", "rx_2", "brand_new"], {"k", "rx_i"}) == ["brand_new"]
+
+
+def test_every_comparison_key_is_documented():
+    from setreps.study import COMPARISON_KEYS, RUN_KEYS
+
+    text = (DOCS / "comparisons.md").read_text(encoding="utf-8")
+    keys = set(re.findall(r"^\s*(?:\[\[?)?(\w+)(?:\]\]?)?\s*=", text, re.MULTILINE))
+    keys |= set(re.findall(r"^\s*\[\[?(\w+)\]\]?", text, re.MULTILINE))
+    missing = sorted((COMPARISON_KEYS | RUN_KEYS) - keys)
+    assert not missing, f"comparison-file keys missing from comparisons.md: {missing}"
