@@ -180,11 +180,10 @@ def exact_intersection(backend: SetBackend, s: Any, box: Box, directions: np.nda
 
 @dataclass
 class Measured:
-    """One operator of one step: its result and the support values (about the centre c) of
-    the result and of the exact result, or why the exact ones are missing."""
+    """One operator of one step: the support values (about the centre c) of its result and of
+    the exact result, or why the exact ones are missing."""
 
     operator: str
-    result: Any
     inner: np.ndarray
     exact: np.ndarray | None
     reason: str = ""
@@ -206,7 +205,7 @@ class Measured:
                 "seconds": self.seconds}
 
 
-def _measure(operator: str, result: Any, inner: Callable[[], np.ndarray],
+def _measure(operator: str, inner: Callable[[], np.ndarray],
              exact: Callable[[], np.ndarray]) -> Measured:
     """``Measured`` of one operator; a failed or impossible exact value is a reason, not an error."""
     t0 = time.perf_counter()
@@ -216,7 +215,7 @@ def _measure(operator: str, result: Any, inner: Callable[[], np.ndarray],
         reason = ""
     except (Unavailable, ComputationError) as exc:
         ref, reason = None, f"{type(exc).__name__}: {exc}"
-    return Measured(operator, result, values, ref, reason, seconds=time.perf_counter() - t0)
+    return Measured(operator, values, ref, reason, seconds=time.perf_counter() - t0)
 
 
 def _volume_ratio(backend: SetBackend, out: Any, exact_volume: Callable[[], float | None]) -> float:
@@ -254,33 +253,33 @@ def step_losses(backend: SetBackend, result: BackwardResult, k: int, directions:
     phi = backend.difference(S)(rec.w_bar, final=rec.final)
     if phi is None:
         raise ContractError(f"{backend.name}: the recorded difference of step {k} is empty now (not deterministic)")
-    m = _measure("difference", phi, lambda: supports(backend, phi, directions, c),
+    m = _measure("difference", lambda: supports(backend, phi, directions, c),
                  lambda: exact_difference(backend, S, rec.w_bar, directions, c))
     m.linearization_share = _linearization_share(problem.lin.w, rec)
     out.append(m)
 
     c = A_inv @ c + t
     moved = backend.affine_map(phi, A_inv, t)
-    out.append(_measure("affine_map", moved, lambda: supports(backend, moved, directions, c),
+    out.append(_measure("affine_map", lambda: supports(backend, moved, directions, c),
                         lambda: supports(backend, phi, directions @ A_inv, backend.center(phi))))
 
     G = _ellipsoid_factor(backend, moved)
     base = (lambda: supports(backend, moved, directions, c)) if G is None else \
         (lambda: np.linalg.norm(directions @ G, axis=1))
     if G is not None:
-        out.append(_measure("ellipsoid_in_box", None, base, lambda: np.abs(directions @ G).sum(axis=1)))
+        out.append(_measure("ellipsoid_in_box", base, lambda: np.abs(directions @ G).sum(axis=1)))
     summed = backend.minkowski_sum(moved, np.zeros(len(t)), Gu)
-    out.append(_measure("minkowski_sum", summed, lambda: supports(backend, summed, directions, c),
+    out.append(_measure("minkowski_sum", lambda: supports(backend, summed, directions, c),
                         lambda: base() + np.abs(directions @ Gu).sum(axis=1)))
 
     rset = backend.intersect_box(summed, box, final=rec.final)
     if rset is None:
         raise ContractError(f"{backend.name}: the recorded intersection of step {k} is empty now")
-    out.append(_measure("intersect_box", rset, lambda: supports(backend, rset, directions, c),
+    out.append(_measure("intersect_box", lambda: supports(backend, rset, directions, c),
                         lambda: exact_intersection(backend, summed, box, directions, c)))
 
     reduced = backend.reduce(rset)
-    m = _measure("reduce", reduced, lambda: supports(backend, reduced, directions, c),
+    m = _measure("reduce", lambda: supports(backend, reduced, directions, c),
                  lambda: supports(backend, rset, directions, c))
     m.volume_ratio = _volume_ratio(backend, reduced, lambda: backend.volume(rset))
     out.append(m)
