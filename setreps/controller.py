@@ -29,7 +29,8 @@ import numpy as np
 
 from .backend import StepSolver
 from .boxes import Box
-from .errors import ControllerInfeasibleError, NotAffineInControlError, StateOutsideSetError, StudyFileError
+from .errors import (ControllerError, ControllerInfeasibleError, NotAffineInControlError, SolverError,
+                     StateOutsideSetError, StudyFileError)
 from .memory import release_free_memory
 from .options import one_of
 from .recursion import BackwardResult
@@ -52,6 +53,18 @@ class ControlOutcome(NamedTuple):
     gauge: float
     fallback: bool = False
     within_tolerance: bool = False
+
+
+class BatchOutcome(NamedTuple):
+    """``ControlOutcome`` for the R states of one step (``TrackingController.solve_batch``):
+    arrays over the states, and the ``ControllerError`` of each state without an input (its
+    row of ``u`` is NaN), or the ``SolverError`` of an LP that failed."""
+
+    u: np.ndarray
+    gauge: np.ndarray
+    fallback: np.ndarray
+    within_tolerance: np.ndarray
+    errors: dict[int, ControllerError | SolverError]
 
 
 class TrackingController:
@@ -124,9 +137,14 @@ class TrackingController:
             return lin.A[k] @ x + lin.c[k], lin.B[k]
         return self.problem.system.f0_f1_point(x)
 
-    def _attempt(self, solver: StepSolver, x: np.ndarray, k: int, linearized: bool,
-                 fallback: bool) -> ControlOutcome | float:
-        y, M = self._dynamics(x, k, linearized)
+    def _dynamics_batch(self, X: np.ndarray, k: int, linearized: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(y, M) of ``_dynamics`` for the states X (R, n) at once: (R, n) and (R, n, m)."""
+        if linearized:
+            lin = self.problem.lin
+            return X @ lin.A[k].T + lin.c[k], np.broadcast_to(lin.B[k], (len(X), *lin.B[k].shape))
+        return self.problem.system.f0_f1(X)
+
+    def _attempt(self, solver: StepSolver, y: np.ndarray, M: np.ndarray, fallback: bool) -> ControlOutcome | float:
         sol = solver.solve(y, M)
         if sol is not None:
             return ControlOutcome(sol.u, sol.gauge, fallback=fallback)
@@ -137,22 +155,29 @@ class TrackingController:
                 return ControlOutcome(sol.u, sol.gauge, fallback=fallback, within_tolerance=True)
         return g
 
+    def _check_step(self, k: int) -> None:
+        if not 0 <= k < self.result.N:
+            raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
+
     def solve(self, x: np.ndarray, k: int) -> ControlOutcome:
         """mu(x, k) with how it was obtained; raises a ``ControllerError`` if there is none."""
         x = np.asarray(x, dtype=float)
-        if not 0 <= k < self.result.N:
-            raise IndexError(f"controller step k={k} outside [0, {self.result.N - 1}]")
+        self._check_step(k)
+        return self._clipped(self._solve(x, k, *self._dynamics(x, k, self.relaxation != "affine")), k)
+
+    def _solve(self, x: np.ndarray, k: int, y: np.ndarray, M: np.ndarray) -> ControlOutcome:
+        """``solve`` before clipping, with the chosen relaxation's next state y + M u given."""
         solver = self.step_solver(k)
         assert solver is not None  # step_solver returns None only with fallback=True
-        out = self._attempt(solver, x, k, self.relaxation != "affine", False)
+        out = self._attempt(solver, y, M, False)
         if isinstance(out, ControlOutcome):
-            return self._clipped(out, k)
+            return out
         gauge = out
         fallback = self.step_solver(k, fallback=True)
         if fallback is not None:
-            out = self._attempt(fallback, x, k, True, True)
+            out = self._attempt(fallback, *self._dynamics(x, k, True), True)
             if isinstance(out, ControlOutcome):
-                return self._clipped(out, k)
+                return out
             gauge = min(gauge, out)
         if not self.backend.contains(self.result.sets[k], x, tol=GAUGE_TOL):
             raise StateOutsideSetError(
@@ -161,15 +186,67 @@ class TrackingController:
             f"controller LP at k={k} is infeasible for a state in Lambda_{k} (target gauge "
             f"{gauge:.6g} > 1): the chain violates its own guarantee", step=k, gauge=gauge)
 
+    def solve_batch(self, X: np.ndarray, k: int) -> BatchOutcome:
+        """mu(x, k) for every row x of X (R, n), as ``solve`` called on the rows in turn gives
+        it (the same inputs, the same stored bases), with the step's LPs solved in one compiled
+        call where the solver has one (``LinearStepSolver.solve_batch``) and only the states it
+        does not answer passed to ``solve`` one at a time. A state without an input has its
+        ``ControllerError`` (or the ``SolverError`` of its LP) in ``errors`` and NaN in ``u``."""
+        X = np.asarray(X, dtype=float)
+        self._check_step(k)
+        R, m = len(X), self.problem.system.m
+        ys, Ms = self._dynamics_batch(X, k, self.relaxation != "affine")
+        out = BatchOutcome(np.full((R, m), np.nan), np.full(R, np.nan), np.zeros(R, bool), np.zeros(R, bool), {})
+        solver = self.step_solver(k)
+        batched = getattr(solver, "solve_batch", None)
+        i = 0
+        while i < R:
+            if batched is not None:
+                i += batched(ys[i:], Ms[i:], out.u[i:], out.gauge[i:])
+                if i == R:
+                    break
+            try:
+                one = self._solve(X[i], k, ys[i], Ms[i])
+                out.u[i], out.gauge[i] = one.u, one.gauge
+                out.fallback[i], out.within_tolerance[i] = one.fallback, one.within_tolerance
+            except (ControllerError, SolverError) as exc:
+                out.errors[i] = exc
+            i += 1
+        lo, hi = self._input_bounds(k)
+        np.clip(out.u, lo, hi, out=out.u)
+        return out
+
+    def forget(self, k: int) -> None:
+        """Make step k's solvers forget the states solved so far (their stored bases, where they
+        keep any: ``LinearStepSolver.forget``), so the states solved next get the answers they
+        would get from new solvers. Rollouts in groups use it to give each group the answers it
+        gets on its own, however the groups are spread over processes."""
+        for fallback in (False, True):
+            forget = getattr(self._cache.get((k, fallback)), "forget", None)
+            if forget is not None:
+                forget()
+
+    def clear_solvers(self) -> None:
+        """Drop every cached step solver (they are built again on use)."""
+        self._cache.clear()
+
+    def forgets(self, k: int) -> bool:
+        """Whether step k's solver can ``forget`` (only then do groups of rollouts get answers
+        independent of one another)."""
+        return hasattr(self.step_solver(k), "forget")
+
+    def _input_bounds(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds of the input box (T_u,k or U)."""
+        if self.input_set == "U":
+            box = self.problem.spec.inputs
+            return box.lo, box.hi
+        u_nom, ru = self.problem.traj.u[k], self.result.steps[k].ru
+        return u_nom - ru, u_nom + ru
+
     def _clipped(self, out: ControlOutcome, k: int) -> ControlOutcome:
         """The input clipped into its box (T_u,k or U): the LP may leave a bound by its
         feasibility tolerance, and u_k must lie in U exactly (``setreps.tolerances``, item 3)."""
-        if self.input_set == "U":
-            box = self.problem.spec.inputs
-            lo, hi = box.lo, box.hi
-        else:
-            u_nom, ru = self.problem.traj.u[k], self.result.steps[k].ru
-            lo, hi = u_nom - ru, u_nom + ru
+        lo, hi = self._input_bounds(k)
         return out._replace(u=np.minimum(np.maximum(out.u, lo), hi))
 
     def __call__(self, x: np.ndarray, k: int) -> np.ndarray:

@@ -103,3 +103,29 @@ def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol):
     ages[slot] = age
     blocks[slot] = A[:n, :m]
     return code, v, lp[0] @ v, start, key
+
+
+@njit(cache=True)
+def solve_next_states(lp, volatile, batch, frame, memory, count, slot, max_iter, tol, out):
+    """(done, count, slot): ``solve_next_state`` for the states of one step in turn, in one
+    compiled call (the rollouts in lockstep, ``TrackingController.solve_batch``). ``batch`` =
+    (Ms, ys): state i's next state ys[i] + Ms[i] u; ``frame`` = (center, scale); ``out`` =
+    (V, objectives) receives each optimal point and objective. It stops at the first state
+    whose LP the compiled path does not answer (``done`` is its index; nothing of it is
+    stored), so that the caller can hand that one state to HiGHS and go on from the next: the
+    stored bases, and so every answer, are those of solving the states one at a time.
+    ``count`` and ``slot`` are the memory's after the ``done`` states."""
+    Ms, ys = batch
+    center, scale = frame
+    V, objectives = out
+    capacity = memory[3].size
+    for i in range(Ms.shape[0]):
+        code, v, objective, _, _ = solve_next_state(lp, volatile, (Ms[i], ys[i], center, scale), memory,
+                                                    count, slot, max_iter, tol)
+        if code != OPTIMAL:
+            return i, count, slot
+        V[i] = v
+        objectives[i] = objective
+        count = min(count + 1, capacity)
+        slot = (slot + 1) % capacity
+    return Ms.shape[0], count, slot

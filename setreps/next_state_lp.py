@@ -27,7 +27,7 @@ from .controller_rows import TargetFrame
 from .lp.dense_simplex import CODES, OPTIMAL
 from .lp.highs import LPResult
 from .lp.model import DENSE_MAX_ITER, MODEL_TOL, HighsModel
-from .next_state_kernels import nearest_row, solve_next_state, write_next_state
+from .next_state_kernels import nearest_row, solve_next_state, solve_next_states, write_next_state
 
 #: Optimal bases kept per LP (the most recent ones) ...
 BASIS_MEMORY = 256
@@ -137,14 +137,45 @@ class NextStateLP:
         model.written(self.n, self.m, None)
         if start >= 0:
             first = self._status[start]
-        else:  # the slack basis, or none (then HiGHS starts from its own basis)
+        else:  # the slack basis, or none (then HiGHS starts cold)
             first = self._slack if self._slack.size else None
+            if first is None:
+                model.h.clearSolver()
         res = self._highs(first)
         if res.optimal:
             self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1
             self._block[self._slot] = lp[1][:self.n, :self.m]
             self._advance()
         return res
+
+    def solve_run(self, ys: np.ndarray, Ms: np.ndarray, V: np.ndarray, objectives: np.ndarray) -> int:
+        """The LPs of the states with next states ys[i] + Ms[i] u, in turn, as ``solve`` would
+        solve them, in one compiled call (``next_state_kernels.solve_next_states``): V[i] and
+        objectives[i] receive each certified optimal point and its objective. Returns how many
+        were answered before the first the compiled path does not answer (that one is for
+        ``solve``, which hands it to HiGHS); 0 for a model off the compiled path."""
+        model = self.model
+        if not model.dense or not len(ys):
+            return 0
+        done, self._count, slot = solve_next_states(
+            model.dense_lp(), model.volatile, (_plain(Ms), _plain(ys)), (self.frame.c, self.frame.d),
+            self._memory, self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL, (V, objectives))
+        if done:
+            model.dense_counts[CODES[OPTIMAL]] += done
+            model.written(self.n, self.m, self._status[(slot - 1) % self._age.size])
+        self._slot = slot
+        return done
+
+    def forget(self) -> None:
+        """Drop every stored basis (and, off the compiled path, HiGHS's own, which starts the
+        first solve when none is stored): a group of states solved after ``forget`` gets the
+        answers it would get on its own, whatever was solved before. (On the compiled path
+        HiGHS always starts from a given basis: a stored one or the slack basis.)"""
+        if self.model.dense:
+            self._count = self._slot = 0
+        else:
+            self._bases = BasisMemory(self._bases.capacity)
+            self.model.h.clearSolver()
 
     def _advance(self) -> None:
         self._count = min(self._count + 1, self._age.size)

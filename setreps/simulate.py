@@ -6,19 +6,30 @@ of W at every step, the worst case for a box) and ``"zero"``. Initial states: ``
 backend's sampler: extreme points and random combinations).
 
 Verdict per rollout: safe (z_k in Xo \\ Xu for every k), reached (z_N in Xt), feasible (the
-controller returned a certified input at every k). Rollouts advance in lockstep, so the
-dynamics are evaluated for all of them at once.
+controller returned a certified input at every k), each checked exactly as before any batching
+(``ReachAvoidSpec.is_safe``, ``Box.contains``, no tolerance).
+
+Rollouts advance in lockstep: at step k the dynamics are evaluated for all of them at once, and
+the controller solves the LPs of a group of GROUP rollouts in one compiled call
+(``TrackingController.solve_batch``), warm-starting each from the nearest state of its group
+solved before at that step. Every group has its own random stream (``numpy.random.SeedSequence``
+spawned from the seed), and the step's solvers forget the previous group's bases before each
+group (``TrackingController.forget``); so a group's rollouts depend only on the seed and the
+group, and the same seed gives the same rollouts in one process or spread over ``workers``
+processes (forked; the groups are split into contiguous parts). A controller whose solver
+cannot forget runs all rollouts as one group in one process.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .controller import TrackingController
-from .errors import ControllerError, SolverError
+from .errors import StudyFileError
 from .options import one_of
 
 DISTURBANCES = ("uniform", "vertex", "zero")
@@ -27,6 +38,10 @@ INITIALS = ("nominal", "lambda0")
 
 #: Failed rollouts listed in a report's summary (all are in ``RolloutReport.failures``).
 LISTED_FAILURES = 10
+#: Rollouts per lockstep group (see module docstring): at most the bases a controller LP keeps
+#: (``setreps.next_state_lp.BASIS_MEMORY``), so every state of a group can start from any
+#: state of the group solved before it at that step.
+GROUP = 256
 
 
 def _worst_exit(z: np.ndarray, box) -> tuple[int, float]:
@@ -62,7 +77,7 @@ class RolloutReport:
     fallbacks: np.ndarray
     tolerance_hits: np.ndarray
     first_failure: list[str]
-    controller_seconds: np.ndarray
+    controller_seconds: np.ndarray  # per call: each step's batch time shared among its states
     trajectories: np.ndarray  # (count, N+1, n), NaN after a controller failure
     meta: dict = field(default_factory=dict)
     failures: list[dict] = field(default_factory=list)
@@ -87,13 +102,13 @@ class RolloutReport:
         }
 
 
-def draw_disturbance(mode: str, w: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
-    one_of("disturbance mode", mode, DISTURBANCES)
-    if mode == "uniform":
-        return rng.uniform(-w, w, size=(count, w.size))
-    if mode == "vertex":
-        return w * rng.choice((-1.0, 1.0), size=(count, w.size))
-    return np.zeros((count, w.size))
+def disturbances(modes: np.ndarray, w: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """w_k of the rollouts with disturbance modes ``modes`` (R,) from uniform ``draws`` (R, n) in
+    [0, 1): uniform in W = [-w, w] (``"uniform"``), the vertex with signs draws < 1/2 negative
+    (``"vertex"``: each sign +-1 with probability 1/2) or 0 (``"zero"``)."""
+    uniform = w * (2.0 * draws - 1.0)
+    vertex = np.where(draws < 0.5, -w, w)
+    return np.where((modes == "uniform")[:, None], uniform, np.where((modes == "vertex")[:, None], vertex, 0.0))
 
 
 def initial_states(controller: TrackingController, initial: str, count: int,
@@ -104,21 +119,34 @@ def initial_states(controller: TrackingController, initial: str, count: int,
     return result.backend.sample(result.sets[0], rng, count)
 
 
-def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
-             modes: tuple[str, ...] = ("uniform", "vertex"), initial: str = "nominal",
-             include_zero: bool = True) -> RolloutReport:
-    """``count`` closed-loop rollouts, split evenly over ``modes`` (plus one zero-disturbance
-    rollout first if ``include_zero``)."""
-    for mode in modes:
-        one_of("disturbance mode", mode, DISTURBANCES)
-    rng = np.random.default_rng(seed)
+@dataclass
+class _Part:
+    """The outcome of the rollouts ``rows`` (indices into the plan), run in lockstep."""
+
+    rows: np.ndarray
+    safe: np.ndarray
+    feasible: np.ndarray
+    fallbacks: np.ndarray
+    tolerance_hits: np.ndarray
+    first_failure: list[str]
+    failures: list[dict]
+    times: np.ndarray
+    trajectories: np.ndarray
+
+
+def _run_groups(controller: TrackingController, plan: np.ndarray, z0: np.ndarray,
+                groups: list[np.ndarray], streams: list[np.random.SeedSequence]) -> _Part:
+    """Closed-loop rollouts of ``groups`` (index arrays into ``plan``) from z0, step k for all
+    of them at once, the controller batched per group (module docstring)."""
     problem = controller.problem
     spec, system = problem.spec, problem.system
     N, n = problem.N, system.n
-    plan = (["zero"] if include_zero and count > 0 else [])
-    plan += [modes[i % len(modes)] for i in range(count - len(plan))]
-    z = initial_states(controller, initial, len(plan), rng)
-    R = len(plan)
+    rows = np.concatenate(groups) if groups else np.zeros(0, int)
+    R = rows.size
+    local = np.split(np.arange(R), np.cumsum([g.size for g in groups])[:-1]) if groups else []
+    rngs = [np.random.default_rng(s) for s in streams]
+    modes = plan[rows]
+    z = np.array(z0[rows], float)
     traj = np.full((R, N + 1, n), np.nan)
     traj[:, 0] = z
     safe = np.asarray(spec.is_safe(z), bool).copy()
@@ -129,53 +157,120 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     failures: list[dict] = []
     names = [s.name for s in system.states]
 
-    def record(r: int | np.integer, outcome: str, k: int, where: str = "", i: int | None = None, amount: float = np.nan,
-               detail: str = "") -> None:
-        failures.append({"rollout": int(r), "mode": plan[r], "outcome": outcome, "step": int(k), "set": where,
-                         "coordinate": None if i is None else names[i], "amount": float(amount),
+    def record(j: int | np.integer, outcome: str, k: int, where: str = "", i: int | None = None,
+               amount: float = np.nan, detail: str = "") -> None:
+        failures.append({"rollout": int(rows[j]), "mode": str(modes[j]), "outcome": outcome, "step": int(k),
+                         "set": where, "coordinate": None if i is None else names[i], "amount": float(amount),
                          "detail": detail})
 
-    for r in np.flatnonzero(~safe):
-        failure[r] = "k=0: initial state unsafe"
-        record(r, "unsafe", 0, *_why_unsafe(z[r], spec))
-    times: list[float] = []
+    for j in np.flatnonzero(~safe):
+        failure[j] = "k=0: initial state unsafe"
+        record(j, "unsafe", 0, *_why_unsafe(z[j], spec))
+    times: list[np.ndarray] = []
     w = np.asarray(spec.w, float)
+    u = np.zeros((R, system.m))
     for k in range(N):
-        active = np.flatnonzero(feasible)
-        if active.size == 0:
+        if not feasible.any():
             break
-        u = np.zeros((active.size, system.m))
-        for j, r in enumerate(active):
-            t0 = time.perf_counter()
-            try:
-                out = controller.solve(z[r], k)
-            except (ControllerError, SolverError) as exc:
-                feasible[r] = False
-                failure[r] = failure[r] or f"k={k}: {type(exc).__name__}: {exc}"
-                gauge = getattr(exc, "gauge", None)
-                record(r, "infeasible", k, f"Lambda_{k}", amount=np.nan if gauge is None else gauge - 1.0,
-                       detail=f"{type(exc).__name__}: {exc}")
+        for g, idx in enumerate(local):
+            draws = rngs[g].random((idx.size, n))  # drawn for every rollout of the group, live or not
+            active = idx[feasible[idx]]
+            if active.size == 0:
                 continue
-            finally:
-                times.append(time.perf_counter() - t0)
-            u[j] = out.u
-            fallbacks[r] += out.fallback
-            tol_hits[r] += out.within_tolerance
-        ok = feasible[active]
-        live = active[ok]
-        wk = np.vstack([draw_disturbance(plan[r], w, rng, 1) for r in live]) if live.size else np.zeros((0, n))
-        z[live] = system.f(z[live], u[ok]) + wk
-        traj[live, k + 1] = z[live]
-        now_safe = np.asarray(spec.is_safe(z[live]), bool)
-        for r in live[~now_safe & safe[live]]:
-            where, i, amount = _why_unsafe(z[r], spec)
-            failure[r] = failure[r] or f"k={k + 1}: state left Xo \\ Xu ({where}, {names[i]} by {amount:.3g})"
-            record(r, "unsafe", k + 1, where, i, amount)
-        safe[live] &= now_safe
-    reached = feasible & np.asarray(spec.target.contains(z), bool)
+            controller.forget(k)  # the group's answers as from new solvers, wherever it runs
+            t0 = time.perf_counter()
+            out = controller.solve_batch(z[active], k)
+            times.append(np.full(active.size, (time.perf_counter() - t0) / active.size))
+            u[active] = out.u
+            fallbacks[active] += out.fallback
+            tol_hits[active] += out.within_tolerance
+            for i, exc in out.errors.items():
+                j = active[i]
+                feasible[j] = False
+                failure[j] = failure[j] or f"k={k}: {type(exc).__name__}: {exc}"
+                gauge = getattr(exc, "gauge", None)
+                record(j, "infeasible", k, f"Lambda_{k}", amount=np.nan if gauge is None else gauge - 1.0,
+                       detail=f"{type(exc).__name__}: {exc}")
+            live = active[feasible[active]]
+            z[live] = system.f(z[live], u[live]) + disturbances(modes[live], w, draws[feasible[idx]])
+            traj[live, k + 1] = z[live]
+            now_safe = np.asarray(spec.is_safe(z[live]), bool)
+            for j in live[~now_safe & safe[live]]:
+                where, i, amount = _why_unsafe(z[j], spec)
+                failure[j] = failure[j] or f"k={k + 1}: state left Xo \\ Xu ({where}, {names[i]} by {amount:.3g})"
+                record(j, "unsafe", k + 1, where, i, amount)
+            safe[live] &= now_safe
+    return _Part(rows, safe, feasible, fallbacks, tol_hits, failure, failures,
+                 np.concatenate(times) if times else np.zeros(0), traj)
+
+
+#: What a forked worker of ``rollouts`` runs on (set just before the fork, read in the child).
+_FORKED: tuple | None = None
+
+
+def _forked_part(part: int) -> _Part:
+    """Worker ``part`` of ``rollouts``: its groups, from the arguments inherited through the fork."""
+    assert _FORKED is not None  # set by ``rollouts`` before the pool forks
+    controller, plan, z0, parts = _FORKED
+    groups, streams = parts[part]
+    return _run_groups(controller, plan, z0, groups, streams)
+
+
+def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
+             modes: tuple[str, ...] = ("uniform", "vertex"), initial: str = "nominal",
+             include_zero: bool = True, workers: int = 1) -> RolloutReport:
+    """``count`` closed-loop rollouts, split evenly over ``modes`` (plus one zero-disturbance
+    rollout first if ``include_zero``), in groups of GROUP over ``workers`` processes (see the
+    module docstring: the result does not depend on ``workers``)."""
+    for mode in modes:
+        one_of("disturbance mode", mode, DISTURBANCES)
+    if int(workers) < 1:
+        raise StudyFileError(f"rollouts: workers must be at least 1, got {workers}")
+    problem = controller.problem
+    spec, N = problem.spec, problem.N
+    names = (["zero"] if include_zero and count > 0 else [])
+    names += [modes[i % len(modes)] for i in range(count - len(names))]
+    plan = np.array(names, dtype=object)
+    R = plan.size
+    initial_stream, group_streams = np.random.SeedSequence(seed).spawn(2)
+    z0 = initial_states(controller, initial, R, np.random.default_rng(initial_stream))
+    size = GROUP if R and N and controller.forgets(0) else max(R, 1)
+    groups = [np.arange(i, min(i + size, R)) for i in range(0, R, size)]
+    streams = group_streams.spawn(len(groups))
+    workers = min(int(workers), len(groups))
+    if workers <= 1:
+        results = [_run_groups(controller, plan, z0, groups, streams)]
+    else:
+        cuts = np.linspace(0, len(groups), workers + 1).round().astype(int)
+        parts = [(groups[a:b], streams[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+        global _FORKED
+        controller.clear_solvers()  # each worker builds its own (no solver state crosses the fork)
+        _FORKED = (controller, plan, z0, parts)
+        try:
+            with multiprocessing.get_context("fork").Pool(workers) as pool:
+                results = pool.map(_forked_part, range(workers))
+        finally:
+            _FORKED = None
+    rows = np.concatenate([p.rows for p in results])
+    order = np.argsort(rows)
+    safe = np.concatenate([p.safe for p in results])[order]
+    feasible = np.concatenate([p.feasible for p in results])[order]
+    fallbacks = np.concatenate([p.fallbacks for p in results])[order]
+    tol_hits = np.concatenate([p.tolerance_hits for p in results])[order]
+    first = [f for p in results for f in p.first_failure]
+    first_failure = [first[i] for i in order]
+    traj = np.concatenate([p.trajectories for p in results])[order]
+    failures = [f for p in results for f in p.failures]
+    z = traj[:, -1]
+    reached = feasible & np.asarray(spec.target.contains(np.where(feasible[:, None], z, 0.0)), bool)
+    names_x = [s.name for s in problem.system.states]
     for r in np.flatnonzero(feasible & ~reached):
         i, amount = _worst_exit(z[r], spec.target)
-        failure[r] = failure[r] or f"k={N}: final state not in Xt ({names[i]} by {amount:.3g})"
-        record(r, "missed_target", N, "Xt", i, amount)
-    return RolloutReport(plan, safe, reached, feasible, fallbacks, tol_hits, failure,
-                         np.asarray(times), traj, {"seed": seed, "initial": initial}, failures)
+        first_failure[r] = first_failure[r] or f"k={N}: final state not in Xt ({names_x[i]} by {amount:.3g})"
+        failures.append({"rollout": int(r), "mode": str(plan[r]), "outcome": "missed_target", "step": N,
+                         "set": "Xt", "coordinate": names_x[i], "amount": float(amount), "detail": ""})
+    failures.sort(key=lambda f: (f["step"], f["rollout"]))
+    times = np.concatenate([p.times for p in results])
+    return RolloutReport(list(names), safe, reached, feasible, fallbacks, tol_hits, first_failure,
+                         times, traj, {"seed": seed, "initial": initial, "workers": workers, "group": size},
+                         failures)

@@ -190,9 +190,14 @@ class LinearStepSolver:
         return self._checked(mdl, res.x, rl[:self.n], -A[:self.n, :self.m])
 
     def _solve(self, mdl: _Model, y: np.ndarray, M: np.ndarray, what: str) -> np.ndarray | None:
-        """The checked minimiser (None if infeasible), solved by HiGHS from its current basis."""
+        """The checked minimiser (None if infeasible), solved from the slack basis (the
+        compiled path, then HiGHS) or, without one, by HiGHS from a cold start: the answer does
+        not depend on the LPs solved before."""
         mdl.lp.load(y, M)
-        return self._result(mdl, mdl.model.solve_warm(None), what)
+        start = mdl.model.slack_basis()
+        if start is None:
+            mdl.model.h.clearSolver()
+        return self._result(mdl, mdl.model.solve_warm(start), what)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
@@ -203,6 +208,27 @@ class LinearStepSolver:
         if v is None:
             return None
         return StepSolution(v[self.iu].copy(), float(v[self.is_]) if self.objective == "interior" else np.nan)
+
+    def solve_batch(self, ys: np.ndarray, Ms: np.ndarray, U: np.ndarray, gauges: np.ndarray) -> int:
+        """``solve`` for the states with next states ys[i] + Ms[i] u, in turn, in one compiled
+        call (``NextStateLP.solve_run``): U[i] and gauges[i] receive each minimiser and its
+        gauge (NaN unless the objective is "interior"). Returns how many states were answered
+        before the first that needs ``solve`` itself (HiGHS, or an infeasible LP); the answers
+        and the stored bases are those of ``solve`` called state by state."""
+        mdl = self._get(False)
+        R = len(ys)
+        V = np.empty((R, self.cost.size))
+        objectives = np.empty(R)
+        done = mdl.lp.solve_run(ys, Ms, V, objectives)
+        U[:done] = V[:done, self.iu]
+        gauges[:done] = V[:done, self.is_] if self.objective == "interior" else np.nan
+        return done
+
+    def forget(self) -> None:
+        """Drop the stored bases of every model (``NextStateLP.forget``): the states solved next
+        get the answers they would get from a new solver."""
+        for mdl in self._models.values():
+            mdl.lp.forget()
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         """min s with s unbounded above: > 1 means no input reaches the target."""

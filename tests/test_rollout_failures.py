@@ -28,6 +28,12 @@ class Pushed(TrackingController):
         out = super().solve(x, k)
         return out._replace(u=out.u + self.push) if k == self.result.N - 1 else out
 
+    def solve_batch(self, X, k):  # what the rollouts call
+        out = super().solve_batch(X, k)
+        if k == self.result.N - 1:
+            out.u[:] += self.push
+        return out
+
 
 def test_missed_target_names_coordinate_step_and_amount(chain):
     ctl = Pushed(chain, "affine", "inf")

@@ -1,0 +1,108 @@
+"""Rollouts in lockstep groups: the batched controller gives the answers of the one-state
+controller, the same seed gives the same rollouts over any number of workers, and the
+disturbances have the distribution of their mode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from setreps import simulate
+from setreps.controller import TrackingController
+from setreps.errors import StudyFileError
+from setreps.problem import prepare_problem
+from setreps.recursion import BackwardOptions, backward_recursion
+from setreps.registry import get_backend
+from setreps.simulate import disturbances, rollouts
+from tests.integrator import from_states, integrator_spec, integrator_system, straight_path
+
+
+@pytest.fixture(scope="module")
+def chain():
+    problem = prepare_problem(integrator_system(), integrator_spec(), from_states(straight_path(30)), 0.99)
+    return backward_recursion(problem, get_backend("zonotope"), BackwardOptions(nsc_max=5, delta_sc=[0.9, 0.9, 1, 1]))
+
+
+@pytest.mark.parametrize("objective", ["inf", "interior"])
+@pytest.mark.parametrize("relaxation", ["affine", "eq15"])
+def test_batch_is_the_one_state_controller(chain, objective, relaxation):
+    rng = np.random.default_rng(4)
+    for k in (0, chain.N // 2, chain.N - 1):
+        X = chain.backend.sample(chain.sets[k], rng, 40)
+        whole = TrackingController(chain, relaxation, objective).solve_batch(X, k)
+        one_by_one = TrackingController(chain, relaxation, objective)
+        rows = [one_by_one.solve_batch(X[i:i + 1], k) for i in range(len(X))]
+        assert not whole.errors and not any(r.errors for r in rows)
+        np.testing.assert_array_equal(whole.u, np.vstack([r.u for r in rows]))  # the same bases, bit for bit
+        single = TrackingController(chain, relaxation, objective)
+        U = np.array([single.solve(x, k).u for x in X])  # f0, f1 through ``math``: rounding apart
+        np.testing.assert_allclose(whole.u, U, rtol=0, atol=1e-9)
+        lo, hi = single.input_box(k).lo, single.input_box(k).hi
+        assert np.all((whole.u >= lo) & (whole.u <= hi))
+
+
+def test_forget_gives_a_new_solvers_answers(chain):
+    k = chain.N // 3
+    rng = np.random.default_rng(5)
+    first, second = chain.backend.sample(chain.sets[k], rng, 30), chain.backend.sample(chain.sets[k], rng, 30)
+    used = TrackingController(chain, "affine", "inf")
+    used.solve_batch(first, k)
+    used.forget(k)
+    np.testing.assert_array_equal(used.solve_batch(second, k).u,
+                                  TrackingController(chain, "affine", "inf").solve_batch(second, k).u)
+
+
+@pytest.mark.parametrize("initial", ["nominal", "lambda0"])
+def test_same_seed_same_rollouts_over_any_workers(chain, monkeypatch, initial):
+    monkeypatch.setattr(simulate, "GROUP", 16)  # 70 rollouts: 5 groups
+    reports = [rollouts(TrackingController(chain, "affine", "inf"), 70, seed=9, initial=initial, workers=w)
+               for w in (1, 2, 3)]
+    for other in reports[1:]:
+        np.testing.assert_array_equal(reports[0].trajectories, other.trajectories)
+        for name in ("safe", "reached", "feasible", "fallbacks", "tolerance_hits"):
+            np.testing.assert_array_equal(getattr(reports[0], name), getattr(other, name))
+        assert reports[0].failures == other.failures and reports[0].modes == other.modes
+    s = reports[0].summary()
+    assert (s["unsafe"], s["missed_target"], s["infeasible"]) == (0, 0, 0)
+    assert np.isfinite(reports[0].trajectories).all()
+    assert reports[1].meta["workers"] == 2 and reports[0].meta["group"] == 16
+    other_seed = rollouts(TrackingController(chain, "affine", "inf"), 70, seed=10, initial=initial)
+    assert not np.array_equal(other_seed.trajectories, reports[0].trajectories)
+
+
+class Pushed(TrackingController):
+    """The tracking controller with its inputs at the last step pushed out of Xt."""
+
+    def solve_batch(self, X, k):
+        out = super().solve_batch(X, k)
+        if k == self.result.N - 1:
+            out.u[:, 1] += 2.0
+        return out
+
+
+def test_failures_are_the_same_over_workers(chain, monkeypatch):
+    monkeypatch.setattr(simulate, "GROUP", 8)
+    one, two = (rollouts(Pushed(chain, "affine", "inf"), 30, seed=2, workers=w) for w in (1, 2))
+    assert one.summary()["missed_target"] == 30
+    assert one.failures == two.failures and one.first_failure == two.first_failure
+    assert [f["rollout"] for f in one.failures] == list(range(30))
+
+
+def test_disturbances_have_their_modes_distribution():
+    w = np.array([0.5, 0.0, 2.0])
+    draws = np.random.default_rng(0).random((20000, 3))
+    uniform = disturbances(np.array(["uniform"] * 20000, dtype=object), w, draws)
+    assert np.all(np.abs(uniform) <= w) and np.all(uniform[:, 1] == 0)
+    np.testing.assert_allclose(uniform.mean(axis=0), 0.0, atol=0.03)
+    np.testing.assert_allclose(uniform.var(axis=0), w ** 2 / 3, rtol=0.05)
+    vertex = disturbances(np.array(["vertex"] * 20000, dtype=object), w, draws)
+    assert np.all(np.abs(vertex) == w)
+    np.testing.assert_allclose((vertex[:, [0, 2]] > 0).mean(axis=0), 0.5, atol=0.02)
+    modes = np.array(["zero", "uniform", "vertex"], dtype=object)
+    mixed = disturbances(modes, w, draws[:3])
+    assert np.all(mixed[0] == 0) and np.all(np.abs(mixed[2]) == w)
+
+
+def test_workers_must_be_positive(chain):
+    with pytest.raises(StudyFileError, match="workers"):
+        rollouts(TrackingController(chain, "affine", "inf"), 4, workers=0)
