@@ -6,9 +6,11 @@ small array operations whose NumPy call overhead (microseconds each) exceeded th
 arithmetic. The kernels below do that arithmetic in one compiled call each (Numba, cached on
 disk after the first run); ``setreps_backends.zonotope`` keeps the mathematics in its docstrings and
 calls these. Sizes are small (n <= ~10 rows), so plain loops are used where LAPACK would
-only add call overhead, the QR and LU factorizations included: Numba's bindings of
-``np.linalg.qr`` and ``np.linalg.solve`` alone took about 9 s to compile, which the first run
-on a machine pays before its first backward step.
+only add call overhead. The QR factorization is LAPACK's (``np.linalg.qr``: on the tall
+G^T of a zonotope with hundreds of generators its blocked code is several times faster than a
+loop); the small LU solves of ``eq11_basis_solution`` are loops, because Numba's binding of
+``np.linalg.solve`` alone took about 7 s to compile, which the first run on a machine pays
+before its first backward step.
 """
 
 from __future__ import annotations
@@ -26,58 +28,6 @@ _F = types.float64
 OK, NOT_COCENTRED, EMPTY = 0, 1, 2
 
 
-@njit((types.Array(types.float64, 2, "C"),), cache=True)
-def householder_qr(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The thin QR factorization A = Q R of a p x n matrix, p >= n (Householder reflections,
-    LAPACK's geqrf algorithm unblocked; A is overwritten): Q (p x n) with orthonormal columns,
-    R (n x n) upper triangular, with a zero diagonal entry where a column of A depends on the
-    ones before it. A loop instead of ``np.linalg.qr`` for the compile time of its binding."""
-    p, n = A.shape
-    V = np.zeros((p, n))  # the reflectors H_k = I - 2 v v^T / v^T v, v = V[k:, k]
-    for k in range(n):
-        norm = 0.0
-        for i in range(k, p):
-            norm += A[i, k] * A[i, k]
-        norm = np.sqrt(norm)
-        if norm == 0.0:
-            continue
-        alpha = -norm if A[k, k] >= 0.0 else norm
-        for i in range(k, p):
-            V[i, k] = A[i, k]
-        V[k, k] -= alpha
-        vv = 0.0
-        for i in range(k, p):
-            vv += V[i, k] * V[i, k]
-        for j in range(k, n):
-            s = 0.0
-            for i in range(k, p):
-                s += V[i, k] * A[i, j]
-            s *= 2.0 / vv
-            for i in range(k, p):
-                A[i, j] -= s * V[i, k]
-    R = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i, n):
-            R[i, j] = A[i, j]
-    Q = np.zeros((p, n))
-    for j in range(n):
-        Q[j, j] = 1.0
-    for k in range(n - 1, -1, -1):  # Q = H_0 ... H_{n-1} I[:, :n]
-        vv = 0.0
-        for i in range(k, p):
-            vv += V[i, k] * V[i, k]
-        if vv == 0.0:
-            continue
-        for j in range(n):
-            s = 0.0
-            for i in range(k, p):
-                s += V[i, k] * Q[i, j]
-            s *= 2.0 / vv
-            for i in range(k, p):
-                Q[i, j] -= s * V[i, k]
-    return Q, R
-
-
 @njit((_M, _F), cache=True)
 def pinv_qr(G: np.ndarray, rank_tol: float) -> tuple[np.ndarray, bool]:
     """(G^+, True) = (Q R^{-T}, True) from the Householder QR G^T = Q R, for full-row-rank G
@@ -86,7 +36,7 @@ def pinv_qr(G: np.ndarray, rank_tol: float) -> tuple[np.ndarray, bool]:
     n, p = G.shape
     if p < n or n == 0:
         return np.empty((0, 0)), False
-    q, r = householder_qr(G.T.copy())  # q (p, n), r (n, n)
+    q, r = np.linalg.qr(G.T)  # q (p, n), r (n, n)
     for j in range(n):
         if r[j, j] == 0.0:
             return np.empty((0, 0)), False
