@@ -236,7 +236,7 @@ def _worker(request: RunRequest, conn: Any, memory_cap_gb: float) -> None:
             try:
                 result = backward_recursion(problem, backend, backward_options(study, False))
             except EmptyBackwardSetError as exc:  # the steps done are measured; the chain is lost
-                wall, cpu, k = time.perf_counter() - w0, time.process_time() - c0, int(exc.step)
+                wall, cpu, k = time.perf_counter() - w0, time.process_time() - c0, exc.step
                 conn.send(("emptied", {"brs_seconds": wall, "brs_cpu_seconds": cpu, "setup_seconds": setup,
                                        "steps": request.N - k, "brs_seconds_per_step": wall / (request.N - k),
                                        "emptied_at": k, "peak_rss_mb": _peak_rss_mb(),

@@ -129,6 +129,8 @@ class EmptyBackwardSetError(ComputationError):
     set (for example Lemma 6's condition fails for every candidate). ``evaluated``: the
     candidates tried; ``diagnosis``: why, per coordinate (``setreps.diagnosis``)."""
 
+    step: int
+
     def __init__(self, message: str, step: int, evaluated: int = 1) -> None:
         super().__init__(message)
         self.step = step
