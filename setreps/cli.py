@@ -50,7 +50,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     run = run_study(args.study, args.backend, rollouts_count=args.rollouts, seed=args.seed, out=out,
                     on_error="record",
                     losses=args.losses or args.losses_every is not None or args.losses_yardstick is not None,
-                    losses_every=args.losses_every or 1, losses_yardstick=args.losses_yardstick)
+                    losses_every=args.losses_every or 1, losses_yardstick=args.losses_yardstick,
+                    workers=args.workers)
     s = run.summary
     keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
             "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
@@ -240,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default runs/STUDY_BACKEND)")
     r.add_argument("--rollouts", type=int, help="closed-loop rollouts (default: the study's)")
     r.add_argument("--seed", type=int, help="seed of the rollouts (default: the study's)")
+    r.add_argument("--workers", type=int, default=1,
+                   help="processes for the rollouts, in groups of 256 (default 1; the same seed gives the "
+                        "same rollouts with any number)")
     r.add_argument("--losses", action="store_true",
                    help="also the loss attribution per step and operator (docs/losses.md)")
     r.add_argument("--losses-every", type=int, metavar="K",

@@ -153,7 +153,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
               out: str | Path | None = None, progress: bool | None = None,
               on_error: str = "raise", figure: bool = True,
               backend_options: dict[str, Any] | None = None, losses: bool = False,
-              losses_every: int = 1, losses_yardstick: str | None = None) -> RunResult:
+              losses_every: int = 1, losses_yardstick: str | None = None, workers: int = 1) -> RunResult:
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
@@ -161,6 +161,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     ``RunResult.error``; ``"raise"`` re-raises it. Either way the outputs computed so far are
     written first: for a recursion that stopped at step k, steps.csv holds k+1..N and
     summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
+    ``workers`` processes run the rollouts (``setreps.simulate.rollouts``: the same rollouts
+    with any number).
     """
     if on_error not in ("raise", "record"):
         raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")
@@ -200,7 +202,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         ctl = study.controller
         controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
         report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),
-                          initial=sim["initial"])
+                          initial=sim["initial"], workers=workers)
         summary.update(report.summary())
     except (ComputationError, ContractError) as exc:
         error = exc
