@@ -14,7 +14,7 @@ from setreps.errors import InputError
 from .hull import certify
 from .tolerances import COCENTRED_TOL, THIN_REL, TINY_GENERATOR, ZERO_ROW
 from .value import HPolytope
-from .vertices import FAST, ROBUST, PolytopeComputationError, VRep, _shared_vertices
+from .vertices import FAST, ROBUST, PolytopeComputationError, VRep, shared_vertices
 
 
 def _fourier_motzkin(P: HPolytope, vr: VRep, g: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -25,8 +25,9 @@ def _fourier_motzkin(P: HPolytope, vr: VRep, g: np.ndarray, rows: np.ndarray) ->
     b = H @ g
     b[np.abs(b) <= ZERO_ROW * np.linalg.norm(g)] = 0.0  # rounding of 0: tighter rows (inner)
     incidence = vr.incidence[rows]
-    common = _shared_vertices(incidence)
-    i, j = np.nonzero((common >= max(P.dim - 1, 1)) & (b[:, None] > 0) & (b[None, :] < 0))
+    i, j, common = shared_vertices(incidence)
+    ridge = (common >= max(P.dim - 1, 1)) & (b[i] > 0) & (b[j] < 0)
+    i, j = i[ridge], j[ridge]
     wi, wj = -b[j], b[i]
     H_pair = wi[:, None] * H[i] + wj[:, None] * H[j]
     norms = np.linalg.norm(H_pair, axis=1)  # > 0: adjacent facets are never antiparallel

@@ -64,13 +64,15 @@ def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
     return np.flatnonzero(~drop)
 
 
-def _shared_vertices(incidence: np.ndarray) -> np.ndarray:
-    """[i, j]: the number of vertices rows i and j share (integers, exact).
+def shared_vertices(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, count): every ordered pair of distinct rows that share a vertex, with the
+    number of vertices they share (integers, exact); pairs sharing none are left out.
 
     Counted from the vertex lists: each vertex adds one to every pair of the rows it lies on
-    (a vertex lies on about n rows, so this is a few thousand increments). No BLAS product:
-    a multithreaded float product of the dense incidence is 15 times slower on a loaded
-    2-core machine than this count."""
+    (about n rows per vertex, so a few thousand increments), without the F x F table of all
+    pairs: a polytope with many rows (a Minkowski sum before its redundancy removal) would
+    need gigabytes for it, and its multithreaded float product is 15 times slower on a
+    loaded 2-core machine than this count."""
     F, nv = incidence.shape
     verts, rows = np.nonzero(incidence.T)  # the entries, grouped by vertex
     m = np.bincount(verts, minlength=nv)
@@ -78,7 +80,9 @@ def _shared_vertices(incidence: np.ndarray) -> np.ndarray:
     per = m[verts]  # rows on the vertex of each entry: its pairs
     a = np.repeat(np.arange(len(rows)), per)
     b = np.repeat(group, per) + np.arange(len(a)) - np.repeat(np.cumsum(per) - per, per)
-    return np.bincount(rows[a] * F + rows[b], minlength=F * F).reshape(F, F)
+    ra, rb = rows[a], rows[b]
+    key, count = np.unique((ra * F + rb)[ra != rb], return_counts=True)
+    return key // F, key % F, count
 
 
 def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -233,9 +237,10 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
     # loose incidence: keeping a redundant row or a spurious ridge is harmless, missing one not
     count = near.sum(axis=1)
     candidate = count >= n
-    common = _shared_vertices(near)
-    proper_subset = (common == count[:, None]) & (count[None, :] > count[:, None]) & candidate[None, :]
-    keep = candidate & ~proper_subset.any(axis=1)
+    i, j, common = shared_vertices(near)
+    inside = (common == count[i]) & (count[j] > count[i]) & candidate[j]  # row i's vertices: a proper subset of j's
+    keep = candidate.copy()
+    keep[i[inside]] = False
     V = c + Z * d
     V.setflags(write=False)
     return VRep(V, near, keep)
