@@ -17,7 +17,7 @@ the exact chain used to measure how much an inner backend gives away.
 from __future__ import annotations
 
 from itertools import product
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -106,14 +106,16 @@ def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
     return HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
 
 
-def _rough_vertices(Q: HPolytope) -> np.ndarray:
-    """Q's vertices as qhull's halfspace intersection gives them (neither checked nor
-    polished, possibly repeated); the full enumeration if qhull fails."""
-    c, d, A, b = scaled_rows(Q)
+def _rough_vertices(A: np.ndarray, b: np.ndarray, Q: Callable[[], HPolytope]) -> np.ndarray:
+    """The vertices of {z : A z <= b} (the scaled rows of the polytope ``Q()``) as qhull's
+    halfspace intersection gives them (neither checked nor polished, possibly repeated); the
+    full enumeration of Q() if qhull fails."""
     try:
-        return c + qhull_vertices(A, b) * d
+        return qhull_vertices(A, b)
     except PolytopeComputationError:
-        return Q.vertices
+        q = Q()
+        c, d, _, _ = scaled_rows(q)
+        return (q.vertices - c) / d
 
 
 def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
@@ -126,7 +128,8 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     contains c). The size of Algorithm 1 shrinks by the factor 1 / g at most.
 
     The choice of the next facet needs only Q0's vertices (qhull's raw intersections,
-    ``_rough_vertices``); g, on which the guarantee rests, is taken from the full, checked
+    ``_rough_vertices``, on Q0's scaled rows: the box rows and the chosen rows of P, each
+    scaled once); g, on which the guarantee rests, is taken from the full, checked
     enumeration of the final Q0."""
     n = P.dim
     if max_facets < 2 * n:
@@ -137,16 +140,28 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     rows = np.flatnonzero(P.vrep.keep)
     H, slack = P.H[rows], P.slack(c)[rows]
     mirror = cKDTree(H).query(-H)[1]
+    d = (hi - lo) / 2
+    box = HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, d)
+    _, d, A_box, b_box = scaled_rows(box)  # d: the scale every Q0 below uses
+    Hd = H * d
+    norms = np.linalg.norm(Hd, axis=1)
+    A_P, b_P = Hd / norms[:, None], slack / norms  # P's rows in Q0's scaled coordinates
     chosen: list[int] = []
+
+    def cut() -> HPolytope:
+        """Q0: the interval hull cut by the chosen rows of P."""
+        return HPolytope(np.vstack([np.eye(n), -np.eye(n), H[chosen]]),
+                         np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
+
     while True:
-        Q0 = HPolytope(np.vstack([np.eye(n), -np.eye(n), H[chosen]]),
-                       np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
-        gauges = ((_rough_vertices(Q0) - c) @ H.T) / slack
+        Z = _rough_vertices(np.vstack([A_box, A_P[chosen]]), np.r_[b_box, b_P[chosen]], cut)
+        gauges = ((Z * d) @ H.T) / slack
         j = np.unravel_index(np.argmax(gauges), gauges.shape)
         new = [r for r in dict.fromkeys([int(j[1]), int(mirror[j[1]])]) if r not in chosen]
         if gauges[j] <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:
             break
         chosen += new
+    Q0 = cut()
     g = float((((Q0.vertices - c) @ H.T) / slack).max())
     theta = 1.0 / max(g, 1.0)
     Q = Q0.with_offsets(Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)

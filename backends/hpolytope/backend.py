@@ -20,6 +20,11 @@ from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
 from .value import HPolytope
 
 
+#: A partial Minkowski sum (before its last segment) is capped when it has more than this
+#: many times the vertex or facet budget: above the two-segment sums of the Dubins car
+#: (about 2x the budget), below the 2^m-fold growth of a sum with m >= 3 input generators.
+PARTIAL_CAP = 4
+
 #: A cap: a positive integer, or None / 0 (no cap: exact).
 _CAP = Option(None, choices=(None,), number=int, low=0)
 
@@ -57,6 +62,8 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         self.max_facets = _cap(self.params["max_facets"])
         if self.max_vertices is None and self.max_facets is None:
             self.tags = {**type(self).tags, "reduce": Tag.EXACT}  # type: ignore[misc]
+        else:  # partial sums are capped too (minkowski_sum)
+            self.tags = {**type(self).tags, "minkowski_sum": Tag.INNER}  # type: ignore[misc]
         self.cap_log: list[dict[str, float]] = []
 
     # -- recursion operators -------------------------------------------------------------------
@@ -103,7 +110,19 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         return s.affine_map(M, t)
 
     def minkowski_sum(self, s: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
-        return minkowski_sum(s, center, generators)
+        """Exact without a cap; with one, every partial sum beyond PARTIAL_CAP times the budget
+        is capped before its next segment (inner, docs/operators.md#hpolytope-cap)."""
+        if self.max_vertices is None and self.max_facets is None:
+            return minkowski_sum(s, center, generators)
+        return minkowski_sum(s, center, generators, cap=self._cap_partial)
+
+    def _cap_partial(self, s: HPolytope) -> HPolytope:
+        """A partial Minkowski sum, capped (``reduce``) if it exceeds PARTIAL_CAP times a budget."""
+        vr = s.vrep
+        if ((self.max_vertices is None or len(vr.vertices) <= PARTIAL_CAP * self.max_vertices)
+                and (self.max_facets is None or vr.facets <= PARTIAL_CAP * self.max_facets)):
+            return s
+        return self.reduce(s)
 
     def intersect_box(self, s: HPolytope, box: Box, *, final: bool = False) -> HPolytope | None:
         return intersect_box(s, box)

@@ -4,6 +4,7 @@ elimination of one segment at a time, and the intersection with a box."""
 
 from __future__ import annotations
 
+from typing import Callable
 
 import numpy as np
 
@@ -58,16 +59,26 @@ def add_segment(P: HPolytope, g: np.ndarray) -> HPolytope:
     raise error
 
 
-def minkowski_sum(P: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
-    """P + <center, G> (exact): one segment per generator, then a translation. Exact up to the
+def minkowski_sum(P: HPolytope, center: np.ndarray, generators: np.ndarray,
+                  cap: Callable[[HPolytope], HPolytope] | None = None) -> HPolytope:
+    """P + <center, G>: one segment per generator, then a translation. Exact up to the
     certificate of each segment (``certify``): the result never leaves the exact sum and is
-    inside it by at most an inward homothety of scaled excess VERIFY_TOL."""
+    inside it by at most an inward homothety of scaled excess VERIFY_TOL.
+
+    ``cap``, if given, is applied to each partial sum before the next segment (an inner map,
+    e.g. the backend's complexity cap): each of the m segments can double the vertices, so
+    without it a sum with many generators (one per input) is enumerated at 2^m times the
+    size of P before any cap applies (docs/operators.md#hpolytope-cap). With a cap the sum
+    is inner: P + Q is monotone in P."""
     G = finite_array(generators, "zonotope generators", (P.dim, None))
     out = P
-    for g in G.T:
+    segments = [g for g in G.T]
+    for i, g in enumerate(segments):
         if np.max(np.abs(g) / out.scale_hint()) <= TINY_GENERATOR:
             continue  # a subset: dropping a negligible generator is inner
         out = add_segment(out, g)
+        if cap is not None and i < len(segments) - 1:
+            out = cap(out)
     return out.translate(finite_array(center, "zonotope centre", (P.dim,)))
 
 
