@@ -314,6 +314,14 @@ class DifferenceSDP:
         return _solve_symmetric(self.problem, self.C, self.solver)
 
 
+def _kron(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A (x) B for square A, B of one size, by broadcasting (``np.kron``'s generic
+    reshaping costs more than the products on these small matrices; the entries are the same
+    products A_ij B_kl)."""
+    n = A.shape[0]
+    return (A[:, None, :, None] * B[None, :, None, :]).reshape(n * n, n * n)
+
+
 def intersection_mvie(P: np.ndarray, X0: np.ndarray) -> np.ndarray | None:
     """The maximum-volume ellipsoid X^{1/2} B2 inside B2 and the slabs |p_i^T z| <= 1
     (P = (p_i^T), the problem of ``IntersectionSDP``) by a barrier method
@@ -352,7 +360,7 @@ def intersection_mvie(P: np.ndarray, X0: np.ndarray) -> np.ndarray | None:
             Xi, Yi = np.linalg.inv(X), np.linalg.inv(eye - X)
             slack = 1.0 - pp @ X.reshape(-1)
             grad = (-t * Xi + Yi).reshape(-1) + (pp / slack[:, None]).sum(axis=0)
-            H = t * np.kron(Xi, Xi) + np.kron(Yi, Yi) + (pp / slack[:, None] ** 2).T @ pp
+            H = t * _kron(Xi, Xi) + _kron(Yi, Yi) + (pp / slack[:, None] ** 2).T @ pp
             step = -np.linalg.solve(H, grad)
             decrement = -float(grad @ step)
             if decrement <= 2.0 * BARRIER_NEWTON_TOL:
