@@ -5,14 +5,20 @@ on a noisy shared machine: the backward recursion against the same recursion wit
 sent to ``scipy.optimize.linprog`` (``lp_engine("linprog")``), the controller against the
 same LP solved by ``linprog`` per call. Times are medians of the repeats (wall clock) with the
 CPU time beside them. ``peak_rss_mb`` is the benchmark process's peak resident memory after
-the workload (a high-water mark, so an upper bound for that workload).
+the workload (a high-water mark, so an upper bound for that workload), except in the rows of a
+whole ``setreps run`` (``bench_main_job``), which run in a child process of their own: there it
+is that process's peak, and the CPU time is the child's.
 """
 
 from __future__ import annotations
 
+import os
 import platform
 import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -26,6 +32,7 @@ from .controller import TrackingController
 from .lp import lp_engine
 from .recursion import backward_recursion
 from .run import backward_options, build_problem, make_backend
+from .simulate import rollouts
 from .studyfile import builtin_studies_dir, load_study
 from .tubes import compute_tubes
 
@@ -37,13 +44,16 @@ class Measurement:
     cpu_seconds: float
     baseline_seconds: float | None = None
     detail: str = ""
+    peak_rss_mb: float | None = None  # a child process's peak (None: this process's high-water mark)
 
     def row(self) -> dict[str, Any]:
         ratio = self.baseline_seconds / self.seconds if self.baseline_seconds else None
+        rss = self.peak_rss_mb
+        if rss is None:
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         return {"workload": self.workload, "seconds": self.seconds, "cpu_seconds": self.cpu_seconds,
                 "baseline_seconds": self.baseline_seconds, "speedup_vs_baseline": ratio,
-                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                "detail": self.detail}
+                "peak_rss_mb": rss, "detail": self.detail}
 
 
 def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
@@ -97,31 +107,44 @@ def _linprog_step(solver, y: np.ndarray, M: np.ndarray) -> None:
 SMALL_BATCH = 20
 #: Calls of the controller LP sent to ``linprog`` for the baseline (the first ones).
 BASELINE_CALLS = 200
+#: Rollouts of the README's main job (``setreps run dubins --rollouts 1000``) ...
+MAIN_JOB_ROLLOUTS = 1000
+#: ... and of the long closed-loop row (zonotope, in this process).
+MANY_ROLLOUTS = 10_000
 
 
 def _controller_calls(result, study, steps: int, per_step: int, seed: int):
-    """Per-call milliseconds (steps x per_step), solver build times, the compiled path's
-    outcomes, and the controller with the states and steps it was called at."""
+    """Milliseconds per state (steps x per_step) with each step's states solved as the rollouts
+    solve them, in one batch (``TrackingController.solve_batch``), the batch's time shared among
+    its states; the same one state at a time (``TrackingController.solve``); solver build times;
+    the compiled path's outcomes; and the controller with the states and steps it was called at."""
     ctl = study.controller
-    controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
+    make = lambda: TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])  # noqa: E731
+    controller, single = make(), make()
     rng = np.random.default_rng(seed)
     chosen = np.sort(rng.choice(result.N, size=min(steps, result.N), replace=False))
-    ks = np.repeat(chosen, per_step)
-    xs = [x for k in chosen for x in result.backend.sample(result.sets[k], rng, per_step)]
-    times: list[float] = []
+    states = [result.backend.sample(result.sets[k], rng, per_step) for k in chosen]
+    batched: list[float] = []
+    one: list[float] = []
     builds: list[float] = []
     compiled: Counter[str] = Counter()
-    for x, k in zip(xs, ks):
+    for k, X in zip(chosen.tolist(), states):
         t0 = time.perf_counter()
-        controller.step_solver(int(k))
-        if len(times) % per_step == 0:
-            builds.append(time.perf_counter() - t0)
+        controller.step_solver(k)
+        builds.append(time.perf_counter() - t0)
+        single.step_solver(k)
         t0 = time.perf_counter()
-        controller.solve(x, int(k))
-        times.append(time.perf_counter() - t0)
-        if len(times) % per_step == 0:  # the step's solver is still cached: read its counts
-            compiled.update(getattr(controller.step_solver(int(k)), "dense_counts", {}))
-    return np.array(times).reshape(-1, per_step) * 1e3, builds, compiled, controller, xs, ks
+        controller.solve_batch(X, k)
+        batched.append((time.perf_counter() - t0) / len(X))
+        compiled.update(getattr(controller.step_solver(k), "dense_counts", {}))
+        for x in X:
+            t0 = time.perf_counter()
+            single.solve(x, k)
+            one.append(time.perf_counter() - t0)
+    xs = [x for X in states for x in X]
+    ks = np.repeat(chosen, per_step)
+    return (np.array(batched) * 1e3, np.array(one).reshape(-1, per_step) * 1e3, builds, compiled,
+            controller, xs, ks)
 
 
 def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int | None = SMALL_BATCH) -> Measurement:
@@ -129,13 +152,15 @@ def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int 
 
     The study's rollouts go in lockstep and share each step-k solver (what does not depend on
     x: the LP of eq. (15) or its relaxation, built once per k, re-solved from the basis of the
-    nearest state solved before at that step). So ``steps`` random steps k are taken, and at
-    each as many states sampled from Lambda_k as the study has rollouts; the solver is built
-    before the calls are timed (its build time, and the first, cold-basis call of each step
-    apart from the others, are in the detail). The same with ``small_batch`` states per step
-    goes in the detail too."""
+    nearest state solved before at that step), and each step's states are solved in one batch.
+    So ``steps`` random steps k are taken, and at each as many states sampled from Lambda_k as
+    the study has rollouts, solved in one batch with the solver built (the time per state is
+    the batch's, divided by its states: the median over the steps is the row's figure). The
+    detail gives the same states solved one call at a time (the first, cold-basis call of
+    each step apart from the others), the solver's build time and, with ``small_batch``
+    states per step, the batched figure again."""
     per_step = int(study.simulation["rollouts"])
-    calls, builds, compiled, controller, xs, ks = _controller_calls(result, study, steps, per_step, seed)
+    batched, calls, builds, compiled, controller, xs, ks = _controller_calls(result, study, steps, per_step, seed)
     base = []
     if hasattr(controller.step_solver(int(ks[0])), "lp_data"):
         for x, k in list(zip(xs, ks))[:BASELINE_CALLS]:
@@ -144,20 +169,65 @@ def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int 
             t0 = time.perf_counter()
             _linprog_step(solver, y, M)
             base.append(time.perf_counter() - t0)
-    ms = float(np.median(calls))
+    ms = float(np.median(batched))
     smaller = ""
     if small_batch:
         few = _controller_calls(result, study, steps, small_batch, seed)[0]
-        smaller = f"; with {small_batch} states per step: median {np.median(few):.3g} ms"
+        smaller = f"; with {small_batch} states per step: median {np.median(few):.3g} ms per state"
     ctl = study.controller
     return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
                        float(np.median(base)) * 1e3 if base else None,
                        f"{len(calls)} steps x {per_step} states (the study's rollouts), relaxation "
-                       f"{ctl['relaxation']}, objective {ctl['objective']}; median of the first call per step "
-                       f"(cold basis) {np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms, "
-                       f"mean of all {calls.mean():.3g} ms{smaller}; step solver built in "
-                       f"{np.median(builds) * 1e3:.3g} ms; LPs answered by the compiled dual simplex (the first "
-                       f"of each step from a slack basis): {compiled['optimal']} of {sum(compiled.values())}")
+                       f"{ctl['relaxation']}, objective {ctl['objective']}, each step's states in one batch; "
+                       f"one call per state: median {np.median(calls):.3g} ms (of the first call per step, "
+                       f"cold basis, {np.median(calls[:, 0]):.3g} ms, of the others {np.median(calls[:, 1:]):.3g} ms)"
+                       f"{smaller}; step solver built in {np.median(builds) * 1e3:.3g} ms; LPs answered by the "
+                       f"compiled dual simplex in the batches (the first of each step from a slack basis): "
+                       f"{compiled['optimal']} of {sum(compiled.values())}")
+
+
+def bench_rollouts(result, study, count: int, workers: int = 1, seed: int = 0) -> Measurement:
+    """``count`` closed-loop rollouts of the study on a computed chain (``setreps.simulate``),
+    timed in this process (with ``workers`` > 1 the CPU time includes the workers')."""
+    ctl, sim = study.controller, study.simulation
+    controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w, c = time.perf_counter(), time.process_time()
+    report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]), initial=sim["initial"],
+                      workers=workers)
+    wall, cpu = time.perf_counter() - w, time.process_time() - c
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu += (after.ru_utime + after.ru_stime) - (children.ru_utime + children.ru_stime)
+    s = report.summary()
+    return Measurement(f"{count} {study.name} rollouts, {result.backend.name}", wall, cpu, None,
+                       f"workers {workers}, groups of {report.meta['group']}; unsafe {s['unsafe']}, missed "
+                       f"{s['missed_target']}, infeasible {s['infeasible']}, fallbacks {s['fallbacks']}; "
+                       f"controller median {s['controller_ms_median']:.3g} ms per state")
+
+
+def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: int = 1) -> Measurement:
+    """A whole ``setreps run STUDY --backend zonotope`` (recursion, rollouts, outputs, figure),
+    in a child process: its wall time, CPU time and peak resident memory (the kernels are
+    compiled already: the rows before this one used them)."""
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "setreps.cli", "run", study_name, "--backend", "zonotope", "--out", out,
+               "--workers", str(workers)]
+        if rollouts_count is not None:
+            cmd += ["--rollouts", str(rollouts_count)]
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        w = time.perf_counter()
+        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+        stdout = child.stdout.read() if child.stdout else ""
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - w
+        child.returncode = os.waitstatus_to_exitcode(status)
+    verdict = ", ".join(line.strip() for line in stdout.splitlines()
+                        if line.strip().split(":")[0] in ("unsafe", "missed_target", "infeasible"))
+    label = f"setreps run {study_name}" + (f" --rollouts {rollouts_count}" if rollouts_count else "")
+    return Measurement(label + (f" --workers {workers}" if workers > 1 else ""), wall,
+                       usage.ru_utime + usage.ru_stime, None,
+                       f"exit code {child.returncode}; {verdict}; a child process (its peak RSS)",
+                       peak_rss_mb=usage.ru_maxrss / 1024.0)
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:
@@ -186,8 +256,10 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
     rows: list[Measurement] = []
     m, dub = bench_brs("dubins", "zonotope", repeats, baseline=True)
     rows += [m, bench_controller(dub, load_study("dubins"), steps, small_batch=None if quick else SMALL_BATCH),
-             bench_tubes("dubins", repeats), bench_planner("dubins", repeats)]
+             bench_tubes("dubins", repeats), bench_planner("dubins", repeats),
+             bench_main_job("dubins", MAIN_JOB_ROLLOUTS)]
     if not quick:
+        rows.append(bench_rollouts(dub, load_study("dubins"), MANY_ROLLOUTS))
         for label, opts in (("dubins CZ BRS, no reduction", {"max_generators": "none", "max_constraints": "none"}),
                             ("dubins CZ BRS, inner reduction", {"max_generators": 200, "max_constraints": 60})):
             m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
@@ -198,7 +270,7 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
             rows += [m, bench_controller(res, load_study("dubins"), steps)]
         m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
         rows += [m, bench_controller(quad, load_study("quadrotor"), steps), bench_tubes("quadrotor", repeats),
-                 bench_planner("quadrotor", repeats)]
+                 bench_planner("quadrotor", repeats), bench_main_job("quadrotor")]
         long = builtin_studies_dir() / "bench" / "quadrotor12_n1000.toml"  # n = 12, N = 1000
         m, q12 = bench_brs(str(long), "zonotope", 1, baseline=False, label="quadrotor12 N=1000 zonotope BRS")
         rows += [m, bench_controller(q12, load_study(long), steps)]

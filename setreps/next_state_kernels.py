@@ -9,7 +9,8 @@ The arguments are grouped as tuples (one compiled signature for every caller):
 - ``memory`` = (keys, statuses, inverses, ages, blocks, slack): the stored optimal bases
   (``NextStateLP``): per row i the scaled state ``keys[i]``, the basis ``statuses[i]``, its
   B^{-1} ``inverses[i]`` (``ages[i]`` product-form updates old; < 0: none) and the block
-  A[:n, :m] it belongs to ``blocks[i]``; ``slack`` is the slack basis (empty: none). The
+  A[:n, :m] (A[:n, :m+1] in perspective form) it belongs to ``blocks[i]``; ``slack`` is the
+  slack basis (empty: none). The
   first ``count`` rows are in use, and ``slot`` is the row the next one goes to.
 """
 
@@ -18,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .lp.dense_simplex import NO_START, OPTIMAL, dual_simplex_kernel
+from .lp.dense_simplex import BAD_BASIS, NO_START, NOT_DUAL_FEASIBLE, OPTIMAL, SINGULAR, dual_simplex_kernel
 
 
 @njit(cache=True)
@@ -55,21 +56,47 @@ def write_next_state(lp, rows) -> np.ndarray:
 
 
 @njit(cache=True)
-def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol):
+def write_perspective(lp, rows) -> np.ndarray:
+    """Write x+ = y + M u into the first n rows of a controller LP in perspective form (the
+    "interior" objective, ``setreps.tracking_lp``: variables v = sigma u and sigma = 1/s first):
+    A[:n, :m] = -diag(scale)^{-1} M, A[:n, m] = -key, both row bounds 0; the scaled state
+    key = diag(scale)^{-1} (y - center) is returned."""
+    _, A, rl, ru, _, _ = lp
+    M, y, center, scale = rows
+    n, m = M.shape
+    key = np.empty(n)
+    for i in range(n):
+        key[i] = (y[i] - center[i]) / scale[i]
+        rl[i] = 0.0
+        ru[i] = 0.0
+        for j in range(m):
+            A[i, j] = -M[i, j] / scale[i]
+        A[i, m] = -key[i]
+    return key
+
+
+@njit(cache=True)
+def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol, perspective=False):
     """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
     (``setreps.next_state_lp``). The next state is written into the first n rows
-    (``write_next_state``, which gives the scaled state ``key``); the LP is solved by
-    ``dual_simplex_kernel`` from the stored basis whose key is nearest (index ``start``; -1:
-    the slack basis, when nothing is stored) with its stored inverse; an optimal basis is
-    stored in row ``slot`` (key, status, B^{-1}, its age, and the block A[:n, :m] it belongs
+    (``write_next_state``, or ``write_perspective`` for a model in perspective form, whose
+    written block has one column more; either gives the scaled state ``key``); the LP is
+    solved by ``dual_simplex_kernel`` from the stored basis whose key is nearest (index
+    ``start``; -1: the slack basis, when nothing is stored) with its stored inverse; an optimal
+    basis is stored in row ``slot`` (key, status, B^{-1}, its age, and the block it belongs
     to). Of the ``volatile`` columns of the model, those of the block whose entries equal the
     stored block's are not replaced in the stored inverse (only this call writes them); the
-    others are. NO_START if nothing is stored and there is no slack basis."""
+    others are. A stored basis that is no start for this state (not dual feasible, singular)
+    is replaced by the slack basis, and ``start`` is then -1. NO_START if nothing is stored
+    and there is no slack basis."""
     keys, statuses, inverses, ages, blocks, slack = memory
-    M = rows[0]
     A = lp[1]
-    n, m = M.shape
-    key = write_next_state(lp, rows)
+    n, width = rows[0].shape
+    if perspective:
+        key = write_perspective(lp, rows)
+        width += 1
+    else:
+        key = write_next_state(lp, rows)
     nr = A.shape[0]
     changed = volatile
     if count > 0:
@@ -80,7 +107,7 @@ def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol):
         changed = np.empty(volatile.size, np.int64)
         size = 0
         for j in volatile:
-            same = j < m  # a column of the block: compare it with the stored one
+            same = j < width  # a column of the block: compare it with the stored one
             if same:
                 for i in range(n):
                     if A[i, j] != blocks[start, i, j]:
@@ -95,18 +122,22 @@ def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol):
     else:
         return NO_START, np.zeros(A.shape[1]), np.nan, -1, key
     code, v, st, _, _, Binv, age = dual_simplex_kernel(lp, (status, inverse, age, changed), max_iter, tol)
+    if start >= 0 and slack.size > 0 and (code == NOT_DUAL_FEASIBLE or code == SINGULAR or code == BAD_BASIS):
+        # the stored basis is no start for this state: the slack basis is (dual feasible by construction)
+        start = -1
+        code, v, st, _, _, Binv, age = dual_simplex_kernel(lp, (slack, -np.eye(nr), 0, volatile), max_iter, tol)
     if code != OPTIMAL:
         return code, v, np.nan, start, key
     keys[slot] = key
     statuses[slot] = st
     inverses[slot] = Binv
     ages[slot] = age
-    blocks[slot] = A[:n, :m]
+    blocks[slot] = A[:n, :width]
     return code, v, lp[0] @ v, start, key
 
 
 @njit(cache=True)
-def solve_next_states(lp, volatile, batch, frame, memory, count, slot, max_iter, tol, out):
+def solve_next_states(lp, volatile, batch, frame, memory, count, slot, max_iter, tol, out, perspective=False):
     """(done, count, slot): ``solve_next_state`` for the states of one step in turn, in one
     compiled call (the rollouts in lockstep, ``TrackingController.solve_batch``). ``batch`` =
     (Ms, ys): state i's next state ys[i] + Ms[i] u; ``frame`` = (center, scale); ``out`` =
@@ -114,14 +145,15 @@ def solve_next_states(lp, volatile, batch, frame, memory, count, slot, max_iter,
     whose LP the compiled path does not answer (``done`` is its index; nothing of it is
     stored), so that the caller can hand that one state to HiGHS and go on from the next: the
     stored bases, and so every answer, are those of solving the states one at a time.
-    ``count`` and ``slot`` are the memory's after the ``done`` states."""
+    ``count`` and ``slot`` are the memory's after the ``done`` states; ``perspective`` as in
+    ``solve_next_state``."""
     Ms, ys = batch
     center, scale = frame
     V, objectives = out
     capacity = memory[3].size
     for i in range(Ms.shape[0]):
         code, v, objective, _, _ = solve_next_state(lp, volatile, (Ms[i], ys[i], center, scale), memory,
-                                                    count, slot, max_iter, tol)
+                                                    count, slot, max_iter, tol, perspective)
         if code != OPTIMAL:
             return i, count, slot
         V[i] = v

@@ -27,7 +27,7 @@ from .controller_rows import TargetFrame
 from .lp.dense_simplex import CODES, OPTIMAL
 from .lp.highs import LPResult
 from .lp.model import DENSE_MAX_ITER, MODEL_TOL, HighsModel
-from .next_state_kernels import nearest_row, solve_next_state, solve_next_states, write_next_state
+from .next_state_kernels import nearest_row, solve_next_state, solve_next_states, write_next_state, write_perspective
 
 #: Optimal bases kept per LP (the most recent ones) ...
 BASIS_MEMORY = 256
@@ -76,11 +76,15 @@ class NextStateLP:
     """The controller LP ``model`` (see module docstring) with n dynamics rows, m input
     columns, written in the target's coordinates ``frame``, and the optimal bases of the
     states solved so far (at most BASIS_MEMORY, and MEMORY_BYTES of inverses; the oldest is
-    replaced)."""
+    replaced). With ``perspective`` the model is in perspective form (``setreps.tracking_lp``:
+    the rows z' - M v - key sigma = 0, the m+1 columns (v, sigma) first) and is solved on the
+    compiled path only (``solve_compiled``, ``solve_run``)."""
 
-    def __init__(self, model: HighsModel, n: int, m: int, frame: TargetFrame) -> None:
+    def __init__(self, model: HighsModel, n: int, m: int, frame: TargetFrame, perspective: bool = False) -> None:
         self.model, self.n, self.m = model, int(n), int(m)
         self.frame = frame
+        self.perspective = bool(perspective)
+        self.width = self.m + self.perspective  # the columns the dynamics rows write
         rows, total = model.A.shape[0], model.ncols + model.A.shape[0]
         if model.dense:
             capacity = max(1, min(BASIS_MEMORY, MEMORY_BYTES // (8 * rows * rows + total)))
@@ -88,7 +92,7 @@ class NextStateLP:
             self._status = np.empty((capacity, total), np.int8)
             self._inverse = np.empty((capacity, rows, rows))
             self._age = np.empty(capacity, np.int64)  # -1: a status from HiGHS, no inverse
-            self._block = np.empty((capacity, self.n, self.m))  # A[:n, :m] of each stored basis
+            self._block = np.empty((capacity, self.n, self.width))  # A[:n, :width] of each stored basis
             slack = model.slack_basis()
             self._slack = np.zeros(0, np.int8) if slack is None else slack.status
             self._count = self._slot = 0
@@ -107,8 +111,9 @@ class NextStateLP:
 
     def load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         """Write the dynamics rows for (y, M) (HiGHS gets them at its next use); the scaled state."""
-        key = write_next_state(self.model.dense_lp(), self._rows(y, M))
-        self.model.written(self.n, self.m, None)
+        write = write_perspective if self.perspective else write_next_state
+        key = write(self.model.dense_lp(), self._rows(y, M))
+        self.model.written(self.n, self.width, None)
         return key
 
     def _highs(self, start: object) -> LPResult:
@@ -118,7 +123,8 @@ class NextStateLP:
     def solve(self, y: np.ndarray, M: np.ndarray) -> LPResult:
         """The LP for next state y + M u, from the basis of the nearest state solved before;
         its optimal basis is kept. Compiled answers are certified on the model's rows and
-        bounds (``LPResult.certified``); HiGHS's are not."""
+        bounds (``LPResult.certified``); HiGHS's are not. A model in perspective form is not
+        handed to HiGHS: if the compiled path does not answer, the status is "not solved"."""
         model = self.model
         if not model.dense:
             rhs = self.load(y, M)
@@ -128,13 +134,16 @@ class NextStateLP:
             return res
         lp = model.dense_lp()
         code, v, objective, start, key = solve_next_state(lp, model.volatile, self._rows(y, M), self._memory,
-                                                          self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL)
+                                                          self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL,
+                                                          self.perspective)
         model.dense_counts[CODES[code]] += 1
         if code == OPTIMAL:
-            model.written(self.n, self.m, self._status[self._slot])
+            model.written(self.n, self.width, self._status[self._slot])
             self._advance()
             return LPResult("optimal", v, objective, certified=True)
-        model.written(self.n, self.m, None)
+        model.written(self.n, self.width, None)
+        if self.perspective:  # the compiled path only: the caller solves the LP's other form
+            return LPResult("not solved")
         if start >= 0:
             first = self._status[start]
         else:  # the slack basis, or none (then HiGHS starts cold)
@@ -144,7 +153,7 @@ class NextStateLP:
         res = self._highs(first)
         if res.optimal:
             self._keys[self._slot], self._status[self._slot], self._age[self._slot] = key, res.basis, -1
-            self._block[self._slot] = lp[1][:self.n, :self.m]
+            self._block[self._slot] = lp[1][:self.n, :self.width]
             self._advance()
         return res
 
@@ -157,12 +166,13 @@ class NextStateLP:
         model = self.model
         if not model.dense or not len(ys):
             return 0
+        model.written(self.n, self.width, None)  # the block's columns are volatile from the first state on
         done, self._count, slot = solve_next_states(
             model.dense_lp(), model.volatile, (_plain(Ms), _plain(ys)), (self.frame.c, self.frame.d),
-            self._memory, self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL, (V, objectives))
+            self._memory, self._count, self._slot, DENSE_MAX_ITER, MODEL_TOL, (V, objectives), self.perspective)
         if done:
             model.dense_counts[CODES[OPTIMAL]] += done
-            model.written(self.n, self.m, self._status[(slot - 1) % self._age.size])
+            model.written(self.n, self.width, self._status[(slot - 1) % self._age.size])
         self._slot = slot
         return done
 

@@ -13,7 +13,20 @@ max-norm (``setreps.controller_rows``: thin sets stay well scaled). The variable
     (``controller_rows.inf_norm_rows``).
 
 Objectives: "inf" min ||u||_inf (the paper's), "tracking" min ||u - u~_k||_inf, "interior"
-min s (the gauge: keeps x+ away from the target's boundary). Per call only the n*m entries of
+min s (the gauge: keeps x+ away from the target's boundary).
+
+The "interior" LP keeps every P row (a zonotope target of q generators: 2q rows), too many for
+the compiled dual simplex. It is first solved in perspective form (``_Perspective``): with
+sigma = 1/s and v = sigma u, z' = sigma z, lam' = sigma lam it reads
+
+    z' - diag(d)^{-1} M v - key sigma = 0,   Ex diag(d) z' + El lam' - e sigma = 0,
+    Px diag(d) z' + Pl lam' - p0 sigma <= p1,   lb sigma <= v <= ub sigma,   1 <= sigma <= SIGMA_MAX,
+
+max sigma, where the rows of a single factor with p0 = 0 (a zonotope's |lam_j| <= s) become the
+bounds |lam'_j| <= 1: n + ne + 2m rows (16 for the quadrotor's zonotopes instead of 252). Its
+answer gives u = v / sigma and s = 1 / sigma, with every original row met to MODEL_TOL / sigma;
+so it minimises max(s, 1 / SIGMA_MAX). Where the compiled path does not answer it, the LP is
+solved in its original form. Per call only the n*m entries of
 M and the n right-hand sides change, and the LP is re-solved from the basis of the nearest
 state solved before (``setreps.next_state_lp.NextStateLP``): in one compiled call when that
 basis is dual feasible, else by HiGHS.
@@ -30,11 +43,14 @@ from .boxes import Box
 from .controller_rows import TargetFrame, inf_norm_rows, reference_input
 from .errors import SolverError
 from .lp.highs import FEASIBILITY_TOL, LPResult
-from .lp.model import HighsModel
+from .lp.model import DENSE_MAX_ROWS, HighsModel
 from .next_state_lp import NextStateLP
 from .options import one_of
 
 OBJECTIVES = ("inf", "tracking", "interior")
+#: sigma = 1/s of the perspective form is at most SIGMA_MAX: the "interior" objective does not
+#: tell apart next states of gauge below 1/SIGMA_MAX (the LP's entries grow with sigma).
+SIGMA_MAX = 1e4
 
 
 class _Model:
@@ -93,6 +109,63 @@ class _Model:
         self.lp = NextStateLP(self.model, n, m, o.frame)  # the dynamics rows, warm starts of ``solve``
 
 
+class _Perspective:
+    """The "interior" LP in perspective form (module docstring), for the compiled path only:
+    the columns (v, sigma, z', lam'); None from ``build`` if it does not fit that path."""
+
+    def __init__(self, model: HighsModel, lp: NextStateLP) -> None:
+        self.model, self.lp = model, lp
+
+    @classmethod
+    def build(cls, o: "LinearStepSolver") -> "_Perspective | None":
+        n, m, q = o.n, o.m, o.q
+        nv = m + 1 + n + q
+        sigma, iz, il = m, m + 1 + np.arange(n), m + 1 + n + np.arange(q)
+        zl = np.r_[iz, il]
+        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        lb[sigma], ub[sigma] = 1.0, SIGMA_MAX
+        pr, p0, p1 = o.pr, o.p0, o.p1
+        lam = pr[:, n:]
+        single = ((np.abs(pr[:, :n]).max(axis=1, initial=0.0) == 0) & ((lam != 0).sum(axis=1) == 1)
+                  & (p0 == 0))
+        for i in np.flatnonzero(single):  # a lam'_j <= p1: a bound of lam'_j
+            j = int(np.flatnonzero(lam[i])[0])
+            a, bound = lam[i, j], p1[i] / lam[i, j]
+            if a > 0:
+                ub[il[j]] = min(ub[il[j]], bound)
+            else:
+                lb[il[j]] = max(lb[il[j]], bound)
+        keep = ~single
+        box = o.input_box
+        ne, npr = o.e.size, int(keep.sum())
+        rows = n + ne + npr + 2 * m
+        if rows > min(DENSE_MAX_ROWS, nv) or not (np.isfinite(box.lo).all() and np.isfinite(box.hi).all()):
+            return None
+        A = np.zeros((rows, nv))
+        lo, hi = np.zeros(rows), np.zeros(rows)
+        A[:n, iz] = np.eye(n)  # z' - diag(d)^-1 M v - key sigma = 0; M and key at the first solve
+        r = n
+        A[r:r + ne, zl], A[r:r + ne, sigma] = o.eq, -o.e
+        r += ne
+        A[r:r + npr, zl], A[r:r + npr, sigma] = pr[keep], -p0[keep]
+        lo[r:r + npr], hi[r:r + npr] = -np.inf, p1[keep]
+        r += npr
+        for i in range(m):  # lb_i sigma <= v_i <= ub_i sigma
+            A[r, i], A[r, sigma], lo[r], hi[r] = 1.0, -box.hi[i], -np.inf, 0.0
+            A[r + 1, i], A[r + 1, sigma], lo[r + 1], hi[r + 1] = 1.0, -box.lo[i], 0.0, np.inf
+            r += 2
+        cost = np.zeros(nv)
+        cost[sigma] = -1.0
+        model = HighsModel(cost, A, lo, hi, lb, ub, where="controller LP (perspective form)")
+        if not model.dense:
+            return None
+        return cls(model, NextStateLP(model, n, m, o.frame, perspective=True))
+
+    def solution(self, v: np.ndarray, m: int) -> StepSolution:
+        """The input u = v / sigma and the gauge s = 1 / sigma of a solution of this form."""
+        return StepSolution(v[:m] / v[m], 1.0 / float(v[m]))
+
+
 class LinearStepSolver:
     """``StepSolver`` for a polyhedral target (see module docstring). ``center`` and ``scale``
     (the target's centre and interval-hull radius) set the LP's coordinates; without them
@@ -124,6 +197,7 @@ class LinearStepSolver:
         self.cost[self.is_ if objective == "interior" else self.it] = 1.0
         self._models: dict[bool, _Model] = {}
         self._get(False)  # the model every solve uses is built with the solver (once per k)
+        self._perspective = _Perspective.build(self) if objective == "interior" else None
 
     def _get(self, gauge: bool) -> _Model:
         gauge = gauge or self.objective == "interior"
@@ -139,7 +213,10 @@ class LinearStepSolver:
     @property
     def dense_counts(self) -> Counter[str]:
         """Outcomes of the compiled dual simplex over this solver's LPs (``HighsModel.solve_warm``)."""
-        return sum((m.model.dense_counts for m in self._models.values()), Counter())
+        models = [m.model for m in self._models.values()]
+        if self._perspective is not None:
+            models.append(self._perspective.model)
+        return sum((m.dense_counts for m in models), Counter())
 
     def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
         u, s = v[self.iu], v[self.is_]
@@ -202,7 +279,13 @@ class LinearStepSolver:
     def solve(self, y: np.ndarray, M: np.ndarray) -> StepSolution | None:
         """The minimiser, or None if infeasible. Thin targets make the next state very
         sensitive to u; if HiGHS's point misses its constraints by more than FEASIBILITY_TOL, its
-        optimal vertex is recomputed in double precision and checked again."""
+        optimal vertex is recomputed in double precision and checked again. The "interior"
+        LP is tried in perspective form first (module docstring)."""
+        if self._perspective is not None:
+            res = self._perspective.lp.solve(y, M)
+            if res.optimal:
+                assert res.x is not None  # an optimal LP has a solution
+                return self._perspective.solution(res.x, self.m)
         mdl = self._get(False)
         v = self._result(mdl, mdl.lp.solve(y, M), "controller LP")
         if v is None:
@@ -215,11 +298,17 @@ class LinearStepSolver:
         gauge (NaN unless the objective is "interior"). Returns how many states were answered
         before the first that needs ``solve`` itself (HiGHS, or an infeasible LP); the answers
         and the stored bases are those of ``solve`` called state by state."""
-        mdl = self._get(False)
         R = len(ys)
-        V = np.empty((R, self.cost.size))
         objectives = np.empty(R)
-        done = mdl.lp.solve_run(ys, Ms, V, objectives)
+        if self._perspective is not None:
+            V = np.empty((R, self._perspective.model.ncols))
+            done = self._perspective.lp.solve_run(ys, Ms, V, objectives)
+            sigma = V[:done, self.m]
+            U[:done] = V[:done, :self.m] / sigma[:, None]
+            gauges[:done] = 1.0 / sigma
+            return done
+        V = np.empty((R, self.cost.size))
+        done = self._get(False).lp.solve_run(ys, Ms, V, objectives)
         U[:done] = V[:done, self.iu]
         gauges[:done] = V[:done, self.is_] if self.objective == "interior" else np.nan
         return done
@@ -229,6 +318,8 @@ class LinearStepSolver:
         get the answers they would get from a new solver."""
         for mdl in self._models.values():
             mdl.lp.forget()
+        if self._perspective is not None:
+            self._perspective.lp.forget()
 
     def gauge(self, y: np.ndarray, M: np.ndarray) -> float:
         """min s with s unbounded above: > 1 means no input reaches the target."""

@@ -106,3 +106,22 @@ def test_disturbances_have_their_modes_distribution():
 def test_workers_must_be_positive(chain):
     with pytest.raises(StudyFileError, match="workers"):
         rollouts(TrackingController(chain, "affine", "inf"), 4, workers=0)
+
+
+def test_interior_in_perspective_form_is_the_minimal_gauge(chain):
+    from setreps.tracking_lp import SIGMA_MAX
+
+    ctl = TrackingController(chain, "affine", "interior")
+    rng = np.random.default_rng(6)
+    for k in (1, chain.N // 2):
+        solver = ctl.step_solver(k)
+        assert solver._perspective is not None  # a zonotope target: the compiled path's form
+        X = chain.backend.sample(chain.sets[k], rng, 30)
+        out = ctl.solve_batch(X, k)
+        ys, Ms = ctl._dynamics_batch(X, k, False)
+        for i in range(len(X)):
+            minimal = solver.gauge(ys[i], Ms[i])  # the original form, s free above
+            assert out.gauge[i] == pytest.approx(max(minimal, 1 / SIGMA_MAX), abs=1e-8)
+            nxt = ys[i] + Ms[i] @ out.u[i]
+            assert chain.backend.contains(chain.sets[k + 1], nxt, tol=1e-7)
+        assert solver.dense_counts["optimal"] >= len(X)
