@@ -13,7 +13,7 @@ from setreps.boxes import Box
 from setreps.errors import InputError
 
 from .hull import certify
-from .tolerances import COCENTRED_TOL, THIN_REL, TINY_GENERATOR, ZERO_ROW
+from .tolerances import CENTRE_DRIFT, COCENTRED_TOL, THIN_REL, TINY_GENERATOR, ZERO_ROW
 from .value import HPolytope
 from .vertices import FAST, ROBUST, PolytopeComputationError, VRep, shared_vertices
 
@@ -97,6 +97,14 @@ def intersect_box(P: HPolytope, box: Box) -> HPolytope | None:
         if slack.min() <= THIN_REL * max(float(slack.max()), 0.0) or br.min() <= 0:
             return None
         return HPolytope(H, h, P.c, d)
+    if P.c is not None and br.min() > 0 and np.all(np.abs(P.c - bc) <= CENTRE_DRIFT * br):
+        # centres apart by the rounding drift of x~_k under A_k^{-1}: the box centre x~_k is
+        # kept as c if it is interior (the operators need an interior point; the symmetry
+        # about it is only a heuristic of the cap), which also ends the drift
+        slack = h - H @ bc
+        if slack.min() <= THIN_REL * float(slack.max()):
+            return None
+        return HPolytope(H, h, bc, d)
     try:
         out = HPolytope(H, h, None, np.maximum(d, THIN_REL * max(float(d.max()), 1e-300)))
         out.center()

@@ -50,6 +50,9 @@ VERTEX_MERGE = 1e-10
 TINY_GENERATOR = 1e-12
 #: Co-centredness of a box and a set, relative to the size of their coordinates.
 COCENTRED_TOL = 1e-9
+#: A set's centre and a box's centre this close (relative to the box radius) but not
+#: co-centred are apart by rounding (x~_k drifts under A_k^{-1}): the box centre is kept.
+CENTRE_DRIFT = 1e-6
 #: ``volume`` runs qhull on the vertices only up to this dimension and vertex count.
 MAX_VOLUME_DIM = 6
 MAX_VOLUME_VERTICES = 20_000

@@ -21,8 +21,9 @@ class HPolytope:
     """P(H, h) = {x : H x <= h} (rows stored with unit Euclidean norm).
 
     ``c``: the centre, a point of the interior about which P is centrally symmetric (every set
-    of the recursion is symmetric about x~_k, docs/operators.md#symmetry); None if unknown (a
-    Chebyshev centre is then used where an interior point is needed). ``scale``: an optional
+    of the recursion is symmetric about x~_k, docs/operators.md#symmetry, up to the rounding
+    drift of x~_k that ``intersect_box`` absorbs); None if unknown (a Chebyshev centre is then
+    used where an interior point is needed). The operators need only that c is interior. ``scale``: an optional
     estimate of the hull radius, used only to condition the vertex enumeration.
     """
 
