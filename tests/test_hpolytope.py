@@ -306,6 +306,74 @@ def test_intersect_box_is_exact():
     assert intersect_box(P, far) is None
 
 
+
+def test_intersect_box_keeps_the_box_centre_when_the_centres_drifted_apart_by_rounding():
+    """Centres 1e-8 apart (x~_k's drift under A_k^{-1}): the result is the exact intersection
+    and carries the box centre, an interior point, as c (no Chebyshev LP)."""
+    rng = np.random.default_rng(51)
+    for n in (2, 3, 4):
+        P = random_polytope(rng, n)
+        box = Box.from_center_radius(P.c + 1e-8 * P.hull_radius(), 0.5 * P.hull_radius())
+        R = intersect_box(P, box)
+        assert R is not None and np.array_equal(R.c, box.center)
+        assert R.slack(R.c).min() > 0 and "chebyshev" not in R._cache
+        X = P.c + rng.uniform(-1.0, 1.0, size=(400, n)) * P.hull_radius()
+        both = inside(P, X, 0) & box.contains(X)
+        margin = np.all(np.abs(np.abs(X - box.center) - box.radius) > 1e-6, axis=1)
+        assert np.all(inside(R, X, 0)[margin] == both[margin])
+
+
+def test_shared_vertices_counts_the_pairs_of_the_incidence_product():
+    """(i, j, count) for i != j is the off-diagonal support of X X^T (both the table of F^2
+    counters and the sorted path of larger F)."""
+    from setreps_backends.hpolytope.vertices import DENSE_PAIRS, shared_vertices
+
+    rng = np.random.default_rng(52)
+    for F, V, p in [(1, 1, 1.0), (7, 0, 0.1), (30, 40, 0.5), (200, 250, 0.015), (DENSE_PAIRS + 50, 300, 0.01)]:
+        X = rng.random((F, V)) < p
+        full = X.astype(np.int64) @ X.T.astype(np.int64)
+        np.fill_diagonal(full, 0)
+        i, j, count = shared_vertices(X)
+        got = np.zeros_like(full)
+        got[i, j] = count
+        assert np.array_equal(got, full) and np.all(count > 0)
+
+
+def test_capped_sum_of_many_generators_is_inner_and_its_partial_sums_bounded():
+    """With a cap, every partial sum beyond PARTIAL_CAP times the budget is capped before its
+    next segment: the result lies in the exact sum (its vertices, and z + w for the box
+    vertices w of the difference it came from), its partial sums stay bounded, and the
+    operator is tagged inner."""
+    from setreps_backends.hpolytope.backend import PARTIAL_CAP
+
+    rng = np.random.default_rng(53)
+    for n in (3, 4):
+        capped = HPolytopeBackend(max_vertices=2 ** n, max_facets=4 * n)
+        assert capped.tags["minkowski_sum"] == "inner" and HPolytopeBackend().tags["minkowski_sum"] == "exact"
+        S = recursion_shaped(rng, n, 1)
+        w = 0.05 * S.hull_radius()
+        phi = capped.difference(S)(w)
+        assert phi is not None
+        W = box_vertices(w)
+        assert all(inside(S, z + W, 1e-9).all() for z in phi.vertices)  # z + w in S: inner
+        G = 0.3 * rng.normal(size=(n, 6)) * S.hull_radius()[:, None]
+        sizes: list[tuple[int, int]] = []
+        partial = capped._cap_partial
+
+        def recording(s: HPolytope) -> HPolytope:
+            out = partial(s)
+            sizes.append((len(out.vertices), out.vrep.facets))
+            return out
+
+        capped._cap_partial = recording  # type: ignore[method-assign]
+        R = capped.minkowski_sum(phi, np.zeros(n), G)
+        exact = minkowski_sum(phi, np.zeros(n), G)
+        assert len(capped.cap_log) >= 1  # the partial sums outgrew 4x the budget
+        assert all((v <= PARTIAL_CAP * 2 ** n and f <= PARTIAL_CAP * 4 * n) or f <= 4 * n for v, f in sizes)
+        assert inside(exact, R.vertices, 1e-9).all()
+        assert inside(exact, capped.sample(R, rng, 100), 1e-9).all()
+
+
 def test_size_is_the_exact_inscribed_box():
     be = HPolytopeBackend()
     for rng, n, kind in cases(6, 60):

@@ -57,11 +57,18 @@ def scaled_rows(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 
 def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
     """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
+    pairs = cKDTree(Z).query_pairs(tol, p=np.inf)
+    if not pairs:
+        return np.arange(len(Z))
     drop = np.zeros(len(Z), bool)
-    for i, j in sorted(cKDTree(Z).query_pairs(tol, p=np.inf)):
+    for i, j in sorted(pairs):
         if not drop[i]:
             drop[j] = True
     return np.flatnonzero(~drop)
+
+
+#: Up to this many rows, ``shared_vertices`` counts in a table of F^2 integers (8 MB at 1000).
+DENSE_PAIRS = 1000
 
 
 def shared_vertices(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -81,7 +88,13 @@ def shared_vertices(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     a = np.repeat(np.arange(len(rows)), per)
     b = np.repeat(group, per) + np.arange(len(a)) - np.repeat(np.cumsum(per) - per, per)
     ra, rb = rows[a], rows[b]
-    key, count = np.unique((ra * F + rb)[ra != rb], return_counts=True)
+    key = (ra * F + rb)[ra != rb]
+    if F <= DENSE_PAIRS:  # a table of F^2 counters is small: count without sorting
+        table = np.bincount(key, minlength=F * F)
+        key = np.flatnonzero(table)
+        count = table[key]
+    else:
+        key, count = np.unique(key, return_counts=True)
     return key // F, key % F, count
 
 
