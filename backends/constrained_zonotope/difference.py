@@ -12,7 +12,7 @@ import numpy as np
 from setreps.backend import StepDifference
 from setreps.errors import SolverError
 from setreps.lp.highs import LPResult
-from setreps.lp.model import HighsModel
+from setreps.lp.model import DENSE_MAX_ROWS, HighsModel
 from setreps.tolerances import DEAD_GENERATOR
 
 from .models import HULL_SLACK, new_model, solve_model
@@ -83,6 +83,14 @@ class _HullModels:
                               where="constrained zonotope hull LP")
             self.models = [[first if (i, j) == (0, 0) else first.with_cost(cost) for j, cost in enumerate(row)]
                            for i, row in enumerate(costs)]
+        # more rows than the compiled path takes by default (DENSE_MAX_ROWS): HiGHS solves each
+        # model's first LP, the compiled path its warm re-solves (a few dense pivots from the
+        # last basis, against a HiGHS setup of several milliseconds per solve)
+        self.big = self.nc + n > DENSE_MAX_ROWS
+        if self.big:
+            for row in self.models:
+                for model in row:
+                    model.compile_warm_starts()
         self.symmetric = symmetric
         self._rows = self.nc + np.arange(n)
         self._cols = np.arange(q)
@@ -108,15 +116,17 @@ class _HullModels:
                 model.set_col_bounds(self._cols, -ub, ub)
                 model.set_row_bounds(self._rows, -r, r)
                 # from the model's own last basis (only bounds changed: still dual feasible);
-                # on its first solve, from its dual feasible slack basis (the compiled path),
-                # else from the first model's of this call (same rows and bounds, another
-                # objective: primal feasible, for HiGHS) instead of a cold start
+                # on its first solve, from its dual feasible slack basis (the compiled path)
+                # unless the model is big (the cold solve takes more pivots than the compiled
+                # path allows), else from the first model's of this call (same rows and bounds,
+                # another objective: primal feasible, for HiGHS) instead of a cold start
                 start = self._starts.get(model)
-                if start is None:
+                compiled = start is not None or not self.big
+                if start is None and not self.big:
                     start = model.slack_basis()
                 if start is None and first is not None:
                     start = self._starts[first]
-                res = solve_model(model, start, want_basis=True)
+                res = solve_model(model, start, want_basis=True, compiled=compiled)
                 if res.status == "infeasible":
                     return None
                 if not res.optimal:

@@ -257,6 +257,14 @@ class HighsModel:
         return LPResult(res.status, res.x, res.objective,
                         basis=self.basis_status() if self.dense else self.h.getBasis())
 
+    def compile_warm_starts(self) -> None:
+        """Let the compiled path answer this model's warm starts whatever its row count (kept
+        when it has no more rows than columns): for a model re-solved many times from nearby
+        bases, where HiGHS's setup per solve costs more than a few dense pivots. Its bases are
+        then status arrays and ``slack_basis`` gives a cold start; whether a cold start goes to
+        the compiled path (at most DENSE_MAX_ITER pivots) is the caller's choice."""
+        self.dense = self.A.shape[0] <= self.ncols
+
     def slack_basis(self) -> DenseBasis | None:
         """A cold start for the compiled path: every row's slack basic (B = -I, its own
         inverse) and every column at the bound its cost prefers (lower if c_j > 0, upper if
