@@ -166,7 +166,8 @@ def _run_groups(controller: TrackingController, plan: np.ndarray, z0: np.ndarray
     for j in np.flatnonzero(~safe):
         failure[j] = "k=0: initial state unsafe"
         record(j, "unsafe", 0, *_why_unsafe(z[j], spec))
-    times: list[np.ndarray] = []
+    batch_seconds: list[float] = []  # per state of each batch, and the batch's states
+    batch_states: list[int] = []
     w = np.asarray(spec.w, float)
     u = np.zeros((R, system.m))
     for k in range(N):
@@ -180,7 +181,8 @@ def _run_groups(controller: TrackingController, plan: np.ndarray, z0: np.ndarray
             controller.forget(k)  # the group's answers as from new solvers, wherever it runs
             t0 = time.perf_counter()
             out = controller.solve_batch(z[active], k)
-            times.append(np.full(active.size, (time.perf_counter() - t0) / active.size))
+            batch_seconds.append((time.perf_counter() - t0) / active.size)
+            batch_states.append(active.size)
             u[active] = out.u
             fallbacks[active] += out.fallback
             tol_hits[active] += out.within_tolerance
@@ -201,7 +203,7 @@ def _run_groups(controller: TrackingController, plan: np.ndarray, z0: np.ndarray
                 record(j, "unsafe", k + 1, where, i, amount)
             safe[live] &= now_safe
     return _Part(rows, safe, feasible, fallbacks, tol_hits, failure, failures,
-                 np.concatenate(times) if times else np.zeros(0), traj)
+                 np.repeat(np.array(batch_seconds, float), np.array(batch_states, int)), traj)
 
 
 #: What a forked worker of ``rollouts`` runs on (set just before the fork, read in the child).
@@ -251,15 +253,21 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
                 results = pool.map(_forked_part, range(workers))
         finally:
             _FORKED = None
-    rows = np.concatenate([p.rows for p in results])
-    order = np.argsort(rows)
-    safe = np.concatenate([p.safe for p in results])[order]
-    feasible = np.concatenate([p.feasible for p in results])[order]
-    fallbacks = np.concatenate([p.fallbacks for p in results])[order]
-    tol_hits = np.concatenate([p.tolerance_hits for p in results])[order]
-    first = [f for p in results for f in p.first_failure]
-    first_failure = [first[i] for i in order]
-    traj = np.concatenate([p.trajectories for p in results])[order]
+    if len(results) == 1:  # in rollout order already: no copies (10 000 Dubins trajectories are 62 MB)
+        (part,) = results
+        safe, feasible, fallbacks, tol_hits = part.safe, part.feasible, part.fallbacks, part.tolerance_hits
+        first_failure, traj = part.first_failure, part.trajectories
+    else:
+        safe, feasible = np.empty(R, bool), np.empty(R, bool)
+        fallbacks, tol_hits = np.empty(R, int), np.empty(R, int)
+        first_failure = [""] * R
+        traj = np.empty((R, N + 1, problem.system.n))
+        for part in results:
+            safe[part.rows], feasible[part.rows] = part.safe, part.feasible
+            fallbacks[part.rows], tol_hits[part.rows] = part.fallbacks, part.tolerance_hits
+            traj[part.rows] = part.trajectories
+            for r, text in zip(part.rows.tolist(), part.first_failure):
+                first_failure[r] = text
     failures = [f for p in results for f in p.failures]
     z = traj[:, -1]
     reached = feasible & np.asarray(spec.target.contains(np.where(feasible[:, None], z, 0.0)), bool)
@@ -270,7 +278,7 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
         failures.append({"rollout": int(r), "mode": str(plan[r]), "outcome": "missed_target", "step": N,
                          "set": "Xt", "coordinate": names_x[i], "amount": float(amount), "detail": ""})
     failures.sort(key=lambda f: (f["step"], f["rollout"]))
-    times = np.concatenate([p.times for p in results])
+    times = results[0].times if len(results) == 1 else np.concatenate([p.times for p in results])
     return RolloutReport(list(names), safe, reached, feasible, fallbacks, tol_hits, first_failure,
                          times, traj, {"seed": seed, "initial": initial, "workers": workers, "group": size},
                          failures)

@@ -53,6 +53,25 @@ OBJECTIVES = ("inf", "tracking", "interior")
 SIGMA_MAX = 1e4
 
 
+def _single_factor_bounds(pr: np.ndarray, n: int, rhs: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                          columns: np.ndarray, eligible: np.ndarray | None = None) -> np.ndarray:
+    """The rows of ``pr`` (over (z, lam)) that bound a single factor, a lam_j <= rhs (among the
+    ``eligible`` ones), turned into bounds of the columns ``columns[j]`` (the tightest wins:
+    ``lb``, ``ub`` are updated in place); returns which rows they were."""
+    lam = pr[:, n:]
+    single = (np.abs(pr[:, :n]).max(axis=1, initial=0.0) == 0) & ((lam != 0).sum(axis=1) == 1)
+    if eligible is not None:
+        single &= eligible
+    rows = np.flatnonzero(single)
+    j = np.argmax(lam[rows] != 0, axis=1)
+    a = lam[rows, j]
+    bound = rhs[rows] / a
+    up = a > 0
+    np.minimum.at(ub, columns[j[up]], bound[up])
+    np.maximum.at(lb, columns[j[~up]], bound[~up])
+    return single
+
+
 class _Model:
     """One HiGHS model of the controller LP (see ``LinearStepSolver``), in one of two forms:
     ``gauge=False``: s fixed at 1 and every P row that bounds a single factor turned into a
@@ -70,16 +89,7 @@ class _Model:
         ub = np.full(nv, np.inf)
         keep = np.ones(p0.size, bool)
         if not gauge:  # single-factor rows a lam_j <= p0 + p1 become bounds of lam_j
-            lam = pr[:, n:]
-            single = (np.abs(pr[:, :n]).max(axis=1, initial=0.0) == 0) & ((lam != 0).sum(axis=1) == 1)
-            for i in np.flatnonzero(single):
-                j = int(np.flatnonzero(lam[i])[0])
-                a, bound = lam[i, j], (p0[i] + p1[i]) / lam[i, j]
-                col = o.il[j]
-                if a > 0:
-                    ub[col] = min(ub[col], bound)
-                else:
-                    lb[col] = max(lb[col], bound)
+            single = _single_factor_bounds(pr, n, p0 + p1, lb, ub, o.il)
             keep = ~single
         pr, p0, p1 = pr[keep], p0[keep], p1[keep]
         ne, npr = o.e.size, p0.size
@@ -125,17 +135,7 @@ class _Perspective:
         lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
         lb[sigma], ub[sigma] = 1.0, SIGMA_MAX
         pr, p0, p1 = o.pr, o.p0, o.p1
-        lam = pr[:, n:]
-        single = ((np.abs(pr[:, :n]).max(axis=1, initial=0.0) == 0) & ((lam != 0).sum(axis=1) == 1)
-                  & (p0 == 0))
-        for i in np.flatnonzero(single):  # a lam'_j <= p1: a bound of lam'_j
-            j = int(np.flatnonzero(lam[i])[0])
-            a, bound = lam[i, j], p1[i] / lam[i, j]
-            if a > 0:
-                ub[il[j]] = min(ub[il[j]], bound)
-            else:
-                lb[il[j]] = max(lb[il[j]], bound)
-        keep = ~single
+        keep = ~_single_factor_bounds(pr, n, p1, lb, ub, il, p0 == 0)  # a lam'_j <= p1: a bound of lam'_j
         box = o.input_box
         ne, npr = o.e.size, int(keep.sum())
         rows = n + ne + npr + 2 * m
