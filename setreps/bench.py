@@ -124,6 +124,9 @@ def _controller_calls(result, study, steps: int, per_step: int, seed: int):
     rng = np.random.default_rng(seed)
     chosen = np.sort(rng.choice(result.N, size=min(steps, result.N), replace=False))
     states = [result.backend.sample(result.sets[k], rng, per_step) for k in chosen]
+    warm = make()  # loads the compiled kernels (Numba's cache) before anything is timed
+    warm.solve_batch(states[0][:2], int(chosen[0]))
+    warm.solve(states[0][0], int(chosen[0]))
     batched: list[float] = []
     one: list[float] = []
     builds: list[float] = []

@@ -63,6 +63,8 @@ def _single_factor_bounds(pr: np.ndarray, n: int, rhs: np.ndarray, lb: np.ndarra
     if eligible is not None:
         single &= eligible
     rows = np.flatnonzero(single)
+    if rows.size == 0:  # also when there are no factors (an H-polytope: Pl has no columns)
+        return single
     j = np.argmax(lam[rows] != 0, axis=1)
     a = lam[rows, j]
     bound = rhs[rows] / a

@@ -125,3 +125,11 @@ def test_interior_in_perspective_form_is_the_minimal_gauge(chain):
             nxt = ys[i] + Ms[i] @ out.u[i]
             assert chain.backend.contains(chain.sets[k + 1], nxt, tol=1e-7)
         assert solver.dense_counts["optimal"] >= len(X)
+
+
+def test_single_factor_bounds_without_factors():
+    from setreps.tracking_lp import _single_factor_bounds
+
+    lb, ub = np.full(3, -np.inf), np.full(3, np.inf)
+    single = _single_factor_bounds(np.ones((4, 3)), 3, np.ones(4), lb, ub, np.zeros(0, int))
+    assert not single.any() and np.all(np.isinf(lb)) and np.all(np.isinf(ub))
