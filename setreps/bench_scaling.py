@@ -14,16 +14,18 @@ Xt = x~_N + [-0.3, 0.3]^n, Xi = {x~_0}, U = [-1, 1]^n, W = [-1e-4, 1e-4]^n. Ever
 on its own cell: with one input per pair of states (a chain of pendulums, a chain of
 integrators) the box backend loses the unactuated coordinates within a few dozen steps.
 
-Each run (one backend, n, N) goes to a fresh worker process (a fork server), so its time and
-peak memory are its own, and it is killed at the per-run cap: the backward recursion of
-Theorem 8 with Algorithm 1 (wall and CPU seconds), then the tracking controller of eq. (15)
-timed by ``setreps.bench.bench_controller`` (median milliseconds per call over states sampled
-from Lambda_k at a few steps k, as many per step as the lockstep rollouts). Memory: the
-worker's resident high-water mark (``ru_maxrss``) after the recursion and after the
-controller, and the recursion's own share (the high-water mark after it less the resident
-size before it). A backend whose run exceeded the cap or failed (other than by an emptied
-chain), or whose next run is predicted to exceed it (from the growth fitted so far), is not run
-at the larger sizes of that sweep; both are rows of the table with the reason.
+Each run (one backend, n, N) goes to a fresh worker process (a fork server), after one untimed
+run of each backend in the parent (``warm_up``: Numba compiles and caches the kernels there, so
+no run's time includes a first compilation), so its time and peak memory are its own, and it is
+killed at the per-run cap: the backward recursion of Theorem 8 with Algorithm 1 (wall and CPU
+seconds), then the tracking controller of eq. (15) timed by ``setreps.bench.bench_controller``
+(median milliseconds per call over states sampled from Lambda_k at a few steps k, as many per
+step as the lockstep rollouts). Memory: the worker's resident high-water mark (``ru_maxrss``)
+after the recursion and after the controller, and the recursion's own share (the high-water
+mark after it less the resident size before it). A backend whose run exceeded the cap or failed
+(other than by an emptied chain), or whose next run is predicted to exceed it (from the growth
+fitted so far), is not run at the larger sizes of that sweep; both are rows of the table with
+the reason.
 
 Exponents: least squares of log(seconds per backward step) on log(n), resp. of log(seconds
 per step times N) on log(N), over each backend's timed runs (``fit_exponent``), with the largest
@@ -432,10 +434,29 @@ def worker_context() -> Any:
     return context
 
 
+class _Discard:
+    """A pipe end that drops what the warm-up run sends."""
+
+    def send(self, message: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def warm_up(backends: Sequence[str]) -> None:
+    """Run each backend once on the smallest member (n = 2, N = 20) in this process, so that
+    Numba compiles the kernels it uses (and caches them on disk, where the workers load them)
+    before any run is timed: a fresh machine's compilation is not the cost being measured."""
+    for backend in backends:
+        _worker(RunRequest(SWEEP_N, backend, 2, 20), _Discard(), MEMORY_CAP_GB)
+
+
 def run_scaling(config: ScalingConfig, progress: bool = True) -> "pd.DataFrame":
-    """Both sweeps; one row per (sweep, backend, size)."""
+    """Both sweeps, after ``warm_up``; one row per (sweep, backend, size)."""
     import pandas as pd
 
+    warm_up(config.backends)
     context = worker_context()
     rows = run_sweep(SWEEP_N, config.backends, config.dimensions, config.fixed_horizon, config.cap_seconds,
                      context, progress)
