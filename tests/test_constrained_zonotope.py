@@ -500,7 +500,10 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
     """eq. (13) by the fused ``candidate`` (the step's warm-started hull models, built once and
     shared by the candidates) gives the same set and hull as the composition (difference,
     affine map, sum, then intersect_box with a model built for each candidate set), on
-    candidates shrinking as Algorithm 1's do; and no set of the step keeps per-step state."""
+    candidates shrinking as Algorithm 1's do; and no set of the step keeps per-step state. A
+    candidate that Algorithm 1 would reject (size below the step's running maximum) may have
+    its LPs skipped: then its size is an upper bound still below the maximum, and its set the
+    same set (the same hull)."""
     built = []
     monkeypatch.setattr(cz_difference, "_HullModels", _counting(cz_difference._HullModels, built))
     be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
@@ -514,6 +517,7 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
         x = M @ cz.c + t
         Gu = rng_i.normal(size=(3, 2)) * 0.1
         shared_before = len(built)
+        best = -np.inf
         for scale in (1.0, 0.7, 0.49):
             w = 0.2 * scale * cz.inscribed_radius() * np.ones(3)
             pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(3), Gu * scale)
@@ -521,10 +525,14 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
             box = Box(x - 0.8 * hull.radius, x + 0.8 * hull.radius)
             fast, phi = be.candidate(diff, w, M, t, Gu * scale, box)
             slow = be.intersect_box(pre, box)
+            np.testing.assert_allclose(fast.interval_hull().radius, slow.interval_hull().radius, rtol=1e-6)
+            if be.size(slow) < best * (1 - 1e-6):  # rejected by Algorithm 1: LPs may be skipped
+                assert be.size(slow) * (1 - 1e-9) <= be.size(fast) < best
+                continue
+            best = max(best, be.size(slow))
             assert fast.num_constraints == slow.num_constraints
             np.testing.assert_allclose(fast.A, slow.A)
             assert np.isclose(be.size(fast), be.size(slow), rtol=1e-6)
-            np.testing.assert_allclose(fast.interval_hull().radius, slow.interval_hull().radius, rtol=1e-6)
             np.testing.assert_array_equal(phi.G, diff(w).G)  # Phi is the difference's set
             for out in (fast, phi):
                 assert set(out._cache) <= {"hull", "gamma0", "hull_estimate"}
@@ -532,6 +540,85 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
         assert len(built) - shared_before == 3 + 1
         steps += 1
     assert steps > 5
+
+
+def _shrinking_candidates(be, cz, rng, scales, fixed_box: bool = False):
+    """(w_bar, M, t, G_u, box) of candidates of one step of eq. (13) on cz, shrinking as
+    Algorithm 1's do (w_bar, input generators and, unless ``fixed_box``, the box scaled by
+    ``scales``)."""
+    n = cz.dim
+    M = np.eye(n) + 0.05 * rng.normal(size=(n, n))
+    t = -M @ cz.c + rng.normal(size=n)
+    x = M @ cz.c + t
+    Gu = rng.normal(size=(n, 2)) * 0.1
+    diff = be.difference(cz)
+    for scale in scales:
+        w = 0.2 * scale * cz.inscribed_radius() * np.ones(n)
+        pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(n), Gu * scale)
+        hull = ConstrainedZonotope(pre.c, pre.G, pre.A, pre.b).interval_hull()
+        shrink = 0.6 + 0.4 * (scales[0] if fixed_box else scale)
+        yield w, M, t, Gu * scale, Box(x - shrink * hull.radius, x + shrink * hull.radius)
+
+
+def _points_inside_exact(be, fast, pre, box, rng) -> None:
+    """Sample points of the fused candidate's set lie in the exact candidate set pre
+    intersected with the box (membership LPs on the generalized intersection, Scott et al.
+    2016, eq. (13), on every coordinate), and its hull matches the exact set's."""
+    exact = pre.intersection(be.from_box(box))
+    for p in be.sample(fast, rng, 40):
+        assert exact.contains(p, 1e-7)
+    np.testing.assert_allclose(fast.interval_hull().radius, exact.interval_hull().radius, rtol=1e-6, atol=1e-12)
+
+
+def test_candidate_skipping_lps_keeps_the_exact_set(rng):
+    """The candidates after the first of a step, run in Algorithm 1's order, on sets whose later
+    candidates are rejected: the rejected ones (LPs skipped or not) keep the exact set
+    (sampled points in it, the same hull), with a size below the running maximum; the
+    accepted ones have the LP size."""
+    be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
+    skipped = 0
+    for rng_i, cz in cases(31, 24, centered=True):
+        if cz.dim != 3:
+            continue
+        diff = be.difference(cz)
+        best = -np.inf
+        for w, M, t, Gu, box in _shrinking_candidates(be, cz, rng_i, (1.0, 0.6, 0.3, 0.1)):
+            fast, _ = be.candidate(diff, w, M, t, Gu, box)
+            pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(3), Gu)
+            slow = be.intersect_box(pre, box)
+            _points_inside_exact(be, fast, pre, box, rng)
+            if be.size(slow) < best * (1 - 1e-6):
+                assert be.size(fast) < best
+                skipped += fast.num_constraints > slow.num_constraints or be.size(fast) > be.size(slow) * (1 + 1e-9)
+                break  # Algorithm 1 stops at the first rejected candidate
+            assert np.isclose(be.size(fast), be.size(slow), rtol=1e-6)
+            best = be.size(fast)
+    assert skipped  # the skip was exercised
+
+
+def test_candidate_on_a_set_with_more_rows_than_the_dense_limit(rng):
+    """Hull models with more than DENSE_MAX_ROWS rows (HiGHS for each model's first LP, the
+    compiled path for the warm re-solves): the same sets and sizes as the composition, and
+    sampled points inside the exact candidate set."""
+    from setreps.lp.model import DENSE_MAX_ROWS
+
+    be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
+    n, nc = 3, DENSE_MAX_ROWS
+    p = n + nc + 60
+    G = rng.normal(size=(n, p)) / np.sqrt(p)
+    A = rng.normal(size=(nc, p)) / np.sqrt(p)
+    cz = ConstrainedZonotope(np.zeros(n), G, A, np.zeros(nc))
+    diff = be.difference(cz)
+    assert diff.ctx is not None
+    for w, M, t, Gu, box in _shrinking_candidates(be, cz, rng, (1.0, 0.9, 0.8), fixed_box=True):
+        fast, _ = be.candidate(diff, w, M, t, Gu, box)
+        pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(n), Gu)
+        slow = be.intersect_box(pre, box)
+        if fast.num_constraints == slow.num_constraints:
+            np.testing.assert_allclose(fast.A, slow.A)
+        _points_inside_exact(be, fast, pre, box, rng)
+    assert diff.ctx._hull is not None and diff.ctx._hull.big
+    assert any(m.dense_counts["optimal"] for row in diff.ctx._hull.models for m in row)
 
 
 def _counting(cls, built: list):

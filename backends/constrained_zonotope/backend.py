@@ -91,11 +91,22 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         """eq. (13) for one candidate, as the composition computes it (Phi = ``difference(w_bar)``,
         the exact affine map and sum, ``_intersect``), but with the hull LPs of the step's
         persistent models (``_StepContext``), which see only bound changes from one candidate
-        to the next: the candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
+        to the next, and without the LPs that cannot change Algorithm 1's choice (below): the candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
         |v| <= s_u}, with d the difference's column scaling and G_u = G_u0 diag(s_u) the input
         generators (G_u0 those of the step's first candidate). Where the step's models do not
         apply (another A_k^{-1}, input generators not a scaling of G_u0), a model built for the
-        candidate set; for a difference not made by this backend, the default composition."""
+        candidate set; for a difference not made by this backend, the default composition.
+
+        Skipped LPs (size "hull_product"): the step's context keeps the largest size of the
+        candidate sets returned so far, which is Algorithm 1's running maximum m when its
+        candidates come in its order. Once the product of upper bounds of the candidate's hull
+        widths (``_HullModels.radii``: the LP values found so far, a-priori bounds for the
+        rest, each at least what its LP would return) is below m, its size, the product of
+        the LP widths, would be below m too, and Algorithm 1 would reject it whatever the
+        remaining LPs give. They are skipped: the set is still the exact candidate set (the
+        faces not decided are all kept) and its size is that upper bound, below m, so
+        Algorithm 1 rejects it as it would have (the rejected set is never used). Not for
+        ``final``."""
         if not isinstance(difference, VinodDifference) or difference.ctx is None:
             return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
         scaled = difference.scaled(w_bar)
@@ -106,16 +117,21 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         ctx = difference.ctx
         M, Gz = np.asarray(A_inv, float), np.asarray(input_generators, float)
 
+        def hopeless(widths: np.ndarray) -> bool:
+            return self._product(widths) < ctx.best_size
+
         def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
             shared = ctx.hull_models(M, Gz)
             if shared is None:
                 return _own_hull(pre)(r, need_hull)
             models, scale = shared
-            return models.radii(np.r_[d, scale], r, need_hull)
+            return models.radii(np.r_[d, scale], r, need_hull, hopeless if not final else None)
 
         rset = self._intersect(pre, box, hull)
         if rset is None:
             return None, None
+        if self.params["size"] == "hull_product":
+            ctx.best_size = max(ctx.best_size, self.size(rset))
         return rset, phi
 
     def _intersect(self, s: ConstrainedZonotope, box: Box,
@@ -174,7 +190,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         """size~ of Algorithm 1: the inscribed radius, or the product of the hull widths (plus
         ``size_offsets``). The widths are the set's own interval hull about c: the LP values
         that ``_intersect`` kept with the set (``hull_estimate``, a cache of the value like
-        ``hull``), else the certified ``interval_hull``."""
+        ``hull``; for a candidate that ``candidate`` found Algorithm 1 would reject, upper
+        bounds of them), else the certified ``interval_hull``."""
         if self.params["size"] == "inscribed":
             return s.inscribed_radius()
         est = s._cache.get("hull_estimate")
@@ -183,7 +200,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             lo, hi = hull.lo - s.c, hull.hi - s.c
         else:
             lo, hi = est
-        widths = hi - lo
+        return self._product(hi - lo)
+
+    def _product(self, widths: np.ndarray) -> float:
+        """The "hull_product" size of a set with these hull widths: prod(widths + size_offsets)."""
         off = self.params["size_offsets"]
         if off is not None:
             off = np.asarray(off, float)

@@ -23,6 +23,10 @@ from .value import ConstrainedZonotope
 #: by more is redundant (the centre lies in the set, so by convexity the set would reach the
 #: face if it crossed it), and dropping it is exact.
 ACTIVE_TOL = 1e-7
+#: Margin of the a-priori bounds of the hull LPs' values (``_HullModels.radii``): above the
+#: feasibility tolerances of the compiled path (1e-9) and of HiGHS (FEASIBILITY_TOL, 1e-7), in
+#: the rows |C y| <= r and in the bounds |y| <= ub.
+SKIP_TOL = 1e-6
 
 
 class _StepContext:
@@ -41,6 +45,9 @@ class _StepContext:
     def __init__(self, base: ConstrainedZonotope, gamma0: np.ndarray) -> None:
         self.base = base
         self.abs_gamma0 = np.abs(gamma0)
+        #: the largest size (``ConstrainedZonotopeBackend.size``) of a candidate set of this
+        #: step so far: Algorithm 1's running maximum m when its candidates come in its order
+        self.best_size = -np.inf
         self._hull: _HullModels | None = None
         self._key: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -96,18 +103,32 @@ class _HullModels:
         self._cols = np.arange(q)
         self._starts: dict[HighsModel, object] = {}  # each model's last optimal basis
 
-    def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True):
+    def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True,
+              hopeless: Callable[[np.ndarray], bool] | None = None):
         """For S = {C y : A_eq y = b, |C y| <= r, |y| <= ub}: (lo, hi, reach), where lo, hi are
         the LP values of min/max of each coordinate (the hull, for ``size``) and reach_i is a
         certified upper bound of max |x_i| over S (LP duality with the exact arrays), computed
         only where the LP value stays below r_i (elsewhere reach_i = r_i). None if S is empty.
 
         Without ``need_hull``, a coordinate whose outer bound (|C| ub)_i (the constraints
-        ignored) is at most r_i gets reach_i = that bound and no LP (lo_i = hi_i = nan)."""
+        ignored) is at most r_i gets reach_i = that bound and no LP (lo_i = hi_i = nan).
+
+        ``hopeless(widths)`` (with ``need_hull``) is asked before each coordinate's LPs with
+        upper bounds of the widths hi - lo that the LPs would give: the widths found so far,
+        and 2 min(r_i, (|C| ub)_i) plus SKIP_TOL for the others (an LP's value exceeds neither
+        by more than its feasibility tolerance, which SKIP_TOL exceeds). If it returns True the
+        remaining LPs are skipped: their coordinates get lo_i = -hi_i = minus half that bound
+        and reach_i = r_i (the face is kept: exact)."""
         lo, hi, reach = np.full(self.n, np.nan), np.full(self.n, np.nan), r.astype(float).copy()
         cheap = np.abs(self.C) @ ub
+        if hopeless is not None and need_hull:
+            bound = np.minimum(r, np.abs(self.C) @ (ub + SKIP_TOL)) + SKIP_TOL
+            widths = 2.0 * bound
         first: HighsModel | None = None
         for i, models in enumerate(self.models):
+            if hopeless is not None and need_hull and hopeless(widths):
+                hi[i:], lo[i:] = bound[i:], -bound[i:]
+                return lo, hi, reach
             if not need_hull and cheap[i] <= r[i]:
                 reach[i] = cheap[i]
                 continue
@@ -143,6 +164,8 @@ class _HullModels:
             hi[i] = vals[0]
             lo[i] = -vals[0] if self.symmetric else -vals[1]
             reach[i] = min(r[i], max(bounds))
+            if hopeless is not None and need_hull:
+                widths[i] = max(hi[i], 0.0) - min(lo[i], 0.0)
         return lo, hi, reach
 
     def _certificate(self, model: HighsModel, res: LPResult, g: np.ndarray, ub: np.ndarray,
