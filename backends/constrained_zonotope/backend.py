@@ -91,7 +91,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         """eq. (13) for one candidate, as the composition computes it (Phi = ``difference(w_bar)``,
         the exact affine map and sum, ``_intersect``), but with the hull LPs of the step's
         persistent models (``_StepContext``), which see only bound changes from one candidate
-        to the next, and without the LPs that cannot change Algorithm 1's choice (below): the candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
+        to the next, and without the LPs that cannot change Algorithm 1's choice (below): the
+        candidate set is {c' + A_k^{-1} G xi' + G_u0 v : A xi' = b, |xi'| <= d,
         |v| <= s_u}, with d the difference's column scaling and G_u = G_u0 diag(s_u) the input
         generators (G_u0 those of the step's first candidate). Where the step's models do not
         apply (another A_k^{-1}, input generators not a scaling of G_u0), a model built for the
