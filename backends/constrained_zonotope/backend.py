@@ -126,7 +126,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             if shared is None:
                 return _own_hull(pre)(r, need_hull)
             models, scale = shared
-            return models.radii(np.r_[d, scale], r, need_hull, hopeless if not final else None)
+            skip = hopeless if ctx.best_size > -np.inf and not final else None
+            return models.radii(np.r_[d, scale], r, need_hull, skip)
 
         rset = self._intersect(pre, box, hull)
         if rset is None:

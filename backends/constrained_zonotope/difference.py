@@ -243,7 +243,8 @@ def _parallel_scale(Gz: np.ndarray, Gz0: np.ndarray) -> np.ndarray | None:
     if np.any(norms == 0):
         return None
     s = np.einsum("ij,ij->j", Gz, Gz0) / norms
-    if not np.allclose(Gz, Gz0 * s, rtol=1e-13, atol=0.0) or np.any(s < 0):
+    P = Gz0 * s
+    if np.any(s < 0) or not bool((np.abs(Gz - P) <= 1e-13 * np.abs(P)).all()):
         return None
     return s
 
