@@ -145,7 +145,8 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     _, d, A_box, b_box = scaled_rows(box)  # d: the scale every Q0 below uses
     Hd = H * d
     norms = np.linalg.norm(Hd, axis=1)
-    A_P, b_P = Hd / norms[:, None], slack / norms  # P's rows in Q0's scaled coordinates
+    # P's rows in Q0's scaled coordinates, with the offsets as Q0 = cut() states them
+    A_P, b_P = Hd / norms[:, None], ((H @ c + slack) - H @ c) / norms
     chosen: list[int] = []
 
     def cut() -> HPolytope:
@@ -155,7 +156,7 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
 
     while True:
         Z = _rough_vertices(np.vstack([A_box, A_P[chosen]]), np.r_[b_box, b_P[chosen]], cut)
-        gauges = ((Z * d) @ H.T) / slack
+        gauges = (((c + Z * d) - c) @ H.T) / slack  # the vertices c + Z d of Q0, about c
         j = np.unravel_index(np.argmax(gauges), gauges.shape)
         new = [r for r in dict.fromkeys([int(j[1]), int(mirror[j[1]])]) if r not in chosen]
         if gauges[j] <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:

@@ -20,10 +20,12 @@ from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
 from .value import HPolytope
 
 
-#: A partial Minkowski sum (before its last segment) is capped when it has more than this
-#: many times the vertex or facet budget: above the two-segment sums of the Dubins car
-#: (about 2x the budget), below the 2^m-fold growth of a sum with m >= 3 input generators.
+#: A partial Minkowski sum (before its last segment) of a sum with at least PARTIAL_MIN
+#: generators is capped when it has more than PARTIAL_CAP times the vertex or facet budget
+#: (each segment can double the vertices: m segments multiply them by up to 2^m). Sums of
+#: fewer generators (the Dubins car's two inputs) are exact.
 PARTIAL_CAP = 4
+PARTIAL_MIN = 3
 
 #: A cap: a positive integer, or None / 0 (no cap: exact).
 _CAP = Option(None, choices=(None,), number=int, low=0)
@@ -110,9 +112,10 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         return s.affine_map(M, t)
 
     def minkowski_sum(self, s: HPolytope, center: np.ndarray, generators: np.ndarray) -> HPolytope:
-        """Exact without a cap; with one, every partial sum beyond PARTIAL_CAP times the budget
-        is capped before its next segment (inner, docs/operators.md#hpolytope-cap)."""
-        if self.max_vertices is None and self.max_facets is None:
+        """Exact without a cap; with one, in a sum of at least PARTIAL_MIN generators, every
+        partial sum beyond PARTIAL_CAP times the budget is capped before its next segment
+        (inner, docs/operators.md#hpolytope-cap)."""
+        if (self.max_vertices is None and self.max_facets is None) or np.shape(generators)[-1] < PARTIAL_MIN:
             return minkowski_sum(s, center, generators)
         return minkowski_sum(s, center, generators, cap=self._cap_partial)
 
