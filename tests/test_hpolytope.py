@@ -360,7 +360,7 @@ def test_capped_sum_of_many_generators_is_inner_and_its_partial_sums_bounded():
         sizes: list[tuple[int, int]] = []
         partial = capped._cap_partial
 
-        def recording(s: HPolytope) -> HPolytope:
+        def recording(s: HPolytope, partial=partial, sizes=sizes) -> HPolytope:
             out = partial(s)
             sizes.append((len(out.vertices), out.vrep.facets))
             return out
