@@ -85,6 +85,9 @@ class NextStateLP:
         self.frame = frame
         self.perspective = bool(perspective)
         self.width = self.m + self.perspective  # the columns the dynamics rows write
+        #: whether HiGHS has solved the model since the last ``forget`` (here or, through the
+        #: same model, the caller: ``LinearStepSolver``'s gauge queries)
+        self.highs_used = False
         rows, total = model.A.shape[0], model.ncols + model.A.shape[0]
         if model.dense:
             capacity = max(1, min(BASIS_MEMORY, MEMORY_BYTES // (8 * rows * rows + total)))
@@ -118,6 +121,7 @@ class NextStateLP:
 
     def _highs(self, start: object) -> LPResult:
         """The model by HiGHS from the basis ``start`` (the compiled path did not answer)."""
+        self.highs_used = True
         return self.model.solve_warm(start, want_basis=True, compiled=False)
 
     def solve(self, y: np.ndarray, M: np.ndarray) -> LPResult:
@@ -185,7 +189,9 @@ class NextStateLP:
             self._count = self._slot = 0
         else:
             self._bases = BasisMemory(self._bases.capacity)
-            self.model.h.clearSolver()
+            if self.highs_used:
+                self.model.h.clearSolver()
+        self.highs_used = False
 
     def _advance(self) -> None:
         self._count = min(self._count + 1, self._age.size)

@@ -273,6 +273,7 @@ class LinearStepSolver:
         compiled path, then HiGHS) or, without one, by HiGHS from a cold start: the answer does
         not depend on the LPs solved before."""
         mdl.lp.load(y, M)
+        mdl.lp.highs_used = True
         start = mdl.model.slack_basis()
         if start is None:
             mdl.model.h.clearSolver()
