@@ -114,10 +114,11 @@ MANY_ROLLOUTS = 10_000
 
 
 def _controller_calls(result, study, steps: int, per_step: int, seed: int):
-    """Milliseconds per state (steps x per_step) with each step's states solved as the rollouts
-    solve them, in one batch (``TrackingController.solve_batch``), the batch's time shared among
-    its states; the same one state at a time (``TrackingController.solve``); solver build times;
-    the compiled path's outcomes; and the controller with the states and steps it was called at."""
+    """Milliseconds per state (one per step, wall and CPU) with each step's states solved as the
+    rollouts solve them, in one batch (``TrackingController.solve_batch``), the batch's time
+    shared among its states; the same one state at a time (steps x per_step,
+    ``TrackingController.solve``); solver build times; the compiled path's outcomes; and the
+    controller with the states and steps it was called at."""
     ctl = study.controller
     make = lambda: TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])  # noqa: E731
     controller, single = make(), make()
@@ -128,6 +129,7 @@ def _controller_calls(result, study, steps: int, per_step: int, seed: int):
     warm.solve_batch(states[0][:2], int(chosen[0]))
     warm.solve(states[0][0], int(chosen[0]))
     batched: list[float] = []
+    batched_cpu: list[float] = []  # a batch of milliseconds is often preempted on a busy machine
     one: list[float] = []
     builds: list[float] = []
     compiled: Counter[str] = Counter()
@@ -136,9 +138,10 @@ def _controller_calls(result, study, steps: int, per_step: int, seed: int):
         controller.step_solver(k)
         builds.append(time.perf_counter() - t0)
         single.step_solver(k)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         controller.solve_batch(X, k)
         batched.append((time.perf_counter() - t0) / len(X))
+        batched_cpu.append((time.process_time() - c0) / len(X))
         compiled.update(getattr(controller.step_solver(k), "dense_counts", {}))
         for x in X:
             t0 = time.perf_counter()
@@ -146,8 +149,8 @@ def _controller_calls(result, study, steps: int, per_step: int, seed: int):
             one.append(time.perf_counter() - t0)
     xs = [x for X in states for x in X]
     ks = np.repeat(chosen, per_step)
-    return (np.array(batched) * 1e3, np.array(one).reshape(-1, per_step) * 1e3, builds, compiled,
-            controller, xs, ks)
+    return (np.array(batched) * 1e3, np.array(batched_cpu) * 1e3, np.array(one).reshape(-1, per_step) * 1e3,
+            builds, compiled, controller, xs, ks)
 
 
 def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int | None = SMALL_BATCH) -> Measurement:
@@ -158,12 +161,15 @@ def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int 
     nearest state solved before at that step), and each step's states are solved in one batch.
     So ``steps`` random steps k are taken, and at each as many states sampled from Lambda_k as
     the study has rollouts, solved in one batch with the solver built (the time per state is
-    the batch's, divided by its states: the median over the steps is the row's figure). The
+    the batch's, divided by its states: the median over the steps is the row's figure, wall
+    clock and CPU time; a batch lasts milliseconds, so on a busy machine its wall time includes
+    the time it was preempted, which a median over single calls leaves out). The
     detail gives the same states solved one call at a time (the first, cold-basis call of
     each step apart from the others), the solver's build time and, with ``small_batch``
     states per step, the batched figure again."""
     per_step = int(study.simulation["rollouts"])
-    batched, calls, builds, compiled, controller, xs, ks = _controller_calls(result, study, steps, per_step, seed)
+    batched, batched_cpu, calls, builds, compiled, controller, xs, ks = _controller_calls(result, study, steps,
+                                                                                         per_step, seed)
     base = []
     if hasattr(controller.step_solver(int(ks[0])), "lp_data"):
         for x, k in list(zip(xs, ks))[:BASELINE_CALLS]:
@@ -172,13 +178,13 @@ def bench_controller(result, study, steps: int, seed: int = 0, small_batch: int 
             t0 = time.perf_counter()
             _linprog_step(solver, y, M)
             base.append(time.perf_counter() - t0)
-    ms = float(np.median(batched))
+    ms, cpu_ms = float(np.median(batched)), float(np.median(batched_cpu))
     smaller = ""
     if small_batch:
         few = _controller_calls(result, study, steps, small_batch, seed)[0]
         smaller = f"; with {small_batch} states per step: median {np.median(few):.3g} ms per state"
     ctl = study.controller
-    return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, ms,
+    return Measurement(f"{study.name} {result.backend.name} controller [ms/call]", ms, cpu_ms,
                        float(np.median(base)) * 1e3 if base else None,
                        f"{len(calls)} steps x {per_step} states (the study's rollouts), relaxation "
                        f"{ctl['relaxation']}, objective {ctl['objective']}, each step's states in one batch; "
