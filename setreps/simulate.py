@@ -239,7 +239,7 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     size = GROUP if R and N and controller.forgets(0) else max(R, 1)
     groups = [np.arange(i, min(i + size, R)) for i in range(0, R, size)]
     streams = group_streams.spawn(len(groups))
-    workers = min(int(workers), len(groups))
+    workers = max(1, min(int(workers), len(groups)))
     if workers <= 1:
         results = [_run_groups(controller, plan, z0, groups, streams)]
     else:
