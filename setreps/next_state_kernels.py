@@ -38,40 +38,24 @@ def nearest_row(keys: np.ndarray, count: int, key: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def write_next_state(lp, rows) -> np.ndarray:
+def write_next_state(lp, rows, perspective=False) -> np.ndarray:
     """Write x+ = y + M u into the first n rows of the controller LP ``lp``, in the target's
-    coordinates: A[:n, :m] = -diag(scale)^{-1} M, both row bounds the scaled state
-    key = diag(scale)^{-1} (y - center), which is returned."""
+    coordinates: A[:n, :m] = -diag(scale)^{-1} M, and return the scaled state
+    key = diag(scale)^{-1} (y - center). Both row bounds are the key; in ``perspective`` form
+    (the "interior" objective, ``setreps.tracking_lp``: variables v = sigma u and sigma = 1/s
+    first) the key is the column A[:n, m] = -key instead and both row bounds are 0."""
     _, A, rl, ru, _, _ = lp
     M, y, center, scale = rows
     n, m = M.shape
     key = np.empty(n)
     for i in range(n):
         key[i] = (y[i] - center[i]) / scale[i]
-        rl[i] = key[i]
-        ru[i] = key[i]
+        rl[i] = 0.0 if perspective else key[i]
+        ru[i] = rl[i]
         for j in range(m):
             A[i, j] = -M[i, j] / scale[i]
-    return key
-
-
-@njit(cache=True)
-def write_perspective(lp, rows) -> np.ndarray:
-    """Write x+ = y + M u into the first n rows of a controller LP in perspective form (the
-    "interior" objective, ``setreps.tracking_lp``: variables v = sigma u and sigma = 1/s first):
-    A[:n, :m] = -diag(scale)^{-1} M, A[:n, m] = -key, both row bounds 0; the scaled state
-    key = diag(scale)^{-1} (y - center) is returned."""
-    _, A, rl, ru, _, _ = lp
-    M, y, center, scale = rows
-    n, m = M.shape
-    key = np.empty(n)
-    for i in range(n):
-        key[i] = (y[i] - center[i]) / scale[i]
-        rl[i] = 0.0
-        ru[i] = 0.0
-        for j in range(m):
-            A[i, j] = -M[i, j] / scale[i]
-        A[i, m] = -key[i]
+        if perspective:
+            A[i, m] = -key[i]
     return key
 
 
@@ -79,8 +63,8 @@ def write_perspective(lp, rows) -> np.ndarray:
 def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol, perspective=False):
     """(code, v, objective, start, key): one controller LP of eq. (15) in one compiled call
     (``setreps.next_state_lp``). The next state is written into the first n rows
-    (``write_next_state``, or ``write_perspective`` for a model in perspective form, whose
-    written block has one column more; either gives the scaled state ``key``); the LP is
+    (``write_next_state``; a model in perspective form has a written block of one column more;
+    either way the call gives the scaled state ``key``); the LP is
     solved by ``dual_simplex_kernel`` from the stored basis whose key is nearest (index
     ``start``; -1: the slack basis, when nothing is stored) with its stored inverse; an optimal
     basis is stored in row ``slot`` (key, status, B^{-1}, its age, and the block it belongs
@@ -92,11 +76,9 @@ def solve_next_state(lp, volatile, rows, memory, count, slot, max_iter, tol, per
     keys, statuses, inverses, ages, blocks, slack = memory
     A = lp[1]
     n, width = rows[0].shape
+    key = write_next_state(lp, rows, perspective)
     if perspective:
-        key = write_perspective(lp, rows)
         width += 1
-    else:
-        key = write_next_state(lp, rows)
     nr = A.shape[0]
     changed = volatile
     if count > 0:

@@ -27,7 +27,7 @@ from .controller_rows import TargetFrame
 from .lp.dense_simplex import CODES, OPTIMAL
 from .lp.highs import LPResult
 from .lp.model import DENSE_MAX_ITER, MODEL_TOL, HighsModel
-from .next_state_kernels import nearest_row, solve_next_state, solve_next_states, write_next_state, write_perspective
+from .next_state_kernels import nearest_row, solve_next_state, solve_next_states, write_next_state
 
 #: Optimal bases kept per LP (the most recent ones) ...
 BASIS_MEMORY = 256
@@ -114,8 +114,7 @@ class NextStateLP:
 
     def load(self, y: np.ndarray, M: np.ndarray) -> np.ndarray:
         """Write the dynamics rows for (y, M) (HiGHS gets them at its next use); the scaled state."""
-        write = write_perspective if self.perspective else write_next_state
-        key = write(self.model.dense_lp(), self._rows(y, M))
+        key = write_next_state(self.model.dense_lp(), self._rows(y, M), self.perspective)
         self.model.written(self.n, self.width, None)
         return key
 
