@@ -42,8 +42,8 @@ def kernels_cached() -> bool:
 def _cmd_run(args: argparse.Namespace) -> int:
     if not kernels_cached():  # before the imports: they compile the kernels of fixed signature
         print("setreps: first run on this machine: compiling the numerical kernels (Numba), about "
-              "half a minute before the first backward step and as much again at the first "
-              "controller call; later runs reuse them", file=sys.stderr, flush=True)
+              "20 s of CPU before the first backward step and 40 s more before the first rollout "
+              "(the controller's kernels); later runs reuse them", file=sys.stderr, flush=True)
     from .run import run_study
 
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.study).stem}_{args.backend}"
