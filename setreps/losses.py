@@ -141,13 +141,6 @@ def _hull_scale(backend: SetBackend, s: Any) -> np.ndarray:
     return np.where(r > 0, r, 1.0)
 
 
-def box_vertices(radius: np.ndarray) -> np.ndarray:
-    """(2^n, n): the vertices of [[-radius, radius]]."""
-    n = len(radius)
-    signs = ((np.arange(2**n)[:, None] >> np.arange(n)) & 1) * 2.0 - 1.0
-    return signs * radius
-
-
 def exact_difference(backend: SetBackend, s: Any, w_bar: np.ndarray, directions: np.ndarray,
                      c: np.ndarray) -> np.ndarray:
     """h(d) - d^T c of S minus [[-w_bar, w_bar]] (the exact set of Lemma 6's operation).
@@ -164,7 +157,8 @@ def exact_difference(backend: SetBackend, s: Any, w_bar: np.ndarray, directions:
     if columns > EXACT_DIFFERENCE_MAX_COLUMNS:
         raise Unavailable(f"exact difference: 2^{enc.n} copies of a {enc.q}-variable encoding "
                           f"({columns} columns > {EXACT_DIFFERENCE_MAX_COLUMNS})")
-    return lp_supports(enc, c, R, box_vertices(np.asarray(w_bar, float)), directions)
+    w = np.asarray(w_bar, float)
+    return lp_supports(enc, c, R, Box(-w, w).vertices(), directions)
 
 
 def exact_intersection(backend: SetBackend, s: Any, box: Box, directions: np.ndarray,
