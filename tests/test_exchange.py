@@ -20,7 +20,7 @@ from setreps.exchange import (chain_of_sets, export_run, import_file, load_cora,
 from setreps.exchange.forms import SetData
 from setreps.registry import get_backend
 from setreps.run import load_sets, run_study
-from tests.conftest import needs_external
+from tests.conftest import external_study
 
 zo = pytest.importorskip("zonoopt")
 
@@ -103,11 +103,10 @@ def test_zonoopt_round_trip(name: str, tmp_path: Path) -> None:
     assert_same(be, s, back, rng)
 
 
-@needs_external
 def test_real_run_through_the_cli(tmp_path: Path) -> None:
     """A 61-step zonotope chain: exported to both formats by the CLI, imported back, the same
     sets; the tubes in the .mat file are T_x,k and T_u,k."""
-    run_study("studies/external/dubins_xu_61.toml", "zonotope", rollouts_count=0, out=tmp_path / "run", figure=False)
+    run_study(external_study("dubins_xu_61"), "zonotope", rollouts_count=0, out=tmp_path / "run", figure=False)
     be = get_backend("zonotope")
     original = load_sets(be, tmp_path / "run" / "sets.npz")
     rng = np.random.default_rng(3)
