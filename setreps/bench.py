@@ -277,6 +277,7 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
         for backend in ("hpolytope", "ellipsoid"):
             m, res = bench_brs("dubins", backend, 1, baseline=False)
             rows += [m, bench_controller(res, load_study("dubins"), steps)]
+        rows.append(bench_brs("quadrotor", "ellipsoid", 1, baseline=False)[0])  # W = 0
         m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
         rows += [m, bench_controller(quad, load_study("quadrotor"), steps), bench_tubes("quadrotor", repeats),
                  bench_planner("quadrotor", repeats), bench_main_job("quadrotor")]
