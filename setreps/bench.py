@@ -32,7 +32,7 @@ from .controller import TrackingController
 from .lp import lp_engine
 from .recursion import backward_recursion
 from .run import backward_options, build_problem, make_backend
-from .simulate import rollouts
+from .simulate import auto_workers, rollouts
 from .studyfile import builtin_studies_dir, load_study
 from .tubes import compute_tubes
 
@@ -214,13 +214,15 @@ def bench_rollouts(result, study, count: int, workers: int = 1, seed: int = 0) -
                        f"controller median {s['controller_ms_median']:.3g} ms per state")
 
 
-def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: int = 1) -> Measurement:
+def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: int | None = None) -> Measurement:
     """A whole ``setreps run STUDY --backend zonotope`` (recursion, rollouts, outputs, figure),
-    in a child process: its wall time, CPU time and peak resident memory (the kernels are
-    compiled already: the rows before this one used them)."""
+    in a child process: its wall time, CPU time (with its rollout workers') and peak resident
+    memory (the kernels are compiled already: the rows before this one used them). ``workers``
+    None: the command's default (``--workers auto``)."""
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "setreps.cli", "run", study_name, "--backend", "zonotope", "--out", out,
-               "--workers", str(workers)]
+        cmd = [sys.executable, "-m", "setreps.cli", "run", study_name, "--backend", "zonotope", "--out", out]
+        if workers is not None:
+            cmd += ["--workers", str(workers)]
         if rollouts_count is not None:
             cmd += ["--rollouts", str(rollouts_count)]
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -233,9 +235,10 @@ def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: 
     verdict = ", ".join(line.strip() for line in stdout.splitlines()
                         if line.strip().split(":")[0] in ("unsafe", "missed_target", "infeasible"))
     label = f"setreps run {study_name}" + (f" --rollouts {rollouts_count}" if rollouts_count else "")
-    return Measurement(label + (f" --workers {workers}" if workers > 1 else ""), wall,
+    return Measurement(label + (f" --workers {workers}" if workers is not None else ""), wall,
                        usage.ru_utime + usage.ru_stime, None,
-                       f"exit code {child.returncode}; {verdict}; a child process (its peak RSS)",
+                       f"exit code {child.returncode}; {verdict}; rollout workers "
+                       f"{workers if workers is not None else auto_workers()}; a child process (its peak RSS)",
                        peak_rss_mb=usage.ru_maxrss / 1024.0)
 
 

@@ -39,6 +39,21 @@ def kernels_cached() -> bool:
     return True
 
 
+def _workers(value: str) -> int:
+    """``--workers``: a count of at least 1, or 'auto' (``auto_workers``)."""
+    if value == "auto":
+        from .simulate import auto_workers
+
+        return auto_workers()
+    try:
+        count = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number of processes or 'auto', got {value!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"at least 1 process, got {count}")
+    return count
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     if not kernels_cached():  # before the imports: they compile the kernels of fixed signature
         print("setreps: first run on this machine: compiling the numerical kernels (Numba), about "
@@ -241,9 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default runs/STUDY_BACKEND)")
     r.add_argument("--rollouts", type=int, help="closed-loop rollouts (default: the study's)")
     r.add_argument("--seed", type=int, help="seed of the rollouts (default: the study's)")
-    r.add_argument("--workers", type=int, default=1,
-                   help="processes for the rollouts, in groups of 256 (default 1; the same seed gives the "
-                        "same rollouts with any number)")
+    r.add_argument("--workers", type=_workers, default="auto",
+                   help="processes for the rollouts, in groups of 256: a number, or 'auto' (the default: "
+                        "the cores this process may use, at most 8); the same seed gives the same "
+                        "rollouts with any number")
     r.add_argument("--losses", action="store_true",
                    help="also the loss attribution per step and operator (docs/losses.md)")
     r.add_argument("--losses-every", type=int, metavar="K",

@@ -23,6 +23,7 @@ cannot forget runs all rollouts as one group in one process.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -216,6 +217,17 @@ def _forked_part(part: int) -> _Part:
     controller, plan, z0, parts = _FORKED
     groups, streams = parts[part]
     return _run_groups(controller, plan, z0, groups, streams)
+
+
+#: Most processes ``auto_workers`` gives.
+AUTO_WORKERS_MAX = 8
+
+
+def auto_workers() -> int:
+    """The default number of rollout processes of ``setreps run`` (``--workers auto``): the
+    cores this process may use, at most AUTO_WORKERS_MAX."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(cores, AUTO_WORKERS_MAX))
 
 
 def rollouts(controller: TrackingController, count: int, *, seed: int = 0,

@@ -69,3 +69,24 @@ def test_first_run_says_that_it_compiles(monkeypatch, capsys, tmp_path):
     assert not cli.kernels_cached()
     cli.main(["run", "dubins", "--backend", "box", "--rollouts", "1", "--out", str(tmp_path)])
     assert "compiling the numerical kernels" in capsys.readouterr().err
+
+
+def test_workers_default_to_the_usable_cores(monkeypatch, capsys):
+    """`--workers auto` (the default) is the cores this process may use, capped; a count below
+    1 or a word other than auto exits with the argument's error."""
+    import os
+
+    import pytest
+
+    from setreps.cli import build_parser
+    from setreps.simulate import AUTO_WORKERS_MAX
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(3)), raising=False)
+    assert build_parser().parse_args(["run", "dubins"]).workers == 3
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(64)), raising=False)
+    assert build_parser().parse_args(["run", "dubins", "--workers", "auto"]).workers == AUTO_WORKERS_MAX
+    assert build_parser().parse_args(["run", "dubins", "--workers", "2"]).workers == 2
+    for bad in ("0", "many"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["run", "dubins", "--workers", bad])
+        assert "--workers" in capsys.readouterr().err
