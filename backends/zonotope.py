@@ -26,7 +26,6 @@ from setreps.lp import WarmStartLP, solve_lp
 from setreps.options import Option
 
 from . import zonotope_kernels as kernels
-from .zonotope_facets import inscribed_radius_by_facets
 
 #: Relative slack on the recentring shrink sigma of ``Zonotope.recentered`` (covers the rounding
 #: of G^+ (x - c) and of the scaled generators).
@@ -403,12 +402,6 @@ class ZonotopeBackend(SetBackend[Zonotope]):
         norm = float(np.abs(Gp).sum(axis=1).max())
         offset = float(np.abs(Gp @ (np.asarray(x, float) - s.c)).max())
         return max(0.0, (1.0 - offset) / norm)
-
-    def exact_inscribed_radius(self, s: Zonotope, x: np.ndarray) -> float | None:
-        """The exact largest box about x from the facet form (``zonotope_facets``) where the
-        generators are few, else the default's LP."""
-        rho = inscribed_radius_by_facets(s.c, s.G, x)
-        return super().exact_inscribed_radius(s, x) if rho is None else rho
 
     def complexity(self, s: Zonotope) -> dict[str, int]:
         return {"generators": s.num_generators}

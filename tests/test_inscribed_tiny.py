@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from setreps_backends.zonotope import Zonotope, ZonotopeBackend
-from setreps.backend import LinearEncoding, SetBackend
+from setreps.backend import LinearEncoding
 from setreps.geometry import NEGLIGIBLE_LIFTING, exact_inscribed_radius
 
 
@@ -24,28 +24,18 @@ def _with_tiny(seed: int, norm: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return c, big, tiny, x
 
 
-FORMS = {"facets": ZonotopeBackend.exact_inscribed_radius,  # the zonotope's facet form
-         "lp": SetBackend.exact_inscribed_radius}  # the inscribed-box LP every backend has
-
-
-def _radius(form: str, z: Zonotope, x: np.ndarray) -> float:
-    rho = FORMS[form](ZonotopeBackend(), z, x)
-    assert rho is not None
-    return rho
-
-
 # (seed, norm): cases whose LP HiGHS solved to a point breaking a bound |lam_i| <= 1 by
 # 1e-7 to 4e-7 (a SolverError), and generators of norm 1e-12
 CASES = [(78, 3e-9), (99, 3e-9), (7, 1e-8), (96, 1e-8), (112, 1e-8), (180, 1e-8), (236, 1e-8),
          (0, 1e-12), (1, 1e-12), (2, 1e-12), (3, 1e-12)]
 
 
-@pytest.mark.parametrize("form", FORMS)
 @pytest.mark.parametrize("seed, norm", CASES)
-def test_tiny_generators_keep_the_radius(seed, norm, form):
+def test_tiny_generators_keep_the_radius(seed, norm):
     c, big, tiny, x = _with_tiny(seed, norm)
-    without = _radius(form, Zonotope(c, big), x)
-    with_tiny = _radius(form, Zonotope(c, np.hstack([big, tiny])), x)
+    backend = ZonotopeBackend()
+    without = backend.exact_inscribed_radius(Zonotope(c, big), x)
+    with_tiny = backend.exact_inscribed_radius(Zonotope(c, np.hstack([big, tiny])), x)
     assert without > 0.05
     # adding generators enlarges the set: its radius is at least the one without them, and by
     # the cancellation law at most that plus the box the tiny generators span
@@ -54,14 +44,14 @@ def test_tiny_generators_keep_the_radius(seed, norm, form):
     assert with_tiny == pytest.approx(without, rel=1e-6)
 
 
-@pytest.mark.parametrize("form", FORMS)
-def test_generators_of_norm_1e12_are_dropped_soundly(form):
-    """Generators of norm 1e-12 beside unit ones are fixed to 0 by the LP: the radius is that of
-    the zonotope without them, to rounding (the facet form keeps them, exactly)."""
+def test_generators_of_norm_1e12_are_dropped_soundly():
+    """Generators of norm 1e-12 beside unit ones are fixed to 0: the radius is that of the
+    zonotope without them, to rounding."""
     c, big, tiny, x = _with_tiny(4, 1e-12)
     assert np.abs(tiny).max() <= NEGLIGIBLE_LIFTING * np.abs(big).max(axis=1).min()
-    without = _radius(form, Zonotope(c, big), x)
-    with_tiny = _radius(form, Zonotope(c, np.hstack([tiny, big, tiny])), x)
+    backend = ZonotopeBackend()
+    without = backend.exact_inscribed_radius(Zonotope(c, big), x)
+    with_tiny = backend.exact_inscribed_radius(Zonotope(c, np.hstack([tiny, big, tiny])), x)
     assert with_tiny == pytest.approx(without, rel=1e-9)
 
 
