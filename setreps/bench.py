@@ -6,12 +6,13 @@ sent to ``scipy.optimize.linprog`` (``lp_engine("linprog")``), the controller ag
 same LP solved by ``linprog`` per call. Times are medians of the repeats (wall clock) with the
 CPU time beside them. ``peak_rss_mb`` is the benchmark process's peak resident memory after
 the workload (a high-water mark, so an upper bound for that workload), except in the rows of a
-whole ``setreps run`` (``bench_main_job``), which run in a child process of their own: there it
-is that process's peak, and the CPU time is the child's.
+whole ``setreps run`` (``bench_main_job``), which run in a process of their own: there it is
+that process's peak (with its rollout workers', ``child_usage``), and so is the CPU time.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
@@ -214,11 +215,35 @@ def bench_rollouts(result, study, count: int, workers: int = 1, seed: int = 0) -
                        f"controller median {s['controller_ms_median']:.3g} ms per state")
 
 
+#: Runs ``argv[2:]`` and writes its wall time, CPU time, peak RSS and exit code to ``argv[1]``
+#: (JSON). It runs as a child of the benchmark so that the command is a grandchild: Linux
+#: carries a process's resident high-water mark across exec, so a command forked straight
+#: from the benchmark would report the benchmark's own size as its peak (``ru_maxrss``).
+_USAGE_LAUNCHER = """
+import json, os, subprocess, sys, time
+start = time.perf_counter()
+child = subprocess.Popen(sys.argv[2:])
+_, status, usage = os.wait4(child.pid, 0)
+json.dump({"wall": time.perf_counter() - start, "cpu": usage.ru_utime + usage.ru_stime,
+           "maxrss_kb": usage.ru_maxrss, "code": os.waitstatus_to_exitcode(status)}, open(sys.argv[1], "w"))
+"""
+
+
+def child_usage(cmd: list[str], env: dict[str, str]) -> tuple[dict[str, float], str]:
+    """(wall, CPU seconds with its own children's, peak RSS in kB, exit code) of a command run in
+    a fresh process (``_USAGE_LAUNCHER``), and its output (stdout and stderr)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "usage.json"
+        done = subprocess.run([sys.executable, "-c", _USAGE_LAUNCHER, str(report), *cmd], env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, check=False)
+        return json.loads(report.read_text()), done.stdout
+
+
 def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: int | None = None) -> Measurement:
     """A whole ``setreps run STUDY --backend zonotope`` (recursion, rollouts, outputs, figure),
-    in a child process: its wall time, CPU time (with its rollout workers') and peak resident
-    memory (the kernels are compiled already: the rows before this one used them). ``workers``
-    None: the command's default (``--workers auto``)."""
+    in a process of its own (``child_usage``): its wall time, CPU time (with its rollout
+    workers') and peak resident memory (the kernels are compiled already: the rows before this
+    one used them). ``workers`` None: the command's default (``--workers auto``)."""
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "setreps.cli", "run", study_name, "--backend", "zonotope", "--out", out]
         if workers is not None:
@@ -226,20 +251,15 @@ def bench_main_job(study_name: str, rollouts_count: int | None = None, workers: 
         if rollouts_count is not None:
             cmd += ["--rollouts", str(rollouts_count)]
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        w = time.perf_counter()
-        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
-        stdout = child.stdout.read() if child.stdout else ""
-        _, status, usage = os.wait4(child.pid, 0)
-        wall = time.perf_counter() - w
-        child.returncode = os.waitstatus_to_exitcode(status)
+        usage, stdout = child_usage(cmd, env)
     verdict = ", ".join(line.strip() for line in stdout.splitlines()
                         if line.strip().split(":")[0] in ("unsafe", "missed_target", "infeasible"))
     label = f"setreps run {study_name}" + (f" --rollouts {rollouts_count}" if rollouts_count else "")
-    return Measurement(label + (f" --workers {workers}" if workers is not None else ""), wall,
-                       usage.ru_utime + usage.ru_stime, None,
-                       f"exit code {child.returncode}; {verdict}; rollout workers "
-                       f"{workers if workers is not None else auto_workers()}; a child process (its peak RSS)",
-                       peak_rss_mb=usage.ru_maxrss / 1024.0)
+    return Measurement(label + (f" --workers {workers}" if workers is not None else ""), usage["wall"],
+                       usage["cpu"], None,
+                       f"exit code {usage['code']}; {verdict}; rollout workers "
+                       f"{workers if workers is not None else auto_workers()}; a process of its own (its peak RSS)",
+                       peak_rss_mb=usage["maxrss_kb"] / 1024.0)
 
 
 def bench_tubes(study_name: str, repeats: int) -> Measurement:
