@@ -42,6 +42,8 @@ from setreps.errors import SolverError
 from setreps.options import one_of
 from setreps.tracking_lp import OBJECTIVES
 
+from .ellipsoid_kernels import dual_bisection, family_newton, mvie_barrier
+
 #: Every closed-form inner result is scaled about its centre by (1 - ROUNDING_SHRINK): the
 #: proofs are in exact arithmetic, the floating-point construction errs by ~n eps relative.
 ROUNDING_SHRINK = 1e-12
@@ -147,6 +149,7 @@ def ball_image_radius(A: np.ndarray, K: np.ndarray) -> np.ndarray:
     evaluated at the upper end of the bracket, a point where it is a valid bound (D is flat
     at its minimum, so DUAL_BISECTIONS halvings leave a relative excess of about 4^-steps).
     So ``a + K B2`` lies in the unit ball iff the returned value is <= 1 (up to rounding).
+    The bisection is the compiled ``ellipsoid_kernels.dual_bisection``.
     """
     A = np.asarray(A, float)
     U, sig, _ = np.linalg.svd(np.asarray(K, float))
@@ -158,13 +161,7 @@ def ball_image_radius(A: np.ndarray, K: np.ndarray) -> np.ndarray:
     live = S > 0
     lo = np.full(A.shape[1], smax)
     hi = smax + np.where(live, np.sqrt(S), 1.0)  # columns with S = 0 need no search
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for _ in range(DUAL_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            up = (w / (mid - s2) ** 2).sum(axis=0) <= 1.0
-            hi = np.where(up, mid, hi)
-            lo = np.where(up, lo, mid)
-        terms = (w / (hi - s2)).sum(axis=0)
+    hi, terms = dual_bisection(s2[:, 0], w, lo, hi, DUAL_BISECTIONS)
     return np.sqrt(np.where(live, hi + a2 + terms, smax + a2))
 
 
@@ -225,8 +222,8 @@ def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
 
     The start is theta_j = tau ||g_j|| with tau = sqrt(mu / sum ||g_j||), mu the largest
     eigenvalue of sum_j ||g_j|| gh_j gh_j^T (gh_j = g_j / ||g_j||): feasible iff
-    mu sum ||g_j|| < 1 (else None)."""
-    n, k = G.shape
+    mu sum ||g_j|| < 1 (else None). The Newton iteration is the compiled
+    ``ellipsoid_kernels.family_newton``."""
     norms = np.sqrt((G**2).sum(axis=0))
     total = float(norms.sum())
     if total <= 0.0:
@@ -235,44 +232,8 @@ def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
     if mu * total >= 1.0:
         return None
     theta = np.sqrt(mu / total) * norms
-
-    def value(th: np.ndarray) -> tuple[float, np.ndarray | None]:
-        th0 = 1.0 - th.sum()
-        if th0 <= 0.0 or th.min() <= 0.0:
-            return -np.inf, None
-        try:
-            R = np.linalg.cholesky(np.eye(n) - (G / th) @ G.T)
-        except np.linalg.LinAlgError:
-            return -np.inf, None
-        return n * np.log(th0) + 2.0 * float(np.log(np.diag(R)).sum()), R
-
-    f, R = value(theta)
-    if R is None:
-        return None
-    for _ in range(FAMILY_NEWTON_STEPS):
-        th0 = 1.0 - theta.sum()
-        Y = np.linalg.solve(R, G)  # R^{-1} G: B = Y^T Y
-        B = Y.T @ Y
-        diag = np.diag(B)
-        grad = -n / th0 + diag / theta**2
-        t2 = theta**2
-        H = -n / th0**2 - B**2 / np.outer(t2, t2) - np.diag(2.0 * diag / theta**3)
-        step = np.linalg.solve(H, -grad)
-        slope = float(grad @ step)
-        if slope <= FAMILY_DECREMENT:
-            break
-        alpha = 1.0
-        while alpha > 1e-8:
-            f_new, R_new = value(theta + alpha * step)
-            if f_new >= f + 0.25 * alpha * slope:
-                break
-            alpha *= 0.5
-        else:
-            break
-        if R_new is None:
-            break
-        theta, f, R = theta + alpha * step, f_new, R_new
-    return np.sqrt(1.0 - theta.sum()) * R
+    R, th0, ok = family_newton(G, theta, FAMILY_NEWTON_STEPS, FAMILY_DECREMENT)
+    return np.sqrt(th0) * R if ok else None
 
 
 class DifferenceSDP:
@@ -314,14 +275,6 @@ class DifferenceSDP:
         return _solve_symmetric(self.problem, self.C, self.solver)
 
 
-def _kron(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A (x) B for square A, B of one size, by broadcasting (``np.kron``'s generic
-    reshaping costs more than the products on these small matrices; the entries are the same
-    products A_ij B_kl)."""
-    n = A.shape[0]
-    return (A[:, None, :, None] * B[None, :, None, :]).reshape(n * n, n * n)
-
-
 def intersection_mvie(P: np.ndarray, X0: np.ndarray) -> np.ndarray | None:
     """The maximum-volume ellipsoid X^{1/2} B2 inside B2 and the slabs |p_i^T z| <= 1
     (P = (p_i^T), the problem of ``IntersectionSDP``) by a barrier method
@@ -335,51 +288,12 @@ def intersection_mvie(P: np.ndarray, X0: np.ndarray) -> np.ndarray | None:
     sum_i vec(p_i p_i^T) vec(p_i p_i^T)^T / s_i^2 on vec X, positive definite; a backtracking
     line search keeps every iterate strictly feasible) until the barrier's gap, 2n / t, is
     below BARRIER_GAP. Every iterate is feasible, so the answer is inner whatever the
-    accuracy; the caller still checks it exactly."""
-    n = P.shape[0]
-    eye = np.eye(n)
-    pp = np.einsum("ia,ib->iab", P, P).reshape(n, n * n)  # rows vec(p_i p_i^T)
-
-    def barrier(X: np.ndarray, t: float) -> float:
-        try:
-            cx, cy = np.linalg.cholesky(X), np.linalg.cholesky(eye - X)
-        except np.linalg.LinAlgError:
-            return np.inf
-        slack = 1.0 - pp @ X.reshape(-1)
-        if slack.min() <= 0.0:
-            return np.inf
-        return float(-2.0 * t * np.log(np.diag(cx)).sum() - 2.0 * np.log(np.diag(cy)).sum()
-                     - np.log(slack).sum())
-
-    X, t = X0, 1.0
-    value = barrier(X, t)
-    if not np.isfinite(value):
+    accuracy; the caller still checks it exactly. The iteration is the compiled
+    ``ellipsoid_kernels.mvie_barrier``."""
+    X, ok = mvie_barrier(np.asarray(P, float), np.asarray(X0, float), BARRIER_GROWTH, BARRIER_GAP,
+                         BARRIER_NEWTON_STEPS, BARRIER_NEWTON_TOL)
+    if not ok:
         return None
-    while True:
-        for _ in range(BARRIER_NEWTON_STEPS):
-            Xi, Yi = np.linalg.inv(X), np.linalg.inv(eye - X)
-            slack = 1.0 - pp @ X.reshape(-1)
-            grad = (-t * Xi + Yi).reshape(-1) + (pp / slack[:, None]).sum(axis=0)
-            H = t * _kron(Xi, Xi) + _kron(Yi, Yi) + (pp / slack[:, None] ** 2).T @ pp
-            step = -np.linalg.solve(H, grad)
-            decrement = -float(grad @ step)
-            if decrement <= 2.0 * BARRIER_NEWTON_TOL:
-                break
-            D = step.reshape(n, n)
-            D = 0.5 * (D + D.T)
-            alpha = 1.0
-            while alpha > 1e-10:
-                new = barrier(X + alpha * D, t)
-                if new <= value - 0.25 * alpha * decrement:
-                    break
-                alpha *= 0.5
-            else:
-                return None
-            X, value = X + alpha * D, new
-        if 2.0 * n / t <= BARRIER_GAP:
-            break
-        t *= BARRIER_GROWTH
-        value = barrier(X, t)
     vals, vecs = np.linalg.eigh(X)
     if vals.min() <= 0.0:
         return None

@@ -1,0 +1,322 @@
+"""Compiled kernels of the ellipsoid backend (Numba, cached on disk after the first run).
+
+The iterative refinements of ``setreps_backends.ellipsoid_ops`` run many small steps (a few
+dozen Newton steps of n^2 unknowns, a bisection of 40 halvings) whose NumPy call overhead
+(microseconds per call) exceeded their arithmetic. The kernels below are those loops, one
+compiled call each; ``ellipsoid_ops`` keeps the mathematics in its docstrings, calls these,
+and checks their answers exactly as before. Sizes are small (n <= ~10), so the
+factorizations are plain loops: a Cholesky factorization in loops is a few microseconds here,
+and Numba's bindings of LAPACK would add seconds of compilation on a machine's first run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, types
+
+# One compiled signature per kernel (any layout, read-only or not), compiled when this module
+# is first imported and cached on disk after that.
+_M = types.Array(types.float64, 2, "A", readonly=True)
+_V = types.Array(types.float64, 1, "A", readonly=True)
+_F = types.float64
+_I = types.int64
+
+
+@njit(cache=True)
+def cholesky_into(A: np.ndarray, R: np.ndarray) -> bool:
+    """The lower Cholesky factor of the symmetric A (its lower triangle is read) into R;
+    False if A is not numerically positive definite (a pivot <= 0, or not finite)."""
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= R[j, k] * R[j, k]
+        if not d > 0.0:
+            return False
+        R[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= R[i, k] * R[j, k]
+            R[i, j] = s / R[j, j]
+        for i in range(j):
+            R[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def cholesky_solve(R: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with R R^T x = b (R lower triangular): forward, then backward substitution."""
+    n = b.size
+    y = np.empty(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= R[i, k] * y[k]
+        y[i] = s / R[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= R[k, i] * x[k]
+        x[i] = s / R[i, i]
+    return x
+
+
+@njit(cache=True)
+def spd_inverse(R: np.ndarray) -> np.ndarray:
+    """A^{-1} from the Cholesky factor R of A (A = R R^T), column by column."""
+    n = R.shape[0]
+    out = np.empty((n, n))
+    e = np.zeros(n)
+    for j in range(n):
+        e[j] = 1.0
+        out[:, j] = cholesky_solve(R, e)
+        e[j] = 0.0
+    return out
+
+
+@njit(cache=True)
+def _barrier(X: np.ndarray, t: float, pp: np.ndarray, R: np.ndarray) -> float:
+    """-t log det X - log det(I - X) - sum_i log(1 - p_i^T X p_i) (inf outside the domain)."""
+    n = X.shape[0]
+    if not cholesky_into(X, R):
+        return np.inf
+    logdet_x = 0.0
+    for i in range(n):
+        logdet_x += np.log(R[i, i])
+    Y = -X
+    for i in range(n):
+        Y[i, i] += 1.0
+    if not cholesky_into(Y, R):
+        return np.inf
+    logdet_y = 0.0
+    for i in range(n):
+        logdet_y += np.log(R[i, i])
+    value = -2.0 * t * logdet_x - 2.0 * logdet_y
+    x = X.ravel()
+    for i in range(pp.shape[0]):
+        s = 1.0 - np.dot(pp[i], x)
+        if not s > 0.0:
+            return np.inf
+        value -= np.log(s)
+    return value
+
+
+@njit((_M, _M, _F, _F, _I, _F), cache=True)
+def mvie_barrier(P: np.ndarray, X0: np.ndarray, growth: float, gap: float, newton_steps: int,
+                 newton_tol: float) -> tuple[np.ndarray, bool]:
+    """The barrier method of ``ellipsoid_ops.intersection_mvie`` (its docstring has the
+    problem, the barrier, its gradient and Hessian on vec X): (X, True) at the end, or
+    (X0, False) if the start is infeasible, a Hessian is not numerically positive definite,
+    or a line search finds no decrease. Every accepted iterate has a finite barrier value,
+    so it is strictly feasible."""
+    n = P.shape[0]
+    nn = n * n
+    pp = np.empty((n, nn))  # rows vec(p_i p_i^T)
+    for i in range(n):
+        for a in range(n):
+            for b in range(n):
+                pp[i, a * n + b] = P[i, a] * P[i, b]
+    R = np.empty((n, n))
+    RH = np.empty((nn, nn))
+    X = np.ascontiguousarray(X0).copy()
+    t = 1.0
+    value = _barrier(X.copy(), t, pp, R)
+    if not np.isfinite(value):
+        return X, False
+    while True:
+        for _ in range(newton_steps):
+            cholesky_into(X, R)
+            Xi = spd_inverse(R)
+            Y = -X
+            for i in range(n):
+                Y[i, i] += 1.0
+            cholesky_into(Y, R)
+            Yi = spd_inverse(R)
+            x = X.ravel()
+            slack = np.empty(n)
+            for i in range(n):
+                slack[i] = 1.0 - np.dot(pp[i], x)
+            grad = (-t * Xi + Yi).ravel().copy()
+            H = np.empty((nn, nn))
+            for a in range(n):
+                for b in range(n):
+                    for c in range(n):
+                        for d in range(n):
+                            H[a * n + b, c * n + d] = t * Xi[a, c] * Xi[b, d] + Yi[a, c] * Yi[b, d]
+            for i in range(n):
+                w = 1.0 / slack[i]
+                w2 = w * w
+                for u in range(nn):
+                    grad[u] += pp[i, u] * w
+                    for v in range(nn):
+                        H[u, v] += pp[i, u] * pp[i, v] * w2
+            if not cholesky_into(H, RH):
+                return X, False
+            step = -cholesky_solve(RH, grad)
+            decrement = -np.dot(grad, step)
+            if decrement <= 2.0 * newton_tol:
+                break
+            D = step.reshape((n, n))
+            D = 0.5 * (D + D.T)
+            alpha = 1.0
+            new = np.inf
+            while alpha > 1e-10:
+                new = _barrier(X + alpha * D, t, pp, R)
+                if new <= value - 0.25 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            if not alpha > 1e-10:
+                return X, False
+            X = X + alpha * D
+            value = new
+        if 2.0 * n / t <= gap:
+            break
+        t *= growth
+        value = _barrier(X.copy(), t, pp, R)
+    return X, True
+
+
+@njit((_V, _M, _V, _V, _I), cache=True, error_model="numpy")
+def dual_bisection(s2: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The bisection of ``ellipsoid_ops.ball_image_radius`` on D'(mu) for every column v of
+    w (n, V) (w_iv = sigma_i^2 b_iv^2, s2 = sigma^2): ``steps`` halvings of [lo_v, hi_v], the
+    upper end kept where sum_i w_iv / (mu - s2_i)^2 <= 1; returns (hi, sum_i w_iv / (hi_v - s2_i)).
+    Division by zero gives inf or NaN as in NumPy (a NaN test is false: the lower end moves)."""
+    n, V = w.shape
+    hi = hi.copy()
+    terms = np.empty(V)
+    for v in range(V):
+        a, b = lo[v], hi[v]
+        for _ in range(steps):
+            mid = 0.5 * (a + b)
+            total = 0.0
+            for i in range(n):
+                d = mid - s2[i]
+                total += w[i, v] / (d * d)
+            if total <= 1.0:
+                b = mid
+            else:
+                a = mid
+        hi[v] = b
+        total = 0.0
+        for i in range(n):
+            total += w[i, v] / (b - s2[i])
+        terms[v] = total
+    return hi, terms
+
+
+@njit(cache=True)
+def lu_solve(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
+    """x with A x = b by Gaussian elimination with partial pivoting; (x, False) if a pivot
+    is zero or not finite."""
+    n = b.size
+    M = A.copy()
+    x = b.copy()
+    for j in range(n):
+        p = j
+        for i in range(j + 1, n):
+            if abs(M[i, j]) > abs(M[p, j]):
+                p = i
+        if not (abs(M[p, j]) > 0.0 and np.isfinite(M[p, j])):
+            return x, False
+        if p != j:
+            for c in range(n):
+                M[j, c], M[p, c] = M[p, c], M[j, c]
+            x[j], x[p] = x[p], x[j]
+        for i in range(j + 1, n):
+            f = M[i, j] / M[j, j]
+            for c in range(j, n):
+                M[i, c] -= f * M[j, c]
+            x[i] -= f * x[j]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for c in range(i + 1, n):
+            s -= M[i, c] * x[c]
+        x[i] = s / M[i, i]
+    return x, True
+
+
+@njit(cache=True)
+def _family_value(G: np.ndarray, theta: np.ndarray, R: np.ndarray) -> float:
+    """f(theta) = n log theta_0 + log det(I - G diag(theta)^{-1} G^T), its Cholesky factor
+    into R; -inf outside the domain (theta_0 <= 0, some theta_j <= 0, S not positive definite)."""
+    n, k = G.shape
+    th0 = 1.0 - theta.sum()
+    if not (th0 > 0.0 and theta.min() > 0.0):
+        return -np.inf
+    S = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            s = 0.0
+            for j in range(k):
+                s += G[a, j] * G[b, j] / theta[j]
+            S[a, b] = (1.0 if a == b else 0.0) - s
+    if not cholesky_into(S, R):
+        return -np.inf
+    logdet = 0.0
+    for i in range(n):
+        logdet += np.log(R[i, i])
+    return n * np.log(th0) + 2.0 * logdet
+
+
+@njit((_M, _V, _I, _F), cache=True)
+def family_newton(G: np.ndarray, theta0: np.ndarray, steps: int,
+                  decrement_tol: float) -> tuple[np.ndarray, float, bool]:
+    """Newton's method of ``ellipsoid_ops.cauchy_schwarz_difference`` (its docstring has f,
+    the gradient and the Hessian) from theta0 with a backtracking line search: (R, theta_0,
+    True) with R the Cholesky factor of S(theta) at the last accepted iterate, or (R, 0,
+    False) if theta0 is outside the domain. Every accepted iterate has a finite f, so S is
+    positive definite there."""
+    n, k = G.shape
+    R = np.zeros((n, n))
+    theta = theta0.copy()
+    f = _family_value(G, theta, R)
+    if not np.isfinite(f):
+        return R, 0.0, False
+    R_new = np.zeros((n, n))
+    for _ in range(steps):
+        th0 = 1.0 - theta.sum()
+        Y = np.empty((n, k))  # R^{-1} G by forward substitution
+        for j in range(k):
+            for i in range(n):
+                s = G[i, j]
+                for c in range(i):
+                    s -= R[i, c] * Y[c, j]
+                Y[i, j] = s / R[i, i]
+        B = np.empty((k, k))  # Y^T Y
+        for j in range(k):
+            for m in range(k):
+                s = 0.0
+                for i in range(n):
+                    s += Y[i, j] * Y[i, m]
+                B[j, m] = s
+        grad = np.empty(k)
+        H = np.empty((k, k))
+        for j in range(k):
+            grad[j] = -n / th0 + B[j, j] / (theta[j] * theta[j])
+            for m in range(k):
+                tj, tm = theta[j] * theta[j], theta[m] * theta[m]
+                H[j, m] = -n / (th0 * th0) - B[j, m] * B[j, m] / (tj * tm)
+            H[j, j] -= 2.0 * B[j, j] / (theta[j] * theta[j] * theta[j])
+        step, ok = lu_solve(H, -grad)
+        if not ok:
+            break
+        slope = np.dot(grad, step)
+        if not slope > decrement_tol:
+            break
+        alpha = 1.0
+        f_new = -np.inf
+        while alpha > 1e-8:
+            f_new = _family_value(G, theta + alpha * step, R_new)
+            if f_new >= f + 0.25 * alpha * slope:
+                break
+            alpha *= 0.5
+        if not alpha > 1e-8 or not np.isfinite(f_new):
+            break
+        theta = theta + alpha * step
+        f = f_new
+        R[:, :] = R_new
+    return R, 1.0 - theta.sum(), True

@@ -1,0 +1,120 @@
+"""The compiled kernels of the ellipsoid backend (``setreps_backends.ellipsoid_kernels``): the
+small factorizations against NumPy, and each iteration's answer against its defining
+property, checked on sampled points (the ellipsoid inside the ball and the slabs; the family
+member plus the box inside the unit ball), independently of the kernel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from setreps_backends import ellipsoid_kernels as kern
+from setreps_backends import ellipsoid_ops as ops
+from tests.oracles import box_vertices
+
+
+def spd(rng: np.random.Generator, n: int) -> np.ndarray:
+    M = rng.normal(size=(n, n))
+    return M @ M.T + 0.1 * np.eye(n)
+
+
+def ball_points(rng: np.random.Generator, n: int, count: int) -> np.ndarray:
+    """(n, count): points of the unit ball, half of them on its boundary."""
+    d = rng.normal(size=(n, count))
+    d /= np.linalg.norm(d, axis=0)
+    return d * np.r_[np.ones(count // 2), rng.uniform(size=count - count // 2) ** (1.0 / n)]
+
+
+@pytest.mark.parametrize("n", [1, 3, 6, 36])
+def test_small_factorizations_match_numpy(n):
+    rng = np.random.default_rng(n)
+    A, b = spd(rng, n), rng.normal(size=n)
+    R = np.empty((n, n))
+    assert kern.cholesky_into(A, R)
+    np.testing.assert_allclose(R, np.linalg.cholesky(A), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(kern.cholesky_solve(R, b), np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(kern.spd_inverse(R), np.linalg.inv(A), rtol=1e-9, atol=1e-12)
+    G = rng.normal(size=(n, n))
+    x, ok = kern.lu_solve(G, b)
+    assert ok
+    np.testing.assert_allclose(G @ x, b, rtol=1e-8, atol=1e-10)
+    assert not kern.cholesky_into(-A, R)
+    assert not kern.lu_solve(np.zeros((n, n)), b)[1]
+
+
+def test_mvie_barrier_is_feasible_and_near_the_optimum():
+    """Every returned X is strictly feasible (X^{1/2} B2 inside the ball and every slab, on
+    sampled points); its log det is within the barrier's gap bound of the SDP's."""
+    rng = np.random.default_rng(7)
+    reference = ops.IntersectionSDP(4, "CLARABEL")
+    for _ in range(8):
+        n = 4
+        F = rng.normal(size=(n, n)) * rng.uniform(0.1, 2.0, size=n)
+        r = np.sqrt((F**2).sum(axis=1)) * rng.uniform(0.2, 0.9, size=n)
+        P = F / r[:, None]
+        X0 = 0.25 * np.eye(n) / max(1.0, float(np.max((P**2).sum(axis=1))))
+        X, ok = kern.mvie_barrier(P, X0, ops.BARRIER_GROWTH, ops.BARRIER_GAP, ops.BARRIER_NEWTON_STEPS,
+                                  ops.BARRIER_NEWTON_TOL)
+        assert ok
+        vals, vecs = np.linalg.eigh(X)
+        assert vals.min() > 0 and vals.max() < 1
+        Z = (vecs * np.sqrt(vals)) @ ball_points(rng, n, 400)
+        assert np.all(np.linalg.norm(Z, axis=0) <= 1.0)
+        assert np.all(np.abs(P @ Z) <= 1.0)
+        C, status = reference.solve(P)
+        assert status in ops.SDP_USABLE
+        assert np.linalg.slogdet(X)[1] >= 2.0 * np.linalg.slogdet(C)[1] - 1e-3
+
+
+def test_mvie_barrier_rejects_an_infeasible_start():
+    P = np.eye(3) * 2.0
+    _, ok = kern.mvie_barrier(P, 0.5 * np.eye(3), ops.BARRIER_GROWTH, ops.BARRIER_GAP,
+                              ops.BARRIER_NEWTON_STEPS, ops.BARRIER_NEWTON_TOL)
+    assert not ok
+
+
+def test_family_newton_member_plus_the_box_is_inside_the_ball():
+    """C = sqrt(theta_0) R: C B2 + G B_inf inside B2 (sampled points of C B2 plus every vertex
+    of the box), and the volume is at least the start's."""
+    rng = np.random.default_rng(11)
+    for n in (2, 3, 6):
+        for _ in range(10):
+            G = rng.normal(size=(n, n)) * rng.uniform(0.005, 0.08)
+            norms = np.sqrt((G**2).sum(axis=0))
+            mu = float(np.linalg.eigvalsh((G / norms) @ G.T)[-1])
+            theta = np.sqrt(mu / norms.sum()) * norms
+            R, th0, ok = kern.family_newton(G, theta, ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
+            assert ok and 0.0 < th0 < 1.0
+            C = np.sqrt(th0) * R
+            start = ops.cauchy_schwarz_difference(G)
+            np.testing.assert_allclose(C, start)
+            Z = C @ ball_points(rng, n, 300)
+            for v in box_vertices(np.ones(n)):
+                assert np.all(np.linalg.norm(Z + (G @ v)[:, None], axis=0) <= 1.0 + 1e-12)
+            S0 = np.eye(n) - (G / theta) @ G.T
+            assert np.linalg.slogdet(C)[1] >= 0.5 * (n * np.log(1.0 - theta.sum()) + np.linalg.slogdet(S0)[1]) - 1e-12
+
+
+def test_family_newton_rejects_a_start_outside_the_domain():
+    G = np.eye(2) * 0.9
+    _, _, ok = kern.family_newton(G, np.array([0.6, 0.6]), ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
+    assert not ok
+
+
+def test_dual_bisection_bound_is_valid_at_every_step_count():
+    """The bound of ``ball_image_radius`` from the kernel's bracket is an upper bound of the
+    sampled maximum of ||a + K u|| whatever the number of halvings."""
+    rng = np.random.default_rng(5)
+    theta = np.linspace(0.0, 2.0 * np.pi, 4001)
+    circle = np.vstack([np.cos(theta), np.sin(theta)])
+    for _ in range(30):
+        K, A = rng.normal(size=(2, 2)), rng.normal(size=(2, 3))
+        U, sig, _ = np.linalg.svd(K)
+        s2 = sig**2
+        w = s2[:, None] * (U.T @ A) ** 2
+        S = w.sum(axis=0)
+        sampled = np.linalg.norm(A[:, :, None] + (K @ circle)[:, None, :], axis=0).max(axis=1)
+        for steps in (0, 3, 40):
+            hi, terms = kern.dual_bisection(s2, w, np.full(3, s2[0]), s2[0] + np.sqrt(S), steps)
+            bound = np.sqrt(hi + (A**2).sum(axis=0) + terms)
+            assert np.all(bound >= sampled * (1 - 1e-12))
