@@ -66,7 +66,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     on_error="record",
                     losses=args.losses or args.losses_every is not None or args.losses_yardstick is not None,
                     losses_every=args.losses_every or 1, losses_yardstick=args.losses_yardstick,
-                    workers=args.workers)
+                    workers=args.workers, time_limit=args.time_limit)
     s = run.summary
     keys = ["study", "backend", "N", "lambda0_contains_x0", "tubes_seconds", "brs_seconds",
             "controller_ms_median", "rollouts", "unsafe", "missed_target", "infeasible", "fallbacks",
@@ -260,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes for the rollouts, in groups of 256: a number, or 'auto' (the default: "
                         "the cores this process may use, at most 8); the same seed gives the same "
                         "rollouts with any number")
+    r.add_argument("--time-limit", type=float, metavar="SECONDS",
+                   help="stop the backward recursion after the step that passes this many seconds, keeping "
+                        "what it computed (default: the study's [backward] time_limit, else none)")
     r.add_argument("--losses", action="store_true",
                    help="also the loss attribution per step and operator (docs/losses.md)")
     r.add_argument("--losses-every", type=int, metavar="K",

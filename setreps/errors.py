@@ -138,6 +138,17 @@ class EmptyBackwardSetError(ComputationError):
         self.diagnosis: dict[str, Any] | None = None
 
 
+class TimeLimitError(ComputationError):
+    """The backward recursion (Theorem 8) passed its time limit (``[backward] time_limit``):
+    ``step`` is the last k whose Lambda_k it computed; the chain so far is ``partial``."""
+
+    step: int
+
+    def __init__(self, message: str, step: int) -> None:
+        super().__init__(message)
+        self.step = step
+
+
 class ControllerError(ComputationError):
     """The tracking controller of eq. (15) could not return an input."""
 

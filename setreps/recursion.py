@@ -31,7 +31,7 @@ import numpy as np
 
 from .backend import SetBackend, StepDifference, as_step_difference, check_contract
 from .boxes import Box
-from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
+from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError, TimeLimitError
 from .problem import TrackingProblem
 from .memory import release_free_memory
 
@@ -52,6 +52,7 @@ class BackwardOptions:
     nsc_max: int = 1000
     delta_sc: Sequence[float] | None = None
     progress: bool | None = None  # None: a progress bar when stderr is a terminal
+    time_limit: float | None = None  # seconds; checked after each step (``TimeLimitError``)
 
     def factors(self, d: int) -> np.ndarray:
         """(N_sc + 1, d): row i is delta_sc^i (elementwise), the scaling of candidate i, for
@@ -328,7 +329,8 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
     Raises ``EmptyBackwardSetError`` naming k if a step has no non-empty candidate, with the
     chain computed so far (``exc.partial``) and a per-coordinate explanation
     (``exc.diagnosis``); any other error raised within a step is re-raised naming the step,
-    with the partial chain too.
+    with the partial chain too; ``TimeLimitError`` (with the partial chain) once a step ends
+    past ``options.time_limit`` seconds with k > 0 left to compute.
     """
     backend = check_contract(backend)
     n = problem.system.n
@@ -364,5 +366,13 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
             seconds=time.perf_counter() - t0, final=final)
         if k % RELEASE_EVERY == 0:
             release_free_memory()
+        elapsed = time.perf_counter() - start
+        if options.time_limit is not None and k > 0 and elapsed > options.time_limit:
+            stop = TimeLimitError(
+                f"Theorem 8: the time limit of {options.time_limit:g} s passed after step k={k} "
+                f"({N - k} of {N} steps in {elapsed:.1f} s; Lambda_{k - 1}..Lambda_0 not computed)", step=k)
+            stop.partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
+                                          elapsed)
+            raise stop
     return BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
                           time.perf_counter() - start)

@@ -82,7 +82,9 @@ def make_backend(study: Study, backend: str | SetBackend | type[SetBackend] | No
 
 def backward_options(study: Study, progress: bool | None = None) -> BackwardOptions:
     b = study.backward
-    return BackwardOptions(nsc_max=int(b["nsc_max"]), delta_sc=b.get("delta_sc"), progress=progress)
+    limit = b.get("time_limit")
+    return BackwardOptions(nsc_max=int(b["nsc_max"]), delta_sc=b.get("delta_sc"), progress=progress,
+                           time_limit=None if limit is None else float(limit))
 
 
 def measured(what: str, fn: Callable[..., float | None], *args: Any) -> tuple[float, str]:
@@ -153,7 +155,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
               out: str | Path | None = None, progress: bool | None = None,
               on_error: str = "raise", figure: bool = True,
               backend_options: dict[str, Any] | None = None, losses: bool = False,
-              losses_every: int = 1, losses_yardstick: str | None = None, workers: int = 1) -> RunResult:
+              losses_every: int = 1, losses_yardstick: str | None = None, workers: int = 1,
+              time_limit: float | None = None) -> RunResult:
     """Run a study on one backend; write the outputs to ``out`` if given.
 
     ``on_error="record"`` turns a ``ComputationError`` (an empty backward set, a controller
@@ -162,11 +165,14 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     written first: for a recursion that stopped at step k, steps.csv holds k+1..N and
     summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
     ``workers`` processes run the rollouts (``setreps.simulate.rollouts``: the same rollouts
-    with any number).
+    with any number). ``time_limit`` (seconds, else the study's ``[backward] time_limit``)
+    stops the recursion after the step that passes it: a ``TimeLimitError``, recorded as above.
     """
     if on_error not in ("raise", "record"):
         raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")
     study = study if isinstance(study, Study) else load_study(study)
+    if time_limit is not None:
+        study = study.with_backward(time_limit=time_limit)
     be = make_backend(study, backend, **(backend_options or {}))
     problem = build_problem(study)
     sim = study.simulation

@@ -70,8 +70,8 @@ from .errors import ComputationError, InputError, SetrepsError, StudyFileError
 from .studyfile import Study, load_study, resolve_study_path
 
 COMPARISON_KEYS = {"name", "title", "description", "study", "rollouts", "seed", "volume_every",
-                   "volume_samples", "runs", "grid", "exact", "memory_limit_gb", "losses"}
-RUN_KEYS = {"label", "backend", "options", "study"}
+                   "volume_samples", "runs", "grid", "exact", "memory_limit_gb", "losses", "time_limit"}
+RUN_KEYS = {"label", "backend", "options", "study", "time_limit"}
 
 
 @dataclass(frozen=True)
@@ -91,6 +91,7 @@ class RunSpec:
     volume_samples: int
     memory_limit_bytes: int | None = None
     losses: bool = False
+    time_limit: float | None = None  # seconds of the backward recursion (``run_study``)
 
 
 @dataclass
@@ -107,6 +108,7 @@ class Comparison:
     exact: str | None = None
     memory_limit_gb: float | None = None
     losses: bool = False
+    time_limit: float | None = None
     path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -122,7 +124,7 @@ class Comparison:
                                  entry["backend"], dict(entry.get("options", {})), overrides, self.rollouts, self.seed,
                                  str(out / "runs" / run_id), self.volume_every, self.volume_samples,
                                  int(self.memory_limit_gb * 2**30) if self.memory_limit_gb else None,
-                                 self.losses))
+                                 self.losses, entry.get("time_limit", self.time_limit)))
         return specs
 
 
@@ -181,12 +183,17 @@ def load_comparison(path: str | Path) -> Comparison:
     losses = data.get("losses", False)
     if not isinstance(losses, bool):
         raise StudyFileError(f"{path.name}: losses must be true or false, got {losses!r}")
+    for where, table in [("the top level", data)] + [(f"runs[{i}]", entry) for i, entry in enumerate(runs)]:
+        limit = table.get("time_limit")
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, float)) or limit <= 0):
+            raise StudyFileError(f"{path.name}: time_limit of {where} must be a positive number of seconds, "
+                                 f"got {limit!r}")
     return Comparison(name=data["name"], title=data.get("title", data["name"]), study_path=Path(study_path),
                       runs=runs, grid=grid, rollouts=int(data.get("rollouts", 100)),
                       seed=int(data.get("seed", 0)), volume_every=int(data.get("volume_every", 0)),
                       volume_samples=int(data.get("volume_samples", 400)), exact=exact,
                       memory_limit_gb=_memory_limit_gb(data.get("memory_limit_gb"), path),
-                      losses=losses, path=path, raw=data)
+                      losses=losses, time_limit=data.get("time_limit"), path=path, raw=data)
 
 
 #: Share of the machine's memory that the runs of a sweep may use together.
@@ -316,7 +323,7 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
         t0 = time.perf_counter()
         run = run_study(study, spec.backend, rollouts_count=spec.rollouts, seed=spec.seed,
                         out=spec.out, progress=False, on_error="record", backend_options=options,
-                        losses=spec.losses)
+                        losses=spec.losses, time_limit=spec.time_limit)
         row["wall_seconds"] = time.perf_counter() - t0
         s = run.summary
         if run.losses is not None:

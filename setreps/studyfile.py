@@ -20,9 +20,10 @@ runs read the file and ``setreps plan`` remakes it); spec_from_file ("check", th
 ``[backward]`` alpha,
 epsilon, order, nsc_max, delta_sc (Algorithm 1's shrinking factors of the candidate boxes:
 n + m entries in [0, 1], the states x1.. then the inputs u1..; an entry equal to 1 leaves its
-coordinate unscaled). ``[controller]`` relaxation (default "affine", or "eq15" for a system
-that is not affine in its inputs; "affine" asked for on such a system is an error when the
-study is read), objective, input_set.
+coordinate unscaled), time_limit (seconds of the recursion; past it, the run stops after
+that step with a ``TimeLimitError`` and keeps what it computed). ``[controller]`` relaxation
+(default "affine", or "eq15" for a system that is not affine in its inputs; "affine" asked for
+on such a system is an error when the study is read), objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
 options of one backend. ``extends = "other.toml"`` at the top: a variant of another study
 (``read_study_data``).
@@ -33,7 +34,7 @@ from __future__ import annotations
 import os
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -63,7 +64,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool]]] = {
                 "planner_options": ((dict,), False), "spec_from_file": ((str,), False)},
     "backward": {"alpha": ((int, float), False), "epsilon": ((int, float), False),
                  "order": ((int, float), False), "nsc_max": ((int,), False),
-                 "delta_sc": ((list,), False)},
+                 "delta_sc": ((list,), False), "time_limit": ((int, float), False)},
     "controller": {"relaxation": ((str,), False), "objective": ((str,), False),
                    "input_set": ((str,), False)},
     "simulation": {"rollouts": ((int,), False), "disturbances": ((list,), False),
@@ -104,6 +105,10 @@ class Study:
 
     def backend_options(self, name: str) -> dict[str, Any]:
         return dict(self.backends.get(name, {}))
+
+    def with_backward(self, **values: Any) -> "Study":
+        """A copy with these ``[backward]`` entries replaced (this study unchanged)."""
+        return replace(self, backward={**self.backward, **values})
 
 
 def _check_table(table: Mapping[str, Any], where: str) -> None:
