@@ -116,9 +116,11 @@ def _drop_duplicates(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
     lead = np.argmax(np.abs(s.A), axis=1)
     scale = s.A[np.arange(nc), lead]
     N = np.hstack([s.A, s.b[:, None]]) / scale[:, None]
+    tol = DUPLICATE_ULPS * np.finfo(float).eps
+    if _rows_apart(N[:, :-1], tol):
+        return s
     order = np.lexsort(N[:, ::-1].T)
     S = N[order]
-    tol = DUPLICATE_ULPS * np.finfo(float).eps
     close = np.abs(S[1:] - S[:-1]) <= tol * (1.0 + np.abs(S[1:]))
     same_a = close[:, :-1].all(axis=1)
     if not same_a.any():
@@ -129,6 +131,21 @@ def _drop_duplicates(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
     i, j = order[:-1][same_a], order[1:][same_a]
     keep[np.maximum(i, j)] = False
     return _make(s.c, s.G, s.A[keep], s.b[keep])
+
+
+def _rows_apart(N: np.ndarray, tol: float) -> bool:
+    """True only if no two rows u, v of N agree entrywise to tol (|u_j - v_j| <= tol (1 + |u_j|)
+    for every j), which ``_drop_duplicates`` would need to find a duplicate: by the projections
+    N w (weights w_j in [1, 2)), which such rows would put within
+    B = tol sum_j w_j (1 + max_i |N_ij|), plus the rounding of the projections, of each
+    other; so if the sorted projections are all further apart than that, no two rows agree."""
+    p = N.shape[1]
+    w = 1.0 + np.modf(np.arange(p) * 0.6180339887498949)[0]
+    proj = np.sort(N @ w)
+    big = np.abs(N).max(axis=0) @ w
+    eps = np.finfo(float).eps
+    margin = 2.0 * (tol * (float(w.sum()) + big) + 2.0 * (p + 2) * eps * big)
+    return bool(np.diff(proj).min() > margin)
 
 
 def _drop_dependent(s: ConstrainedZonotope) -> ConstrainedZonotope | None:

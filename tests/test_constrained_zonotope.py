@@ -15,6 +15,7 @@ from scipy.spatial import ConvexHull
 from setreps_backends.constrained_zonotope import difference as cz_difference
 from setreps_backends import cz_reduction as czr
 from setreps_backends.constrained_zonotope import ConstrainedZonotope, ConstrainedZonotopeBackend
+from setreps_backends.constrained_zonotope.hull_lp import KIND_COMPILED
 from setreps_backends.constrained_zonotope.options import METHODS
 from setreps.boxes import Box
 from setreps.errors import ContractError, NonFiniteError, ShapeError, StudyFileError
@@ -617,8 +618,10 @@ def test_candidate_on_a_set_with_more_rows_than_the_dense_limit(rng):
         if fast.num_constraints == slow.num_constraints:
             np.testing.assert_allclose(fast.A, slow.A)
         _points_inside_exact(be, fast, pre, box, rng)
-    assert diff.ctx._hull is not None and diff.ctx._hull.big
-    assert any(m.dense_counts["optimal"] for row in diff.ctx._hull.models for m in row)
+    hull = diff.ctx._hull
+    assert hull is not None and hull.big
+    # HiGHS answered each objective's first LP, the compiled path (with its B^{-1}) a later one
+    assert (hull.lp.kinds == KIND_COMPILED).any() and hull.lp._objectives
 
 
 def _counting(cls, built: list):

@@ -7,6 +7,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
@@ -114,20 +115,18 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         if scaled is None:
             return None, None
         phi, d = scaled
-        pre = phi.affine_map(A_inv, t).minkowski_sum(np.zeros(phi.dim), input_generators)
+        M = finite_array(A_inv, "affine map matrix", (phi.dim, phi.dim))
+        Gz = finite_array(input_generators, "zonotope generators", (phi.dim, None))
+        pre = phi._mapped(M, finite_array(t, "affine map offset", (phi.dim,)))._plus(np.zeros(phi.dim), Gz)
         ctx = difference.ctx
-        M, Gz = np.asarray(A_inv, float), np.asarray(input_generators, float)
-
-        def hopeless(widths: np.ndarray) -> bool:
-            return self._product(widths) < ctx.best_size
 
         def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
             shared = ctx.hull_models(M, Gz)
             if shared is None:
                 return _own_hull(pre)(r, need_hull)
             models, scale = shared
-            skip = hopeless if ctx.best_size > -np.inf and not final else None
-            return models.radii(np.r_[d, scale], r, need_hull, skip)
+            skip = (self._offsets(r.size), ctx.best_size) if ctx.best_size > -np.inf and not final else None
+            return models.radii(np.concatenate([d, scale]), r, need_hull, skip)
 
         rset = self._intersect(pre, box, hull)
         if rset is None:
@@ -208,11 +207,18 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         """The "hull_product" size of a set with these hull widths: prod(widths + size_offsets)."""
         off = self.params["size_offsets"]
         if off is not None:
-            off = np.asarray(off, float)
-            if off.shape != widths.shape:
-                raise ShapeError(f"size_offsets has {off.size} entries for a set in R^{widths.size}")
-            widths = widths + off
+            widths = widths + self._offsets(widths.size)
         return float(np.prod(widths))
+
+    def _offsets(self, n: int) -> np.ndarray:
+        """``size_offsets`` for sets in R^n as an array (zeros if None)."""
+        off = self.params["size_offsets"]
+        if off is None:
+            return np.zeros(n)
+        off = np.asarray(off, float)
+        if off.shape != (n,):
+            raise ShapeError(f"size_offsets has {off.size} entries for a set in R^{n}")
+        return off
 
     # -- geometry ------------------------------------------------------------------------------
     def contains(self, s: ConstrainedZonotope, x: np.ndarray, tol: float = 1e-9) -> bool:

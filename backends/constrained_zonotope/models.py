@@ -36,8 +36,8 @@ MODEL_OPTIONS: dict[str, OptionValue] = {"simplex_strategy": DUAL_SIMPLEX, "simp
 
 
 def new_model(cost, A, row_lower, row_upper, lb, ub, *, where: str) -> HighsModel:
-    """A ``HighsModel`` with MODEL_OPTIONS, its matrix cleaned as HiGHS would (``_for_highs``)."""
-    return HighsModel(cost, _for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
+    """A ``HighsModel`` with MODEL_OPTIONS, its matrix cleaned as HiGHS would (``for_highs``)."""
+    return HighsModel(cost, for_highs(A), row_lower, row_upper, lb, ub, where=where, options=MODEL_OPTIONS)
 
 
 def solve_model(model: HighsModel, start=None, *, want_basis: bool = False, compiled: bool = True) -> LPResult:
@@ -46,7 +46,7 @@ def solve_model(model: HighsModel, start=None, *, want_basis: bool = False, comp
     return model.solve_warm(start, want_basis=want_basis, compiled=compiled)
 
 
-def _for_highs(M: np.ndarray) -> np.ndarray:
+def for_highs(M: np.ndarray) -> np.ndarray:
     """M with the entries HiGHS would drop (|m| < HIGHS_SMALL) set to zero."""
     M = np.asarray(M, float)
     small = np.abs(M) < HIGHS_SMALL

@@ -98,13 +98,22 @@ class ConstrainedZonotope:
         """M <c, G, A, b> + t = <M c + t, M G, A, b> (Scott et al. 2016, eq. (11))."""
         M = finite_array(M, "affine map matrix", (None, self.dim))
         t = finite_array(t, "affine map offset", (M.shape[0],))
+        return self._mapped(M, t)
+
+    def _mapped(self, M: np.ndarray, t: np.ndarray) -> "ConstrainedZonotope":
+        """``affine_map`` of finite arrays of the right shapes (not checked)."""
         return ConstrainedZonotope._trusted(M @ self.c + t, M @ self.G, self.A, self.b)
 
     def minkowski_sum(self, center: np.ndarray, generators: np.ndarray) -> "ConstrainedZonotope":
         """<c, G, A, b> + <c_z, G_z> = <c + c_z, [G, G_z], [A, 0], b> (Scott et al. 2016, eq. (12), with a zonotope)."""
         cz = finite_array(center, "zonotope center", (self.dim,))
         Gz = finite_array(generators, "zonotope generators", (self.dim, None))
-        A = np.hstack([self.A, np.zeros((self.num_constraints, Gz.shape[1]))])
+        return self._plus(cz, Gz)
+
+    def _plus(self, cz: np.ndarray, Gz: np.ndarray) -> "ConstrainedZonotope":
+        """``minkowski_sum`` of finite arrays of the right shapes (not checked)."""
+        A = np.zeros((self.num_constraints, self.num_generators + Gz.shape[1]))
+        A[:, :self.num_generators] = self.A
         return ConstrainedZonotope._trusted(self.c + cz, np.hstack([self.G, Gz]), A, self.b)
 
     def minkowski_sum_cz(self, other: "ConstrainedZonotope") -> "ConstrainedZonotope":
@@ -168,9 +177,11 @@ class ConstrainedZonotope:
         A = np.zeros((nc + k, p + k))
         A[:nc, :p] = self.A
         A[nc:, :p] = self.G[rows]
-        A[nc:, p:] = -np.diag(radius)
-        G = np.hstack([self.G, np.zeros((n, k))])
-        return ConstrainedZonotope._trusted(self.c, G, A, np.r_[self.b, np.zeros(k)])
+        diag = np.arange(k)
+        A[nc + diag, p + diag] = -np.asarray(radius, float)
+        G = np.zeros((n, p + k))
+        G[:, :p] = self.G
+        return ConstrainedZonotope._trusted(self.c, G, A, np.concatenate([self.b, np.zeros(k)]))
 
     def intersect_box(self, box: Box) -> "ConstrainedZonotope":
         """Exact intersection with any box (Scott et al. 2016, eq. (13), with
@@ -315,18 +326,33 @@ def _residual_ok(M: np.ndarray, X: np.ndarray, E: np.ndarray) -> bool:
     return bool(np.all(np.abs(M @ X - E) <= PINV_RESIDUAL * (1.0 + np.abs(M) @ np.abs(X))))
 
 
+#: LAPACK's Cholesky factorization and solve (double precision), called as
+#: ``scipy.linalg.cho_factor(..., lower=True)`` and ``cho_solve`` call them, without their
+#: per-call argument handling.
+_POTRF, _POTRS = scipy.linalg.get_lapack_funcs(("potrf", "potrs"), (np.zeros((1, 1)),))
+
+
 def _pinv_cholesky(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
-    """M^+ E for full-row-rank M by the normal equations (see ``lifted_pinv_rows``)."""
-    try:
-        factor = scipy.linalg.cho_factor(M @ M.T, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    """M^+ E for full-row-rank M by the normal equations (see ``lifted_pinv_rows``): the lower
+    Cholesky factor L of M M^T (None if it is not positive definite), then
+    M^T (L L^T)^{-1} E with one step of iterative refinement."""
+    L, info = _POTRF(M @ M.T, lower=1, overwrite_a=0, clean=0)
+    if info != 0:
         return None
-    d = np.abs(np.diag(factor[0]))
+    d = np.abs(np.diag(L))
     if d.min() <= GRAM_TOL * d.max():
         return None
-    X = M.T @ scipy.linalg.cho_solve(factor, E, check_finite=False)
-    X += M.T @ scipy.linalg.cho_solve(factor, E - M @ X, check_finite=False)
+    X = M.T @ _cholesky_solve(L, E)
+    X += M.T @ _cholesky_solve(L, E - M @ X)
     return X if _residual_ok(M, X, E) else None
+
+
+def _cholesky_solve(L: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(L L^T)^{-1} R for the lower Cholesky factor L (LAPACK potrs)."""
+    X, info = _POTRS(L, R, lower=1, overwrite_b=0)
+    if info != 0:
+        raise ValueError(f"illegal value in argument {-info} of LAPACK potrs")
+    return X
 
 
 def min_norm_solve(M: np.ndarray, R: np.ndarray) -> np.ndarray | None:

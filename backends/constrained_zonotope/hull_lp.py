@@ -1,0 +1,216 @@
+"""The hull LPs of a step's candidate sets (``difference._HullModels``) on the compiled dual
+simplex of ``setreps.lp.dense_simplex``: one compiled call (``solve_objectives``) runs the LPs
+of all hull coordinates of a candidate, each from its objective's last optimal basis (with its
+B^{-1}), and certifies their values by LP duality; HiGHS (``Objective``, a ``HighsModel`` made
+on first use) answers only the LPs the compiled path does not.
+
+The solves are those of ``HighsModel.solve_warm`` on a model per objective (the same matrix,
+cleaned as HiGHS would, the same starts, tolerances and pivot limit), without a model object
+per objective and candidate.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from setreps.errors import SolverError
+from setreps.lp.dense_simplex import (NO_INVERSE, OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER,
+                                      dual_simplex_kernel)
+from setreps.lp.model import DENSE_MAX_ITER, DENSE_MAX_ROWS, MODEL_TOL, HighsModel
+
+from .models import HULL_SLACK, new_model, solve_model
+
+#: A basis as ``HighsModel.solve_warm`` takes and returns it: a status array
+#: (``dense_simplex.STATUS_*``) or, for an LP the compiled path does not take, HiGHS's own.
+Basis = Any
+#: What an objective's stored basis is (``HullLP.kinds``): none yet, the compiled path's (with
+#: its B^{-1}, ``HullLP.inverses``), or HiGHS's status array (no inverse).
+KIND_NONE, KIND_COMPILED, KIND_STATUS = 0, 1, 2
+#: Outcomes of ``solve_objectives``: every coordinate done, the remaining LPs skipped (the
+#: candidate is hopeless), or objective ``o`` needs HiGHS.
+DONE, SKIPPED, NEED_HIGHS = 0, 1, 2
+#: A box face counts as reached (and is intersected with) when the hull radius of the
+#: intersected set is within this relative distance of it. A face that the set stays away from
+#: by more is redundant (the centre lies in the set, so by convexity the set would reach the
+#: face if it crossed it), and dropping it is exact.
+ACTIVE_TOL = 1e-7
+
+
+class HullLP:
+    """The LPs min cost_o^T y s.t. rl <= K y <= ru, lb <= y <= ub of one step, objective o for
+    hull coordinate o // nsign: the matrix K (cleaned as HiGHS would: ``models.new_model``),
+    the bounds, of which the caller changes the column bounds and the rows ``bound_rows``
+    between calls, and each objective's last optimal basis (``kinds``, ``statuses``,
+    ``inverses``, ``ages``). ``dense``: the compiled path takes the LPs (at most DENSE_MAX_ROWS
+    rows, or ``big`` ones whose warm starts it takes all the same; never more rows than
+    columns)."""
+
+    def __init__(self, K: np.ndarray, rl: np.ndarray, ru: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                 costs: np.ndarray, bound_rows: slice, *, big: bool, where: str) -> None:
+        self.K = np.ascontiguousarray(K, dtype=float)
+        self.rl, self.ru, self.lb, self.ub = rl, ru, lb, ub
+        self.costs = np.ascontiguousarray(costs, dtype=float)
+        self.bound_rows = bound_rows
+        nr, nv = self.K.shape
+        nobj = self.costs.shape[0]
+        self.big = big
+        self.dense = nr <= nv and (big or nr <= DENSE_MAX_ROWS)
+        self.kinds = np.full(nobj, KIND_NONE, np.int8)
+        self.ages = np.zeros(nobj, np.int64)
+        # the slack basis of each objective (``HighsModel.slack_basis`` for finite column
+        # bounds: rows basic, B = -I its own inverse; each column at the bound its cost prefers,
+        # so dual feasible whatever the bounds)
+        self.slack = np.full((nobj, nv + nr), STATUS_BASIC, np.int8)
+        self.slack[:, :nv] = np.where(self.costs < 0, STATUS_UPPER, STATUS_LOWER)
+        self.slack_inverse = -np.eye(nr) if self.dense else NO_INVERSE
+        self.statuses = self.slack.copy()
+        self.inverses = np.empty((nobj, nr, nr) if self.dense else (nobj, 0, 0))
+        self.where = where
+        self._objectives: dict[int, Objective] = {}
+
+    def objective(self, o: int) -> "Objective":
+        """Objective o by HiGHS (made on first use)."""
+        if o not in self._objectives:
+            self._objectives[o] = Objective(self, o, self.where)
+        return self._objectives[o]
+
+    def start(self, o: int, first: int) -> Basis:
+        """The basis HiGHS starts objective o from, as ``HighsModel.solve_warm`` would: its own
+        last one; on its first solve the slack basis (not ``big``) or else the last one of the
+        objective ``first`` solved first in this call (None if none: HiGHS's cold start)."""
+        if not self.dense:
+            own = self.objective(o).basis
+            return own if own is not None or first < 0 else self.objective(first).basis
+        if self.kinds[o] != KIND_NONE:
+            return self.statuses[o]
+        if not self.big:
+            return self.slack[o]
+        return self.statuses[first] if first >= 0 else None
+
+
+class Objective:
+    """Objective o of a ``HullLP`` by HiGHS, on a ``HighsModel`` made on first use (with the
+    data as they are then) and given the current bounds on later uses."""
+
+    def __init__(self, lp: HullLP, o: int, where: str) -> None:
+        self.lp, self.o, self.where = lp, o, where
+        self.basis: Basis = None  # the last optimal basis, for an LP the compiled path does not take
+        self._model: HighsModel | None = None
+
+    def solve(self, start: Basis) -> tuple[float, np.ndarray] | None:
+        """(objective value, row duals) of the LP by HiGHS from ``start`` (``HighsModel.
+        solve_warm(start, want_basis=True, compiled=False)``), its optimal basis stored with
+        the LP; None if infeasible; SolverError for another status."""
+        lp = self.lp
+        model = self._highs_model()
+        res = solve_model(model, start, want_basis=True, compiled=False)
+        if res.status == "infeasible":
+            return None
+        if not res.optimal:
+            raise SolverError(f"{self.where}: {res.status}", status=res.status)
+        assert res.objective is not None  # an optimal LP has an objective value
+        if lp.dense:
+            lp.statuses[self.o], lp.kinds[self.o] = res.basis, KIND_STATUS
+        else:
+            self.basis = res.basis
+        return res.objective, model.row_dual(res)
+
+    def _highs_model(self) -> HighsModel:
+        lp = self.lp
+        if self._model is None:
+            self._model = new_model(lp.costs[self.o], lp.K, lp.rl, lp.ru, lp.lb, lp.ub, where=self.where)
+            if lp.big:
+                self._model.compile_warm_starts()
+        else:
+            rows = lp.bound_rows
+            self._model.set_col_bounds(slice(None), lp.lb, lp.ub)
+            self._model.set_row_bounds(rows, lp.rl[rows], lp.ru[rows])
+        return self._model
+
+
+@njit(cache=True)
+def certificate(rows_t: np.ndarray, b: np.ndarray, g: np.ndarray, row_dual: np.ndarray, scale: float,
+                ub: np.ndarray, r: np.ndarray) -> float:
+    """max g^T y over {A_eq y = b, |C y| <= r, |y| <= ub} is at most
+    sum_j ub_j |g_j - (R^T y)_j| + y_eq^T b + sum_i |y_box,i| r_i for any multipliers y of the
+    rows R = [A_eq; C] (``rows_t`` = R^T; y = the solver's row duals, sign-flipped and scaled
+    back by the objective's ``scale``), plus HULL_SLACK for the rounding of this sum."""
+    nc = b.size
+    y = -row_dual * scale
+    z = g - rows_t @ y
+    bound = np.dot(ub, np.abs(z)) + np.dot(y[:nc], b) + np.dot(np.abs(y[nc:]), r)
+    return bound + HULL_SLACK * (abs(bound) + np.dot(np.abs(g), ub))
+
+
+@njit(cache=True)
+def _hopeless(widths: np.ndarray, offsets: np.ndarray, best: float) -> bool:
+    """The "hull_product" size with these widths, prod(widths + offsets), is below ``best``."""
+    return np.prod(widths + offsets) < best
+
+
+@njit(cache=True)
+def solve_objectives(K, rl, ru, lb, ub, costs, kinds, statuses, inverses, ages, slack, slack_inverse, big, dense,
+                     rows_t, b, C, cost_scale, nsign, r, need_hull, cheap, skip, bound, offsets, best,
+                     vals, bnds, done, lo, hi, reach, widths, o, first):
+    """The hull LPs of ``_HullModels.radii`` from objective ``o`` on (coordinate i = o // nsign,
+    sign +1 then -1): each objective's LP by ``dual_simplex_kernel`` from its last optimal basis
+    (with its B^{-1}), on its first solve from its slack basis (not ``big``), its value in
+    ``vals`` and, where it stays below r_i (1 - ACTIVE_TOL), its ``certificate`` in ``bnds``;
+    a coordinate's lo, hi, reach (and ``widths``, with ``skip``) once its objectives are done.
+    Objectives marked ``done`` were solved by the caller (by HiGHS). Before a coordinate's LPs:
+    with ``skip`` and ``need_hull``, if ``_hopeless(widths)`` the remaining coordinates get
+    hi = -lo = ``bound`` (SKIPPED); without ``need_hull``, a coordinate with cheap_i <= r_i gets
+    reach_i = cheap_i and no LP. Returns (DONE | SKIPPED | NEED_HIGHS, o, first): NEED_HIGHS
+    when objective o needs HiGHS (a first solve of a big LP, an LP the compiled path does not
+    take, or a start it could not finish from); ``first`` is the objective solved first."""
+    nobj = costs.shape[0]
+    while o < nobj:
+        i = o // nsign
+        j = o - i * nsign
+        if j == 0 and not done[o]:
+            if skip and need_hull and _hopeless(widths, offsets, best):
+                hi[i:] = bound[i:]
+                lo[i:] = -bound[i:]
+                return SKIPPED, o, first
+            if not need_hull and cheap[i] <= r[i]:
+                reach[i] = cheap[i]
+                o += nsign
+                continue
+        if not done[o]:
+            kind = kinds[o]
+            if not dense or (kind == KIND_NONE and big):
+                return NEED_HIGHS, o, first
+            inverse, age = np.zeros((0, 0)), 0
+            if kind == KIND_NONE:
+                inverse = slack_inverse
+            elif kind == KIND_COMPILED:
+                inverse, age = inverses[o], ages[o]
+            start = statuses[o] if kind != KIND_NONE else slack[o]
+            out = dual_simplex_kernel((costs[o], K, rl, ru, lb, ub), (start, inverse, age, np.zeros(0, np.int64)),
+                                      DENSE_MAX_ITER, MODEL_TOL)
+            if out[0] != OPTIMAL:
+                return NEED_HIGHS, o, first
+            statuses[o] = out[2]
+            inverses[o] = out[5]
+            ages[o] = out[6]
+            kinds[o] = KIND_COMPILED
+            vals[o] = -np.dot(costs[o], out[1]) * cost_scale[i]
+            bnds[o] = np.inf
+            if vals[o] < r[i] * (1.0 - ACTIVE_TOL):
+                sign = 1.0 if j == 0 else -1.0
+                bnds[o] = certificate(rows_t, b, sign * C[i], out[4], cost_scale[i], ub, r)
+            done[o] = True
+        if first < 0:
+            first = o
+        if j == nsign - 1:
+            hi[i] = vals[o - j]
+            lo[i] = -vals[o - j] if nsign == 1 else -vals[o]
+            reach[i] = min(r[i], np.max(bnds[o - j:o + 1]))
+            if skip and need_hull:
+                widths[i] = max(hi[i], 0.0) - min(lo[i], 0.0)
+        o += 1
+    return DONE, o, first
+
