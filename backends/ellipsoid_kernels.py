@@ -320,3 +320,88 @@ def family_newton(G: np.ndarray, theta0: np.ndarray, steps: int,
         f = f_new
         R[:, :] = R_new
     return R, 1.0 - theta.sum(), True
+
+
+@njit(cache=True)
+def _matmul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B in loops (any layouts; small sizes)."""
+    n, k = A.shape
+    m = B.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for c in range(k):
+            a = A[i, c]
+            for j in range(m):
+                out[i, j] += a * B[c, j]
+    return out
+
+
+@njit(cache=True)
+def _sum_factor(G1: np.ndarray, G1inv: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``ellipsoid_ops.inner_sum_factor`` (its docstring has the proof): (F, F^{-1}, gain)."""
+    M = _matmul(G1inv, G2)
+    if M.shape[1] == 1:
+        sigma = np.sqrt(np.sum(M * M))
+        if sigma == 0.0:
+            return G1.copy(), G1inv.copy(), 0.0
+        u = M[:, 0] / sigma
+        F = G1 + np.outer(G2[:, 0].copy(), u)
+        w = _matmul(u.reshape((1, u.size)), G1inv)[0]  # u^T G1^{-1}
+        Finv = G1inv - (sigma / (1.0 + sigma)) * np.outer(u, w)
+        return F, Finv, np.log1p(sigma)
+    U, sig, Vt = np.linalg.svd(M, full_matrices=False)
+    F = G1 + _matmul(G2, _matmul(Vt.T, U.T))
+    Finv = G1inv - _matmul(U * (sig / (1.0 + sig)), _matmul(U.T, G1inv))
+    return F, Finv, np.sum(np.log1p(sig))
+
+
+@njit((_M, _M, _M), cache=True)
+def sum_factor(G1: np.ndarray, G1inv: np.ndarray, G2: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``ellipsoid_ops.inner_sum_factor``, compiled: (F, F^{-1}, log|det F| - log|det G1|)."""
+    return _sum_factor(G1, G1inv, G2)
+
+
+@njit((_M, _M, _M), cache=True)
+def zonotope_sum(G1: np.ndarray, G1inv: np.ndarray, Gz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``ellipsoid_ops.inner_zonotope_sum`` (its docstring has the candidates and the proof):
+    the zero columns of Gz dropped, the candidate of largest gain, as (F, F^{-1})."""
+    keep = np.zeros(Gz.shape[1], dtype=np.bool_)
+    for j in range(Gz.shape[1]):
+        keep[j] = np.sum(np.abs(Gz[:, j])) > 0.0
+    Z = Gz[:, keep].copy()
+    p = Z.shape[1]
+    if p == 0:
+        return G1.copy(), G1inv.copy()
+    best, best_inv, best_gain = _sum_factor(G1, G1inv, Z)
+    if p > 1:
+        for reverse in (False, True):
+            F, Finv, gain = G1.copy(), G1inv.copy(), 0.0
+            for i in range(p):
+                j = p - 1 - i if reverse else i
+                F, Finv, g = _sum_factor(F, Finv, Z[:, j:j + 1])
+                gain += g
+            if gain > best_gain:
+                best, best_inv, best_gain = F, Finv, gain
+    return best, best_inv
+
+
+@njit((_M, _M, _V), cache=True)
+def closed_forms(F: np.ndarray, Finv: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``ellipsoid_ops.intersection_closed_forms`` (its docstring has the three candidates
+    (a), (b), (c) and their proofs): the factor of the largest log|det|, the first on ties."""
+    n = r.size
+    d = np.empty(n)
+    for i in range(n):
+        d[i] = min(1.0, r[i] / np.sqrt(np.sum(F[i] * F[i])))
+    log_det = np.linalg.slogdet(F)[1]
+    t = min(1.0, 1.0 / np.linalg.norm(Finv * r, 2))
+    Fd = d.reshape((n, 1)) * F
+    tau = min(1.0, 1.0 / np.linalg.norm(_matmul(Finv, Fd), 2))
+    a = n * np.log(d.min()) + log_det
+    b = n * np.log(t) + np.sum(np.log(r))
+    c = n * np.log(tau) + np.sum(np.log(d)) + log_det
+    if a >= b and a >= c:
+        return d.min() * F
+    if b >= c:
+        return t * np.diag(r)
+    return tau * Fd

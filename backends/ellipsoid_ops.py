@@ -33,7 +33,7 @@ from itertools import product
 
 import cvxpy as cp
 import numpy as np
-from scipy.linalg.lapack import dtrtri
+from scipy.linalg.lapack import dgeqrf, dtrtri
 from scipy.optimize import lsq_linear
 
 from setreps.backend import StepSolution
@@ -42,7 +42,14 @@ from setreps.errors import SolverError
 from setreps.options import one_of
 from setreps.tracking_lp import OBJECTIVES
 
-from .ellipsoid_kernels import dual_bisection, family_newton, mvie_barrier
+from .ellipsoid_kernels import (
+    closed_forms,
+    dual_bisection,
+    family_newton,
+    mvie_barrier,
+    sum_factor,
+    zonotope_sum,
+)
 
 #: Every closed-form inner result is scaled about its centre by (1 - ROUNDING_SHRINK): the
 #: proofs are in exact arithmetic, the floating-point construction errs by ~n eps relative.
@@ -113,11 +120,24 @@ def resolved(L: np.ndarray, q: np.ndarray) -> bool:
     return bool(np.linalg.svd(L, compute_uv=False)[-1] >= RESOLUTION * (1.0 + np.abs(q).max()))
 
 
+@lru_cache(maxsize=None)
+def upper_mask(rows: int, cols: int) -> np.ndarray:
+    """(min(rows, cols), cols): ones on and above the diagonal, zeros below (read-only)."""
+    mask = np.triu(np.ones((min(rows, cols), cols)))
+    mask.setflags(write=False)
+    return mask
+
+
 def lower_factor(G: np.ndarray) -> np.ndarray | None:
     """The Cholesky factor L (lower triangular, positive diagonal) of G G^T, computed from G
     by a QR factorization of G^T (G^T = Q R gives G G^T = R^T R) so that the condition number
-    is not squared. None if G is rank deficient (relative to DEGENERATE_TOL)."""
-    R = np.linalg.qr(np.asarray(G, float).T, mode="r")
+    is not squared. None if G is rank deficient (relative to DEGENERATE_TOL). LAPACK's dgeqrf
+    is called directly (``np.linalg.qr``'s wrapper costs ten times the factorization of a
+    3 x 3 matrix); R is the upper triangle of its first min(k, n) rows."""
+    packed, _, _, info = dgeqrf(np.asarray(G, float).T)
+    if info != 0:
+        return None
+    R = packed[:min(packed.shape)] * upper_mask(*packed.shape)
     d = np.diag(R)
     scale = np.abs(d).max(initial=0.0)
     if scale == 0.0 or np.abs(d).min() <= DEGENERATE_TOL * scale or not np.all(np.isfinite(R)):
@@ -351,20 +371,8 @@ def inner_sum_factor(G1: np.ndarray, G1inv: np.ndarray, G2: np.ndarray) -> tuple
     and F^{-1} = (I - U diag(sigma / (1 + sigma)) U^T) G1^{-1} (U has orthonormal columns).
     Inner: F u = G1 u + G2 (S u) with ||S u|| <= ||u||. G1 (n, n) invertible with its inverse
     G1inv, G2 (n, m). Returns (F, F^{-1}, log|det F| - log|det G1|); one generator (m = 1)
-    needs no SVD (sigma = ||M||, U = M / sigma)."""
-    M = G1inv @ G2
-    if M.shape[1] == 1:
-        sigma = float(np.sqrt((M**2).sum()))
-        if sigma == 0.0:
-            return G1, G1inv, 0.0
-        u = M / sigma
-        F = G1 + G2 @ u.T
-        Finv = G1inv - (sigma / (1.0 + sigma)) * (u @ (u.T @ G1inv))
-        return F, Finv, float(np.log1p(sigma))
-    U, sig, Vt = np.linalg.svd(M, full_matrices=False)
-    F = G1 + G2 @ (Vt.T @ U.T)
-    Finv = G1inv - (U * (sig / (1.0 + sig))) @ (U.T @ G1inv)
-    return F, Finv, float(np.log1p(sig).sum())
+    needs no SVD (sigma = ||M||, U = M / sigma). Compiled: ``ellipsoid_kernels.sum_factor``."""
+    return sum_factor(np.asarray(G1, float), np.asarray(G1inv, float), np.asarray(G2, float))
 
 
 def inner_zonotope_sum(G1: np.ndarray, G1inv: np.ndarray, Gz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -375,20 +383,9 @@ def inner_zonotope_sum(G1: np.ndarray, G1inv: np.ndarray, Gz: np.ndarray) -> tup
     ellipsoid Gz B2 (inside Gz B_inf, since B2 inside B_inf; for p = 2 generators this is the
     maximum-volume ellipsoid of the parallelogram) and ``inner_sum_factor``; (ii) the
     generators added one segment at a time (a segment g [-1, 1] = g B2^1 exactly), in the
-    given and in the reversed order. Each candidate is inner by the same argument."""
-    Gz = Gz[:, np.abs(Gz).sum(axis=0) > 0]
-    if Gz.shape[1] == 0:
-        return G1, G1inv
-    best, best_inv, best_gain = inner_sum_factor(G1, G1inv, Gz)
-    if Gz.shape[1] > 1:
-        for order in (range(Gz.shape[1]), range(Gz.shape[1] - 1, -1, -1)):
-            F, Finv, gain = G1, G1inv, 0.0
-            for j in order:
-                F, Finv, g = inner_sum_factor(F, Finv, Gz[:, j:j + 1])
-                gain += g
-            if gain > best_gain:
-                best, best_inv, best_gain = F, Finv, gain
-    return best, best_inv
+    given and in the reversed order. Each candidate is inner by the same argument. Compiled:
+    ``ellipsoid_kernels.zonotope_sum``."""
+    return zonotope_sum(np.asarray(G1, float), np.asarray(G1inv, float), np.asarray(Gz, float))
 
 
 def intersection_closed_forms(F: np.ndarray, Finv: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -405,18 +402,9 @@ def intersection_closed_forms(F: np.ndarray, Finv: np.ndarray, r: np.ndarray) ->
     Inner: G B2 lies in the box iff ||G_i|| <= r_i for every row i (support along +-e_i), and
     in E iff ||F^{-1} G||_2 <= 1; each candidate is scaled to meet both. The volumes are
     compared through log|det|: n log s + log|det F|, n log t + sum log r_i and
-    n log tau + sum log d_i + log|det F|."""
-    n = r.size
-    half = np.sqrt((F**2).sum(axis=1))
-    d = np.minimum(1.0, r / half)
-    log_det = np.linalg.slogdet(F)[1]
-    t = min(1.0, 1.0 / np.linalg.norm(Finv * r, 2))
-    Fd = d[:, None] * F
-    tau = min(1.0, 1.0 / np.linalg.norm(Finv @ Fd, 2))
-    logdets = (n * np.log(d.min()) + log_det, n * np.log(t) + np.log(r).sum(),
-               n * np.log(tau) + np.log(d).sum() + log_det)
-    best = int(np.argmax(logdets))
-    return d.min() * F if best == 0 else t * np.diag(r) if best == 1 else tau * Fd
+    n log tau + sum log d_i + log|det F| (the first of equal ones wins). Compiled:
+    ``ellipsoid_kernels.closed_forms``."""
+    return closed_forms(np.asarray(F, float), np.asarray(Finv, float), np.asarray(r, float))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ membership, volume, interval hull, projection, sampling; docs/operators.md#ellip
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from math import gamma, pi
 from typing import Union
 
@@ -30,6 +30,26 @@ from .ellipsoid_ops import (
 SYMMETRY_TOL = 1e-10
 #: Vertices of the polygon inscribed in a projected ellipse (inscribed: inside the set).
 POLYGON_VERTICES = 128
+
+
+def checked_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``setreps.arrays.finite_array`` (a read-only float64 copy, finite, of the given shape;
+    its errors otherwise), with one test for the arrays the backend computes itself: a
+    float64 ndarray of that shape whose entries are all finite is copied without the
+    separate checks."""
+    if (isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == len(shape)
+            and all(want is None or got == want for got, want in zip(value.shape, shape))
+            and np.isfinite(value).all()):
+        arr = value.copy()
+        arr.setflags(write=False)
+        return arr
+    return finite_array(value, name, shape)
+
+
+@lru_cache(maxsize=None)
+def strict_upper(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The indices (rows, columns) of the entries above the diagonal of an n x n matrix."""
+    return np.triu_indices(n, 1)
 
 
 def shrunk(F: np.ndarray) -> np.ndarray:
@@ -78,8 +98,8 @@ class Ellipsoid:
     @classmethod
     def from_factor(cls, q: np.ndarray, G: np.ndarray) -> "Ellipsoid":
         """q + G B2 = E(q, G G^T) for an invertible square G (its Cholesky factor by QR)."""
-        q = finite_array(q, "ellipsoid center", (None,))
-        G = finite_array(G, "ellipsoid factor", (q.size, q.size))
+        q = checked_array(q, "ellipsoid center", (None,))
+        G = checked_array(G, "ellipsoid factor", (q.size, q.size))
         L = lower_factor(G)
         if L is None:
             raise InputError("ellipsoid factor is rank deficient (the set must be full-dimensional)")
@@ -91,9 +111,9 @@ class Ellipsoid:
     def from_lower(cls, q: np.ndarray, L: np.ndarray) -> "Ellipsoid":
         """q + L B2 for L already lower triangular with a positive diagonal (a positive
         multiple of another ellipsoid's factor): no factorization."""
-        q = finite_array(q, "ellipsoid center", (None,))
-        L = finite_array(L, "ellipsoid factor", (q.size, q.size))
-        if not (np.all(np.diag(L) > 0.0) and not np.triu(L, 1).any()):
+        q = checked_array(q, "ellipsoid center", (None,))
+        L = checked_array(L, "ellipsoid factor", (q.size, q.size))
+        if not (np.all(np.diag(L) > 0.0) and not L[strict_upper(q.size)].any()):
             raise InputError("Ellipsoid.from_lower needs a lower triangular factor with a positive diagonal")
         self = object.__new__(cls)
         self._set(q, L)
