@@ -118,3 +118,58 @@ def test_dual_bisection_bound_is_valid_at_every_step_count():
             hi, terms = kern.dual_bisection(s2, w, np.full(3, s2[0]), s2[0] + np.sqrt(S), steps)
             bound = np.sqrt(hi + (A**2).sum(axis=0) + terms)
             assert np.all(bound >= sampled * (1 - 1e-12))
+
+
+def test_zonotope_sum_is_inside_the_sum_by_support_functions():
+    """F B2 inside G1 B2 + Gz B_inf: h(l) = ||F^T l|| <= ||G1^T l|| + ||Gz^T l||_1 on sampled
+    directions (containment of convex sets is the support-function inequality), and F^{-1}
+    is the inverse."""
+    rng = np.random.default_rng(13)
+    for n in (2, 3, 6):
+        for p in (0, 1, 2, 3):
+            G1 = rng.normal(size=(n, n))
+            Gz = rng.normal(size=(n, p)) * rng.uniform(0.01, 1.0)
+            if p > 1:
+                Gz[:, 1] = 0.0
+            F, Finv = kern.zonotope_sum(G1, np.linalg.inv(G1), Gz)
+            dirs = rng.normal(size=(500, n))
+            lhs = np.linalg.norm(dirs @ F, axis=1)
+            rhs = np.linalg.norm(dirs @ G1, axis=1) + np.abs(dirs @ Gz).sum(axis=1)
+            assert np.all(lhs <= rhs * (1 + 1e-12))
+            np.testing.assert_allclose(Finv @ F, np.eye(n), atol=1e-9)
+
+
+def test_closed_forms_are_inside_the_ellipsoid_and_the_box():
+    rng = np.random.default_rng(17)
+    for n in (2, 3, 6):
+        for _ in range(20):
+            F = rng.normal(size=(n, n))
+            r = np.sqrt((F**2).sum(axis=1)) * rng.uniform(0.1, 1.2, size=n)
+            Finv = np.linalg.inv(F)
+            G = kern.closed_forms(F, Finv, r)
+            assert np.all(np.sqrt((G**2).sum(axis=1)) <= r * (1 + 1e-12))
+            assert np.linalg.norm(Finv @ G, 2) <= 1 + 1e-12
+            np.testing.assert_array_equal(G, ops.intersection_closed_forms(F, Finv, r))
+
+
+def test_lower_factor_and_checked_array():
+    from setreps.errors import NonFiniteError, ShapeError
+    from setreps_backends.ellipsoid_sets import checked_array
+
+    rng = np.random.default_rng(19)
+    for shape in ((3, 3), (3, 5), (1, 1)):
+        G = rng.normal(size=shape)
+        L = ops.lower_factor(G)
+        assert L is not None and not np.triu(L, 1).any() and np.all(np.diag(L) > 0)
+        np.testing.assert_allclose(L @ L.T, G @ G.T, atol=1e-12)
+    assert ops.lower_factor(np.array([[1.0, 2.0], [2.0, 4.0]])) is None
+    assert ops.lower_factor(np.array([[np.nan, 0.0], [0.0, 1.0]])) is None
+    a = np.ones((2, 2))
+    out = checked_array(a, "a", (2, 2))
+    assert not out.flags.writeable and out is not a
+    np.testing.assert_array_equal(out, a)
+    np.testing.assert_array_equal(checked_array([[1, 2]], "b", (1, None)), [[1.0, 2.0]])
+    with pytest.raises(NonFiniteError):
+        checked_array(np.array([np.nan]), "c", (None,))
+    with pytest.raises(ShapeError):
+        checked_array(np.ones(3), "d", (2,))
