@@ -139,12 +139,10 @@ class EmptyBackwardSetError(ComputationError):
 
 
 class TimeLimitError(ComputationError):
-    """The backward recursion (Theorem 8) passed its time limit (``[backward] time_limit``):
-    ``step`` is the last k whose Lambda_k it computed; the chain so far is ``partial``."""
+    """The backward recursion (Theorem 8) passed its time limit (``[backward] time_limit``)
+    while computing Lambda_``step``; the chain computed before it is ``partial``."""
 
-    step: int
-
-    def __init__(self, message: str, step: int) -> None:
+    def __init__(self, message: str, step: int | None = None) -> None:
         super().__init__(message)
         self.step = step
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from .backend import SetBackend, StepDifference, as_step_difference, check_contract
 from .boxes import Box
-from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError, TimeLimitError
+from .deadline import Deadline
+from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
 from .problem import TrackingProblem
 from .memory import release_free_memory
 
@@ -52,7 +53,7 @@ class BackwardOptions:
     nsc_max: int = 1000
     delta_sc: Sequence[float] | None = None
     progress: bool | None = None  # None: a progress bar when stderr is a terminal
-    time_limit: float | None = None  # seconds; checked after each step (``TimeLimitError``)
+    time_limit: float | None = None  # seconds (``setreps.deadline``: a ``TimeLimitError``)
 
     def factors(self, d: int) -> np.ndarray:
         """(N_sc + 1, d): row i is delta_sc^i (elementwise), the scaling of candidate i, for
@@ -329,8 +330,8 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
     Raises ``EmptyBackwardSetError`` naming k if a step has no non-empty candidate, with the
     chain computed so far (``exc.partial``) and a per-coordinate explanation
     (``exc.diagnosis``); any other error raised within a step is re-raised naming the step,
-    with the partial chain too; ``TimeLimitError`` (with the partial chain) once a step ends
-    past ``options.time_limit`` seconds with k > 0 left to compute.
+    with the partial chain too; so is ``TimeLimitError`` once ``options.time_limit`` seconds
+    have passed (``setreps.deadline``: it interrupts the step being computed).
     """
     backend = check_contract(backend)
     n = problem.system.n
@@ -347,32 +348,28 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
         iterator = tqdm(iterator, total=N, desc=f"BRS [{backend.name}]", unit="step", leave=False)
     start = time.perf_counter()
     errors = CandidateErrorBoxes(problem, factors)
-    for k in iterator:
-        t0 = time.perf_counter()
-        try:
-            i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(backend, problem, k, sets[k + 1],
-                                                                           factors, errors)
-        except SetrepsError as exc:
-            partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
-                                     time.perf_counter() - start)
-            raise _at_step(exc, k, partial, errors) from None
-        errors.release(k)
-        reduced = backend.reduce(rset)
-        sets[k] = reduced
-        steps[k] = StepRecord(
-            k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,
-            size=float(size),
-            complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
-            seconds=time.perf_counter() - t0, final=final)
-        if k % RELEASE_EVERY == 0:
-            release_free_memory()
-        elapsed = time.perf_counter() - start
-        if options.time_limit is not None and k > 0 and elapsed > options.time_limit:
-            stop = TimeLimitError(
-                f"Theorem 8: the time limit of {options.time_limit:g} s passed after step k={k} "
-                f"({N - k} of {N} steps in {elapsed:.1f} s; Lambda_{k - 1}..Lambda_0 not computed)", step=k)
-            stop.partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
-                                          elapsed)
-            raise stop
+    with Deadline(options.time_limit) as deadline:
+        for k in iterator:
+            t0 = time.perf_counter()
+            try:
+                with deadline.guarded():
+                    i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(
+                        backend, problem, k, sets[k + 1], factors, errors)
+                    errors.release(k)
+                    reduced = backend.reduce(rset)
+                    record = StepRecord(
+                        k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,
+                        size=float(size),
+                        complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
+                        seconds=time.perf_counter() - t0, final=final)
+            except SetrepsError as exc:
+                deadline.cancel()
+                partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
+                                         time.perf_counter() - start)
+                raise _at_step(exc, k, partial, errors) from None
+            sets[k], steps[k] = reduced, record
+            if k % RELEASE_EVERY == 0:
+                release_free_memory()
+        deadline.cancel()
     return BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
                           time.perf_counter() - start)

@@ -4,9 +4,13 @@ every Lambda_k computed so far and says so; comparisons and the command line pas
 from __future__ import annotations
 
 import json
+import signal
+import threading
+import time
 
 import pytest
 
+from setreps_backends.box import BoxBackend
 from setreps.cli import main
 from setreps.errors import StudyFileError, TimeLimitError
 from setreps.recursion import BackwardOptions, backward_recursion
@@ -21,18 +25,62 @@ def dubins():
     return load_study("dubins")
 
 
-def test_the_recursion_stops_after_the_step_past_its_limit(dubins):
+def _limited(study, limit: float) -> BackwardOptions:
+    opts = backward_options(study, progress=False)
+    return BackwardOptions(opts.nsc_max, opts.delta_sc, False, time_limit=limit)
+
+
+def test_the_recursion_stops_at_its_limit_and_keeps_the_chain(dubins):
     problem = build_problem(dubins)
-    be = make_backend(dubins, "box")
-    with pytest.raises(TimeLimitError, match="time limit of 0 s passed after step k=") as info:
-        backward_recursion(problem, be, BackwardOptions(nsc_max=int(dubins.backward["nsc_max"]),
-                                                        delta_sc=dubins.backward.get("delta_sc"),
-                                                        progress=False, time_limit=0.0))
+    with pytest.raises(TimeLimitError, match=f"step k={problem.N - 1}: the time limit of 0 s passed") as info:
+        backward_recursion(problem, make_backend(dubins, "box"), _limited(dubins, 0.0))
     exc = info.value
-    assert exc.step == problem.N - 1  # one step computed, then stopped
-    sets = exc.partial.sets
-    assert sets[problem.N] is not None and sets[problem.N - 1] is not None
-    assert all(s is None for s in sets[:problem.N - 1])
+    assert exc.step == problem.N - 1
+    assert exc.partial.sets[problem.N] is not None
+    assert all(s is None for s in exc.partial.sets[:problem.N])
+
+
+class _SlowReduction(BoxBackend):
+    """A box backend whose reduction (inside a step) takes 30 s in Python, in chunks, half of
+    each inside ``except Exception`` (as wrappers of C libraries have), then fails the test."""
+
+    name = "slow_box"
+    swallowed = 0
+
+    def reduce(self, s):
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end:
+            try:
+                time.sleep(0.05)
+            except Exception:  # noqa: BLE001 (the point of the test)
+                type(self).swallowed += 1
+            time.sleep(0.05)
+        raise AssertionError("the time limit did not interrupt the step")
+
+
+def test_the_limit_interrupts_a_long_step(dubins):
+    problem = build_problem(dubins)
+    with pytest.raises(TimeLimitError, match="during this step") as info:
+        backward_recursion(problem, _SlowReduction(), _limited(dubins, 0.2))
+    assert info.value.step == problem.N - 1 and info.value.partial is not None
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # disarmed
+    assert signal.getsignal(signal.SIGALRM) is signal.SIG_DFL
+
+
+def test_off_the_main_thread_it_checks_between_steps(dubins):
+    problem = build_problem(dubins)
+    caught: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            backward_recursion(problem, make_backend(dubins, "box"), _limited(dubins, 0.0))
+        except TimeLimitError as exc:
+            caught.append(exc)
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    worker.join()
+    assert len(caught) == 1 and caught[0].step == problem.N - 1
 
 
 def test_a_generous_limit_changes_nothing(dubins):
@@ -51,7 +99,7 @@ def test_a_run_records_the_stop_and_keeps_the_steps(dubins, tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["error"].startswith("TimeLimitError") and summary["ok"] is False
     assert summary["failed_step"] == run.problem.N - 1
-    assert len(run.steps) == 2  # Lambda_N and Lambda_{N-1}
+    assert len(run.steps) == 1  # Lambda_N
     assert "time_limit" not in dubins.backward  # the caller's study is not changed
 
 
