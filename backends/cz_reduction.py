@@ -37,6 +37,7 @@ from typing import Sequence
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from setreps.errors import SolverError
 from setreps.lp import solve_lp
@@ -133,19 +134,72 @@ def _drop_duplicates(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
     return _make(s.c, s.G, s.A[keep], s.b[keep])
 
 
+@njit(cache=True)
 def _rows_apart(N: np.ndarray, tol: float) -> bool:
     """True only if no two rows u, v of N agree entrywise to tol (|u_j - v_j| <= tol (1 + |u_j|)
     for every j), which ``_drop_duplicates`` would need to find a duplicate: by the projections
     N w (weights w_j in [1, 2)), which such rows would put within
     B = tol sum_j w_j (1 + max_i |N_ij|), plus the rounding of the projections, of each
     other; so if the sorted projections are all further apart than that, no two rows agree."""
-    p = N.shape[1]
-    w = 1.0 + np.modf(np.arange(p) * 0.6180339887498949)[0]
-    proj = np.sort(N @ w)
-    big = np.abs(N).max(axis=0) @ w
-    eps = np.finfo(float).eps
-    margin = 2.0 * (tol * (float(w.sum()) + big) + 2.0 * (p + 2) * eps * big)
-    return bool(np.diff(proj).min() > margin)
+    rows, p = N.shape
+    w = np.empty(p)
+    for j in range(p):
+        t = j * 0.6180339887498949
+        w[j] = 1.0 + (t - np.floor(t))
+    proj = np.zeros(rows)
+    big = 0.0
+    for j in range(p):
+        col_max = 0.0
+        for i in range(rows):
+            proj[i] += N[i, j] * w[j]
+            col_max = max(col_max, abs(N[i, j]))
+        big += col_max * w[j]
+    proj = np.sort(proj)
+    eps = np.finfo(np.float64).eps
+    margin = 2.0 * (tol * (w.sum() + big) + 2.0 * (p + 2) * eps * big)
+    for i in range(rows - 1):
+        if proj[i + 1] - proj[i] <= margin:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _nothing_to_remove(G: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float, margin: float) -> bool:
+    """True only if ``_drop_zero``, ``_drop_duplicates`` (duplicates to ``tol``) and
+    ``_implied_bound_row`` (with IMPLIED_MARGIN ``margin``) all leave <c, G, A, b> as it is: no
+    zero column of [G; A], no zero row of A, rows of [A, b] apart (``_rows_apart``) and every
+    row's implied-bound slack below the margin by more than the rounding of its sums. A
+    False answer decides nothing (the exact tests run)."""
+    nc, p = A.shape
+    for j in range(p):
+        used = False
+        for i in range(G.shape[0]):
+            used |= G[i, j] != 0.0
+        for i in range(nc):
+            used |= A[i, j] != 0.0
+        if not used:
+            return False
+    if nc == 0:
+        return True
+    N = np.empty((nc, p + 1))
+    eps = np.finfo(np.float64).eps
+    for i in range(nc):
+        lead = 0
+        total = 0.0
+        for j in range(p):
+            total += abs(A[i, j])
+            if abs(A[i, j]) > abs(A[i, lead]):
+                lead = j
+        amax = abs(A[i, lead])
+        if amax == 0.0:
+            return False
+        slack = amax - (total - amax + abs(b[i]))
+        if slack >= margin * amax * p - 4.0 * (p + 3) * eps * (total + abs(b[i])):
+            return False
+        for j in range(p):
+            N[i, j] = A[i, j] / A[i, lead]
+        N[i, p] = b[i] / A[i, lead]
+    return nc < 2 or _rows_apart(N[:, :p], tol)
 
 
 def _drop_dependent(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
@@ -195,9 +249,11 @@ def _implied_bound_row(s: ConstrainedZonotope) -> tuple[int, int] | None:
 
 
 def remove_redundancy(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
-    """The same set with fewer generators/constraints (exact); None if it is found empty."""
+    """The same set with fewer generators/constraints (exact); None if it is found empty. The
+    exact tests run unless ``_nothing_to_remove`` shows at once that they would change nothing."""
     out = s
-    while True:
+    tol = DUPLICATE_ULPS * np.finfo(float).eps
+    while not _nothing_to_remove(out.G, out.A, out.b, tol, IMPLIED_MARGIN):
         before = (out.num_generators, out.num_constraints)
         for step in (_drop_zero, _drop_duplicates):
             stepped = step(out)

@@ -193,3 +193,35 @@ def test_pinv_cholesky_is_scipy_cho_solve(rng):
     np.testing.assert_array_equal(X, Y)
     np.testing.assert_allclose(M @ X, E, atol=1e-12)
     assert cz_value._pinv_cholesky(np.vstack([M, M[:1]]), np.vstack([E, E[:1]])) is None  # singular Gram
+
+
+def test_nothing_to_remove_only_when_the_exact_tests_change_nothing(rng):
+    """``_nothing_to_remove`` True only where ``_drop_zero``, ``_drop_duplicates`` and
+    ``_implied_bound_row`` leave the set as it is; False on sets with a zero column, a zero row,
+    a duplicated row and a row that implies its pivot's bound."""
+    tol = czr.DUPLICATE_ULPS * np.finfo(float).eps
+
+    def check(s) -> bool:
+        quick = czr._nothing_to_remove(s.G, s.A, s.b, tol, czr.IMPLIED_MARGIN)
+        if quick:
+            assert czr._drop_zero(s) is s and czr._drop_duplicates(s) is s
+            assert czr._implied_bound_row(s) is None
+        return quick
+
+    base = [cz_value.ConstrainedZonotope(np.zeros(3), rng.normal(size=(3, 9)), rng.normal(size=(3, 9)), np.zeros(3))
+            for _ in range(10)]
+    assert all(check(s) for s in base)
+    s = base[0]
+    zero_col = cz_value.ConstrainedZonotope(s.c, np.hstack([s.G, np.zeros((3, 1))]),
+                                            np.hstack([s.A, np.zeros((3, 1))]), s.b)
+    zero_row = cz_value.ConstrainedZonotope(s.c, s.G, np.vstack([s.A, np.zeros(9)]), np.zeros(4))
+    twin = cz_value.ConstrainedZonotope(s.c, s.G, np.vstack([s.A, 3.0 * s.A[1]]), np.zeros(4))
+    implied = s.A.copy()
+    implied[0] = 0.01 * implied[0]
+    implied[0, 0] = 1.0
+    pivot = cz_value.ConstrainedZonotope(s.c, s.G, implied, s.b)
+    for t in (zero_col, zero_row, twin, pivot):
+        assert not check(t)
+    assert czr._implied_bound_row(pivot) is not None
+    zonotope = cz_value.ConstrainedZonotope(np.zeros(2), rng.normal(size=(2, 4)))
+    assert check(zonotope)

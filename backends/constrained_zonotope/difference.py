@@ -13,8 +13,8 @@ from setreps.backend import StepDifference
 from setreps.lp.model import DENSE_MAX_ROWS
 from setreps.tolerances import DEAD_GENERATOR
 
-from .hull_lp import ACTIVE_TOL, NEED_HIGHS, HullLP, certificate, solve_objectives
-from .models import for_highs
+from .hull_lp import ACTIVE_TOL, NEED_HIGHS, HullLP, certificate, hull_arrays, solve_objectives
+from .models import HIGHS_SMALL
 from .value import ConstrainedZonotope
 
 #: Margin of the a-priori bounds of the hull LPs' values (``_HullModels.radii``): above the
@@ -56,6 +56,8 @@ class _StepContext:
             coeffs = np.hstack([M @ base.G, Gz])
             A_eq = np.hstack([base.A, np.zeros((base.num_constraints, Gz.shape[1]))])
             self._hull = _HullModels(coeffs, A_eq, base.b, symmetric=base.is_centered)
+            # Gz = Gz0: s = 1 (what ``_parallel_scale`` gives for equal arrays)
+            return (self._hull, np.ones(Gz.shape[1])) if self._key[2].all() else None
         M0, Gz0, norms0 = self._key
         if not (M0.shape == M.shape and np.array_equal(M0, M) and Gz0.shape == Gz.shape):
             return None
@@ -72,22 +74,15 @@ class _HullModels:
         n, q = C.shape
         self.C, self.b = np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(b, dtype=float)
         self.n, self.q, self.nc = n, q, A_eq.shape[0]
-        rows_exact = np.vstack([A_eq, C])
-        self.rows_t = np.ascontiguousarray(rows_exact.T)
         self.nsign = 1 if symmetric else 2
         # objectives scaled to unit max-norm (HiGHS's tolerances are absolute; thin sets)
-        norms = np.abs(C).max(axis=1) if q else np.zeros(n)
-        self.cost_scale = np.where(norms > 0, norms, 1.0)
-        costs = (-C / self.cost_scale[:, None]).repeat(self.nsign, axis=0)
-        if not symmetric:
-            costs[1::2] *= -1.0
+        self.rows_t, self.cost_scale, arrays = hull_arrays(
+            self.C, np.ascontiguousarray(A_eq, dtype=float), self.b, self.nsign, HIGHS_SMALL)
         # more rows than the compiled path takes by default (DENSE_MAX_ROWS): HiGHS solves each
         # objective's first LP, the compiled path its warm re-solves (a few dense pivots from the
         # last basis, against a HiGHS setup of several milliseconds per solve)
         self.big = self.nc + n > DENSE_MAX_ROWS
-        self.lp = HullLP(for_highs(rows_exact), np.concatenate([self.b, np.full(n, -np.inf)]),
-                         np.concatenate([self.b, np.full(n, np.inf)]), -np.ones(q), np.ones(q), costs,
-                         slice(self.nc, self.nc + n), big=self.big, where="constrained zonotope hull LP")
+        self.lp = HullLP(arrays, slice(self.nc, self.nc + n), big=self.big, where="constrained zonotope hull LP")
         self.symmetric = symmetric
 
     def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True,

@@ -17,8 +17,7 @@ import numpy as np
 from numba import njit
 
 from setreps.errors import SolverError
-from setreps.lp.dense_simplex import (NO_INVERSE, OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER,
-                                      dual_simplex_kernel)
+from setreps.lp.dense_simplex import OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, dual_simplex_kernel
 from setreps.lp.model import DENSE_MAX_ITER, DENSE_MAX_ROWS, MODEL_TOL, HighsModel
 
 from .models import HULL_SLACK, new_model, solve_model
@@ -48,26 +47,14 @@ class HullLP:
     rows, or ``big`` ones whose warm starts it takes all the same; never more rows than
     columns)."""
 
-    def __init__(self, K: np.ndarray, rl: np.ndarray, ru: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-                 costs: np.ndarray, bound_rows: slice, *, big: bool, where: str) -> None:
-        self.K = np.ascontiguousarray(K, dtype=float)
-        self.rl, self.ru, self.lb, self.ub = rl, ru, lb, ub
-        self.costs = np.ascontiguousarray(costs, dtype=float)
-        self.bound_rows = bound_rows
+    def __init__(self, arrays: tuple, bound_rows: slice, *, big: bool, where: str) -> None:
+        (self.K, self.rl, self.ru, self.lb, self.ub, self.costs, self.slack, self.statuses, self.slack_inverse,
+         self.kinds, self.ages) = arrays
         nr, nv = self.K.shape
-        nobj = self.costs.shape[0]
+        self.bound_rows = bound_rows
         self.big = big
         self.dense = nr <= nv and (big or nr <= DENSE_MAX_ROWS)
-        self.kinds = np.full(nobj, KIND_NONE, np.int8)
-        self.ages = np.zeros(nobj, np.int64)
-        # the slack basis of each objective (``HighsModel.slack_basis`` for finite column
-        # bounds: rows basic, B = -I its own inverse; each column at the bound its cost prefers,
-        # so dual feasible whatever the bounds)
-        self.slack = np.full((nobj, nv + nr), STATUS_BASIC, np.int8)
-        self.slack[:, :nv] = np.where(self.costs < 0, STATUS_UPPER, STATUS_LOWER)
-        self.slack_inverse = -np.eye(nr) if self.dense else NO_INVERSE
-        self.statuses = self.slack.copy()
-        self.inverses = np.empty((nobj, nr, nr) if self.dense else (nobj, 0, 0))
+        self.inverses = np.empty((self.costs.shape[0], nr, nr) if self.dense else (self.costs.shape[0], 0, 0))
         self.where = where
         self._objectives: dict[int, Objective] = {}
 
@@ -129,6 +116,52 @@ class Objective:
             self._model.set_col_bounds(slice(None), lp.lb, lp.ub)
             self._model.set_row_bounds(rows, lp.rl[rows], lp.ru[rows])
         return self._model
+
+
+@njit(cache=True)
+def hull_arrays(C: np.ndarray, A_eq: np.ndarray, b: np.ndarray, nsign: int, small: float):
+    """The arrays of a step's hull LPs (``difference._HullModels``) in one pass: the rows
+    R = [A_eq; C], K = R with the entries below ``small`` zeroed (as HiGHS
+    would: ``models.for_highs``), the objectives' scales max_j |C_ij| (1 where C_i = 0), the
+    costs -+C_i / scale_i (objective o for coordinate o // nsign, sign + then -), the row bounds
+    [b; -inf] and [b; inf], and each objective's slack basis (``HighsModel.slack_basis`` for
+    finite column bounds: rows basic, B = -I; each column at the bound its cost prefers, so
+    dual feasible whatever the bounds). Returns (R^T, the scales, the arrays of ``HullLP``:
+    K, row bounds, column bounds |y| <= 1, costs, slack bases, the objectives' bases (their
+    slack bases for now), B^{-1} = -I of the slack bases, kinds, ages)."""
+    n, q = C.shape
+    nc = A_eq.shape[0]
+    nr = nc + n
+    R = np.empty((nr, q))
+    R[:nc] = A_eq
+    R[nc:] = C
+    K = R.copy()
+    for i in range(nr):
+        for j in range(q):
+            if abs(K[i, j]) < small:
+                K[i, j] = 0.0
+    scale = np.ones(n)
+    costs = np.empty((n * nsign, q))
+    slack = np.full((n * nsign, q + nr), STATUS_BASIC, np.int8)
+    for i in range(n):
+        top = 0.0
+        for j in range(q):
+            top = max(top, abs(C[i, j]))
+        if top > 0.0:
+            scale[i] = top
+        for k in range(nsign):
+            o = i * nsign + k
+            for j in range(q):
+                cost = -C[i, j] / scale[i]
+                costs[o, j] = cost if k == 0 else -cost
+                slack[o, j] = STATUS_UPPER if costs[o, j] < 0.0 else STATUS_LOWER
+    rl = np.full(nr, -np.inf)
+    ru = np.full(nr, np.inf)
+    rl[:nc] = b
+    ru[:nc] = b
+    lp = (K, rl, ru, -np.ones(q), np.ones(q), costs, slack, slack.copy(), -np.eye(nr),
+          np.full(n * nsign, KIND_NONE, np.int8), np.zeros(n * nsign, np.int64))
+    return np.ascontiguousarray(R.T), scale, lp
 
 
 @njit(cache=True)
