@@ -9,13 +9,14 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from setreps.arrays import finite_array
-from setreps.backend import CallableDifference, LinearEncoding, SetBackend, StepDifference, Tag
+from setreps.backend import LinearEncoding, SetBackend, StepDifference, Tag
 from setreps.boxes import Box
 from setreps.errors import InputError, ShapeError
 from setreps.geometry import polygon_of_points
 from setreps.options import Option
 
 from .operators import intersect_box, minkowski_sum, pontryagin_box
+from .step import PolytopeStepDifference, outer_size
 from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
 from .value import HPolytope
 
@@ -26,6 +27,9 @@ from .value import HPolytope
 #: fewer generators (the Dubins car's two inputs) are exact.
 PARTIAL_CAP = 4
 PARTIAL_MIN = 3
+#: A candidate is rejected without its Minkowski sum only if its size bound is below the best
+#: size so far by this relative margin (far above the rounding of either value).
+REJECT_MARGIN = 1e-9
 
 #: A cap: a positive integer, or None / 0 (no cap: exact).
 _CAP = Option(None, choices=(None,), number=int, low=0)
@@ -55,6 +59,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         "minkowski_sum": Tag.EXACT,
         "intersect_box": Tag.EXACT,
         "reduce": Tag.INNER,  # exact on an instance without a cap (__init__)
+        "candidate": Tag.INNER,  # the composition's set, except for candidates Algorithm 1 rejects
     }
     options = {"max_vertices": _CAP, "max_facets": _CAP}
 
@@ -106,7 +111,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
                 return np.array([kolmanovsky_gilbert(w) is None for w in w_bars])
             return (slack0[None, :] - w_bars @ absH.T).min(axis=1) <= THIN_REL * slack0.max()
 
-        return CallableDifference(kolmanovsky_gilbert, empty)
+        return PolytopeStepDifference(kolmanovsky_gilbert, empty)
 
     def affine_map(self, s: HPolytope, M: np.ndarray, t: np.ndarray) -> HPolytope:
         return s.affine_map(M, t)
@@ -129,6 +134,38 @@ class HPolytopeBackend(SetBackend[HPolytope]):
 
     def intersect_box(self, s: HPolytope, box: Box, *, final: bool = False) -> HPolytope | None:
         return intersect_box(s, box)
+
+    def candidate(self, difference: StepDifference[HPolytope], w_bar: np.ndarray, A_inv: np.ndarray,
+                  t: np.ndarray, input_generators: np.ndarray, box: Box, *,
+                  final: bool = False) -> tuple[HPolytope, HPolytope] | tuple[None, None]:
+        """Eq. (13) for one candidate of Algorithm 1, sharing the step's state
+        (``PolytopeStepDifference``; another StepDifference gets the default composition).
+
+        Phi and the image A_k^{-1} Phi + t are the composition's. If ``outer_size``, the upper
+        bound of the size of R_k = (image + <0, G>) intersect T_x, is below (1 - REJECT_MARGIN)
+        times ``best`` (the largest size of a candidate returned so far, never above Algorithm
+        1's running maximum m), Algorithm 1 rejects this candidate whatever R_k is: its size
+        is at most the bound < m. Then the image intersected with T_x is returned, an inner set
+        of R_k (0 is in <0, G>, so the image lies in the sum), of size below m too; the bound
+        is taken about that set's centre, which is R_k's (the sum keeps the image's centre,
+        and ``intersect_box`` chooses the centre from it and the box alone). Otherwise R_k is
+        the composition's set."""
+        if not isinstance(difference, PolytopeStepDifference):
+            return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
+        phi = difference(w_bar, final=final)
+        if phi is None:
+            return None, None
+        image = self.affine_map(phi, A_inv, t)
+        inner = intersect_box(image, box)
+        if (inner is not None and inner.c is not None
+                and outer_size(image, input_generators, box, inner.c) < (1.0 - REJECT_MARGIN) * difference.best):
+            return inner, phi
+        pre = self.minkowski_sum(image, np.zeros(len(t)), input_generators)
+        rset = self.intersect_box(pre, box, final=final)
+        if rset is None:
+            return None, None
+        difference.best = max(difference.best, self.size(rset))
+        return rset, phi
 
     def reduce(self, s: HPolytope) -> HPolytope:
         """Redundancy removal (exact, certified), then the inner cap if one is set and exceeded."""

@@ -1,0 +1,109 @@
+"""The H-polytope backend's fused candidate of eq. (13): the outer size bound, the early
+rejection of candidates Algorithm 1 rejects anyway (an inner set, below the best size), and
+Algorithm 1's choices, which the rejection must not change."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from setreps.backend import CallableDifference, SetBackend
+from setreps.boxes import Box
+from setreps_backends.hpolytope import HPolytopeBackend
+from setreps_backends.hpolytope.step import PolytopeStepDifference, outer_size
+from tests.test_hpolytope import inside, recursion_shaped
+
+
+def _step(rng: np.random.Generator, n: int):
+    """A minuend, w_bar, A_k^{-1}, t, input generators and a box about the image's centre."""
+    S = recursion_shaped(rng, n)
+    w = 0.2 * S.inscribed_radius(S.center()) * rng.uniform(0.2, 1.0, size=n)
+    A_inv = np.eye(n) + 0.3 * rng.normal(size=(n, n))
+    t = rng.normal(size=n)
+    G = 0.3 * rng.normal(size=(n, 2))
+    c = A_inv @ S.center() + t
+    box = Box.from_center_radius(c, rng.uniform(0.3, 1.2, size=n) * S.hull_radius())
+    return S, w, A_inv, t, G, box
+
+
+def _composition(be: HPolytopeBackend, S, w, A_inv, t, G, box):
+    return SetBackend.candidate(be, CallableDifference(be.difference(S)), w, A_inv, t, G, box)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_outer_size_bounds_the_size_of_the_exact_step(seed):
+    """size(R_k) <= outer_size for R_k = (image + <0, G>) intersect box (the composition,
+    exact), and the exact inscribed box about R_k's centre (the oracle: the largest rho with
+    every corner of c + rho [-1, 1]^n in R_k) is no larger either."""
+    rng = np.random.default_rng(seed)
+    n = 2 + seed % 2
+    be = HPolytopeBackend()
+    S, w, A_inv, t, G, box = _step(rng, n)
+    rset, phi = _composition(be, S, w, A_inv, t, G, box)
+    assert rset is not None
+    c = rset.center()
+    bound = outer_size(be.affine_map(phi, A_inv, t), G, box, c)
+    assert be.size(rset) <= bound * (1 + 1e-12)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n)).reshape(n, -1).T
+    beyond = bound * (1 + 1e-6)
+    assert not inside(rset, c + beyond * corners, tol=0.0).all(), "a box beyond the bound fits in R_k"
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_candidate_is_the_composition_until_a_rejection_and_then_inner_below_the_best(seed):
+    """With best = -inf the fused candidate returns the composition's R_k (same rows); with a
+    best size above the bound it returns a subset of R_k (sampled points and vertices in the
+    composition's H-polytope) whose size is below the best, and Phi is the difference's."""
+    rng = np.random.default_rng(100 + seed)
+    n = 2 + seed % 2
+    be = HPolytopeBackend()
+    S, w, A_inv, t, G, box = _step(rng, n)
+    exact, phi_c = _composition(be, S, w, A_inv, t, G, box)
+    difference = be.difference(S)
+    assert isinstance(difference, PolytopeStepDifference)
+    full, phi = be.candidate(difference, w, A_inv, t, G, box)
+    np.testing.assert_array_equal(full.H, exact.H)
+    np.testing.assert_allclose(full.h, exact.h, rtol=0, atol=1e-12)
+    assert difference.best == be.size(full)
+    bound = outer_size(be.affine_map(phi, A_inv, t), G, box, full.center())
+    difference.best = 2.0 * bound
+    inner, phi2 = be.candidate(difference, w, A_inv, t, G, box)
+    np.testing.assert_array_equal(phi2.h, phi_c.h)
+    assert be.size(inner) < difference.best
+    assert inside(exact, inner.vertices).all()
+    assert inside(exact, be.sample(inner, rng, 200)).all()
+    assert difference.best == 2.0 * bound, "a rejected candidate does not raise the best size"
+
+
+def test_candidate_with_another_step_difference_is_the_composition():
+    rng = np.random.default_rng(7)
+    be = HPolytopeBackend()
+    S, w, A_inv, t, G, box = _step(rng, 3)
+    fused, _ = be.candidate(CallableDifference(be.difference(S)), w, A_inv, t, G, box)
+    exact, _ = _composition(be, S, w, A_inv, t, G, box)
+    np.testing.assert_array_equal(fused.H, exact.H)
+    np.testing.assert_array_equal(fused.h, exact.h)
+
+
+def test_algorithm_1_chooses_the_same_candidates_with_the_early_rejection(dubins_study):
+    """The first steps of the Dubins recursion: Algorithm 1 (``optimized_boxes``) with the
+    fused candidate chooses the same box with the same set as with the composition for every
+    candidate (a backend whose difference is a plain StepDifference)."""
+    from setreps.recursion import CandidateErrorBoxes, optimized_boxes
+    from setreps.run import backward_options, build_problem
+
+    class Composed(HPolytopeBackend):
+        def difference(self, minuend):
+            return CallableDifference(super().difference(minuend))
+
+    prob = build_problem(dubins_study)
+    factors = backward_options(dubins_study, progress=False).factors(prob.system.n + prob.system.m)
+    fused_be, composed_be = HPolytopeBackend(), Composed()
+    lam = fused_be.from_box(prob.tubes.state_box(prob.N))
+    for k in range(prob.N - 1, prob.N - 5, -1):
+        got = optimized_boxes(fused_be, prob, k, lam, factors, CandidateErrorBoxes(prob, factors, steps=1))
+        want = optimized_boxes(composed_be, prob, k, lam, factors, CandidateErrorBoxes(prob, factors, steps=1))
+        assert got[0] == want[0] and got[5] == want[5] and got[6] == want[6]
+        np.testing.assert_array_equal(got[1].H, want[1].H)
+        np.testing.assert_array_equal(got[1].h, want[1].h)
+        lam = fused_be.reduce(got[1])
