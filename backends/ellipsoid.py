@@ -76,6 +76,7 @@ from .ellipsoid_ops import (
     support_signs,
 )
 
+from .ellipsoid_kernels import EMPTY_CUT, INSIDE, NOT_COCENTRED, box_cut
 from .ellipsoid_sets import Ellipsoid, EllipsoidSet, Parallelotope, shrunk
 
 #: A Minkowski difference whose homothetic shrink leaves less than this is reported empty.
@@ -334,15 +335,15 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
                           final: bool, whole: Ellipsoid | None = None) -> Ellipsoid | None:
         """``intersect_box`` of E = q + F B2 (F any invertible factor, Finv its inverse) about
         its centre q, with the box about q inside ``box``; ``whole``: E as a set, if made."""
-        offset = np.abs(q - box.center)
-        if offset.max() > CENTER_TOL * (1.0 + np.abs(q).max()):
-            raise ContractError(f"intersect_box needs co-centred sets; the centres differ by {offset.max():.3g}")
         # Lemma 2: the box about q with radius r = radius - |center - q| is inside `box`;
         # min(hi - q, q - lo) is the same number with one rounding (relative) per entry
-        r = np.minimum(box.hi - q, q - box.lo)
-        if (r <= 0).any():
+        outcome, r = box_cut(q, box.lo, box.hi, F, CENTER_TOL, ROUNDING_SHRINK)
+        if outcome == NOT_COCENTRED:
+            offset = float(np.abs(q - box.center).max())
+            raise ContractError(f"intersect_box needs co-centred sets; the centres differ by {offset:.3g}")
+        if outcome == EMPTY_CUT:
             return None
-        if np.all(np.sqrt((F**2).sum(axis=1)) <= r * (1.0 - ROUNDING_SHRINK)):
+        if outcome == INSIDE:
             return whole if whole is not None else Ellipsoid.from_factor(q, F)  # E inside the box: exact
         G = intersection_closed_forms(F, Finv, r)
         if not resolved(G, q):

@@ -405,3 +405,60 @@ def closed_forms(F: np.ndarray, Finv: np.ndarray, r: np.ndarray) -> np.ndarray:
     if b >= c:
         return t * np.diag(r)
     return tau * Fd
+
+
+@njit((_M, _V, _M), cache=True)
+def box_radius(Linv: np.ndarray, a: np.ndarray, signs: np.ndarray) -> float:
+    """``Ellipsoid.inscribed_radius`` for a = L^{-1}(x - q) with ||a|| < 1 (its docstring has
+    the proof): the least positive root rho_sigma of ||b||^2 rho^2 + 2 (a.b) rho + ||a||^2 - 1
+    over the sign patterns sigma (rows of ``signs``), b = L^{-1} sigma."""
+    n = a.size
+    a2 = 0.0
+    for i in range(n):
+        a2 += a[i] * a[i]
+    best = np.inf
+    for s in range(signs.shape[0]):
+        b2 = 0.0
+        ab = 0.0
+        for i in range(n):
+            bi = 0.0
+            for j in range(n):
+                bi += Linv[i, j] * signs[s, j]
+            b2 += bi * bi
+            ab += a[i] * bi
+        rho = (-ab + np.sqrt(ab * ab + b2 * (1.0 - a2))) / b2
+        best = min(best, rho)
+    return best
+
+
+#: Outcomes of ``box_cut``.
+CUT, INSIDE, EMPTY_CUT, NOT_COCENTRED = 0, 1, 2, 3
+
+
+@njit((_V, _V, _V, _M, _F, _F), cache=True)
+def box_cut(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, F: np.ndarray, center_tol: float,
+            shrink: float) -> tuple[int, np.ndarray]:
+    """The tests that open ``EllipsoidBackend._intersect_factor`` for E = q + F B2 and the box
+    [lo, hi]: NOT_COCENTRED if max_i |q_i - (lo_i + hi_i) / 2| > center_tol (1 + ||q||_inf);
+    else r = min(hi - q, q - lo) (the radius of the box about q inside [lo, hi], Lemma 2) and
+    EMPTY_CUT if some r_i <= 0, INSIDE if every half-width ||F_i|| <= r_i (1 - shrink) (E lies
+    in the box), CUT otherwise; returns (outcome, r)."""
+    n = q.size
+    offset, scale = 0.0, 0.0
+    for i in range(n):
+        offset = max(offset, abs(q[i] - (lo[i] + hi[i]) / 2.0))
+        scale = max(scale, abs(q[i]))
+    r = np.empty(n)
+    if offset > center_tol * (1.0 + scale):
+        return NOT_COCENTRED, r
+    inside = True
+    for i in range(n):
+        r[i] = min(hi[i] - q[i], q[i] - lo[i])
+        if not r[i] > 0.0:
+            return EMPTY_CUT, r
+        half = 0.0
+        for j in range(F.shape[1]):
+            half += F[i, j] * F[i, j]
+        if not np.sqrt(half) <= r[i] * (1.0 - shrink):
+            inside = False
+    return (INSIDE if inside else CUT), r

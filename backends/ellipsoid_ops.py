@@ -147,7 +147,7 @@ def lower_factor(G: np.ndarray) -> np.ndarray | None:
 
 def log_abs_det_lower(L: np.ndarray) -> float:
     """log |det L| of a triangular L (= log vol(q + L B2) - log vol(B2))."""
-    return float(np.log(np.abs(np.diag(L))).sum())
+    return float(np.log(np.abs(L.diagonal())).sum())
 
 
 # ---------------------------------------------------------------------------------------------

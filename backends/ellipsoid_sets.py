@@ -17,6 +17,7 @@ from setreps.backend import LinearEncoding
 from setreps.tolerances import needs_recentering
 from setreps.errors import InputError
 
+from .ellipsoid_kernels import box_radius
 from .ellipsoid_ops import (
     ROUNDING_SHRINK,
     log_abs_det_lower,
@@ -84,16 +85,32 @@ class Ellipsoid:
                              "full-dimensional)") from None
         if lower_factor(L) is None:
             raise InputError("ellipsoid shape matrix is numerically singular")
-        self._set(q, L)
-
-    def _set(self, q: np.ndarray, L: np.ndarray) -> None:
-        L = np.array(L, dtype=float)
         L.setflags(write=False)
-        Q = L @ L.T
-        Q.setflags(write=False)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "L", L)
+        object.__setattr__(self, "Q", self._shape())
+
+    def _shape(self) -> np.ndarray:
+        Q = self.L @ self.L.T
+        Q.setflags(write=False)
+        return Q
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        """Q = L L^T of a set built from its factor (``from_factor``, ``from_lower``), formed
+        when first asked for: the backend's operators work on L alone."""
+        if name != "Q" or "L" not in self.__dict__:
+            raise AttributeError(name)
+        Q = self._shape()
         object.__setattr__(self, "Q", Q)
+        return Q
+
+    @classmethod
+    def _of(cls, q: np.ndarray, L: np.ndarray) -> "Ellipsoid":
+        """q + L B2 from a checked read-only centre and a read-only lower-triangular factor."""
+        self = object.__new__(cls)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "L", L)
+        return self
 
     @classmethod
     def from_factor(cls, q: np.ndarray, G: np.ndarray) -> "Ellipsoid":
@@ -103,9 +120,8 @@ class Ellipsoid:
         L = lower_factor(G)
         if L is None:
             raise InputError("ellipsoid factor is rank deficient (the set must be full-dimensional)")
-        self = object.__new__(cls)
-        self._set(q, L)
-        return self
+        L.setflags(write=False)
+        return cls._of(q, L)
 
     @classmethod
     def from_lower(cls, q: np.ndarray, L: np.ndarray) -> "Ellipsoid":
@@ -113,11 +129,9 @@ class Ellipsoid:
         multiple of another ellipsoid's factor): no factorization."""
         q = checked_array(q, "ellipsoid center", (None,))
         L = checked_array(L, "ellipsoid factor", (q.size, q.size))
-        if not (np.all(np.diag(L) > 0.0) and not L[strict_upper(q.size)].any()):
+        if not (np.all(L.diagonal() > 0.0) and not L[strict_upper(q.size)].any()):
             raise InputError("Ellipsoid.from_lower needs a lower triangular factor with a positive diagonal")
-        self = object.__new__(cls)
-        self._set(q, L)
-        return self
+        return cls._of(q, L)
 
     @property
     def dim(self) -> int:
@@ -176,16 +190,12 @@ class Ellipsoid:
         The box is inside E iff its vertices are; for the vertex direction b = L^{-1} sigma and
         a = L^{-1}(x - q), ||a + rho b|| <= 1 holds exactly for rho in [0, rho_sigma] with
         rho_sigma the positive root of ||b||^2 rho^2 + 2 (a.b) rho + ||a||^2 - 1 = 0. About
-        the centre (a = 0) this is 1 / max over the 2^(n-1) sign patterns of ||L^{-1} sigma||."""
+        the centre (a = 0) this is 1 / max over the 2^(n-1) sign patterns of ||L^{-1} sigma||.
+        The minimum over the patterns is the compiled ``ellipsoid_kernels.box_radius``."""
         a = self.Linv @ (np.asarray(x, float) - self.q)
-        a2 = float(a @ a)
-        if a2 >= 1.0:
+        if float(a @ a) >= 1.0:
             return 0.0
-        B = orthant_signs(self.dim, half=not np.any(a)) @ self.Linv.T
-        b2 = (B**2).sum(axis=1)
-        ab = B @ a
-        rho = (-ab + np.sqrt(ab**2 + b2 * (1.0 - a2))) / b2
-        return float(rho.min())
+        return float(box_radius(self.Linv, a, orthant_signs(self.dim, half=not np.any(a))))
 
     def polygon(self, dims: tuple[int, int]) -> np.ndarray:
         """A polygon inscribed in the projection of E on ``dims`` (counter-clockwise).

@@ -173,3 +173,34 @@ def test_lower_factor_and_checked_array():
         checked_array(np.array([np.nan]), "c", (None,))
     with pytest.raises(ShapeError):
         checked_array(np.ones(3), "d", (2,))
+
+
+def test_box_cut_outcomes_and_radius():
+    """r = min(hi - q, q - lo) is the radius of a box about q inside [lo, hi]; the outcomes:
+    E inside the box (every half-width within r), cut, empty, and not co-centred."""
+    q = np.array([0.5, -1.0])
+    lo, hi = np.array([0.0, -2.0]), np.array([1.0, 0.0])
+    small = 0.1 * np.eye(2)
+    outcome, r = kern.box_cut(q, lo, hi, small, 1e-9, 1e-12)
+    assert outcome == kern.INSIDE
+    np.testing.assert_array_equal(r, [0.5, 1.0])
+    assert np.all(q - r >= lo) and np.all(q + r <= hi)
+    assert kern.box_cut(q, lo, hi, np.array([[0.6, 0.0], [0.0, 0.1]]), 1e-9, 1e-12)[0] == kern.CUT
+    assert kern.box_cut(q, lo, np.array([0.5, 0.0]), small, 1.0, 1e-12)[0] == kern.EMPTY_CUT
+    assert kern.box_cut(q + 0.01, lo, hi, small, 1e-9, 1e-12)[0] == kern.NOT_COCENTRED
+
+
+def test_box_radius_is_the_largest_box_inside():
+    """x + rho [-1, 1]^n inside E for rho = box_radius (every vertex has gauge <= 1), and a
+    vertex of the box 1 + 1e-9 times larger is outside."""
+    rng = np.random.default_rng(23)
+    for n in (2, 3, 5):
+        G = rng.normal(size=(n, n))
+        L = ops.lower_factor(G)
+        Linv = np.linalg.inv(L)
+        x = 0.3 * (L @ rng.normal(size=n)) / np.sqrt(n)
+        a = Linv @ x
+        rho = kern.box_radius(Linv, a, ops.orthant_signs(n, half=False))
+        gauges = np.linalg.norm((x + rho * box_vertices(np.ones(n))) @ Linv.T, axis=1)
+        assert gauges.max() <= 1.0 + 1e-12
+        assert np.linalg.norm((x + rho * (1 + 1e-9) * box_vertices(np.ones(n))) @ Linv.T, axis=1).max() > 1.0
