@@ -33,18 +33,17 @@ SYMMETRY_TOL = 1e-10
 POLYGON_VERTICES = 128
 
 
-def checked_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
-    """``setreps.arrays.finite_array`` (a read-only float64 copy, finite, of the given shape;
-    its errors otherwise), with one test for the arrays the backend computes itself: a
-    float64 ndarray of that shape whose entries are all finite is copied without the
-    separate checks."""
-    if (isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == len(shape)
-            and all(want is None or got == want for got, want in zip(value.shape, shape))
-            and np.isfinite(value).all()):
+def checked_array(value: object, name: str, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """``setreps.arrays.finite_array`` (a read-only float64 copy, finite, of the given shape,
+    one-dimensional of any length for None; its errors otherwise), with one test for the
+    arrays the backend computes itself: a float64 ndarray of that shape whose entries are all
+    finite is copied without the separate checks."""
+    if (isinstance(value, np.ndarray) and value.dtype == np.float64
+            and (value.ndim == 1 if shape is None else value.shape == shape) and np.isfinite(value).all()):
         arr = value.copy()
         arr.setflags(write=False)
         return arr
-    return finite_array(value, name, shape)
+    return finite_array(value, name, (None,) if shape is None else shape)
 
 
 @lru_cache(maxsize=None)
@@ -115,7 +114,7 @@ class Ellipsoid:
     @classmethod
     def from_factor(cls, q: np.ndarray, G: np.ndarray) -> "Ellipsoid":
         """q + G B2 = E(q, G G^T) for an invertible square G (its Cholesky factor by QR)."""
-        q = checked_array(q, "ellipsoid center", (None,))
+        q = checked_array(q, "ellipsoid center")
         G = checked_array(G, "ellipsoid factor", (q.size, q.size))
         L = lower_factor(G)
         if L is None:
@@ -127,7 +126,7 @@ class Ellipsoid:
     def from_lower(cls, q: np.ndarray, L: np.ndarray) -> "Ellipsoid":
         """q + L B2 for L already lower triangular with a positive diagonal (a positive
         multiple of another ellipsoid's factor): no factorization."""
-        q = checked_array(q, "ellipsoid center", (None,))
+        q = checked_array(q, "ellipsoid center")
         L = checked_array(L, "ellipsoid factor", (q.size, q.size))
         if not (np.all(L.diagonal() > 0.0) and not L[strict_upper(q.size)].any()):
             raise InputError("Ellipsoid.from_lower needs a lower triangular factor with a positive diagonal")

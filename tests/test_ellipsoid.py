@@ -259,7 +259,7 @@ def check_difference(be, rng, q, G, E, w, final) -> bool:
         assert out is None
         return False
     if out is None:  # allowed only at the homothetic limit, or below the resolution
-        s = ops.homothetic_scale((E.Linv * w) @ ops.orthant_signs(E.dim).T)
+        s = ops.homothetic_scales(E.Linv, w[None, :], ops.orthant_signs(E.dim).T)[0]
         thinnest = s * np.linalg.svd(G, compute_uv=False)[-1]
         assert s <= 1e-8 or thinnest < 1.01 * ops.RESOLUTION * (1 + np.abs(q).max())
         return False

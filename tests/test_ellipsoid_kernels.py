@@ -168,11 +168,11 @@ def test_lower_factor_and_checked_array():
     out = checked_array(a, "a", (2, 2))
     assert not out.flags.writeable and out is not a
     np.testing.assert_array_equal(out, a)
-    np.testing.assert_array_equal(checked_array([[1, 2]], "b", (1, None)), [[1.0, 2.0]])
+    np.testing.assert_array_equal(checked_array([[1, 2]], "b", (1, 2)), [[1.0, 2.0]])
     with pytest.raises(NonFiniteError):
-        checked_array(np.array([np.nan]), "c", (None,))
+        checked_array(np.array([np.nan]), "c")
     with pytest.raises(ShapeError):
-        checked_array(np.ones(3), "d", (2,))
+        checked_array(np.ones(3), "d", (3, 1))
 
 
 def test_box_cut_outcomes_and_radius():
