@@ -25,6 +25,16 @@ from .value import ConstrainedZonotope
 RECENTER_AT = 1e-12
 
 
+def _checked(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a float array (no copy if it is one) that has ``shape`` and is finite;
+    otherwise ``finite_array`` raises its error."""
+    arr = np.asarray(value, float)
+    if arr.ndim == len(shape) and all(w is None or g == w for g, w in zip(arr.shape, shape)) \
+            and np.isfinite(arr).all():
+        return arr
+    return finite_array(value, name, shape)
+
+
 class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
     """Constrained zonotopes: closed-form inner difference, exact intersection, inner reduction.
 
@@ -115,9 +125,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         if scaled is None:
             return None, None
         phi, d = scaled
-        M = finite_array(A_inv, "affine map matrix", (phi.dim, phi.dim))
-        Gz = finite_array(input_generators, "zonotope generators", (phi.dim, None))
-        pre = phi._mapped(M, finite_array(t, "affine map offset", (phi.dim,)))._plus(np.zeros(phi.dim), Gz)
+        n = phi.dim
+        M = _checked(A_inv, "affine map matrix", (n, n))
+        Gz = _checked(input_generators, "zonotope generators", (n, None))
+        pre = phi._mapped_plus(M, _checked(t, "affine map offset", (n,)), Gz)
         ctx = difference.ctx
 
         def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
@@ -149,10 +160,12 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         the box get an LP. Once the offset exceeds RECENTER_AT the result is recentred at the
         box's centre x~_k (``ConstrainedZonotope.recentered``, inner), so that the offset,
         amplified by A_k^{-1} at every step, never compounds along the chain."""
-        offset = np.abs(s.c - box.center)
-        if offset.max() > CENTER_TOL * (1.0 + np.abs(s.c).max()):
+        center = box.center
+        offset = np.abs(s.c - center)
+        worst, scale = float(offset.max()), 1.0 + float(np.abs(s.c).max())
+        if worst > CENTER_TOL * scale:
             raise ContractError(f"intersect_box needs a box centred at the set's centre; they differ by "
-                                f"{offset.max():.3g}")
+                                f"{worst:.3g}")
         r = box.radius - offset
         if (r <= 0).any():
             return None
@@ -165,8 +178,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         out = s.intersect_coordinates(rows, r[rows])
         if need_hull:
             out._cache["hull_estimate"] = (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
-        if offset.max() > RECENTER_AT * (1.0 + np.abs(s.c).max()):
-            return out.recentered(box.center)
+        if worst > RECENTER_AT * scale:
+            return out.recentered(center)
         return out
 
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:

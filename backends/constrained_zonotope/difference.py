@@ -53,9 +53,7 @@ class _StepContext:
         if self._key is None:
             self._key = (np.array(M), np.array(Gz), np.einsum("ij,ij->j", Gz, Gz))
             base = self.base
-            coeffs = np.hstack([M @ base.G, Gz])
-            A_eq = np.hstack([base.A, np.zeros((base.num_constraints, Gz.shape[1]))])
-            self._hull = _HullModels(coeffs, A_eq, base.b, symmetric=base.is_centered)
+            self._hull = _HullModels(np.hstack([M @ base.G, Gz]), base.A, base.b, symmetric=base.is_centered)
             # Gz = Gz0: s = 1 (what ``_parallel_scale`` gives for equal arrays)
             return (self._hull, np.ones(Gz.shape[1])) if self._key[2].all() else None
         M0, Gz0, norms0 = self._key
@@ -66,7 +64,8 @@ class _StepContext:
 
 
 class _HullModels:
-    """max/min e_i^T (C y) s.t. A_eq y = b, -r <= C y <= r, -ub <= y <= ub: the n objectives
+    """max/min e_i^T (C y) s.t. A_eq y = b, -r <= C y <= r, -ub <= y <= ub (A_eq given by its
+    first columns, the others zero): the n objectives
     when symmetric, else 2n, of one ``hull_lp.HullLP``, whose bounds the callers change (only
     ``ub`` and ``r``)."""
 

@@ -121,7 +121,7 @@ class Objective:
 @njit(cache=True)
 def hull_arrays(C: np.ndarray, A_eq: np.ndarray, b: np.ndarray, nsign: int, small: float):
     """The arrays of a step's hull LPs (``difference._HullModels``) in one pass: the rows
-    R = [A_eq; C], K = R with the entries below ``small`` zeroed (as HiGHS
+    R = [A_eq, 0; C] (A_eq's columns first), K = R with the entries below ``small`` zeroed (as HiGHS
     would: ``models.for_highs``), the objectives' scales max_j |C_ij| (1 where C_i = 0), the
     costs -+C_i / scale_i (objective o for coordinate o // nsign, sign + then -), the row bounds
     [b; -inf] and [b; inf], and each objective's slack basis (``HighsModel.slack_basis`` for
@@ -130,10 +130,10 @@ def hull_arrays(C: np.ndarray, A_eq: np.ndarray, b: np.ndarray, nsign: int, smal
     K, row bounds, column bounds |y| <= 1, costs, slack bases, the objectives' bases (their
     slack bases for now), B^{-1} = -I of the slack bases, kinds, ages)."""
     n, q = C.shape
-    nc = A_eq.shape[0]
+    nc, p = A_eq.shape
     nr = nc + n
-    R = np.empty((nr, q))
-    R[:nc] = A_eq
+    R = np.zeros((nr, q))
+    R[:nc, :p] = A_eq
     R[nc:] = C
     K = R.copy()
     for i in range(nr):

@@ -112,9 +112,24 @@ class ConstrainedZonotope:
 
     def _plus(self, cz: np.ndarray, Gz: np.ndarray) -> "ConstrainedZonotope":
         """``minkowski_sum`` of finite arrays of the right shapes (not checked)."""
-        A = np.zeros((self.num_constraints, self.num_generators + Gz.shape[1]))
-        A[:, :self.num_generators] = self.A
-        return ConstrainedZonotope._trusted(self.c + cz, np.hstack([self.G, Gz]), A, self.b)
+        return self._mapped_plus(None, cz, Gz)
+
+    def _mapped_plus(self, M: np.ndarray | None, t: np.ndarray, Gz: np.ndarray) -> "ConstrainedZonotope":
+        """(M <c, G, A, b> + t) + <0, Gz> = <M c + t, [M G, Gz], [A, 0], b> (eqs. (11)-(12) of
+        Scott et al. 2016; M None: the identity) of finite arrays of the right shapes (not
+        checked), without the intermediate set."""
+        p = self.num_generators
+        G = np.empty((self.dim, p + Gz.shape[1]))
+        if M is None:
+            c = self.c + t
+            G[:, :p] = self.G
+        else:
+            c = M @ self.c + t
+            G[:, :p] = M @ self.G
+        G[:, p:] = Gz
+        A = np.zeros((self.num_constraints, G.shape[1]))
+        A[:, :p] = self.A
+        return ConstrainedZonotope._trusted(c, G, A, self.b)
 
     def minkowski_sum_cz(self, other: "ConstrainedZonotope") -> "ConstrainedZonotope":
         """<c1 + c2, [G1, G2], blkdiag(A1, A2), [b1; b2]> (Scott et al. 2016, eq. (12))."""
