@@ -324,12 +324,12 @@ def test_intersect_box_keeps_the_box_centre_when_the_centres_drifted_apart_by_ro
 
 
 def test_shared_vertices_counts_the_pairs_of_the_incidence_product():
-    """(i, j, count) for i != j is the off-diagonal support of X X^T (both the table of F^2
-    counters and the sorted path of larger F)."""
-    from setreps_backends.hpolytope.vertices import DENSE_PAIRS, shared_vertices
+    """(i, j, count) for i != j is the off-diagonal support of X X^T, ascending in (i, j)
+    (small and empty incidences, and one with over a thousand rows)."""
+    from setreps_backends.hpolytope.vertices import shared_vertices
 
     rng = np.random.default_rng(52)
-    for F, V, p in [(1, 1, 1.0), (7, 0, 0.1), (30, 40, 0.5), (200, 250, 0.015), (DENSE_PAIRS + 50, 300, 0.01)]:
+    for F, V, p in [(1, 1, 1.0), (7, 0, 0.1), (30, 40, 0.5), (200, 250, 0.015), (1050, 300, 0.01)]:
         X = rng.random((F, V)) < p
         full = X.astype(np.int64) @ X.T.astype(np.int64)
         np.fill_diagonal(full, 0)
@@ -337,6 +337,7 @@ def test_shared_vertices_counts_the_pairs_of_the_incidence_product():
         got = np.zeros_like(full)
         got[i, j] = count
         assert np.array_equal(got, full) and np.all(count > 0)
+        assert np.all(np.diff(i * F + j) > 0)
 
 
 def test_capped_sum_of_many_generators_is_inner_and_its_partial_sums_bounded():

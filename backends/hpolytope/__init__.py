@@ -11,8 +11,11 @@ much each representation gives away. Operators (docs/operators.md#hpolytope):
 - ``minkowski_sum`` with <center, G>: one segment [-g, g] at a time by Fourier-Motzkin
   elimination of its factor, exact: the shifted rows h_i + |H_i g| and, for every ridge of P
   whose two facets see g with opposite signs, the combined row (-b_j) H_i + b_i H_j with
-  b = H g. Ridges come from the vertex-facet incidence of a pycddlib vertex enumeration.
+  b = H g. Ridges come from the vertex-facet incidence of the vertex enumeration (``vertices``).
 - ``intersect_box``: stacked rows, rows implied by the box dropped, exact.
+- ``candidate`` (all of eq. (13) for one candidate of Algorithm 1): the composition of the
+  above, except for a candidate whose outer size bound shows that Algorithm 1 rejects it: then
+  the image of Phi within T_x (inner), without the Minkowski sum (``step.outer_size``).
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
   hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
 - ``size`` (Algorithm 1): the exact inscribed max-norm ball about x~_k,
@@ -31,8 +34,11 @@ The package, one job per module:
 
 - ``value``: the set value ``HPolytope`` (translation, affine map, gauge, inscribed radius);
 - ``vertices``: ``VRep`` and the vertex enumeration (qhull / pycddlib conversions);
+- ``kernels``: the compiled loops of the enumeration (de-duplication, pull inside);
 - ``hull``: H-representations from points and their certificate (``certify``);
 - ``operators``: the Kolmanovsky-Gilbert offsets, the Minkowski sum, the box intersection;
+- ``step``: what the candidates of one step of Algorithm 1 share (the difference, the best
+  size so far) and the outer size bound by which a rejected candidate skips its sum;
 - ``backend``: ``HPolytopeBackend``;
 - ``tolerances``: the tolerances, in scaled coordinates.
 

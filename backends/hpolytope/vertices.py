@@ -16,6 +16,7 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from setreps.errors import ComputationError
 
+from . import kernels
 from .tolerances import INCIDENCE_TOL, REFINED, REFINE_TOL, ROW_MERGE, THIN_REL, VERTEX_MERGE, VERTEX_TOL, ZERO_ROW
 
 if TYPE_CHECKING:
@@ -56,19 +57,11 @@ def scaled_rows(P: HPolytope) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 
 
 def _unique_points(Z: np.ndarray, tol: float) -> np.ndarray:
-    """Indices of the points of Z that are not within tol (max norm) of an earlier one."""
-    pairs = cKDTree(Z).query_pairs(tol, p=np.inf)
-    if not pairs:
-        return np.arange(len(Z))
-    drop = np.zeros(len(Z), bool)
-    for i, j in sorted(pairs):
-        if not drop[i]:
-            drop[j] = True
-    return np.flatnonzero(~drop)
-
-
-#: Up to this many rows, ``shared_vertices`` counts in a table of F^2 integers (8 MB at 1000).
-DENSE_PAIRS = 1000
+    """Indices of the points of Z that are not within tol (max norm) of an earlier one that
+    is kept (``kernels.unique_points``)."""
+    if len(Z) == 0:
+        return np.arange(0)
+    return kernels.unique_points(np.ascontiguousarray(Z, dtype=float), float(tol))
 
 
 def shared_vertices(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -76,26 +69,11 @@ def shared_vertices(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     number of vertices they share (integers, exact); pairs sharing none are left out.
 
     Counted from the vertex lists: each vertex adds one to every pair of the rows it lies on
-    (about n rows per vertex, so a few thousand increments), without the F x F table of all
-    pairs: a polytope with many rows (a Minkowski sum before its redundancy removal) would
-    need gigabytes for it, and its multithreaded float product is 15 times slower on a
-    loaded 2-core machine than this count."""
-    F, nv = incidence.shape
-    verts, rows = np.nonzero(incidence.T)  # the entries, grouped by vertex
-    m = np.bincount(verts, minlength=nv)
-    group = (np.cumsum(m) - m)[verts]  # the first entry of each entry's vertex
-    per = m[verts]  # rows on the vertex of each entry: its pairs
-    a = np.repeat(np.arange(len(rows)), per)
-    b = np.repeat(group, per) + np.arange(len(a)) - np.repeat(np.cumsum(per) - per, per)
-    ra, rb = rows[a], rows[b]
-    key = (ra * F + rb)[ra != rb]
-    if F <= DENSE_PAIRS:  # a table of F^2 counters is small: count without sorting
-        table = np.bincount(key, minlength=F * F)
-        key = np.flatnonzero(table)
-        count = table[key]
-    else:
-        key, count = np.unique(key, return_counts=True)
-    return key // F, key % F, count
+    (about n rows per vertex, so a few thousand increments, sorted: ``kernels``), without the
+    F x F table of all pairs: a polytope with many rows (a Minkowski sum before its redundancy
+    removal) would need gigabytes for it, and its multithreaded float product is 15 times
+    slower on a loaded 2-core machine than this count."""
+    return kernels.shared_vertex_pairs(np.ascontiguousarray(incidence, dtype=np.bool_))
 
 
 def merge_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -196,21 +174,16 @@ def _polish(Z: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np
     every vertex is pulled onto the set along the ray from the centre 0 (z -> theta z)."""
     n = A.shape[1]
     AZ = A @ Z.T
-    slack = b[:, None] - AZ
-    on = np.abs(slack) <= REFINE_TOL
-    residual = np.where(on, np.abs(slack), 0.0).max(axis=0)
-    for j in np.flatnonzero(residual > REFINED):
-        rows = np.flatnonzero(on[:, j])
+    b = np.ascontiguousarray(b, dtype=float)
+    for j in np.flatnonzero(kernels.needs_refining(AZ, b, REFINE_TOL, REFINED)):
+        rows = np.flatnonzero(np.abs(b - AZ[:, j]) <= REFINE_TOL)
         if rows.size < n:
             continue
         z, _, rank, _ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
         if rank == n and np.max(np.abs(z - Z[j])) <= REFINE_TOL:
             Z[j] = z
             AZ[:, j] = A @ z
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(AZ > 0, b[:, None] / AZ, np.inf)
-    theta = np.minimum(1.0, ratio.min(axis=0))
-    return Z * theta[:, None], b[:, None] - AZ * theta
+    return kernels.pull_inside(Z, AZ, b)
 
 
 def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
