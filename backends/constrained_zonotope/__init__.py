@@ -38,6 +38,8 @@ The package, one job per module:
 - ``models``: the HiGHS models (options, matrix cleaning) and the factor LP ``FactorLP``;
 - ``gamma``: ``optimized_gamma``, the LP choice of Gamma;
 - ``difference``: ``VinodDifference`` and the step's shared hull LPs (``_HullModels``);
+- ``hull_lp``: those LPs on the compiled dual simplex (one compiled call per candidate,
+  duality certificates), HiGHS for the LPs it does not answer;
 - ``controller``: ``CZStepSolver``, the controller LP of eq. (15);
 - ``options``: the backend's options and the "auto" reduction budgets;
 - ``projection``: 2-D projection and sampling;
