@@ -261,8 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the cores this process may use, at most 8); the same seed gives the same "
                         "rollouts with any number")
     r.add_argument("--time-limit", type=float, metavar="SECONDS",
-                   help="stop the backward recursion after the step that passes this many seconds, keeping "
-                        "what it computed (default: the study's [backward] time_limit, else none)")
+                   help="stop the backward recursion in the step during which this many seconds pass, keeping "
+                        "the sets it computed (default: the study's [backward] time_limit, else none)")
     r.add_argument("--losses", action="store_true",
                    help="also the loss attribution per step and operator (docs/losses.md)")
     r.add_argument("--losses-every", type=int, metavar="K",

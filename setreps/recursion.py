@@ -370,6 +370,5 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
             sets[k], steps[k] = reduced, record
             if k % RELEASE_EVERY == 0:
                 release_free_memory()
-        deadline.cancel()
     return BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,
                           time.perf_counter() - start)

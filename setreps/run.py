@@ -166,7 +166,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
     ``workers`` processes run the rollouts (``setreps.simulate.rollouts``: the same rollouts
     with any number). ``time_limit`` (seconds, else the study's ``[backward] time_limit``)
-    stops the recursion after the step that passes it: a ``TimeLimitError``, recorded as above.
+    interrupts the recursion in the step during which it passes: a ``TimeLimitError``, recorded
+    as above.
     """
     if on_error not in ("raise", "record"):
         raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")

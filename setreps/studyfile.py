@@ -20,8 +20,8 @@ runs read the file and ``setreps plan`` remakes it); spec_from_file ("check", th
 ``[backward]`` alpha,
 epsilon, order, nsc_max, delta_sc (Algorithm 1's shrinking factors of the candidate boxes:
 n + m entries in [0, 1], the states x1.. then the inputs u1..; an entry equal to 1 leaves its
-coordinate unscaled), time_limit (seconds of the recursion; past it, the run stops after
-that step with a ``TimeLimitError`` and keeps what it computed). ``[controller]`` relaxation
+coordinate unscaled), time_limit (seconds of the recursion; the step during which it passes is
+interrupted with a ``TimeLimitError``, and the run keeps the sets computed before it). ``[controller]`` relaxation
 (default "affine", or "eq15" for a system that is not affine in its inputs; "affine" asked for
 on such a system is an error when the study is read), objective, input_set.
 ``[simulation]`` rollouts, disturbances, initial, seed. ``[plot]`` dims. ``[backends.NAME]``
