@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pandas as pd
+import pytest
 from matplotlib.image import imread
 
 from setreps.cli import main
@@ -52,6 +53,7 @@ def test_unknown_backend_exits_with_2(capsys):
     assert "UnknownBackendError" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a whole `setreps bench --quick`, with a `setreps run` of 1000 rollouts in it
 def test_bench_quick_smoke(tmp_path, capsys):
     assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     table = pd.read_csv(tmp_path / "bench.csv")
@@ -75,8 +77,6 @@ def test_workers_default_to_the_usable_cores(monkeypatch, capsys):
     """`--workers auto` (the default) is the cores this process may use, capped; a count below
     1 or a word other than auto exits with the argument's error."""
     import os
-
-    import pytest
 
     from setreps.cli import build_parser
     from setreps.simulate import AUTO_WORKERS_MAX
