@@ -39,6 +39,7 @@ def test_the_fit_recovers_a_known_exponent():
     assert math.isnan(fit_exponent([3], [1.0])[0])
 
 
+@pytest.mark.slow  # every quick-grid run in its own process: an end-to-end `setreps bench --scaling --quick`
 def test_the_quick_grid_runs_and_gives_finite_positive_times():
     table = run_scaling(ScalingConfig.quick_grid(), progress=False)
     assert set(table.backend) == set(QUICK_BACKENDS)

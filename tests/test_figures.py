@@ -43,6 +43,7 @@ def figs(tmp_path_factory):
     return tmp, paths
 
 
+@pytest.mark.slow  # the figures module's runs: an end-to-end `setreps figs`
 def test_every_file_is_produced_and_non_trivial(figs):
     tmp, paths = figs
     assert [p.name for p in paths] == list(FILES) + list(OPTIONAL_FILES)
@@ -53,6 +54,7 @@ def test_every_file_is_produced_and_non_trivial(figs):
             assert img.shape[0] > 300 and img.shape[1] > 500 and img.std() > 0.05
 
 
+@pytest.mark.slow  # the figures module's runs: an end-to-end `setreps figs`
 def test_tables_have_their_columns_and_rows(figs):
     tmp, _ = figs
     table = (tmp / "paper_figs" / "table_comparison.md").read_text().splitlines()
@@ -72,6 +74,7 @@ def test_tables_have_their_columns_and_rows(figs):
     assert "| label " in page and "## Radius fraction over k" in page and page.count("\n| ") >= 3 + 8
 
 
+@pytest.mark.slow  # the figures module's runs: an end-to-end `setreps figs`
 def test_the_figure_has_the_papers_artists(figs, tmp_path):
     from setreps.run import build_problem
     from setreps.studyfile import load_study
