@@ -27,7 +27,7 @@ from .memory import release_free_memory
 from .problem import TrackingProblem, prepare_problem
 from .recursion import BackwardOptions, BackwardResult, backward_recursion
 from .registry import accepted_options, get_backend, load_class
-from .simulate import RolloutReport, rollouts
+from .simulate import RolloutReport, start_rollouts
 from .studyfile import Study, load_study
 from .trajectory import NominalTrajectory, load_nominal_file
 
@@ -150,6 +150,15 @@ def versions() -> dict[str, str]:
     return out
 
 
+def _measure_steps(result: BackwardResult, summary: dict[str, Any]) -> pd.DataFrame:
+    """``steps_table(result)``, its failed measurements added to ``summary["measurement_errors"]``."""
+    steps = steps_table(result)
+    failed = [f"k={k}: {e}" for k, e in zip(steps["k"], steps["measurement_error"]) if e]
+    if failed:
+        summary["measurement_errors"] = summary.get("measurement_errors", []) + failed
+    return steps
+
+
 def run_study(study: Study | str | Path, backend: str | SetBackend | None = None, *,
               rollouts_count: int | None = None, seed: int | None = None,
               out: str | Path | None = None, progress: bool | None = None,
@@ -164,8 +173,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     ``RunResult.error``; ``"raise"`` re-raises it. Either way the outputs computed so far are
     written first: for a recursion that stopped at step k, steps.csv holds k+1..N and
     summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
-    ``workers`` processes run the rollouts (``setreps.simulate.rollouts``: the same rollouts
-    with any number). ``time_limit`` (seconds, else the study's ``[backward] time_limit``)
+    ``workers`` processes run the rollouts while this process measures the steps table
+    (``setreps.simulate.start_rollouts``: the same rollouts with any number). ``time_limit`` (seconds, else the study's ``[backward] time_limit``)
     interrupts the recursion in the step during which it passes: a ``TimeLimitError``, recorded
     as above.
     """
@@ -202,14 +211,16 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         exact, why = measured("exact inscribed radius of Lambda_0", be.exact_inscribed_radius,
                               result.sets[0], x0)
         summary["inscribed_radius_exact_lambda0"] = None if np.isnan(exact) else exact
-        steps = steps_table(result)
-        failed = [f"k={k}: {e}" for k, e in zip(steps["k"], steps["measurement_error"]) if e]
-        if why or failed:
-            summary["measurement_errors"] = ([why] if why else []) + failed
+        if why:
+            summary["measurement_errors"] = [why]
         ctl = study.controller
         controller = TrackingController(result, ctl["relaxation"], ctl["objective"], ctl["input_set"])
-        report = rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),
-                          initial=sim["initial"], workers=workers)
+        with start_rollouts(controller, count, seed=seed, modes=tuple(sim["disturbances"]),
+                            initial=sim["initial"], workers=workers) as job:
+            steps = _measure_steps(result, summary)  # while the rollout workers run
+            if out is not None and figure:
+                from . import plotting  # noqa: F401  (the figure's imports, while they run)
+            report = job.report()
         summary.update(report.summary())
     except (ComputationError, ContractError) as exc:
         error = exc
@@ -219,6 +230,8 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
             summary["brs_seconds"] = exc.partial.seconds
             summary["failed_step"] = exc.step
             steps = steps_table(exc.partial)
+        elif result is not None and steps.empty:  # the controller or its rollouts failed
+            steps = _measure_steps(result, summary)
         if isinstance(exc, EmptyBackwardSetError) and exc.diagnosis is not None:
             summary["diagnosis"] = exc.diagnosis
     summary["ok"] = bool(error is None and summary.get("lambda0_contains_x0") and report is not None

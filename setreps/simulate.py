@@ -23,6 +23,7 @@ cannot forget runs all rollouts as one group in one process.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.pool
 import os
 import time
 from dataclasses import dataclass, field
@@ -236,12 +237,24 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     """``count`` closed-loop rollouts, split evenly over ``modes`` (plus one zero-disturbance
     rollout first if ``include_zero``), in groups of GROUP over ``workers`` processes (see the
     module docstring: the result does not depend on ``workers``)."""
+    with start_rollouts(controller, count, seed=seed, modes=modes, initial=initial, include_zero=include_zero,
+                        workers=workers) as job:
+        return job.report()
+
+
+def start_rollouts(controller: TrackingController, count: int, *, seed: int = 0,
+                   modes: tuple[str, ...] = ("uniform", "vertex"), initial: str = "nominal",
+                   include_zero: bool = True, workers: int = 1) -> "RolloutJob":
+    """``rollouts`` begun: with ``workers`` > 1 the forked workers run while the caller goes
+    on (e.g. ``setreps.run`` measures the steps table meanwhile); ``RolloutJob.report`` waits
+    for them. With one worker the rollouts run in ``report``. Use it as a context manager:
+    leaving the block stops workers whose report was not collected."""
     for mode in modes:
         one_of("disturbance mode", mode, DISTURBANCES)
     if int(workers) < 1:
         raise StudyFileError(f"rollouts: workers must be at least 1, got {workers}")
     problem = controller.problem
-    spec, N = problem.spec, problem.N
+    N = problem.N
     names = (["zero"] if include_zero and count > 0 else [])
     names += [modes[i % len(modes)] for i in range(count - len(names))]
     plan = np.array(names, dtype=object)
@@ -252,45 +265,82 @@ def rollouts(controller: TrackingController, count: int, *, seed: int = 0,
     groups = [np.arange(i, min(i + size, R)) for i in range(0, R, size)]
     streams = group_streams.spawn(len(groups))
     workers = max(1, min(int(workers), len(groups)))
+    job = RolloutJob(controller, plan, {"seed": seed, "initial": initial, "workers": workers, "group": size})
     if workers <= 1:
-        results = [_run_groups(controller, plan, z0, groups, streams)]
-    else:
-        cuts = np.linspace(0, len(groups), workers + 1).round().astype(int)
-        parts = [(groups[a:b], streams[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
-        global _FORKED
-        controller.clear_solvers()  # each worker builds its own (no solver state crosses the fork)
-        _FORKED = (controller, plan, z0, parts)
-        try:
-            with multiprocessing.get_context("fork").Pool(workers) as pool:
-                results = pool.map(_forked_part, range(workers))
-        finally:
-            _FORKED = None
-    if len(results) == 1:  # in rollout order already: no copies (10 000 Dubins trajectories are 62 MB)
-        (part,) = results
-        safe, feasible, fallbacks, tol_hits = part.safe, part.feasible, part.fallbacks, part.tolerance_hits
-        first_failure, traj = part.first_failure, part.trajectories
-    else:
-        safe, feasible = np.empty(R, bool), np.empty(R, bool)
-        fallbacks, tol_hits = np.empty(R, int), np.empty(R, int)
-        first_failure = [""] * R
-        traj = np.empty((R, N + 1, problem.system.n))
-        for part in results:
-            safe[part.rows], feasible[part.rows] = part.safe, part.feasible
-            fallbacks[part.rows], tol_hits[part.rows] = part.fallbacks, part.tolerance_hits
-            traj[part.rows] = part.trajectories
-            for r, text in zip(part.rows.tolist(), part.first_failure):
-                first_failure[r] = text
-    failures = [f for p in results for f in p.failures]
-    z = traj[:, -1]
-    reached = feasible & np.asarray(spec.target.contains(np.where(feasible[:, None], z, 0.0)), bool)
-    names_x = [s.name for s in problem.system.states]
-    for r in np.flatnonzero(feasible & ~reached):
-        i, amount = _worst_exit(z[r], spec.target)
-        first_failure[r] = first_failure[r] or f"k={N}: final state not in Xt ({names_x[i]} by {amount:.3g})"
-        failures.append({"rollout": int(r), "mode": str(plan[r]), "outcome": "missed_target", "step": N,
-                         "set": "Xt", "coordinate": names_x[i], "amount": float(amount), "detail": ""})
-    failures.sort(key=lambda f: (f["step"], f["rollout"]))
-    times = results[0].times if len(results) == 1 else np.concatenate([p.times for p in results])
-    return RolloutReport(list(names), safe, reached, feasible, fallbacks, tol_hits, first_failure,
-                         times, traj, {"seed": seed, "initial": initial, "workers": workers, "group": size},
-                         failures)
+        job._serial = (z0, groups, streams)
+        return job
+    cuts = np.linspace(0, len(groups), workers + 1).round().astype(int)
+    parts = [(groups[a:b], streams[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+    global _FORKED
+    controller.clear_solvers()  # each worker builds its own (no solver state crosses the fork)
+    _FORKED = (controller, plan, z0, parts)
+    try:
+        job._pool = multiprocessing.get_context("fork").Pool(workers)  # the workers fork here
+        job._pending = job._pool.map_async(_forked_part, range(workers))
+    finally:
+        _FORKED = None
+    return job
+
+
+class RolloutJob:
+    """Rollouts under way (``start_rollouts``); ``report`` gives their ``RolloutReport``."""
+
+    def __init__(self, controller: TrackingController, plan: np.ndarray, settings: dict) -> None:
+        self.controller, self.plan, self.settings = controller, plan, settings
+        self._serial: tuple | None = None
+        self._pool: multiprocessing.pool.Pool | None = None
+        self._pending: multiprocessing.pool.AsyncResult | None = None
+
+    def __enter__(self) -> "RolloutJob":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.terminate()  # a no-op once ``report`` has collected the workers
+            self._pool.join()
+            self._pool = None
+
+    def report(self) -> RolloutReport:
+        """The verdicts: the workers' parts (waited for) or the rollouts run here."""
+        if self._serial is not None:
+            z0, groups, streams = self._serial
+            results = [_run_groups(self.controller, self.plan, z0, groups, streams)]
+        else:
+            assert self._pending is not None and self._pool is not None  # set by start_rollouts
+            results = self._pending.get()
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
+        return self._assemble(results)
+
+    def _assemble(self, results: list[_Part]) -> RolloutReport:
+        problem, plan = self.controller.problem, self.plan
+        spec, N, R = problem.spec, problem.N, plan.size
+        if len(results) == 1:  # in rollout order already: no copies (10 000 Dubins trajectories are 62 MB)
+            (part,) = results
+            safe, feasible, fallbacks, tol_hits = part.safe, part.feasible, part.fallbacks, part.tolerance_hits
+            first_failure, traj = part.first_failure, part.trajectories
+        else:
+            safe, feasible = np.empty(R, bool), np.empty(R, bool)
+            fallbacks, tol_hits = np.empty(R, int), np.empty(R, int)
+            first_failure = [""] * R
+            traj = np.empty((R, N + 1, problem.system.n))
+            for part in results:
+                safe[part.rows], feasible[part.rows] = part.safe, part.feasible
+                fallbacks[part.rows], tol_hits[part.rows] = part.fallbacks, part.tolerance_hits
+                traj[part.rows] = part.trajectories
+                for r, text in zip(part.rows.tolist(), part.first_failure):
+                    first_failure[r] = text
+        failures = [f for p in results for f in p.failures]
+        z = traj[:, -1]
+        reached = feasible & np.asarray(spec.target.contains(np.where(feasible[:, None], z, 0.0)), bool)
+        names_x = [s.name for s in problem.system.states]
+        for r in np.flatnonzero(feasible & ~reached):
+            i, amount = _worst_exit(z[r], spec.target)
+            first_failure[r] = first_failure[r] or f"k={N}: final state not in Xt ({names_x[i]} by {amount:.3g})"
+            failures.append({"rollout": int(r), "mode": str(plan[r]), "outcome": "missed_target", "step": N,
+                             "set": "Xt", "coordinate": names_x[i], "amount": float(amount), "detail": ""})
+        failures.sort(key=lambda f: (f["step"], f["rollout"]))
+        times = results[0].times if len(results) == 1 else np.concatenate([p.times for p in results])
+        return RolloutReport(list(plan), safe, reached, feasible, fallbacks, tol_hits, first_failure,
+                             times, traj, dict(self.settings), failures)

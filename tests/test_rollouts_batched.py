@@ -133,3 +133,26 @@ def test_single_factor_bounds_without_factors():
     lb, ub = np.full(3, -np.inf), np.full(3, np.inf)
     single = _single_factor_bounds(np.ones((4, 3)), 3, np.ones(4), lb, ub, np.zeros(0, int))
     assert not single.any() and np.all(np.isinf(lb)) and np.all(np.isinf(ub))
+
+
+def test_started_rollouts_run_while_the_caller_works_and_stop_with_the_block(chain, monkeypatch):
+    """``start_rollouts``: the forked workers' report is the one of ``rollouts``; the state the
+    caller changes after the start does not reach them; a block left without the report stops
+    the workers (``setreps run`` measures its steps table inside such a block)."""
+    import multiprocessing
+
+    from setreps.simulate import start_rollouts
+
+    monkeypatch.setattr(simulate, "GROUP", 16)
+    ctl = TrackingController(chain, "affine", "inf")
+    expected = rollouts(TrackingController(chain, "affine", "inf"), 40, seed=3, workers=1)
+    with start_rollouts(ctl, 40, seed=3, workers=2) as job:
+        ctl.solve_batch(chain.backend.sample(chain.sets[0], np.random.default_rng(1), 8), 0)  # the caller works
+        report = job.report()
+    np.testing.assert_array_equal(report.trajectories, expected.trajectories)
+    assert report.meta["workers"] == 2 and report.safe.all() and report.reached.all()
+    with pytest.raises(RuntimeError, match="the caller failed"):
+        with start_rollouts(TrackingController(chain, "affine", "inf"), 40, seed=3, workers=2):
+            assert len(multiprocessing.active_children()) >= 2
+            raise RuntimeError("the caller failed")
+    assert not multiprocessing.active_children()
