@@ -174,9 +174,9 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
     written first: for a recursion that stopped at step k, steps.csv holds k+1..N and
     summary.json the BRS seconds, ``failed_step`` and the per-coordinate ``diagnosis``.
     ``workers`` processes run the rollouts while this process measures the steps table
-    (``setreps.simulate.start_rollouts``: the same rollouts with any number). ``time_limit`` (seconds, else the study's ``[backward] time_limit``)
-    interrupts the recursion in the step during which it passes: a ``TimeLimitError``, recorded
-    as above.
+    (``setreps.simulate.start_rollouts``: the same rollouts with any number). ``time_limit``
+    (seconds, else the study's ``[backward] time_limit``) interrupts the recursion in the step
+    during which it passes: a ``TimeLimitError``, recorded as above.
     """
     if on_error not in ("raise", "record"):
         raise StudyFileError(f"on_error must be 'raise' or 'record', got {on_error!r}")
