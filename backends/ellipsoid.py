@@ -12,10 +12,11 @@ Set classes (``setreps_backends.ellipsoid_sets``):
 
 The operators of eq. (13), each exact or inner (a subset of the exact result):
 
-- difference by [-w, w]: ellipsoid, inner: homothetic shrink in the loop; for the chosen
-  candidate also the Cauchy-Schwarz family (a closed-form inner family, its weights by
-  Newton's method; docs/operators.md#ellipsoid-difference), verified, the larger volume wins;
-  parallelotope: Lemma 6 (exact for a box).
+- difference by [-w, w] (the Minkowski difference of eq. (13)/(14)): ellipsoid, inner:
+  homothetic shrink in the loop; for the chosen candidate also the Cauchy-Schwarz family (a
+  closed-form inner family, its weights by Newton's method;
+  docs/operators.md#ellipsoid-difference), verified, the larger volume wins; parallelotope:
+  Lemma 6 (exact for a box).
 - affine map: exact for both.
 - + zonotope <c, G_u>: ellipsoid, inner: closed-form best inner ellipsoid of a sum
   (docs/operators.md#ellipsoid-sum); parallelotope: the same, from its maximum-volume
@@ -33,6 +34,11 @@ SDPs (cvxpy, ``DifferenceSDP``, ``IntersectionSDP``) instead, as before the clos
 size~ (Algorithm 1) is the radius of the largest max-norm ball about the centre inside the
 set (closed form over sign patterns), the cross-backend common size. The controller problem
 (eq. (15)) for an ellipsoidal target is an SOCP, solved exactly by ``EllipsoidStepSolver``.
+
+Dimension: the maxima over the 2^(n-1) vertex sign patterns of a box (the homothetic shrink,
+the check of the refined difference, the inscribed radius) are enumerated up to
+VERTEX_MAX_DIM (12) and replaced above it by certified O(n^3) bounds, every operator still
+inner (docs/operators.md#ellipsoid-dimension): the cost is polynomial in n.
 
 Policy: docs/results/benchmarks.md has the times and Lambda_0 sizes of the default and of
 ``sdp``. On the 6-D quadrotor the homothetic shrink alone loses Lambda_k after 46 steps (it
@@ -61,17 +67,18 @@ from .ellipsoid_ops import (
     CONTAINMENT_MARGIN,
     RESOLUTION,
     ROUNDING_SHRINK,
+    VERTEX_MAX_DIM,
     DifferenceSDP,
     EllipsoidStepSolver,
     IntersectionSDP,
     cauchy_schwarz_difference,
+    certified_family_scale,
     fit_scale,
     homothetic_scales,
     inner_zonotope_sum,
     intersection_closed_forms,
     intersection_mvie,
     lower_factor,
-    orthant_signs,
     resolved,
     support_signs,
 )
@@ -118,14 +125,15 @@ class EllipsoidDifference(StepDifference[Ellipsoid]):
     The call: the homothet q + s L B2 (``homothetic_scales``, the same function as the
     batched ``empty``), coordinates of negligible reach bounded separately (see
     NEGLIGIBLE_REACH); None if nothing (resolvable) is left. With ``final`` and ``refine``
-    also the refinement of ``EllipsoidBackend._refine_difference``; the larger volume wins.
+    also the refinement of ``EllipsoidBackend._refine_difference``, checked on the 2^(k-1)
+    vertex images up to VERTEX_MAX_DIM, or above it the Cauchy-Schwarz family checked by its
+    own certificate (``EllipsoidBackend._certified_family``); the larger volume wins.
     """
 
     def __init__(self, backend: "EllipsoidBackend", minuend: Ellipsoid) -> None:
         self.backend, self.minuend = backend, minuend
         self.Linv = minuend.Linv
         self.col_norms = np.sqrt((self.Linv**2).sum(axis=0))
-        self.signs = orthant_signs(minuend.dim).T
         # resolved(s L, q) of ellipsoid_ops, for every s at once: s sigma_min(L) >= this
         self.least = (RESOLUTION * (1.0 + np.abs(minuend.q).max())
                       / np.linalg.svd(minuend.L, compute_uv=False)[-1])
@@ -139,7 +147,7 @@ class EllipsoidDifference(StepDifference[Ellipsoid]):
         reach = W * self.col_norms  # ||L^{-1} w_i e_i||: what coordinate i can move a point
         small = reach <= NEGLIGIBLE_REACH
         slack = np.where(small, reach, 0.0).sum(axis=1)
-        return homothetic_scales(self.Linv, np.where(small, 0.0, W), self.signs) - slack
+        return homothetic_scales(self.Linv, np.where(small, 0.0, W)) - slack
 
     def _empty(self, s: np.ndarray) -> np.ndarray:
         return (s <= MIN_SHRINK) | (s < self.least)
@@ -161,8 +169,10 @@ class EllipsoidDifference(StepDifference[Ellipsoid]):
         if small.all():
             return closed  # a negligible box: the homothet is the maximum-volume set
         generators = (self.Linv * w_bar)[:, ~small]
-        images = (self.Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
         limit = 1.0 - CONTAINMENT_MARGIN - float(reach[small].sum())
+        if E.dim > VERTEX_MAX_DIM:
+            return self.backend._certified_family(E, generators, limit, closed)
+        images = (self.Linv * np.where(small, 0.0, w_bar)) @ support_signs(tuple(~small))
         return self.backend._refine_difference(E, generators, images, limit, closed)
 
     def forward(self, A_inv: np.ndarray) -> np.ndarray:
@@ -180,12 +190,15 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
     keeps the homothetic shrink only), ``sdp`` (refine by the maximum-volume SDPs of the
     difference and the intersection instead of the Cauchy-Schwarz family) and ``solver``
     (the SDPs' cvxpy conic solver, with PSD and exponential cones: "auto", "CLARABEL" or
-    "SCS"). ``stats`` counts how the refinements went.
+    "SCS"). ``stats`` counts how the refinements went. Above VERTEX_MAX_DIM the box operators
+    use certified O(n^3) bounds instead of the 2^(n-1) vertex sign patterns, and the difference
+    is refined by the certified family whatever ``sdp`` says (docs/operators.md#ellipsoid-dimension).
     """
 
     name = "ellipsoid"
     description = ("ellipsoids q + L B2: homothetic / Cauchy-Schwarz family difference, closed-form inner "
                    "sum and intersection (max-volume SDPs as an option), exact SOCP controller")
+    #: exact up to VERTEX_MAX_DIM; above it ``exact_inscribed_radius`` (overridden) says None
     exact_inscribed = True
     tags = {
         "from_box": Tag.EXACT,
@@ -253,7 +266,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             self.stats[f"difference_sdp_{status}"] += 1
             kind = "difference_sdp"
         else:
-            C = cauchy_schwarz_difference(generators)
+            member = cauchy_schwarz_difference(generators)
+            C = None if member is None else member.factor
             kind = "difference_family"
         if C is None:
             self.stats[f"{kind}_failed"] += 1
@@ -263,11 +277,31 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
             self.stats[f"{kind}_failed"] += 1
             return closed
         # verify on the factor actually stored: E' + v inside E for every vertex v
-        K = minuend.Linv @ L_new
-        t = fit_scale(images, K, limit)
+        t = fit_scale(images, minuend.Linv @ L_new, limit)
+        return self._kept(kind, minuend, L_new, t, closed)
+
+    def _certified_family(self, minuend: Ellipsoid, generators: np.ndarray, limit: float,
+                          closed: Ellipsoid) -> Ellipsoid:
+        """The refinement above VERTEX_MAX_DIM (docs/operators.md#ellipsoid-dimension), with or
+        without ``sdp`` (the SDP has a constraint per vertex pair): the larger of ``closed``
+        and the Cauchy-Schwarz family, its stored factor checked by the family's own
+        certificate (``certified_family_scale``, O(n^3)) instead of the vertex images. Stats
+        under "difference_family_certificate"."""
+        kind = "difference_family_certificate"
+        member = cauchy_schwarz_difference(generators)
+        L_new = None if member is None else lower_factor(minuend.L @ member.factor)
+        if member is None or L_new is None:
+            self.stats[f"{kind}_failed"] += 1
+            return closed
+        t = certified_family_scale(minuend.Linv @ L_new, generators, member, limit)
+        return self._kept(kind, minuend, L_new, t, closed)
+
+    def _kept(self, kind: str, minuend: Ellipsoid, L_new: np.ndarray, t: float, closed: Ellipsoid) -> Ellipsoid:
+        """q + t L_new B2 (t from a containment check of the refinement ``kind``, 0 if it
+        failed) if it is resolved and larger than ``closed``, else ``closed``; counted in stats."""
         if t < 1.0:
             self.stats[f"{kind}_shrunk"] += 1
-        if t <= 0.0:  # (fit_scale has checked t * K against the limit)
+        if t <= 0.0:  # (the check has certified t * L_new against the limit)
             self.stats[f"{kind}_failed"] += 1
             return closed
         refined = Ellipsoid.from_lower(minuend.q, t * L_new)
@@ -394,7 +428,8 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
         return s
 
     def size(self, s: EllipsoidSet) -> float:
-        """Radius of the largest max-norm ball about the centre inside s (exact)."""
+        """Radius of the largest max-norm ball about the centre inside s (exact; for an
+        ellipsoid above VERTEX_MAX_DIM the certified lower bound of ``inscribed_radius``)."""
         return s.inscribed_radius(self.center(s))
 
     # -- geometry ------------------------------------------------------------------------------
@@ -410,6 +445,16 @@ class EllipsoidBackend(SetBackend[EllipsoidSet]):
 
     def inscribed_radius(self, s: EllipsoidSet, x: np.ndarray) -> float:
         return s.inscribed_radius(x)
+
+    def exact_inscribed_radius(self, s: EllipsoidSet, x: np.ndarray) -> float | None:
+        """``inscribed_radius`` where it is exact: for a parallelotope, and for an ellipsoid up
+        to VERTEX_MAX_DIM (``exact_inscribed``). Above it an ellipsoid's ``inscribed_radius`` is
+        a lower bound, and the answer is that of ``SetBackend.exact_inscribed_radius`` for a
+        backend without an exact one: None, its LP being limited to EXACT_INSCRIBED_MAX_DIM
+        (< VERTEX_MAX_DIM) dimensions."""
+        if isinstance(s, Parallelotope) or s.dim <= VERTEX_MAX_DIM:
+            return s.inscribed_radius(x)
+        return None
 
     def complexity(self, s: EllipsoidSet) -> dict[str, int]:
         """Stored numbers: centre plus the triangle of L (ellipsoid) or all of G (parallelotope)."""

@@ -264,18 +264,18 @@ def _family_value(G: np.ndarray, theta: np.ndarray, R: np.ndarray) -> float:
 
 @njit((_M, _V, _I, _F), cache=True)
 def family_newton(G: np.ndarray, theta0: np.ndarray, steps: int,
-                  decrement_tol: float) -> tuple[np.ndarray, float, bool]:
+                  decrement_tol: float) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """Newton's method of ``ellipsoid_ops.cauchy_schwarz_difference`` (its docstring has f,
-    the gradient and the Hessian) from theta0 with a backtracking line search: (R, theta_0,
-    True) with R the Cholesky factor of S(theta) at the last accepted iterate, or (R, 0,
-    False) if theta0 is outside the domain. Every accepted iterate has a finite f, so S is
-    positive definite there."""
+    the gradient and the Hessian) from theta0 with a backtracking line search: (R, theta,
+    theta_0, True) with theta the last accepted iterate, theta_0 = 1 - sum theta and R the
+    Cholesky factor of S(theta), or (R, theta0, 0, False) if theta0 is outside the domain. Every
+    accepted iterate has a finite f, so theta > 0, theta_0 > 0 and S is positive definite there."""
     n, k = G.shape
     R = np.zeros((n, n))
     theta = theta0.copy()
     f = _family_value(G, theta, R)
     if not np.isfinite(f):
-        return R, 0.0, False
+        return R, theta, 0.0, False
     R_new = np.zeros((n, n))
     for _ in range(steps):
         th0 = 1.0 - theta.sum()
@@ -319,7 +319,7 @@ def family_newton(G: np.ndarray, theta0: np.ndarray, steps: int,
         theta = theta + alpha * step
         f = f_new
         R[:, :] = R_new
-    return R, 1.0 - theta.sum(), True
+    return R, theta, 1.0 - theta.sum(), True
 
 
 @njit(cache=True)

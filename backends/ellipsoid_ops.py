@@ -7,9 +7,12 @@ re-checked (and shrunk until the check passes) before it becomes a set:
 - ``ball_image_radius``: a certified upper bound on max_{||u|| <= 1} ||a + K u|| (the
   Lagrange dual of the trust-region problem; lossless by the S-lemma), the containment check
   "a + K B2 inside B2" used to verify SDP answers.
-- Minkowski difference E minus a box: homothetic shrink and the exact maximum-volume
-  inscribed ellipsoid of E minus the box (``DifferenceSDP``;
+- Minkowski difference E minus a box: homothetic shrink, the Cauchy-Schwarz family and the
+  exact maximum-volume inscribed ellipsoid of E minus the box (``DifferenceSDP``;
   docs/operators.md#ellipsoid-difference).
+- Maxima over the 2^(n-1) vertex sign patterns of a box: enumerated up to VERTEX_MAX_DIM,
+  certified O(n^3) bounds above it (``vertex_bound``, ``certified_family_scale``,
+  ``inscribed_radius_bound``; docs/operators.md#ellipsoid-dimension).
 - Minkowski sum E plus a zonotope: the closed-form best inner ellipsoid of a sum of two
   ellipsoids, vol factor prod(1 + sigma_i) (docs/operators.md#ellipsoid-sum).
 - E intersected with a co-centred box: closed-form shrinks ((a), (b) and a per-axis variant;
@@ -30,6 +33,7 @@ from __future__ import annotations
 import warnings
 from functools import lru_cache
 from itertools import product
+from typing import NamedTuple
 
 import cvxpy as cp
 import numpy as np
@@ -88,6 +92,16 @@ BARRIER_GROWTH = 20.0
 BARRIER_GAP = 1e-5
 BARRIER_NEWTON_STEPS = 30
 BARRIER_NEWTON_TOL = 1e-8
+#: Up to this dimension the box operators take their maxima over the 2^(n-1) vertex sign
+#: patterns of the box (``vertex_scales``, the vertex images that check the difference's
+#: refinement, ``Ellipsoid.inscribed_radius``); above it, certified bounds in O(n^3)
+#: (``vertex_bound``, ``certified_family_scale``, ``inscribed_radius_bound``;
+#: docs/operators.md#ellipsoid-dimension). The studies have n <= 12: their results are those of
+#: the enumeration.
+VERTEX_MAX_DIM = 12
+#: ``vertex_bound`` inflates its bound by the factor 1 + BOUND_ROUNDING (n + 2)^2, above its own
+#: rounding error (at most about (n + 2)^2 eps relative, see its docstring).
+BOUND_ROUNDING = 8.0 * float(np.finfo(float).eps)
 
 
 @lru_cache(maxsize=None)
@@ -207,22 +221,92 @@ def fit_scale(A: np.ndarray, K: np.ndarray, limit: float) -> float:
 # ---------------------------------------------------------------------------------------------
 
 
-def homothetic_scales(Linv: np.ndarray, W: np.ndarray, signs: np.ndarray) -> np.ndarray:
-    """s = 1 - max_v ||L^{-1} v|| (docs/operators.md#ellipsoid-difference) for each row w of
-    W (K, n): E(q, s^2 Q) + [-w, w] inside E(q, Q). ``signs`` (n, V): sign patterns, one of
-    each +-pair of the vertices v = diag(w) sigma (``orthant_signs(n).T``; vertices that
-    coincide where w_i = 0 give equal images).
-
-    Proof: for z = q + s L u (||u|| <= 1) and a box vertex v, ||L^{-1}(z + v - q)|| <=
-    s + ||L^{-1} v|| <= 1; the box is the convex hull of its vertices and E is convex. The
-    maximum of the convex ||L^{-1} w|| over the box is at a vertex, and by symmetry one of
-    each +-pair suffices. The shrink is exact within the homothets of E."""
+def vertex_scales(Linv: np.ndarray, W: np.ndarray, signs: np.ndarray) -> np.ndarray:
+    """s = 1 - max_v ||L^{-1} v|| over the vertices v of [-w, w], for each row w of W (K, n),
+    by enumeration: ``signs`` (n, V) holds one sign pattern of each +-pair of vertices
+    v = diag(w) sigma (``orthant_signs(n).T``; vertices that coincide where w_i = 0 give equal
+    images). The maximum of the convex ||L^{-1} w|| over the box is at a vertex, and by symmetry
+    one of each +-pair suffices: the exact s of ``homothetic_scales``."""
     images = (Linv[None, :, :] * W[:, None, :]) @ signs  # (K, n, V): L^{-1} diag(w) sigma
     return 1.0 - np.sqrt((images**2).sum(axis=1).max(axis=1))
 
 
-def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
-    """A factor C (lower triangular) with C B2 + G B_inf^k inside B2
+def vertex_bound(P: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Certified upper bounds (K,) on max over sigma in {-1, 1}^n of sigma^T M sigma,
+    M = diag(w) P diag(w), for each row w of W (K, n) and P symmetric positive semidefinite, in
+    O(n^3) per row. With P = L^{-T} L^{-1} this bounds max_v ||L^{-1} v||^2 over the vertices
+    v = diag(w) sigma of the box [-w, w] (docs/operators.md#ellipsoid-dimension).
+
+    The bound is min(sum_ij |M_ij|, k lambda_max(M)), k the number of non-zero w_i, inflated by
+    1 + BOUND_ROUNDING (n + 2)^2. Proof: sigma^T M sigma = sum_ij M_ij sigma_i sigma_j <=
+    sum_ij |M_ij| since |sigma_i sigma_j| = 1; and the rows and columns of M where w_i = 0
+    vanish, so with S the support of w, sigma^T M sigma = sigma_S^T M_SS sigma_S <=
+    lambda_max(M_SS) ||sigma_S||^2 = k lambda_max(M) (M_SS has the non-zero eigenvalues of M).
+
+    Rounding: the computed P_ij errs by at most gamma_n (|L^{-1}|^T |L^{-1}|)_ij <=
+    gamma_n sqrt(P_ii P_jj) (Cauchy-Schwarz), so M by at most gamma_(n+2) u_i u_j entrywise with
+    u_i = |w_i| sqrt(P_ii), ||u||^2 = trace M. That moves sum_ij |M_ij| by at most
+    gamma_(n+2) (sum u_i)^2 <= gamma_(n+2) k trace M and lambda_max by at most
+    gamma_(n+2) trace M, plus the eigensolver's O(n eps lambda_max); trace M is below both
+    bounds. So the relative error is about (n + 2)^2 eps at most, which the inflation covers."""
+    n = P.shape[0]
+    absW = np.abs(W)
+    entrywise = ((absW @ np.abs(P)) * absW).sum(axis=1)
+    M = W[:, :, None] * P[None, :, :] * W[:, None, :]
+    spectral = np.count_nonzero(W, axis=1) * np.maximum(np.linalg.eigvalsh(M)[:, -1], 0.0)
+    return np.minimum(entrywise, spectral) * (1.0 + BOUND_ROUNDING * (n + 2) ** 2)
+
+
+def homothetic_scales(Linv: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """The homothetic scale s of the Minkowski difference of eq. (13) (the difference of
+    Theorem 8's step, eq. (14)) for each row w of W (K, n): E(q, s^2 Q) + [-w, w] inside E(q, Q)
+    for E = q + L B2 (docs/operators.md#ellipsoid-difference), s = 1 - max_v ||L^{-1} v|| over the
+    box's vertices v. Up to VERTEX_MAX_DIM by enumeration (``vertex_scales`` on
+    ``orthant_signs(n)``), above it s = 1 - sqrt(``vertex_bound``) with P = L^{-T} L^{-1}, a
+    smaller s (docs/operators.md#ellipsoid-dimension).
+
+    Proof (for any s <= 1 - max_v ||L^{-1} v||): for z = q + s L u (||u|| <= 1) and a box vertex
+    v, ||L^{-1}(z + v - q)|| <= s + ||L^{-1} v|| <= 1; the box is the convex hull of its
+    vertices and E is convex. With the exact maximum the shrink is exact within the homothets
+    of E."""
+    n = Linv.shape[0]
+    if n <= VERTEX_MAX_DIM:
+        return vertex_scales(Linv, W, orthant_signs(n).T)
+    return 1.0 - np.sqrt(vertex_bound(Linv.T @ Linv, W))
+
+
+def inscribed_radius_bound(Linv: np.ndarray, a: np.ndarray) -> float:
+    """A certified lower bound on the largest rho with x + rho [-1, 1]^n inside E = q + L B2, in
+    O(n^3), for a = L^{-1}(x - q) with ||a|| < 1 (``Ellipsoid.inscribed_radius`` above
+    VERTEX_MAX_DIM; docs/operators.md#ellipsoid-dimension):
+
+        rho = (1 - ||a||^2) / (c + sqrt(c^2 + B^2 (1 - ||a||^2))),   times 1 - ROUNDING_SHRINK,
+
+    with c = ||L^{-T} a||_1 and B^2 = ``vertex_bound`` (w = 1) >= max_sigma ||L^{-1} sigma||^2.
+    Proof: the box lies in E iff its vertices x + rho sigma do, and for each sign pattern
+    ||a + rho L^{-1} sigma||^2 = ||a||^2 + 2 rho a^T L^{-1} sigma + rho^2 ||L^{-1} sigma||^2 <=
+    ||a||^2 + 2 rho c + rho^2 B^2 (max_sigma sigma^T L^{-T} a = ||L^{-T} a||_1), which is 1 at the
+    rho above (the positive root, in the form without cancellation). Since c <= ||a|| B
+    (Cauchy-Schwarz), rho >= (1 - ||a||) / B, the triangle-inequality bound; about the centre
+    both are 1 / B."""
+    n = a.size
+    B2 = float(vertex_bound(Linv.T @ Linv, np.ones((1, n)))[0])
+    c = float(np.abs(Linv.T @ a).sum())
+    slack = 1.0 - float(a @ a)
+    return (1.0 - ROUNDING_SHRINK) * slack / (c + np.sqrt(c * c + B2 * slack))
+
+
+class FamilyMember(NamedTuple):
+    """A member of the Cauchy-Schwarz family (``cauchy_schwarz_difference``): the factor C
+    (lower triangular) and its weights theta (k,) and theta_0 = 1 - sum theta_j."""
+
+    factor: np.ndarray
+    theta: np.ndarray
+    theta0: float
+
+
+def cauchy_schwarz_difference(G: np.ndarray) -> FamilyMember | None:
+    """A factor C (lower triangular) with C B2 + G B_inf^k inside B2, with its weights
     (docs/operators.md#ellipsoid-difference), or None if no member of the family below was
     found. G (n, k): the normalized box generators L^{-1} w_j e_j (columns g_j).
 
@@ -251,9 +335,45 @@ def cauchy_schwarz_difference(G: np.ndarray) -> np.ndarray | None:
     mu = float(np.linalg.eigvalsh((G / norms) @ G.T)[-1])
     if mu * total >= 1.0:
         return None
-    theta = np.sqrt(mu / total) * norms
-    R, th0, ok = family_newton(G, theta, FAMILY_NEWTON_STEPS, FAMILY_DECREMENT)
-    return np.sqrt(th0) * R if ok else None
+    R, theta, th0, ok = family_newton(G, np.sqrt(mu / total) * norms, FAMILY_NEWTON_STEPS, FAMILY_DECREMENT)
+    return FamilyMember(np.sqrt(th0) * R, theta, th0) if ok else None
+
+
+def certified_family_scale(K: np.ndarray, G: np.ndarray, member: FamilyMember, limit: float) -> float:
+    """A t in [0, 1] with t K B2 + G B_inf^k inside limit B2, certified by the Cauchy-Schwarz
+    inequality of the family with the member's weights, in O(n^3) (no vertex enumeration; the
+    check of the difference's refinement above VERTEX_MAX_DIM, docs/operators.md#ellipsoid-dimension).
+    0 if the certificate fails. K (n, n): the normalized factor actually stored, L^{-1} L';
+    G (n, k): the normalized generators.
+
+    Certificate: with omega = theta_0 + sum theta_j, T = (limit^2 / omega) I - G diag(theta)^{-1} G^T
+    and X = T - (t^2 / theta_0) K K^T, if X is positive semidefinite then for every l
+
+        (t ||K^T l|| + sum_j |g_j^T l|)^2 <= omega (t^2 ||K^T l||^2 / theta_0 + sum_j (g_j^T l)^2 / theta_j)
+                                          <= limit^2 ||l||^2
+
+    (Cauchy-Schwarz), so the support function of t K B2 + G B_inf^k is at most that of
+    limit B2: the set is inside. With T = V diag(lambda) V^T (lambda > 0), X >= mu T for
+    t^2 = (1 - mu) theta_0 / ||diag(lambda)^{-1/2} V^T K||_2^2; mu = 2 delta / lambda_min(T) makes
+    X >= 2 delta I in exact arithmetic, and the computed X must pass lambda_min(X) >= delta,
+    delta = 4 n (n + k + 2) eps: the entries of the terms of X err by at most (n + k) eps
+    times products of square roots of their diagonals (whose traces are at most n limit^2 /
+    omega), the eigenvalues by O(n eps ||X||). For the member itself, K K^T = theta_0 S(theta)
+    and T = S(theta) - (1 - limit^2 / omega) I: 1 - t^2 is about
+    (1 - limit^2 / omega) / lambda_min(S)."""
+    n, k = G.shape
+    delta = 4.0 * n * (n + k + 2) * float(np.finfo(float).eps)
+    D = (G / member.theta) @ G.T
+    omega = member.theta0 + float(member.theta.sum())
+    T = (limit * limit / omega) * np.eye(n) - D
+    lam, V = np.linalg.eigh(T)
+    if not lam[0] > 4.0 * delta:
+        return 0.0
+    mu = 2.0 * delta / lam[0]
+    t = min(1.0, float(np.sqrt((1.0 - mu) * member.theta0)
+                       / np.linalg.norm((V.T @ K) / np.sqrt(lam)[:, None], 2)))
+    X = T - (t * t / member.theta0) * (K @ K.T)
+    return t if float(np.linalg.eigvalsh(X)[0]) >= delta else 0.0
 
 
 class DifferenceSDP:

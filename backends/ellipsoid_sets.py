@@ -20,6 +20,8 @@ from setreps.errors import InputError
 from .ellipsoid_kernels import box_radius
 from .ellipsoid_ops import (
     ROUNDING_SHRINK,
+    VERTEX_MAX_DIM,
+    inscribed_radius_bound,
     log_abs_det_lower,
     lower_factor,
     orthant_signs,
@@ -184,16 +186,21 @@ class Ellipsoid:
         return float(pi ** (n / 2) / gamma(n / 2 + 1) * np.exp(self.log_det_factor))
 
     def inscribed_radius(self, x: np.ndarray) -> float:
-        """The largest rho with x + rho [-1, 1]^n inside E (exact).
+        """The largest rho with x + rho [-1, 1]^n inside E: exact up to VERTEX_MAX_DIM, a
+        certified lower bound above it (0 if x is not interior).
 
         The box is inside E iff its vertices are; for the vertex direction b = L^{-1} sigma and
         a = L^{-1}(x - q), ||a + rho b|| <= 1 holds exactly for rho in [0, rho_sigma] with
         rho_sigma the positive root of ||b||^2 rho^2 + 2 (a.b) rho + ||a||^2 - 1 = 0. About
         the centre (a = 0) this is 1 / max over the 2^(n-1) sign patterns of ||L^{-1} sigma||.
-        The minimum over the patterns is the compiled ``ellipsoid_kernels.box_radius``."""
+        Up to VERTEX_MAX_DIM the minimum over the 2^n (2^(n-1) about the centre) patterns is
+        the compiled ``ellipsoid_kernels.box_radius``; above it, the O(n^3) lower bound
+        ``ellipsoid_ops.inscribed_radius_bound`` (docs/operators.md#ellipsoid-dimension)."""
         a = self.Linv @ (np.asarray(x, float) - self.q)
         if float(a @ a) >= 1.0:
             return 0.0
+        if self.dim > VERTEX_MAX_DIM:
+            return inscribed_radius_bound(self.Linv, a)
         return float(box_radius(self.Linv, a, orthant_signs(self.dim, half=not np.any(a))))
 
     def polygon(self, dims: tuple[int, int]) -> np.ndarray:

@@ -259,7 +259,7 @@ def check_difference(be, rng, q, G, E, w, final) -> bool:
         assert out is None
         return False
     if out is None:  # allowed only at the homothetic limit, or below the resolution
-        s = ops.homothetic_scales(E.Linv, w[None, :], ops.orthant_signs(E.dim).T)[0]
+        s = ops.homothetic_scales(E.Linv, w[None, :])[0]
         thinnest = s * np.linalg.svd(G, compute_uv=False)[-1]
         assert s <= 1e-8 or thinnest < 1.01 * ops.RESOLUTION * (1 + np.abs(q).max())
         return False
@@ -358,7 +358,8 @@ def test_difference_family_answers_are_checked(monkeypatch):
     E = Ellipsoid(np.zeros(2), np.diag([1.0, 0.04]))
     w = np.array([0.1, 0.05])
     honest = ops.cauchy_schwarz_difference
-    monkeypatch.setattr(ell, "cauchy_schwarz_difference", lambda G: 1.05 * honest(G))
+    monkeypatch.setattr(ell, "cauchy_schwarz_difference",
+                        lambda G: honest(G)._replace(factor=1.05 * honest(G).factor))
     out = be.difference(E)(w, final=True)
     assert be.stats["difference_family_shrunk"] >= 1
     rng = np.random.default_rng(0)

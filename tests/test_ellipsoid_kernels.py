@@ -83,11 +83,14 @@ def test_family_newton_member_plus_the_box_is_inside_the_ball():
             norms = np.sqrt((G**2).sum(axis=0))
             mu = float(np.linalg.eigvalsh((G / norms) @ G.T)[-1])
             theta = np.sqrt(mu / norms.sum()) * norms
-            R, th0, ok = kern.family_newton(G, theta, ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
-            assert ok and 0.0 < th0 < 1.0
+            R, found, th0, ok = kern.family_newton(G, theta, ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
+            assert ok and 0.0 < th0 < 1.0 and found.min() > 0.0 and abs(th0 + found.sum() - 1.0) <= 1e-15
             C = np.sqrt(th0) * R
-            start = ops.cauchy_schwarz_difference(G)
-            np.testing.assert_allclose(C, start)
+            member = ops.cauchy_schwarz_difference(G)
+            np.testing.assert_allclose(C, member.factor)
+            np.testing.assert_array_equal(found, member.theta)
+            # the weights returned are those of the factor: R R^T = S(theta)
+            np.testing.assert_allclose(R @ R.T, np.eye(n) - (G / found) @ G.T, atol=1e-12)
             Z = C @ ball_points(rng, n, 300)
             for v in box_vertices(np.ones(n)):
                 assert np.all(np.linalg.norm(Z + (G @ v)[:, None], axis=0) <= 1.0 + 1e-12)
@@ -97,7 +100,7 @@ def test_family_newton_member_plus_the_box_is_inside_the_ball():
 
 def test_family_newton_rejects_a_start_outside_the_domain():
     G = np.eye(2) * 0.9
-    _, _, ok = kern.family_newton(G, np.array([0.6, 0.6]), ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
+    _, _, _, ok = kern.family_newton(G, np.array([0.6, 0.6]), ops.FAMILY_NEWTON_STEPS, ops.FAMILY_DECREMENT)
     assert not ok
 
 
