@@ -20,6 +20,7 @@ boxes, which is what Theorem 8 needs.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import OrderedDict
@@ -36,8 +37,12 @@ from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeErr
 from .problem import TrackingProblem
 from .memory import release_free_memory
 
-#: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block.
+#: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block
+#: (at most: ``CandidateErrorBoxes`` adapts its block between MIN_BLOCK and this).
 CANDIDATE_BLOCK = 64
+MIN_BLOCK = 8
+#: The adapted block: this times the most candidates a recent step needed.
+BLOCK_MARGIN = 1.5
 #: Entries of the Hessian bounds H_bar (float64) one batched interval evaluation may hold.
 PREFETCH_ENTRIES = 2**21
 #: Controller targets Phi_k a ``ControllerTargets`` keeps computed (rollouts advance in lockstep).
@@ -188,6 +193,11 @@ class CandidateErrorBoxes:
     go through one batched interval evaluation, as many as fit ``PREFETCH_ENTRIES``; a step that
     needs more candidates gets them ``block`` at a time. ``steps=1`` evaluates one step at a
     time (a single call of Algorithm 1).
+
+    Consecutive steps need similar numbers of candidates, so after the first batch ``block``
+    is BLOCK_MARGIN times the most that a step released since the previous batch needed
+    (``release``), between MIN_BLOCK and the given block. Each row is computed entry by entry,
+    so the rows do not depend on how they were batched.
     """
 
     def __init__(self, problem: TrackingProblem, factors: np.ndarray, *, block: int = CANDIDATE_BLOCK,
@@ -196,10 +206,10 @@ class CandidateErrorBoxes:
         self.n = problem.system.n
         self.factors = factors
         self.r0 = np.concatenate([problem.tubes.x_radius[:-1], problem.tubes.u_radius], axis=1)
-        self.block = max(1, min(int(block), len(factors)))
-        d = self.r0.shape[1]
-        fit = PREFETCH_ENTRIES // (self.block * self.n * d * d)
-        self.steps = max(1, fit if steps is None else min(int(steps), fit))
+        self.max_block = max(1, min(int(block), len(factors)))
+        self.block = self.max_block
+        self._steps = steps
+        self._needed = 0  # the most candidates a step released since the last batch needed
         self._rows: dict[int, np.ndarray] = {}
 
     def radii(self, k: int, lo: int = 0, hi: int | None = None) -> np.ndarray:
@@ -210,7 +220,13 @@ class CandidateErrorBoxes:
         return self.lin.disturbance_radius(ks, radii[:, :self.n], radii[:, self.n:])
 
     def _prefetch(self, k: int) -> None:
-        ks = np.arange(k, max(k - self.steps, -1), -1)
+        if self._needed:
+            self.block = min(self.max_block, max(MIN_BLOCK, math.ceil(BLOCK_MARGIN * self._needed)))
+            self._needed = 0
+        d = self.r0.shape[1]
+        fit = max(1, PREFETCH_ENTRIES // (self.block * self.n * d * d))
+        steps = fit if self._steps is None else max(1, min(int(self._steps), fit))
+        ks = np.arange(k, max(k - steps, -1), -1)
         radii = self.factors[None, :self.block] * self.r0[ks][:, None, :]
         w_bar = self._evaluate(np.repeat(ks, self.block), radii.reshape(-1, radii.shape[-1]))
         for j, step in enumerate(ks.tolist()):
@@ -228,9 +244,10 @@ class CandidateErrorBoxes:
             have = self._rows[k] = np.vstack([have, more])
         return have
 
-    def release(self, k: int) -> None:
-        """Forget step k (the recursion has passed it)."""
+    def release(self, k: int, needed: int = 0) -> None:
+        """Forget step k (the recursion has passed it), which needed ``needed`` candidates."""
         self._rows.pop(k, None)
+        self._needed = max(self._needed, int(needed))
 
 
 def _leading_empty(errors: CandidateErrorBoxes, k: int, difference: StepDifference[Any], count: int) -> int:
@@ -355,7 +372,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
                 with deadline.guarded():
                     i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(
                         backend, problem, k, sets[k + 1], factors, errors)
-                    errors.release(k)
+                    errors.release(k, evaluated)
                     reduced = backend.reduce(rset)
                     record = StepRecord(
                         k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,

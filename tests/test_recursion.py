@@ -106,7 +106,7 @@ def test_options_are_checked():
     np.testing.assert_allclose(f, [[1, 1], [1, 0.5], [1, 0.25], [1, 0.125]])
 
 
-def test_candidate_error_boxes_prefetch_matches_per_step(dubins_study):
+def test_candidate_error_boxes_prefetch_matches_per_step(dubins_study, monkeypatch):
     """The error boxes of Algorithm 1's candidates, prefetched for many steps at once and
     extended on demand past the first block, are those of a per-step evaluation."""
     from setreps.recursion import CandidateErrorBoxes
@@ -115,20 +115,39 @@ def test_candidate_error_boxes_prefetch_matches_per_step(dubins_study):
     problem = build_problem(dubins_study)
     n = problem.system.n
     factors = OPTS.factors(n + problem.system.m)
-    errors = CandidateErrorBoxes(problem, factors, block=8)
-    assert errors.steps > 1
+    errors = CandidateErrorBoxes(problem, factors, block=16)
+    d = n + problem.system.m
+    monkeypatch.setattr("setreps.recursion.PREFETCH_ENTRIES", 4 * 16 * n * d * d)  # 4 steps a batch
     k = problem.N - 1
-    rows = errors.rows(k, 20)  # a prefetched block of 8, extended to at least 20
+
+    def direct(step: int, count: int) -> np.ndarray:
+        radii = factors[:count] * errors.r0[step]
+        return problem.lin.disturbance_radius(step, radii[:, :n], radii[:, n:])
+
+    rows = errors.rows(k, 20)  # a prefetched block of 16, extended to at least 20
     assert len(rows) >= 20
-    radii = factors[:len(rows)] * errors.r0[k]
-    direct = problem.lin.disturbance_radius(k, radii[:, :n], radii[:, n:])
-    np.testing.assert_allclose(rows, direct, rtol=1e-14, atol=0)
-    below = errors.rows(k - 3, 1)  # prefetched with step k
-    radii = factors[:len(below)] * errors.r0[k - 3]
-    np.testing.assert_allclose(below, problem.lin.disturbance_radius(k - 3, radii[:, :n], radii[:, n:]),
-                               rtol=1e-14, atol=0)
-    errors.release(k)
-    assert k not in errors._rows
+    np.testing.assert_array_equal(rows, direct(k, len(rows)))
+    assert k - 3 in errors._rows  # prefetched with step k
+    below = errors.rows(k - 3, 1)
+    assert len(below) == 16
+    np.testing.assert_array_equal(below, direct(k - 3, 16))
+    # each batch takes BLOCK_MARGIN times the most candidates a step released since the last
+    # batch needed, between MIN_BLOCK and the given block; the rows stay the per-step ones
+    from setreps.recursion import BLOCK_MARGIN, MIN_BLOCK
+
+    def release_batch(needed: int) -> int:
+        first = min(errors._rows)
+        for step in sorted(errors._rows, reverse=True):
+            errors.release(step, needed)
+        assert not errors._rows
+        return first - 1
+
+    nxt = release_batch(20)
+    assert len(errors.rows(nxt, 1)) == 16  # 1.5 x 20 = 30 is above the given block
+    nxt = release_batch(3)
+    small = errors.rows(nxt, 1)
+    assert len(small) == errors.block == max(MIN_BLOCK, int(np.ceil(BLOCK_MARGIN * 3))) < 16
+    np.testing.assert_array_equal(small, direct(nxt, len(small)))
 
 
 def test_prefetched_and_per_step_algorithm1_agree(ext_problem):
