@@ -27,3 +27,24 @@ def test_failing_exact_radius_lp_leaves_the_run_standing(monkeypatch, tmp_path):
     assert (run.steps["inscribed_radius"] > 0).all()  # the other measurements stand
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["ok"] and written["measurement_errors"]
+
+
+def test_a_controller_failure_in_the_rollout_workers_keeps_the_steps_table(monkeypatch, tmp_path):
+    """The rollout workers run while the steps table is measured: a controller failure in a
+    worker is the run's error (recorded), the pool is stopped, and steps.csv still holds every
+    k = 0..N with its measurements."""
+    import multiprocessing
+
+    from setreps.controller import TrackingController
+
+    def broken(self, X, k):
+        raise SolverError(f"controller LP at k={k}: infeasible")
+
+    monkeypatch.setattr(TrackingController, "solve_batch", broken)
+    run = run_study(STUDIES / "dubins.toml", "zonotope", rollouts_count=600, out=tmp_path, figure=False,
+                    on_error="record", workers=2)
+    assert isinstance(run.error, SolverError) and "controller LP" in run.summary["error"]
+    assert run.report is None and not run.summary["ok"] and run.summary["lambda0_contains_x0"]
+    assert len(run.steps) == run.problem.N + 1 and (run.steps["inscribed_radius"] > 0).all()
+    assert len((tmp_path / "steps.csv").read_text().splitlines()) == run.problem.N + 2
+    assert not multiprocessing.active_children()
