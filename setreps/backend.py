@@ -18,7 +18,8 @@ Every hook a backend may provide (docs/plugins.md, sections 1 and 3, says the sa
   ``intersect_box``, ``reduce``;
 - the fused operator ``candidate`` (tag "candidate", declared only by a backend that overrides
   it): all of eq. (13) for one candidate of Algorithm 1; the default is the composition of
-  the operators above;
+  the operators above; and ``candidate_size``, the size of that candidate's R_k without
+  building it (None by default: unknown), by which Algorithm 1 ranks candidates;
 - ``size`` (size~ of Algorithm 1) and the class flags ``refines_final`` and
   ``exact_inscribed``;
 - geometry and reporting: ``contains``, ``interval_hull``, ``inscribed_radius``,
@@ -272,6 +273,20 @@ class SetBackend(abc.ABC, Generic[S]):
         if rset is None:
             return None, None
         return rset, phi
+
+    def candidate_size(self, difference: StepDifference[S], w_bar: np.ndarray, A_inv: np.ndarray, t: np.ndarray,
+                       input_generators: np.ndarray, box: Box) -> float | None:
+        """size(R_k) of the set ``candidate`` returns for these arguments (0.0 if it returns
+        none), computed without building R_k (up to the backend's rounding: a certified set
+        may be smaller by its certificate's tolerance); None if this backend cannot tell (the
+        default).
+
+        Algorithm 1 (``setreps.recursion.optimized_boxes``) ranks candidates by this where it
+        is given and builds only the chosen candidate with ``candidate``, whose set and size
+        are what the recursion keeps: the value decides the choice, never a set, so it cannot
+        make a set larger than the operators' (``check_backend`` compares it with
+        size(candidate))."""
+        return None
 
     @abc.abstractmethod
     def reduce(self, s: S) -> S:

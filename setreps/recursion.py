@@ -180,9 +180,15 @@ def one_step(backend: SetBackend, problem: TrackingProblem, k: int, difference: 
 
     Returns (R_k, Phi), or (None, None) if a stage is empty.
     """
+    return backend.candidate(difference, w_bar, *_candidate_data(problem, k, rx, ru), final=final)
+
+
+def _candidate_data(problem: TrackingProblem, k: int, rx: np.ndarray,
+                    ru: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, Box]:
+    """(A_k^{-1}, t, A_k^{-1} B_k diag(r_u), T_x) of eq. (13) for one candidate (T_x, T_u)."""
     A_inv, t, a_inv_b = problem.lin.preimage(k)
     x = problem.traj.x[k]
-    return backend.candidate(difference, w_bar, A_inv, t, a_inv_b * ru, Box._of(x - rx, x + rx), final=final)
+    return A_inv, t, a_inv_b * ru, Box._of(x - rx, x + rx)
 
 
 class CandidateErrorBoxes:
@@ -264,6 +270,10 @@ def _leading_empty(errors: CandidateErrorBoxes, k: int, difference: StepDifferen
     return count
 
 
+#: A candidate ranked by ``SetBackend.candidate_size``, not built (yet).
+_UNBUILT = object()
+
+
 def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambda_next,
                     factors: np.ndarray, errors: CandidateErrorBoxes | None = None):
     """Algorithm 1 (OptimizedBoxes_k), with the running maximum m.
@@ -274,7 +284,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     on. Error boxes of the candidates come from ``errors`` (batched interval evaluations,
     shared across steps by ``backward_recursion``); backend.difference(Lambda_{k+1}) is
     prepared once for all candidates, and each candidate is one call of the fused operator
-    ``backend.candidate`` (``one_step``).
+    ``backend.candidate`` (``one_step``), or of ``backend.candidate_size`` where the backend
+    gives it: then only the chosen candidate is built, and m is the size of that set.
 
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
     whether R_k and Phi come from the final refinement).
@@ -284,7 +295,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
         errors = CandidateErrorBoxes(problem, factors, steps=1)
     count = len(factors)
     difference = as_step_difference(backend.difference(lambda_next))
-    best = (-1, None, None, None, None)
+    best: tuple[int, Any, Any, Any, Any] = (-1, None, None, None, None)
     m = -np.inf
     evaluated = 0
     start = _leading_empty(errors, k, difference, count)
@@ -296,15 +307,23 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
             w_bar = errors.rows(k, i + 1)
         wb = w_bar[i]
         radii = errors.radii(k, i, i + 1)[0]
-        rset, phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb)
+        data = _candidate_data(problem, k, radii[:n], radii[n:])
+        s = backend.candidate_size(difference, wb, *data)
+        if s is None:
+            rset, phi = backend.candidate(difference, wb, *data)
+            s = backend.size(rset) if rset is not None else 0.0
+        else:
+            rset = phi = _UNBUILT
         evaluated += 1
-        s = backend.size(rset) if rset is not None else 0.0
         if s >= m:
             m = s
             best = (i, rset, phi, wb, radii)
         else:
             break
     i, rset, phi, wb, radii = best
+    if rset is _UNBUILT:
+        rset, phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb)
+        m = backend.size(rset) if rset is not None else 0.0
     if rset is None or m <= 0:
         raise EmptyBackwardSetError(
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "

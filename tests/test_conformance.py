@@ -21,6 +21,8 @@ def test_builtin_backend_conforms(name):
     assert set(report.checks) >= {"from_box", "difference", "affine_map", "minkowski_sum",
                                   "intersect_box", "reduce", "geometry", "controller", "contains",
                                   "exact_inscribed_radius", "size"}
+    if name == "hpolytope":  # the one built-in backend that ranks candidates without building them
+        assert "candidate_size" in report.checks
 
 
 @pytest.mark.slow
@@ -150,6 +152,16 @@ class _SizeFloor(BoxBackend):
         return 1.0 + super().size(s)
 
 
+class _CandidateSizeTooLarge(BoxBackend):
+    """candidate_size 10 % above the size of the candidate's set."""
+
+    name = "candidate_size_too_large"
+
+    def candidate_size(self, difference, w_bar, A_inv, t, input_generators, box):
+        rset, _ = self.candidate(difference, w_bar, A_inv, t, input_generators, box)
+        return 0.0 if rset is None else 1.1 * self.size(rset)
+
+
 @pytest.mark.parametrize("backend, check", [
     (_WideContains(), "contains"),
     (_BarelyWideContains(), "contains"),
@@ -161,6 +173,7 @@ class _SizeFloor(BoxBackend):
     (_SizeDecreasing(), "size"),
     (_SizeNegative(), "size"),
     (_SizeFloor(), "size"),
+    (_CandidateSizeTooLarge(), "candidate_size"),
 ], ids=lambda v: v if isinstance(v, str) else v.name)
 def test_the_kit_catches_a_broken_claim(backend, check):
     with pytest.raises(AssertionError, match=rf"check_backend\({backend.name!r}\): {check} failed"):

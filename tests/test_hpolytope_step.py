@@ -1,6 +1,7 @@
 """The H-polytope backend's fused candidate of eq. (13): the outer size bound, the early
-rejection of candidates Algorithm 1 rejects anyway (an inner set, below the best size), and
-Algorithm 1's choices, which the rejection must not change."""
+rejection of candidates Algorithm 1 rejects anyway (an inner set, below the best size), the
+exact size without the Minkowski sum (``candidate_size``), and Algorithm 1's choices, which
+neither may change."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import pytest
 
 from setreps.backend import CallableDifference, SetBackend
 from setreps.boxes import Box
-from setreps_backends.hpolytope import HPolytopeBackend
+from setreps_backends.hpolytope import VERIFY_TOL, HPolytopeBackend
 from setreps_backends.hpolytope.step import PolytopeStepDifference, outer_size
-from tests.test_hpolytope import inside, recursion_shaped
+from tests.test_hpolytope import _generators, inside, recursion_shaped
 
 
 def _step(rng: np.random.Generator, n: int):
@@ -85,10 +86,54 @@ def test_candidate_with_another_step_difference_is_the_composition():
     np.testing.assert_array_equal(fused.h, exact.h)
 
 
+GENERATOR_KINDS = ("random", "facet_parallel", "near_parallel_pair", "zero", "single")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_candidate_size_is_the_size_of_the_composition(seed):
+    """candidate_size, from the image's vertices alone, is size(R_k) of the composition, for
+    2-D and 3-D steps, boxes that cut the sum or not, and generators parallel to a facet,
+    nearly parallel to each other, zero or single: never below it (beyond rounding), and above
+    it by at most the certificate's inward move of the sum's rows (VERIFY_TOL, scaled by the
+    hull radius; about 1e-9 relative for nearly parallel generators, 1e-12 otherwise)."""
+    rng = np.random.default_rng(300 + seed)
+    n = 2 + seed % 2
+    be = HPolytopeBackend()
+    S, w, A_inv, t, _, box = _step(rng, n)
+    image = be.affine_map(S, A_inv, t)
+    G = _generators(rng, image, GENERATOR_KINDS[(seed // 2) % len(GENERATOR_KINDS)])
+    box = Box.from_center_radius(box.center, box.radius * (3.0 if seed % 4 == 3 else 1.0))  # some boxes do not cut
+    rset, _ = _composition(be, S, w, A_inv, t, G, box)
+    got = be.candidate_size(be.difference(S), w, A_inv, t, G, box)
+    assert rset is not None and got is not None
+    size = be.size(rset)
+    assert size <= got * (1 + 1e-12)
+    assert got - size <= 2 * VERIFY_TOL * rset.hull_radius().max()
+
+
+def test_candidate_size_is_zero_for_an_empty_difference_and_unknown_where_it_cannot_tell():
+    """0.0 where Phi is empty; None (Algorithm 1 builds the candidate) in 4-D, where partial
+    sums are capped (three generators with a cap: the set is inner, smaller than the exact
+    size) and with another StepDifference."""
+    rng = np.random.default_rng(11)
+    be = HPolytopeBackend()
+    S, w, A_inv, t, G, box = _step(rng, 3)
+    wide = 10.0 * S.hull_radius()
+    assert be.candidate_size(be.difference(S), wide, A_inv, t, G, box) == 0.0
+    assert be.candidate_size(CallableDifference(be.difference(S)), w, A_inv, t, G, box) is None
+    capped = HPolytopeBackend(max_vertices=200, max_facets=100)
+    assert capped.candidate_size(capped.difference(S), w, A_inv, t, G, box) is not None  # two generators: exact
+    G3 = np.column_stack([G, 0.1 * rng.normal(size=3)])
+    assert capped.candidate_size(capped.difference(S), w, A_inv, t, G3, box) is None
+    S4, w4, A4, t4, G4, box4 = _step(rng, 4)
+    assert be.candidate_size(be.difference(S4), w4, A4, t4, G4, box4) is None
+
+
 def test_algorithm_1_chooses_the_same_candidates_with_the_early_rejection(dubins_study):
     """The first steps of the Dubins recursion: Algorithm 1 (``optimized_boxes``) with the
-    fused candidate chooses the same box with the same set as with the composition for every
-    candidate (a backend whose difference is a plain StepDifference)."""
+    fused candidate and ``candidate_size`` (only the chosen candidate is built) chooses the
+    same box with the same set as with the composition for every candidate (a backend whose
+    difference is a plain StepDifference)."""
     from setreps.recursion import CandidateErrorBoxes, optimized_boxes
     from setreps.run import backward_options, build_problem
 
@@ -96,9 +141,16 @@ def test_algorithm_1_chooses_the_same_candidates_with_the_early_rejection(dubins
         def difference(self, minuend):
             return CallableDifference(super().difference(minuend))
 
+    class Counted(HPolytopeBackend):
+        built = 0
+
+        def candidate(self, *args, **kwargs):
+            Counted.built += 1
+            return super().candidate(*args, **kwargs)
+
     prob = build_problem(dubins_study)
     factors = backward_options(dubins_study, progress=False).factors(prob.system.n + prob.system.m)
-    fused_be, composed_be = HPolytopeBackend(), Composed()
+    fused_be, composed_be = Counted(), Composed()
     lam = fused_be.from_box(prob.tubes.state_box(prob.N))
     for k in range(prob.N - 1, prob.N - 5, -1):
         got = optimized_boxes(fused_be, prob, k, lam, factors, CandidateErrorBoxes(prob, factors, steps=1))
@@ -107,3 +159,4 @@ def test_algorithm_1_chooses_the_same_candidates_with_the_early_rejection(dubins
         np.testing.assert_array_equal(got[1].H, want[1].H)
         np.testing.assert_array_equal(got[1].h, want[1].h)
         lam = fused_be.reduce(got[1])
+    assert Counted.built == 4, "with candidate_size only the chosen candidate of each step is built"

@@ -16,6 +16,9 @@ much each representation gives away. Operators (docs/operators.md#hpolytope):
 - ``candidate`` (all of eq. (13) for one candidate of Algorithm 1): the composition of the
   above, except for a candidate whose outer size bound shows that Algorithm 1 rejects it: then
   the image of Phi within T_x (inner), without the Minkowski sum (``step.outer_size``).
+- ``candidate_size`` (up to three dimensions): size~(R_k) of a candidate from the vertices
+  of the image A_k^{-1} Phi + t and the facet normals of its sum with the input zonotope
+  (``step.exact_size``), so that Algorithm 1 builds only the candidate it chooses.
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
   hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
 - ``size`` (Algorithm 1): the exact inscribed max-norm ball about x~_k,
@@ -38,7 +41,8 @@ The package, one job per module:
 - ``hull``: H-representations from points and their certificate (``certify``);
 - ``operators``: the Kolmanovsky-Gilbert offsets, the Minkowski sum, the box intersection;
 - ``step``: what the candidates of one step of Algorithm 1 share (the difference, the best
-  size so far) and the outer size bound by which a rejected candidate skips its sum;
+  size so far), the outer size bound by which a rejected candidate skips its sum and the
+  exact size without the sum;
 - ``backend``: ``HPolytopeBackend``;
 - ``tolerances``: the tolerances, in scaled coordinates.
 

@@ -15,8 +15,9 @@ from setreps.errors import InputError, ShapeError
 from setreps.geometry import polygon_of_points
 from setreps.options import Option
 
-from .operators import intersect_box, minkowski_sum, pontryagin_box
-from .step import PolytopeStepDifference, outer_size
+from .operators import intersect_box, kept_centre, minkowski_sum, pontryagin_box
+from .step import EXACT_SIZE_MAX_DIM, PolytopeStepDifference, exact_size, outer_size
+from .vertices import PolytopeComputationError
 from .tolerances import MAX_VOLUME_DIM, MAX_VOLUME_VERTICES, THIN_REL
 from .value import HPolytope
 
@@ -120,9 +121,14 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         """Exact without a cap; with one, in a sum of at least PARTIAL_MIN generators, every
         partial sum beyond PARTIAL_CAP times the budget is capped before its next segment
         (inner, docs/operators.md#hpolytope-cap)."""
-        if (self.max_vertices is None and self.max_facets is None) or np.shape(generators)[-1] < PARTIAL_MIN:
+        if not self._caps_partial_sums(generators):
             return minkowski_sum(s, center, generators)
         return minkowski_sum(s, center, generators, cap=self._cap_partial)
+
+    def _caps_partial_sums(self, generators: np.ndarray) -> bool:
+        """Whether ``minkowski_sum`` with these generators caps its partial sums (inner)."""
+        capped = self.max_vertices is not None or self.max_facets is not None
+        return capped and np.shape(generators)[-1] >= PARTIAL_MIN
 
     def _cap_partial(self, s: HPolytope) -> HPolytope:
         """A partial Minkowski sum, capped (``reduce``) if it exceeds PARTIAL_CAP times a budget."""
@@ -166,6 +172,29 @@ class HPolytopeBackend(SetBackend[HPolytope]):
             return None, None
         difference.best = max(difference.best, self.size(rset))
         return rset, phi
+
+    def candidate_size(self, difference: StepDifference[HPolytope], w_bar: np.ndarray, A_inv: np.ndarray,
+                       t: np.ndarray, input_generators: np.ndarray, box: Box) -> float | None:
+        """size(R_k) of eq. (13) from the vertices of the image A_k^{-1} Phi + t alone
+        (``step.exact_size``), about the centre ``intersect_box`` would declare
+        (``kept_centre``): one vertex enumeration instead of a Minkowski sum and its
+        certificates. None above EXACT_SIZE_MAX_DIM, where partial sums are capped (the set is
+        inner, its size smaller), for a centre the intersection would compute, or if the enumeration
+        fails (``candidate`` then decides, and raises)."""
+        if (len(t) > EXACT_SIZE_MAX_DIM or self._caps_partial_sums(input_generators)
+                or not isinstance(difference, PolytopeStepDifference)):
+            return None
+        phi = difference(w_bar)
+        if phi is None:
+            return 0.0
+        image = self.affine_map(phi, A_inv, t)
+        x, _ = kept_centre(image.c, box)
+        if x is None:
+            return None
+        try:
+            return exact_size(image, input_generators, box, x)
+        except PolytopeComputationError:
+            return None
 
     def reduce(self, s: HPolytope) -> HPolytope:
         """Redundancy removal (exact, certified), then the inner cap if one is set and exceeded."""

@@ -82,9 +82,26 @@ def minkowski_sum(P: HPolytope, center: np.ndarray, generators: np.ndarray,
     return out.translate(finite_array(center, "zonotope centre", (P.dim,)))
 
 
+def kept_centre(c: np.ndarray | None, box: Box) -> tuple[np.ndarray | None, bool]:
+    """The centre ``intersect_box`` declares for P intersected with the box, from P's declared
+    centre c and the box alone: (c, True) if they are co-centred; (the box centre, False) if
+    they are apart by the rounding drift of x~_k under A_k^{-1} (the box centre x~_k is kept,
+    which ends the drift); (None, False) otherwise (the intersection's centre is computed)."""
+    if c is None:
+        return None, False
+    bc, br = box.center, box.radius
+    if np.all(np.abs(c - bc) <= COCENTRED_TOL * (1.0 + np.abs(bc))):
+        return c, True
+    if br.min() > 0 and np.all(np.abs(c - bc) <= CENTRE_DRIFT * br):
+        return bc, False
+    return None, False
+
+
 def intersect_box(P: HPolytope, box: Box) -> HPolytope | None:
     """P intersected with a box (exact): the 2n box rows stacked, rows implied by the box
-    alone dropped. None if the intersection is empty or flat."""
+    alone dropped. None if the intersection is empty or flat. Its declared centre is
+    ``kept_centre``'s (an interior point the operators need; the symmetry about it is only a
+    heuristic of the cap)."""
     lo, hi = box.lo, box.hi
     n = P.dim
     bc, br = box.center, box.radius
@@ -92,19 +109,17 @@ def intersect_box(P: HPolytope, box: Box) -> HPolytope | None:
     H = np.vstack([P.H[~implied], np.eye(n), -np.eye(n)])
     h = np.r_[P.h[~implied], hi, -lo]
     d = np.minimum(P.hull_radius() if P.has_vertices() else P.scale_hint(), br)
-    if P.c is not None and np.all(np.abs(P.c - bc) <= COCENTRED_TOL * (1.0 + np.abs(bc))):
-        slack = np.r_[P.slack(P.c), br]
+    x, cocentred = kept_centre(P.c, box)
+    if x is not None and cocentred:
+        slack = np.r_[P.slack(x), br]
         if slack.min() <= THIN_REL * max(float(slack.max()), 0.0) or br.min() <= 0:
             return None
-        return HPolytope(H, h, P.c, d)
-    if P.c is not None and br.min() > 0 and np.all(np.abs(P.c - bc) <= CENTRE_DRIFT * br):
-        # centres apart by the rounding drift of x~_k under A_k^{-1}: the box centre x~_k is
-        # kept as c if it is interior (the operators need an interior point; the symmetry
-        # about it is only a heuristic of the cap), which also ends the drift
-        slack = h - H @ bc
+        return HPolytope(H, h, x, d)
+    if x is not None:
+        slack = h - H @ x
         if slack.min() <= THIN_REL * float(slack.max()):
             return None
-        return HPolytope(H, h, bc, d)
+        return HPolytope(H, h, x, d)
     try:
         out = HPolytope(H, h, None, np.maximum(d, THIN_REL * max(float(d.max()), 1e-300)))
         out.center()

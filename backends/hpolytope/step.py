@@ -1,7 +1,8 @@
 """What the candidates of one step of Algorithm 1 share in the H-polytope backend: the
 Kolmanovsky-Gilbert difference of Lambda_{k+1} and the largest size of a candidate so far
-(``PolytopeStepDifference``), and the outer bound of a candidate's size by which Algorithm
-1's rejection is decided without the Minkowski sum (``outer_size``)."""
+(``PolytopeStepDifference``), the outer bound of a candidate's size by which Algorithm 1's
+rejection is decided without the Minkowski sum (``outer_size``), and, up to dimension
+EXACT_SIZE_MAX_DIM, the exact size without the sum (``exact_size``)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from setreps.backend import CallableDifference
 from setreps.boxes import Box
 
 from .value import HPolytope
+from .vertices import shared_vertices
 
 
 class PolytopeStepDifference(CallableDifference[HPolytope]):
@@ -40,3 +42,51 @@ def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray
     H = image.H
     rows = (image.h + np.abs(H @ generators).sum(axis=1) - H @ x) / np.abs(H).sum(axis=1)
     return float(min(rows.min(), (box.hi - x).min(), (x - box.lo).min()))
+
+
+#: ``exact_size`` lists the facet normals of a Minkowski sum with a zonotope up to this
+#: dimension (in 3-D from the edges of the image; beyond it the faces are too many to list).
+EXACT_SIZE_MAX_DIM = 3
+
+
+def _sum_normals(image: HPolytope, generators: np.ndarray) -> np.ndarray:
+    """Directions among which are all facet normals of image + <0, G> (dim <= 3).
+
+    A facet of a sum is a sum of faces of the summands whose dimensions add to n - 1, so its
+    normal is a facet normal of the image, a facet normal of the zonotope <0, G> (g^perp in 2-D,
+    g_k x g_l in 3-D) or, in 3-D, e x g for an edge e of the image and a generator g. Edges
+    are the vertex pairs that share at least two rows of the incidence (every edge is such a
+    pair; a pair that is not an edge only adds a direction). Both signs are listed."""
+    n = image.dim
+    G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
+    extra: list[np.ndarray] = []
+    if n == 1:
+        extra.append(np.ones((1, 1)))
+    elif n == 2:
+        extra.append(np.column_stack([-G[:, 1], G[:, 0]]))
+    elif n == 3:
+        vr = image.vrep
+        i, j, common = shared_vertices(vr.incidence.T)  # vertex pairs and their shared rows
+        edge = (common >= 2) & (i < j)
+        edges = vr.vertices[j[edge]] - vr.vertices[i[edge]]
+        extra.append(np.cross(edges[:, None, :], G[None, :, :]).reshape(-1, 3))
+        a, b = np.triu_indices(len(G), 1)
+        extra.append(np.cross(G[a], G[b]))
+    D = np.vstack(extra) if extra else np.zeros((0, n))
+    norms = np.linalg.norm(D, axis=1)
+    D = D[norms > 0] / norms[norms > 0, None]
+    return np.vstack([image.H, D, -D])
+
+
+def exact_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray) -> float:
+    """The inscribed max-norm ball radius about x of R = (image + <0, G>) intersect box
+    (eq. (13), image = A_k^{-1} Phi + t), without the sum: for dim <= EXACT_SIZE_MAX_DIM.
+
+    For any direction d, x + rho [-1, 1]^n inside the sum S needs
+    rho <= (h_S(d) - d x) / ||d||_1 with the support h_S(d) = max_v d v + ||d G||_1 over the
+    vertices v of the image, and the facet normals of S (``_sum_normals``) attain the
+    smallest of these; the box adds its distances. 0 if x is outside R."""
+    D = _sum_normals(image, generators)
+    support = (D @ image.vertices.T).max(axis=1) + np.abs(D @ generators).sum(axis=1)
+    rho = ((support - D @ x) / np.abs(D).sum(axis=1)).min()
+    return max(0.0, float(min(rho, (box.hi - x).min(), (x - box.lo).min())))

@@ -38,7 +38,8 @@ backend has a ``linear_encoding`` its answers agree with the exact membership LP
 (``setreps.geometry.gauge``) away from the boundary. The claims ``exact_inscribed_radius``,
 ``volume`` and ``size`` and the batched ``empty(w_bars)`` of the ``StepDifference`` are checked
 against the same oracles, and a fused ``candidate`` operator (where the backend overrides it)
-against the composition of the backend's own operators, by its "candidate" tag.
+against the composition of the backend's own operators, by its "candidate" tag; a
+``candidate_size`` (where given) against the size of the candidate's set.
 
 ``smoke_chain(backend)`` is a different test: the last steps of a real study (the built-in
 Dubins car by default) through Algorithm 1, reporting per step how much each operator of
@@ -55,7 +56,7 @@ from typing import Any, Callable, Iterator
 
 from ..backend import SetBackend, check_contract
 from .chain import SMOKE_STAGES, SMOKE_STUDY, SmokeReport, SmokeStep, smoke_chain
-from .claims import CANDIDATE_SCALES, _check_candidate, _check_claims
+from .claims import CANDIDATE_SCALES, _check_candidate, _check_candidate_size, _check_claims
 from .harness import (
     BOUNDARY_BAND,
     INSCRIBED_STEP,
@@ -98,6 +99,7 @@ CHECKS: dict[str, Callable[[_Case], None]] = {
     "difference_empty": _check_difference_empty,
     "claims": _check_claims,
     "candidate": _check_candidate,
+    "candidate_size": _check_candidate_size,
 }
 
 #: A backend for the kit: an instance (shared by every check), or a factory of no arguments (a

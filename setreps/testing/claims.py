@@ -14,41 +14,71 @@ from ..boxes import Box
 from .harness import BOUNDARY_BAND, INSCRIBED_STEP, TOL, VOLUME_POINTS, VOLUME_SIGMAS, _Case, _encoding
 
 CANDIDATE_SCALES = (1.0, 0.7, 0.49)
+#: ``candidate_size`` and size(candidate) agree to this relative tolerance.
+CANDIDATE_SIZE_TOL = 1e-6
 
 
-def _check_candidate(case: _Case) -> None:
-    """The fused ``candidate`` of a backend that overrides it, against the composition of its
-    operators (the default ``SetBackend.candidate``), on candidates of one step as Algorithm 1
-    makes them: one ``StepDifference`` for all, and w_bar, the input generators and the box
-    shrinking from one to the next. Phi must be the difference's set; R_k must lie in the
-    composition's R_k (sampled points, by ``contains`` and, with a ``linear_encoding``, by the
-    exact membership LP; support functions), and equal it when the tag is exact."""
+def _candidate_steps(case: _Case, what: str) -> tuple[Any, list[tuple[Any, ...]]]:
+    """The minuend and the arguments (w_bar, A_inv, t, G, box) of candidates of one step as
+    Algorithm 1 makes them: w_bar, the input generators and the box shrinking by
+    CANDIDATE_SCALES from one to the next, the box about the sum's centre."""
     be = case.be
-    if "candidate" not in overridden_operators(be):
-        return
     s = case.typical_set()
     rho = be.inscribed_radius(s, be.center(s))
     w0 = case.rng.uniform(0.05, 0.6, size=case.n) * rho
     A_inv, t = case.invertible(), case.rng.normal(size=case.n)
     G0 = 0.3 * case.rng.normal(size=(case.n, 2))
-    exact = Tag(be.tags["candidate"]) is Tag.EXACT
-    fused_difference = as_step_difference(be.difference(s))
-    composed_difference = as_step_difference(be.difference(s))
-    phi0 = composed_difference(w0)
+    phi0 = as_step_difference(be.difference(s))(w0)
     if phi0 is None:
-        raise case.fail("candidate", f"the difference by a box of radius {w0} well inside an inscribed box of radius "
-                                     f"{rho} is empty")
+        raise case.fail(what, f"the difference by a box of radius {w0} well inside an inscribed box of radius "
+                              f"{rho} is empty")
     pre0 = be.minkowski_sum(be.affine_map(phi0, A_inv, t), np.zeros(case.n), G0)
     c = be.center(pre0)
     hull = be.interval_hull(pre0)
     r0 = np.maximum(hull.hi - c, c - hull.lo) * case.rng.uniform(0.4, 1.1, size=case.n)
-    for i, f in enumerate(CANDIDATE_SCALES):
-        box = Box(c - f * r0, c + f * r0)
-        args = (f * w0, A_inv, t, f * G0, box)
+    return s, [(f * w0, A_inv, t, f * G0, Box(c - f * r0, c + f * r0)) for f in CANDIDATE_SCALES]
+
+
+def _check_candidate(case: _Case) -> None:
+    """The fused ``candidate`` of a backend that overrides it, against the composition of its
+    operators (the default ``SetBackend.candidate``), on candidates of one step as Algorithm 1
+    makes them (``_candidate_steps``): one ``StepDifference`` for all. Phi must be the
+    difference's set; R_k must lie in the composition's R_k (sampled points, by ``contains``
+    and, with a ``linear_encoding``, by the exact membership LP; support functions), and
+    equal it when the tag is exact."""
+    be = case.be
+    if "candidate" not in overridden_operators(be):
+        return
+    s, steps = _candidate_steps(case, "candidate")
+    exact = Tag(be.tags["candidate"]) is Tag.EXACT
+    fused_difference = as_step_difference(be.difference(s))
+    composed_difference = as_step_difference(be.difference(s))
+    for i, args in enumerate(steps):
         fused = be.candidate(fused_difference, *args)
         composed = SetBackend.candidate(be, composed_difference, *args)
         _compare_candidates(case, i, fused, composed, exact)
     case.report.count("candidate")
+
+
+def _check_candidate_size(case: _Case) -> None:
+    """``candidate_size`` of a backend that gives one, against size(R_k) of its ``candidate``
+    (0 where that is empty) on the candidates of ``_candidate_steps``, each with a fresh
+    ``StepDifference`` (so the fused operator builds R_k): equal within CANDIDATE_SIZE_TOL
+    (relative), the rounding and certificates of the built set."""
+    be = case.be
+    if type(be).candidate_size is SetBackend.candidate_size:
+        return
+    s, steps = _candidate_steps(case, "candidate_size")
+    for i, args in enumerate(steps):
+        got = be.candidate_size(as_step_difference(be.difference(s)), *args)
+        if got is None:
+            continue
+        rset, _ = be.candidate(as_step_difference(be.difference(s)), *args)
+        want = be.size(rset) if rset is not None else 0.0
+        if abs(got - want) > CANDIDATE_SIZE_TOL * (abs(want) + case.tol(want)):
+            raise case.fail("candidate_size", f"candidate {i}: candidate_size {got:.12g} but the size of the "
+                                              f"candidate's R_k is {want:.12g}")
+    case.report.count("candidate_size")
 
 
 def _compare_candidates(case: _Case, i: int, fused: Any, composed: tuple[Any, Any], exact: bool) -> None:
