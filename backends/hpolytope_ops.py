@@ -28,8 +28,8 @@ from setreps.geometry import exact_inscribed_radius, support_point
 from setreps.problem import TrackingProblem
 from setreps.recursion import StepRecord, one_step
 
-from .hpolytope import (HPolytope, HPolytopeBackend, PolytopeComputationError, VRep, certify, hull_of_points,
-                         pull_factor, qhull_vertices, scaled_rows)
+from .hpolytope import (HPolytope, HPolytopeBackend, IncrementalVertices, PolytopeComputationError, VRep, certify,
+                        hull_of_points, pull_factor, qhull_vertices, scaled_rows)
 
 #: Redundancy removal is kept only if its certificate needs no shrink beyond this (scaled):
 #: it is meant to be exact, and near-duplicate rows can make vertices ill-conditioned.
@@ -106,16 +106,37 @@ def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
     return HPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.r_[hi, -lo], c, (hi - lo) / 2)
 
 
-def _rough_vertices(A: np.ndarray, b: np.ndarray, Q: Callable[[], HPolytope]) -> np.ndarray:
-    """The vertices of {z : A z <= b} (the scaled rows of the polytope ``Q()``) as qhull's
-    halfspace intersection gives them (neither checked nor polished, possibly repeated); the
-    full enumeration of Q() if qhull fails."""
-    try:
-        return qhull_vertices(A, b)
-    except PolytopeComputationError:
-        q = Q()
-        c, d, _, _ = scaled_rows(q)
-        return (q.vertices - c) / d
+class _RoughVertices:
+    """The vertices of {z : A z <= b} (the scaled rows of the polytope ``Q()``) as rows are
+    added, as qhull's incremental halfspace intersection gives them (neither checked nor
+    polished, possibly repeated); if qhull fails, each later call recomputes them, by qhull
+    from all rows or by the full enumeration of Q()."""
+
+    def __init__(self, A: np.ndarray, b: np.ndarray, Q: Callable[[], HPolytope]) -> None:
+        self.rows, self.Q = [(A, b)], Q
+        self.incremental: IncrementalVertices | None = None
+        try:
+            self.incremental = IncrementalVertices(A, b)
+        except PolytopeComputationError:
+            pass
+
+    def add(self, A: np.ndarray, b: np.ndarray) -> None:
+        self.rows.append((A, b))
+        if self.incremental is not None:
+            try:
+                self.incremental.add(A, b)
+            except PolytopeComputationError:
+                self.incremental = None
+
+    def vertices(self) -> np.ndarray:
+        if self.incremental is not None:
+            return self.incremental.vertices
+        try:
+            return qhull_vertices(np.vstack([A for A, _ in self.rows]), np.concatenate([b for _, b in self.rows]))
+        except PolytopeComputationError:
+            q = self.Q()
+            c, d, _, _ = scaled_rows(q)
+            return (q.vertices - c) / d
 
 
 def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
@@ -128,7 +149,7 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
     contains c). The size of Algorithm 1 shrinks by the factor 1 / g at most.
 
     The choice of the next facet needs only Q0's vertices (qhull's raw intersections,
-    ``_rough_vertices``, on Q0's scaled rows: the box rows and the chosen rows of P, each
+    ``_RoughVertices``, on Q0's scaled rows: the box rows and the chosen rows of P, each
     scaled once); g, on which the guarantee rests, is taken from the full, checked
     enumeration of the final Q0."""
     n = P.dim
@@ -154,14 +175,17 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
         return HPolytope(np.vstack([np.eye(n), -np.eye(n), H[chosen]]),
                          np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
 
+    rough = _RoughVertices(A_box, b_box, cut)
     while True:
-        Z = _rough_vertices(np.vstack([A_box, A_P[chosen]]), np.r_[b_box, b_P[chosen]], cut)
+        Z = rough.vertices()
         gauges = (((c + Z * d) - c) @ H.T) / slack  # the vertices c + Z d of Q0, about c
         j = np.unravel_index(np.argmax(gauges), gauges.shape)
-        new = [r for r in dict.fromkeys([int(j[1]), int(mirror[j[1]])]) if r not in chosen]
+        # sorted: the same rows in the same order whichever of a +- pair of vertices is first
+        new = sorted({int(j[1]), int(mirror[j[1]])}.difference(chosen))
         if gauges[j] <= 1.0 or not new or 2 * n + len(chosen) + len(new) > max_facets:
             break
         chosen += new
+        rough.add(A_P[new], b_P[new])
     Q0 = cut()
     g = float((((Q0.vertices - c) @ H.T) / slack).max())
     theta = 1.0 / max(g, 1.0)

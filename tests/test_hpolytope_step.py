@@ -91,13 +91,13 @@ GENERATOR_KINDS = ("random", "facet_parallel", "near_parallel_pair", "zero", "si
 
 @pytest.mark.parametrize("seed", range(20))
 def test_candidate_size_is_the_size_of_the_composition(seed):
-    """candidate_size, from the image's vertices alone, is size(R_k) of the composition, for
-    2-D and 3-D steps, boxes that cut the sum or not, and generators parallel to a facet,
+    """candidate_size, from Phi's vertices alone, is size(R_k) of the composition, for
+    1-D, 2-D and 3-D steps, boxes that cut the sum or not, and generators parallel to a facet,
     nearly parallel to each other, zero or single: never below it (beyond rounding), and above
     it by at most the certificate's inward move of the sum's rows (VERIFY_TOL, scaled by the
     hull radius; about 1e-9 relative for nearly parallel generators, 1e-12 otherwise)."""
     rng = np.random.default_rng(300 + seed)
-    n = 2 + seed % 2
+    n = 1 if seed == 19 else 2 + seed % 2
     be = HPolytopeBackend()
     S, w, A_inv, t, _, box = _step(rng, n)
     image = be.affine_map(S, A_inv, t)

@@ -57,9 +57,10 @@ from .hull import certify, from_points, hull_of_points, pull_factor
 from .operators import add_segment, intersect_box, minkowski_sum, pontryagin_box
 from .tolerances import VERIFY_TOL
 from .value import HPolytope, chebyshev_center
-from .vertices import (FACETS, FAST, ROBUST, PolytopeComputationError, VRep, enumerate_vertices, qhull_vertices,
-                       scaled_rows)
+from .vertices import (FACETS, FAST, ROBUST, IncrementalVertices, PolytopeComputationError, VRep,
+                       enumerate_vertices, qhull_vertices, scaled_rows)
 
-__all__ = ["FACETS", "FAST", "ROBUST", "VERIFY_TOL", "HPolytope", "HPolytopeBackend", "PolytopeComputationError",
-           "VRep", "add_segment", "certify", "chebyshev_center", "enumerate_vertices", "from_points", "hull_of_points",
-           "intersect_box", "minkowski_sum", "pontryagin_box", "pull_factor", "qhull_vertices", "scaled_rows"]
+__all__ = ["FACETS", "FAST", "ROBUST", "VERIFY_TOL", "HPolytope", "HPolytopeBackend", "IncrementalVertices",
+           "PolytopeComputationError", "VRep", "add_segment", "certify", "chebyshev_center", "enumerate_vertices",
+           "from_points", "hull_of_points", "intersect_box", "minkowski_sum", "pontryagin_box", "pull_factor",
+           "qhull_vertices", "scaled_rows"]

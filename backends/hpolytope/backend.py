@@ -175,11 +175,11 @@ class HPolytopeBackend(SetBackend[HPolytope]):
 
     def candidate_size(self, difference: StepDifference[HPolytope], w_bar: np.ndarray, A_inv: np.ndarray,
                        t: np.ndarray, input_generators: np.ndarray, box: Box) -> float | None:
-        """size(R_k) of eq. (13) from the vertices of the image A_k^{-1} Phi + t alone
+        """size(R_k) of eq. (13) from the vertices of Phi mapped to the image A_k^{-1} Phi + t
         (``step.exact_size``), about the centre ``intersect_box`` would declare
-        (``kept_centre``): one vertex enumeration instead of a Minkowski sum and its
-        certificates. None above EXACT_SIZE_MAX_DIM, where partial sums are capped (the set is
-        inner, its size smaller), for a centre the intersection would compute, or if the enumeration
+        (``kept_centre``): one qhull call instead of a Minkowski sum and its certificates.
+        None above EXACT_SIZE_MAX_DIM, where partial sums are capped (the set is inner, its
+        size smaller), for a centre the intersection would compute, or if the enumeration
         fails (``candidate`` then decides, and raises)."""
         if (len(t) > EXACT_SIZE_MAX_DIM or self._caps_partial_sums(input_generators)
                 or not isinstance(difference, PolytopeStepDifference)):
@@ -187,12 +187,11 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         phi = difference(w_bar)
         if phi is None:
             return 0.0
-        image = self.affine_map(phi, A_inv, t)
-        x, _ = kept_centre(image.c, box)
+        x, _ = kept_centre(None if phi.c is None else A_inv @ phi.c + t, box)  # the image's centre
         if x is None:
             return None
         try:
-            return exact_size(image, input_generators, box, x)
+            return exact_size(phi, A_inv, t, input_generators, box, x)
         except PolytopeComputationError:
             return None
 

@@ -14,7 +14,7 @@ from setreps.backend import CallableDifference
 from setreps.boxes import Box
 
 from .value import HPolytope
-from .vertices import shared_vertices
+from .vertices import qhull_vertices_and_pairs, scaled_rows
 
 
 class PolytopeStepDifference(CallableDifference[HPolytope]):
@@ -49,44 +49,50 @@ def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray
 EXACT_SIZE_MAX_DIM = 3
 
 
-def _sum_normals(image: HPolytope, generators: np.ndarray) -> np.ndarray:
-    """Directions among which are all facet normals of image + <0, G> (dim <= 3).
+def sum_directions(rows: np.ndarray, edges: np.ndarray, generators: np.ndarray) -> np.ndarray:
+    """Directions among which are all facet normals of P + <0, G> (dim <= 3), given the rows
+    of P (its facet normals among them) and, in 3-D, directions among which are its edges.
 
     A facet of a sum is a sum of faces of the summands whose dimensions add to n - 1, so its
-    normal is a facet normal of the image, a facet normal of the zonotope <0, G> (g^perp in 2-D,
-    g_k x g_l in 3-D) or, in 3-D, e x g for an edge e of the image and a generator g. Edges
-    are the vertex pairs that share at least two rows of the incidence (every edge is such a
-    pair; a pair that is not an edge only adds a direction). Both signs are listed."""
-    n = image.dim
+    normal is a facet normal of P, a facet normal of the zonotope <0, G> (g^perp in 2-D,
+    g_k x g_l in 3-D) or, in 3-D, e x g for an edge e of P and a generator g. Both signs are
+    listed; extra directions are harmless (``exact_size``)."""
+    n = rows.shape[1]
     G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
-    extra: list[np.ndarray] = []
     if n == 1:
-        extra.append(np.ones((1, 1)))
+        extra = np.ones((1, 1))
     elif n == 2:
-        extra.append(np.column_stack([-G[:, 1], G[:, 0]]))
-    elif n == 3:
-        vr = image.vrep
-        i, j, common = shared_vertices(vr.incidence.T)  # vertex pairs and their shared rows
-        edge = (common >= 2) & (i < j)
-        edges = vr.vertices[j[edge]] - vr.vertices[i[edge]]
-        extra.append(np.cross(edges[:, None, :], G[None, :, :]).reshape(-1, 3))
+        extra = np.column_stack([-G[:, 1], G[:, 0]])
+    else:
         a, b = np.triu_indices(len(G), 1)
-        extra.append(np.cross(G[a], G[b]))
-    D = np.vstack(extra) if extra else np.zeros((0, n))
-    norms = np.linalg.norm(D, axis=1)
-    D = D[norms > 0] / norms[norms > 0, None]
-    return np.vstack([image.H, D, -D])
+        extra = np.vstack([np.cross(edges[:, None, :], G[None, :, :]).reshape(-1, 3), np.cross(G[a], G[b])])
+    norms = np.linalg.norm(extra, axis=1)
+    extra = extra[norms > 0] / norms[norms > 0, None]
+    return np.vstack([rows, extra, -extra])
 
 
-def exact_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray) -> float:
-    """The inscribed max-norm ball radius about x of R = (image + <0, G>) intersect box
-    (eq. (13), image = A_k^{-1} Phi + t), without the sum: for dim <= EXACT_SIZE_MAX_DIM.
+def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.ndarray, box: Box,
+               x: np.ndarray) -> float:
+    """The inscribed max-norm ball radius about x of R = (A_inv Phi + t + <0, G>) intersect box
+    (eq. (13)) without the sum, for dim <= EXACT_SIZE_MAX_DIM, from one qhull enumeration of
+    Phi (``qhull_vertices_and_pairs``, in Phi's scaled coordinates).
 
     For any direction d, x + rho [-1, 1]^n inside the sum S needs
     rho <= (h_S(d) - d x) / ||d||_1 with the support h_S(d) = max_v d v + ||d G||_1 over the
-    vertices v of the image, and the facet normals of S (``_sum_normals``) attain the
-    smallest of these; the box adds its distances. 0 if x is outside R."""
-    D = _sum_normals(image, generators)
-    support = (D @ image.vertices.T).max(axis=1) + np.abs(D @ generators).sum(axis=1)
+    vertices v of the image, and the facet normals of S attain the smallest of these, so any
+    directions that include them (``sum_directions``) give the radius; the box adds its
+    distances. In 3-D the edges of the image are A_inv (H_i x H_j) for the rows i, j of Phi
+    tight together at a vertex. 0 if x is outside R. The vertices are qhull's, unpolished: the
+    value ranks candidates and is never a set."""
+    if phi.dim == 1:  # qhull needs two dimensions; an interval's vertices are its ends
+        V, pairs = phi.vertices @ A_inv.T + t, np.zeros((0, 2), dtype=np.intp)
+    else:
+        c, d, A, b = scaled_rows(phi)
+        Z, pairs = qhull_vertices_and_pairs(A, b)
+        V = (c + Z * d) @ A_inv.T + t
+    rows = np.linalg.solve(A_inv.T, phi.H.T).T  # the image's rows: H A_k
+    edges = np.cross(phi.H[pairs[:, 0]], phi.H[pairs[:, 1]]) @ A_inv.T if phi.dim == 3 else np.zeros((0, 3))
+    D = sum_directions(rows, edges, generators)
+    support = (D @ V.T).max(axis=1) + np.abs(D @ generators).sum(axis=1)
     rho = ((support - D @ x) / np.abs(D).sum(axis=1)).min()
     return max(0.0, float(min(rho, (box.hi - x).min(), (x - box.lo).min())))

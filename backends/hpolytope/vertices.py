@@ -116,6 +116,53 @@ def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return hs.intersections
 
 
+def qhull_vertices_and_pairs(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """qhull's vertices of {z : A z <= b} (0 in the interior; raw: neither checked nor
+    polished) and the pairs (i, j), i < j, of rows that are tight together at one of them
+    (qhull's dual facets), shape (P, 2). Two facets that share an edge are tight together at
+    its end points, so in 3-D every such pair is listed (and some pairs that only meet at a
+    vertex)."""
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+    return hs.intersections, _tight_pairs(hs.dual_facets, len(A))
+
+
+def _tight_pairs(faces: list[list[int]], rows: int) -> np.ndarray:
+    """The distinct pairs (i, j), i < j, of rows in a common face (qhull's dual facets)."""
+    if len({len(face) for face in faces}) == 1:  # all simplicial, as qhull gives them for simple vertices
+        F = np.sort(np.array(faces, dtype=np.intp), axis=1)
+        a, b = np.triu_indices(F.shape[1], 1)
+        key = np.unique((F[:, a] * rows + F[:, b]).ravel())
+    else:
+        key = np.unique([min(r, q) * rows + max(r, q) for face in faces for r in face for q in face if r != q])
+    return np.column_stack([key // rows, key % rows]).astype(np.intp).reshape(-1, 2)
+
+
+class IncrementalVertices:
+    """Vertices of {z : A z <= b} (0 in the interior) as rows are added: qhull's incremental
+    halfspace intersection, for a loop that adds a few rows at a time and needs only rough
+    vertices (neither checked nor polished). Failures raise PolytopeComputationError."""
+
+    def __init__(self, A: np.ndarray, b: np.ndarray) -> None:
+        try:
+            self._hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), incremental=True)
+        except (QhullError, ValueError) as exc:
+            raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+
+    def add(self, A: np.ndarray, b: np.ndarray) -> None:
+        """Add the rows A z <= b."""
+        try:
+            self._hs.add_halfspaces(np.column_stack([A, -b]))
+        except (QhullError, ValueError) as exc:
+            raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return self._hs.intersections
+
+
 def joggled_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """As ``qhull_vertices`` with qhull's joggled input ('QJ'): every facet simplicial, so no
     precision error, at the price of vertices off by the joggle (checked and re-solved by
