@@ -45,54 +45,55 @@ def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray
 
 
 #: ``exact_size`` lists the facet normals of a Minkowski sum with a zonotope up to this
-#: dimension (in 3-D from the edges of the image; beyond it the faces are too many to list).
+#: dimension (beyond it the faces of the sum are too many kinds to list).
 EXACT_SIZE_MAX_DIM = 3
 
 
-def sum_directions(rows: np.ndarray, edges: np.ndarray, generators: np.ndarray) -> np.ndarray:
-    """Directions among which are all facet normals of P + <0, G> (dim <= 3), given the rows
-    of P (its facet normals among them) and, in 3-D, directions among which are its edges.
-
-    A facet of a sum is a sum of faces of the summands whose dimensions add to n - 1, so its
-    normal is a facet normal of P, a facet normal of the zonotope <0, G> (g^perp in 2-D,
-    g_k x g_l in 3-D) or, in 3-D, e x g for an edge e of P and a generator g. Both signs are
-    listed; extra directions are harmless (``exact_size``)."""
-    n = rows.shape[1]
-    G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
-    if n == 1:
-        extra = np.ones((1, 1))
-    elif n == 2:
-        extra = np.column_stack([-G[:, 1], G[:, 0]])
-    else:
-        a, b = np.triu_indices(len(G), 1)
-        extra = np.vstack([np.cross(edges[:, None, :], G[None, :, :]).reshape(-1, 3), np.cross(G[a], G[b])])
-    norms = np.linalg.norm(extra, axis=1)
-    extra = extra[norms > 0] / norms[norms > 0, None]
-    return np.vstack([rows, extra, -extra])
+def _radii(directions: np.ndarray, support: np.ndarray, generators: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(h_S(d) - d x) / ||d||_1 per direction d of S = P + <0, G>, h_S(d) = h_P(d) + ||d G||_1."""
+    return (support + np.abs(directions @ generators).sum(axis=1) - directions @ x) / np.abs(directions).sum(axis=1)
 
 
 def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.ndarray, box: Box,
                x: np.ndarray) -> float:
-    """The inscribed max-norm ball radius about x of R = (A_inv Phi + t + <0, G>) intersect box
-    (eq. (13)) without the sum, for dim <= EXACT_SIZE_MAX_DIM, from one qhull enumeration of
-    Phi (``qhull_vertices_and_pairs``, in Phi's scaled coordinates).
+    """The inscribed max-norm ball radius about x of R = (P + <0, G>) intersect box, with
+    P = A_inv Phi + t (eq. (13)), without the sum, for dim <= EXACT_SIZE_MAX_DIM.
 
-    For any direction d, x + rho [-1, 1]^n inside the sum S needs
-    rho <= (h_S(d) - d x) / ||d||_1 with the support h_S(d) = max_v d v + ||d G||_1 over the
-    vertices v of the image, and the facet normals of S attain the smallest of these, so any
-    directions that include them (``sum_directions``) give the radius; the box adds its
-    distances. In 3-D the edges of the image are A_inv (H_i x H_j) for the rows i, j of Phi
-    tight together at a vertex. 0 if x is outside R. The vertices are qhull's, unpolished: the
+    x + rho [-1, 1]^n lies in S = P + <0, G> iff rho <= (h_S(d) - d x) / ||d||_1 for every
+    facet normal d of S, h_S(d) = h_P(d) + ||d G||_1; any finite set of directions that holds
+    the facet normals gives the radius as its minimum (every direction gives a valid bound).
+    A facet of S is F_P(d) + F_Z(d), faces whose dimensions add to n - 1, so d is (Fourier and
+    Motzkin's rows of a sum with a segment, docs/operators.md#hpolytope):
+    - a row n_i of P (its support is its offset h_i: a redundant row only adds a bound);
+    - for a face of P of dimension n - 2 (a vertex in 2-D, an edge in 3-D) and a segment g of
+      Z: d is orthogonal to g and in the cone of two facets i, j of P that meet at that face,
+      d = |n_j g| n_i + |n_i g| n_j with (n_i g)(n_j g) < 0, and h_P(d) = |n_j g| h_i + |n_i g| h_j
+      (both rows are tight on the face). The pairs are the rows tight together at a vertex of
+      Phi by one qhull call (``qhull_vertices_and_pairs``): every pair of facets meeting at
+      an (n-2)-face is among them;
+    - in 3-D, for a vertex of P and a 2-face of Z: +-(g_k x g_l), h_P(d) from the vertices.
+    The box adds its distances; 0 if x is outside R. qhull's vertices are unpolished: the
     value ranks candidates and is never a set."""
-    if phi.dim == 1:  # qhull needs two dimensions; an interval's vertices are its ends
-        V, pairs = phi.vertices @ A_inv.T + t, np.zeros((0, 2), dtype=np.intp)
-    else:
+    n = phi.dim
+    rows = np.linalg.solve(A_inv.T, phi.H.T).T  # the image's rows H A_k, offsets h + H A_k t
+    offsets = phi.h + rows @ t
+    radii = [_radii(rows, offsets, generators, x)]
+    if n > 1:  # qhull needs two dimensions; an interval has no (n - 2)-faces to pair
         c, d, A, b = scaled_rows(phi)
         Z, pairs = qhull_vertices_and_pairs(A, b)
-        V = (c + Z * d) @ A_inv.T + t
-    rows = np.linalg.solve(A_inv.T, phi.H.T).T  # the image's rows: H A_k
-    edges = np.cross(phi.H[pairs[:, 0]], phi.H[pairs[:, 1]]) @ A_inv.T if phi.dim == 3 else np.zeros((0, 3))
-    D = sum_directions(rows, edges, generators)
-    support = (D @ V.T).max(axis=1) + np.abs(D @ generators).sum(axis=1)
-    rho = ((support - D @ x) / np.abs(D).sum(axis=1)).min()
-    return max(0.0, float(min(rho, (box.hi - x).min(), (x - box.lo).min())))
+        i, j = pairs[:, 0], pairs[:, 1]
+        for g in generators.T:
+            bi, bj = rows[i] @ g, rows[j] @ g
+            apart = bi * bj < 0
+            wi, wj = np.abs(bj[apart])[:, None], np.abs(bi[apart])[:, None]
+            D = wi * rows[i[apart]] + wj * rows[j[apart]]
+            radii.append(_radii(D, wi[:, 0] * offsets[i[apart]] + wj[:, 0] * offsets[j[apart]], generators, x))
+        if n == 3:
+            G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
+            k, m = np.triu_indices(len(G), 1)
+            D = np.cross(G[k], G[m])
+            D = np.vstack([D, -D])[np.r_[np.abs(D).sum(axis=1), np.abs(D).sum(axis=1)] > 0]
+            V = (c + Z * d) @ A_inv.T + t
+            radii.append(_radii(D, (D @ V.T).max(axis=1, initial=-np.inf), generators, x))
+    rho = min(float(r.min(initial=np.inf)) for r in radii)
+    return max(0.0, min(rho, float((box.hi - x).min()), float((x - box.lo).min())))

@@ -131,13 +131,16 @@ def qhull_vertices_and_pairs(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, 
 
 def _tight_pairs(faces: list[list[int]], rows: int) -> np.ndarray:
     """The distinct pairs (i, j), i < j, of rows in a common face (qhull's dual facets)."""
-    if len({len(face) for face in faces}) == 1:  # all simplicial, as qhull gives them for simple vertices
-        F = np.sort(np.array(faces, dtype=np.intp), axis=1)
-        a, b = np.triu_indices(F.shape[1], 1)
-        key = np.unique((F[:, a] * rows + F[:, b]).ravel())
-    else:
-        key = np.unique([min(r, q) * rows + max(r, q) for face in faces for r in face for q in face if r != q])
-    return np.column_stack([key // rows, key % rows]).astype(np.intp).reshape(-1, 2)
+    by_size: dict[int, list[list[int]]] = {}
+    for face in faces:
+        by_size.setdefault(len(face), []).append(face)
+    keys = [np.zeros(0, dtype=np.intp)]
+    for size, group in by_size.items():
+        F = np.sort(np.array(group, dtype=np.intp), axis=1)
+        a, b = np.triu_indices(size, 1)
+        keys.append((F[:, a] * rows + F[:, b]).ravel())
+    key = np.unique(np.concatenate(keys))
+    return np.column_stack([key // rows, key % rows])
 
 
 class IncrementalVertices:
