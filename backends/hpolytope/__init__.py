@@ -16,8 +16,9 @@ much each representation gives away. Operators (docs/operators.md#hpolytope):
 - ``candidate`` (all of eq. (13) for one candidate of Algorithm 1): the composition of the
   above, except for a candidate whose outer size bound shows that Algorithm 1 rejects it: then
   the image of Phi within T_x (inner), without the Minkowski sum (``step.outer_size``).
-- ``candidate_size`` (up to three dimensions): size~(R_k) of a candidate from the vertices
-  of the image A_k^{-1} Phi + t and the facet normals of its sum with the input zonotope
+- ``candidate_size`` (up to three dimensions): size~(R_k) of a candidate from the facet
+  normals of the sum of the image A_k^{-1} Phi + t with the input zonotope (its rows, the
+  Fourier-Motzkin rows of its tight row pairs, g_k x g_l) and one qhull call on Phi
   (``step.exact_size``), so that Algorithm 1 builds only the candidate it chooses.
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
   hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
