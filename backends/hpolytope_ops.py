@@ -54,10 +54,12 @@ def remove_redundancy(P: HPolytope) -> HPolytope:
     return out if out._cache.get("excess", 0.0) <= PRUNE_EXCESS else P
 
 
-def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np.ndarray) -> list[list[int]]:
+def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np.ndarray,
+                          budget: int) -> list[list[int]]:
     """Vertex indices in +- groups, farthest first (scaled coordinates) from the seeds and
     from the groups already taken (an even cover of the boundary), stopping at vertices
-    closer than CAP_SPACING to a point already taken (they would only add slivers)."""
+    closer than CAP_SPACING to a point already taken (they would only add slivers) or once
+    the groups hold more than ``budget`` vertices (a group never changes those before it)."""
     Z = (V - c) / d
     dist_m, mirror = cKDTree(Z).query(-Z)
     mind = cKDTree((seeds - c) / d).query(Z)[0]
@@ -72,6 +74,9 @@ def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np
             group.append(int(mirror[j]))
         taken[group] = True
         groups.append(group)
+        budget -= len(group)
+        if budget < 0:
+            break
         for q in group:
             mind = np.minimum(mind, np.linalg.norm(Z - Z[q], axis=1))
     return groups
@@ -90,7 +95,7 @@ def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
     V = P.vertices
     corners = c + P.inscribed_radius(c) * np.array(list(product((-1.0, 1.0), repeat=n)))
     corners = c + (corners - c) * pull_factor(P, corners)[:, None]
-    groups = _pairs_farthest_first(V, c, P.hull_radius(), corners)
+    groups = _pairs_farthest_first(V, c, P.hull_radius(), corners, max_vertices - 2 ** n)
     sizes = np.cumsum([len(g) for g in groups])
     count = int(np.searchsorted(sizes, max_vertices - 2 ** n, side="right"))
     while count > 0:
