@@ -160,3 +160,33 @@ def test_algorithm_1_chooses_the_same_candidates_with_the_early_rejection(dubins
         np.testing.assert_array_equal(got[1].h, want[1].h)
         lam = fused_be.reduce(got[1])
     assert Counted.built == 4, "with candidate_size only the chosen candidate of each step is built"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_tight_pairs_hold_every_pair_of_facets_that_share_an_edge(seed):
+    """``exact_size`` needs, in 3-D, every pair of facets meeting at an edge among qhull's
+    tight pairs (else a facet normal of the sum is missed and the size is too large): checked
+    against the edges of the checked enumeration (two facets sharing two vertices), on
+    Lambda_k-like sets and on sets with degenerate vertices (an octahedron, more than three
+    facets at a vertex, cut by a box), where qhull merges dual facets of several sizes."""
+    from itertools import product
+
+    from setreps_backends.hpolytope import HPolytope, scaled_rows
+    from setreps_backends.hpolytope.vertices import qhull_vertices_and_pairs
+
+    rng = np.random.default_rng(seed)
+    if seed % 2:
+        H = np.array(list(product((-1.0, 1.0), repeat=3)))
+        H = np.vstack([H, np.eye(3), -np.eye(3)])
+        P = HPolytope(H, np.r_[np.ones(8), np.full(6, rng.uniform(0.5, 0.9))], np.zeros(3), np.ones(3))
+    else:
+        P = recursion_shaped(rng, 3)
+    _, _, A, b = scaled_rows(P)
+    Z, pairs = qhull_vertices_and_pairs(A, b)
+    assert len(Z) and np.all(pairs[:, 0] < pairs[:, 1])
+    listed = {tuple(p) for p in pairs.tolist()}
+    vr = P.vrep
+    facets = np.flatnonzero(vr.keep)
+    shared = vr.incidence[facets].astype(int) @ vr.incidence[facets].T.astype(int)
+    edges = [(int(facets[i]), int(facets[j])) for i, j in zip(*np.nonzero(np.triu(shared, 1) >= 2))]
+    assert edges and all(e in listed for e in edges)
