@@ -167,8 +167,9 @@ def test_tight_pairs_hold_every_pair_of_facets_that_share_an_edge(seed):
     """``exact_size`` needs, in 3-D, every pair of facets meeting at an edge among qhull's
     tight pairs (else a facet normal of the sum is missed and the size is too large): checked
     against the edges of the checked enumeration (two facets sharing two vertices), on
-    Lambda_k-like sets and on sets with degenerate vertices (an octahedron, more than three
-    facets at a vertex, cut by a box), where qhull merges dual facets of several sizes."""
+    Lambda_k-like sets and on an octahedron cut at x = +-r only: four facets at each remaining
+    vertex of the octahedron, three at each vertex of the cut (qhull's dual facets of two
+    sizes)."""
     from itertools import product
 
     from setreps_backends.hpolytope import HPolytope, scaled_rows
@@ -178,7 +179,8 @@ def test_tight_pairs_hold_every_pair_of_facets_that_share_an_edge(seed):
     if seed % 2:
         H = np.array(list(product((-1.0, 1.0), repeat=3)))
         H = np.vstack([H, np.eye(3), -np.eye(3)])
-        P = HPolytope(H, np.r_[np.ones(8), np.full(6, rng.uniform(0.5, 0.9))], np.zeros(3), np.ones(3))
+        r = rng.uniform(0.5, 0.9)
+        P = HPolytope(H, np.r_[np.ones(8), r, 1.5, 1.5, r, 1.5, 1.5], np.zeros(3), np.ones(3))
     else:
         P = recursion_shaped(rng, 3)
     _, _, A, b = scaled_rows(P)
