@@ -295,12 +295,12 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
         errors = CandidateErrorBoxes(problem, factors, steps=1)
     count = len(factors)
     difference = as_step_difference(backend.difference(lambda_next))
-    best: tuple[int, Any, Any, Any, Any] = (-1, None, None, None, None)
+    best: tuple[int, Any, Any, Any, Any, Any] = (-1, None, None, None, None, None)
     m = -np.inf
     evaluated = 0
     start = _leading_empty(errors, k, difference, count)
     if start:
-        best, m, evaluated = (start - 1, None, None, None, None), 0.0, start
+        best, m, evaluated = (start - 1, None, None, None, None, None), 0.0, start
     w_bar = errors.rows(k, start + 1)
     for i in range(start, count):
         if i >= len(w_bar):
@@ -317,12 +317,12 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
         evaluated += 1
         if s >= m:
             m = s
-            best = (i, rset, phi, wb, radii)
+            best = (i, rset, phi, wb, radii, data)
         else:
             break
-    i, rset, phi, wb, radii = best
+    i, rset, phi, wb, radii, data = best
     if rset is _UNBUILT:
-        rset, phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb)
+        rset, phi = backend.candidate(difference, wb, *data)
         m = backend.size(rset) if rset is not None else 0.0
     if rset is None or m <= 0:
         raise EmptyBackwardSetError(
@@ -331,7 +331,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
             "and disturbance exceed what Lambda_{k+1} can absorb)", step=k, evaluated=evaluated)
     final = False
     if backend.refines_final:
-        refined, refined_phi = one_step(backend, problem, k, difference, radii[:n], radii[n:], wb, final=True)
+        refined, refined_phi = backend.candidate(difference, wb, *data, final=True)
         if refined is not None:
             rset, phi, final = refined, refined_phi, True
     # a copy: a view would keep all error boxes of the step alive

@@ -39,14 +39,17 @@ def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray
     box; x + rho [-1, 1]^n inside O and the box needs rho <= (h_i + ||H_i G||_1 - H_i x) / ||H_i||_1
     for each row and rho <= the distance from x to each face of the box. The bound is the
     smallest of these (the exact radius when it is attained on a shifted row or the box)."""
-    H = image.H
-    rows = (image.h + np.abs(H @ generators).sum(axis=1) - H @ x) / np.abs(H).sum(axis=1)
-    return float(min(rows.min(), (box.hi - x).min(), (x - box.lo).min()))
+    return min(float(_radii(image.H, image.h, generators, x).min()), _box_distance(box, x))
 
 
 #: ``exact_size`` lists the facet normals of a Minkowski sum with a zonotope up to this
 #: dimension (beyond it the faces of the sum are too many kinds to list).
 EXACT_SIZE_MAX_DIM = 3
+
+
+def _box_distance(box: Box, x: np.ndarray) -> float:
+    """The largest rho with x + rho [-1, 1]^n inside the box (negative if x is outside)."""
+    return float(min((box.hi - x).min(), (x - box.lo).min()))
 
 
 def _radii(directions: np.ndarray, support: np.ndarray, generators: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -96,4 +99,4 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
             V = (c + Z * d) @ A_inv.T + t
             radii.append(_radii(D, (D @ V.T).max(axis=1, initial=-np.inf), generators, x))
     rho = min(float(r.min(initial=np.inf)) for r in radii)
-    return max(0.0, min(rho, float((box.hi - x).min()), float((x - box.lo).min())))
+    return max(0.0, min(rho, _box_distance(box, x)))

@@ -4,9 +4,10 @@ whose vertices satisfy the rows (pulled inside along the ray to the centre)."""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Iterator
 
 import cdd
 import numpy as np
@@ -107,13 +108,25 @@ def cdd_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return arr[:, 1:]
 
 
+@contextmanager
+def _qhull_failures(what: str = "qhull halfspace intersection") -> Iterator[None]:
+    """qhull's errors (QhullError, ValueError) inside the block, as PolytopeComputationError."""
+    try:
+        yield
+    except (QhullError, ValueError) as exc:
+        raise PolytopeComputationError(f"{what} failed: {exc}") from exc
+
+
+def _intersection(A: np.ndarray, b: np.ndarray, what: str = "qhull halfspace intersection",
+                  **options: object) -> HalfspaceIntersection:
+    """qhull's halfspace intersection of {z : A z <= b}, 0 in the interior (errors named ``what``)."""
+    with _qhull_failures(what):
+        return HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), **options)
+
+
 def qhull_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Vertices of {z : A z <= b} (0 in the interior) by qhull's halfspace intersection."""
-    try:
-        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
-    except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
-    return hs.intersections
+    return _intersection(A, b).intersections
 
 
 def qhull_vertices_and_pairs(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -122,10 +135,7 @@ def qhull_vertices_and_pairs(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, 
     (qhull's dual facets), shape (P, 2). Two facets that share an edge are tight together at
     its end points, so in 3-D every such pair is listed (and some pairs that only meet at a
     vertex)."""
-    try:
-        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]))
-    except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+    hs = _intersection(A, b)
     return hs.intersections, _tight_pairs(hs.dual_facets, len(A))
 
 
@@ -149,17 +159,12 @@ class IncrementalVertices:
     vertices (neither checked nor polished). Failures raise PolytopeComputationError."""
 
     def __init__(self, A: np.ndarray, b: np.ndarray) -> None:
-        try:
-            self._hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), incremental=True)
-        except (QhullError, ValueError) as exc:
-            raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
+        self._hs = _intersection(A, b, incremental=True)
 
     def add(self, A: np.ndarray, b: np.ndarray) -> None:
         """Add the rows A z <= b."""
-        try:
+        with _qhull_failures():
             self._hs.add_halfspaces(np.column_stack([A, -b]))
-        except (QhullError, ValueError) as exc:
-            raise PolytopeComputationError(f"qhull halfspace intersection failed: {exc}") from exc
 
     @property
     def vertices(self) -> np.ndarray:
@@ -170,11 +175,7 @@ def joggled_vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """As ``qhull_vertices`` with qhull's joggled input ('QJ'): every facet simplicial, so no
     precision error, at the price of vertices off by the joggle (checked and re-solved by
     the caller). The last resort for degenerate sets."""
-    try:
-        hs = HalfspaceIntersection(np.column_stack([A, -b]), np.zeros(A.shape[1]), qhull_options="QJ")
-    except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull halfspace intersection (joggled) failed: {exc}") from exc
-    return hs.intersections
+    return _intersection(A, b, "qhull halfspace intersection (joggled)", qhull_options="QJ").intersections
 
 
 def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,10 +197,8 @@ def cdd_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def qhull_facets(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A, b) with conv(Z) = {z : A z <= b} by qhull (triangulated facets, duplicates merged)."""
-    try:
+    with _qhull_failures("qhull convex hull"):
         eq = ConvexHull(Z).equations
-    except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
     keep = merge_rows(eq[:, :-1], -eq[:, -1])  # the triangles of one facet: one row
     return eq[keep, :-1], -eq[keep, -1]
 
