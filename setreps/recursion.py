@@ -284,7 +284,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     on. Error boxes of the candidates come from ``errors`` (batched interval evaluations,
     shared across steps by ``backward_recursion``); backend.difference(Lambda_{k+1}) is
     prepared once for all candidates, and each candidate is one call of the fused operator
-    ``backend.candidate`` (``one_step``), or of ``backend.candidate_size`` where the backend
+    ``backend.candidate`` on its eq. (13) data (``_candidate_data``), or of ``backend.candidate_size`` where the backend
     gives it: then only the chosen candidate is built, and m is the size of that set.
 
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
