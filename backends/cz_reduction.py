@@ -330,8 +330,7 @@ class _FactorBounds:
         max |xi_slack| <= sum_j c_j u_j for every
         bound vector u (LP duality: multipliers y of the kept rows, y_row chosen so that the
         free slack's reduced cost is exactly 0; the rows already removed get y = 0)."""
-        col = np.array([slack])
-        self.model.set_col_bounds(col, np.array([-np.inf]), np.array([np.inf]))
+        self.free(slack)
         cost = np.zeros(self.u.size)
         cost[slack] = -1.0
         self.model.set_cost(cost)
@@ -351,6 +350,10 @@ class _FactorBounds:
         coef = np.abs(z)
         return float(coef @ self.u), coef
 
+    def free(self, slack: int) -> None:
+        """Drop the slack's bound (its row then constrains nothing else)."""
+        self.model.set_col_bounds(np.array([slack]), np.array([-np.inf]), np.array([np.inf]))
+
     def restore(self, slack: int) -> None:
         self.model.set_col_bounds(np.array([slack]), np.array([-self.u[slack]]), np.array([self.u[slack]]))
 
@@ -359,13 +362,22 @@ class _FactorBounds:
         self.model.set_col_bounds(cols, -u_new, u_new)
 
 
+def _still_implied(coef: np.ndarray | None, freed: np.ndarray, u: np.ndarray, cap: float) -> bool:
+    """A certificate of ``_FactorBounds.activity`` computed before some rows were removed still
+    shows the slack's bound implied: max |xi_slack| <= coef^T u <= cap holds for the current
+    bounds u whenever coef vanishes on the slacks freed since (``freed``), since the
+    certificate then uses neither their rows nor their bounds."""
+    return coef is not None and not coef[freed].any() and float(coef @ u) <= cap
+
+
 def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = KEEP_RADIUS) -> ConstrainedZonotope:
     """Remove up to ``count`` constraint rows that have a private slack (b = 0 sets), least
     active first, each by a certified inner step on one persistent LP {A xi = 0, |xi| <= u}:
 
     - activity m_i = max |slack_i| with the slack's own bound u_s dropped (LP, certified by
       duality: m_i <= sum_j c_j u_j). If m_i <= u_s the bound is implied and the row goes exactly
-      (u_s is 1 unless an earlier step of this call shrank it).
+      (u_s is 1 unless an earlier step of this call shrank it). The certificates of the ranking
+      pass decide this without a new LP where they still apply (``_still_implied``).
     - else the other factors' bounds shrink, u'_j <= u_j with sum_j c_j u'_j <= u_s, so the
       bound holds again for the smaller set (a subset: only bounds decrease). The u' are
       chosen by an LP that keeps u'_j >= t ||row_j(Gamma0)||_1 with t = keep_radius * rho, where
@@ -386,9 +398,10 @@ def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = K
     gnorm = np.abs(gamma0).sum(axis=1)
     t = keep_radius / gnorm.max()
     lp = _FactorBounds(s)
-    act = []
+    act, certificates = [], {}
     for i in cand:
-        act.append(lp.activity(int(i), int(slacks[i]))[0])
+        m, certificates[int(i)] = lp.activity(int(i), int(slacks[i]))
+        act.append(m)
         lp.restore(int(slacks[i]))
     removed = 0
     for i in cand[np.argsort(act, kind="stable")]:
@@ -398,6 +411,11 @@ def eliminate_private(s: ConstrainedZonotope, count: int, keep_radius: float = K
         # the slack's bound now (an earlier step of this call may have shrunk it): freeing it
         # is exact only if the rest already keeps |xi_j| within it
         cap = lp.u[j] * (1.0 - ELIMINATION_MARGIN)
+        if _still_implied(certificates[int(i)], slacks[lp.removed], lp.u, cap):
+            lp.free(j)
+            lp.removed[i] = True
+            removed += 1
+            continue
         m, coef = lp.activity(int(i), j)
         if coef is None:  # no certified activity: the row stays
             lp.restore(j)

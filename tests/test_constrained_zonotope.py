@@ -620,8 +620,9 @@ def test_candidate_on_a_set_with_more_rows_than_the_dense_limit(rng):
         _points_inside_exact(be, fast, pre, box, rng)
     hull = diff.ctx._hull
     assert hull is not None and hull.big
-    # HiGHS answered each objective's first LP, the compiled path (with its B^{-1}) a later one
-    assert (hull.lp.kinds == KIND_COMPILED).any() and hull.lp._objectives
+    # HiGHS answered each objective's first LP (on one model), the compiled path (with its
+    # B^{-1}) a later one
+    assert (hull.lp.kinds == KIND_COMPILED).any() and hull.lp._model is not None
 
 
 def _counting(cls, built: list):
@@ -789,3 +790,16 @@ def test_elimination_keeps_a_row_whose_slack_the_lp_cannot_hold():
     out = czr.eliminate_private(cz, 1)
     assert out.num_constraints == 1
     assert_inside(cz_points(out), HRep(cz_points(cz)), "elimination with an unheld slack")
+
+
+def test_a_ranking_certificate_decides_only_without_the_rows_freed_since():
+    """``eliminate_private`` reuses a ranking-pass certificate max |xi_s| <= coef^T u only if
+    coef vanishes on every slack freed since (the certificate uses neither their rows nor
+    their bounds) and coef^T u is within the cap at the current bounds u."""
+    coef = np.array([0.3, 0.0, 0.4, 0.2])
+    u = np.ones(4)
+    assert czr._still_implied(coef, np.array([1]), u, 0.95)
+    assert not czr._still_implied(coef, np.array([2]), u, 0.95)  # uses the freed slack's row
+    assert not czr._still_implied(coef, np.array([1]), u, 0.85)  # above the cap
+    assert czr._still_implied(coef, np.array([1]), np.array([1.0, 1.0, 0.5, 1.0]), 0.85)  # shrunk bounds
+    assert not czr._still_implied(None, np.array([], int), u, 10.0)  # no certificate

@@ -68,12 +68,12 @@ def test_radii_are_the_lp_values_and_certified(rng, n, nc, q, centered):
             assert reach[i] <= r[i]
     assert (models.lp.kinds == KIND_COMPILED).any()
     if models.big:
-        assert (models.lp.kinds != 0).all() and models.lp._objectives  # HiGHS solved the first LPs
+        assert (models.lp.kinds != 0).all() and models.lp._model is not None  # HiGHS solved the first LPs
 
 
 def test_radii_of_an_lp_the_compiled_path_does_not_take(rng):
     """More rows than columns (a set with fewer factors than n + constraints): HiGHS for
-    every LP, the same values as linprog, and its bases kept with the objectives."""
+    every LP (one model), the same values as linprog, and a basis kept per objective."""
     C, A_eq, b, _ = _hull_lp_case(rng, 3, 2, 4)
     models = cz_difference._HullModels(C, A_eq, b, symmetric=True)
     assert not models.lp.dense
@@ -82,7 +82,7 @@ def test_radii_of_an_lp_the_compiled_path_does_not_take(rng):
         lo, hi, reach = models.radii(ub, r)
         for i in range(3):
             assert np.isclose(hi[i], _lp_max(C[i], C, A_eq, b, ub, r), rtol=1e-6, atol=1e-9)
-    assert all(obj.basis is not None for obj in models.lp._objectives.values())
+    assert sorted(models.lp._bases) == list(range(3))  # each objective's HiGHS basis
     assert not (models.lp.kinds == KIND_STATUS).any()
 
 

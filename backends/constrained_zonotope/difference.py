@@ -32,7 +32,7 @@ class _StepContext:
     with c' + [[-r, r]]. With xi' = D xi it is {c' + M G xi' + G_u v : A xi' = b, |xi'| <= d,
     |v| <= 1}: the constraint matrix is the same for every candidate, and only the column bounds
     d, the scale of the input generators and the box radii r change. One LP per hull coordinate
-    (``hull_lp.Objective``) sees nothing but bound changes from one candidate to the next, so
+    (objective o of ``hull_lp.HullLP``) sees nothing but bound changes from one candidate to the next, so
     the compiled dual simplex re-solves from the previous optimal basis (and its B^{-1}) in a
     few pivots.
     """
@@ -103,7 +103,7 @@ class _HullModels:
         (the face is kept: exact).
 
         The LPs run in one compiled call (``hull_lp.solve_objectives``), which returns to ask
-        HiGHS for the LPs it does not answer (``hull_lp.Objective``), then goes on."""
+        HiGHS for the LPs it does not answer (``HullLP.solve_by_highs``), then goes on."""
         n, lp = self.n, self.lp
         lo, hi, reach = np.full(n, np.nan), np.full(n, np.nan), r.astype(float).copy()
         lp.lb[:], lp.ub[:] = -ub, ub
@@ -125,7 +125,7 @@ class _HullModels:
                 widths, o, first)
             if code != NEED_HIGHS:
                 return lo, hi, reach
-            solved = lp.objective(o).solve(lp.start(o, first))
+            solved = lp.solve_by_highs(o, lp.start(o, first))
             if solved is None:
                 return None
             i, sign = divmod(o, self.nsign)

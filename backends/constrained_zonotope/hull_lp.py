@@ -1,8 +1,8 @@
 """The hull LPs of a step's candidate sets (``difference._HullModels``) on the compiled dual
 simplex of ``setreps.lp.dense_simplex``: one compiled call (``solve_objectives``) runs the LPs
 of all hull coordinates of a candidate, each from its objective's last optimal basis (with its
-B^{-1}), and certifies their values by LP duality; HiGHS (``Objective``, a ``HighsModel`` made
-on first use) answers only the LPs the compiled path does not.
+B^{-1}), and certifies their values by LP duality; HiGHS (``HullLP.solve_by_highs``, one
+``HighsModel`` for all objectives) answers only the LPs the compiled path does not.
 
 The solves are those of ``HighsModel.solve_warm`` on a model per objective (the same matrix,
 cleaned as HiGHS would, the same starts, tolerances and pivot limit), without a model object
@@ -18,6 +18,7 @@ from numba import njit
 
 from setreps.errors import SolverError
 from setreps.lp.dense_simplex import OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, dual_simplex_kernel
+from setreps.lp.highs import PRIMAL_SIMPLEX
 from setreps.lp.model import DENSE_MAX_ITER, DENSE_MAX_ROWS, MODEL_TOL, HighsModel
 
 from .models import HULL_SLACK, new_model, solve_model
@@ -45,7 +46,13 @@ class HullLP:
     between calls, and each objective's last optimal basis (``kinds``, ``statuses``,
     ``inverses``, ``ages``). ``dense``: the compiled path takes the LPs (at most DENSE_MAX_ROWS
     rows, or ``big`` ones whose warm starts it takes all the same; never more rows than
-    columns)."""
+    columns).
+
+    The LPs it leaves to HiGHS (``solve_by_highs``) share one ``HighsModel`` (made on first
+    use): the objectives differ only in the cost, so an objective started from the basis of
+    the one HiGHS solved last (what ``start`` gives on its first solve) goes on from HiGHS's
+    own basis and factorization, primal feasible after the cost change, and the primal
+    simplex takes it from there."""
 
     def __init__(self, arrays: tuple, bound_rows: slice, *, big: bool, where: str) -> None:
         (self.K, self.rl, self.ru, self.lb, self.ub, self.costs, self.slack, self.statuses, self.slack_inverse,
@@ -56,66 +63,66 @@ class HullLP:
         self.dense = nr <= nv and (big or nr <= DENSE_MAX_ROWS)
         self.inverses = np.empty((self.costs.shape[0], nr, nr) if self.dense else (self.costs.shape[0], 0, 0))
         self.where = where
-        self._objectives: dict[int, Objective] = {}
-
-    def objective(self, o: int) -> "Objective":
-        """Objective o by HiGHS (made on first use)."""
-        if o not in self._objectives:
-            self._objectives[o] = Objective(self, o, self.where)
-        return self._objectives[o]
+        self._model: HighsModel | None = None
+        self._holds = -1  # the objective whose optimal basis HiGHS's instance holds (-1: none)
+        self._bases: dict[int, Basis] = {}  # not ``dense``: each objective's last optimal basis (HiGHS's)
 
     def start(self, o: int, first: int) -> Basis:
         """The basis HiGHS starts objective o from, as ``HighsModel.solve_warm`` would: its own
         last one; on its first solve the slack basis (not ``big``) or else the last one of the
         objective ``first`` solved first in this call (None if none: HiGHS's cold start)."""
         if not self.dense:
-            own = self.objective(o).basis
-            return own if own is not None or first < 0 else self.objective(first).basis
+            own = self._bases.get(o)
+            return own if own is not None or first < 0 else self._bases.get(first)
         if self.kinds[o] != KIND_NONE:
             return self.statuses[o]
         if not self.big:
             return self.slack[o]
         return self.statuses[first] if first >= 0 else None
 
-
-class Objective:
-    """Objective o of a ``HullLP`` by HiGHS, on a ``HighsModel`` made on first use (with the
-    data as they are then) and given the current bounds on later uses."""
-
-    def __init__(self, lp: HullLP, o: int, where: str) -> None:
-        self.lp, self.o, self.where = lp, o, where
-        self.basis: Basis = None  # the last optimal basis, for an LP the compiled path does not take
-        self._model: HighsModel | None = None
-
-    def solve(self, start: Basis) -> tuple[float, np.ndarray] | None:
-        """(objective value, row duals) of the LP by HiGHS from ``start`` (``HighsModel.
-        solve_warm(start, want_basis=True, compiled=False)``), its optimal basis stored with
-        the LP; None if infeasible; SolverError for another status."""
-        lp = self.lp
-        model = self._highs_model()
+    def solve_by_highs(self, o: int, start: Basis) -> tuple[float, np.ndarray] | None:
+        """(objective value, row duals) of objective o's LP by HiGHS from ``start`` (``HighsModel.
+        solve_warm(start, want_basis=True, compiled=False)``; a start that is the basis HiGHS
+        holds is not passed again), its optimal basis stored with the LP; None if infeasible;
+        SolverError for another status."""
+        model = self._highs_model(o)
+        if start is not None and self._holds >= 0 and self._held(start):
+            start = None  # HiGHS's current basis
         res = solve_model(model, start, want_basis=True, compiled=False)
+        self._holds = o if res.optimal else -1
         if res.status == "infeasible":
             return None
         if not res.optimal:
             raise SolverError(f"{self.where}: {res.status}", status=res.status)
         assert res.objective is not None  # an optimal LP has an objective value
-        if lp.dense:
-            lp.statuses[self.o], lp.kinds[self.o] = res.basis, KIND_STATUS
+        if self.dense:
+            self.statuses[o], self.kinds[o] = res.basis, KIND_STATUS
         else:
-            self.basis = res.basis
+            self._bases[o] = res.basis
         return res.objective, model.row_dual(res)
 
-    def _highs_model(self) -> HighsModel:
-        lp = self.lp
+    def _held(self, start: Basis) -> bool:
+        """``start`` is the basis HiGHS holds (that of objective ``_holds``)."""
+        if self.dense:
+            return bool(np.array_equal(start, self.statuses[self._holds]))
+        return start is self._bases.get(self._holds)
+
+    def _highs_model(self, o: int) -> HighsModel:
+        """The shared model with objective o's cost and the current bounds."""
         if self._model is None:
-            self._model = new_model(lp.costs[self.o], lp.K, lp.rl, lp.ru, lp.lb, lp.ub, where=self.where)
-            if lp.big:
+            self._model = new_model(self.costs[o], self.K, self.rl, self.ru, self.lb, self.ub, where=self.where)
+            if self.big:
                 self._model.compile_warm_starts()
-        else:
-            rows = lp.bound_rows
-            self._model.set_col_bounds(slice(None), lp.lb, lp.ub)
-            self._model.set_row_bounds(rows, lp.rl[rows], lp.ru[rows])
-        return self._model
+            return self._model
+        model = self._model
+        if self._holds >= 0:
+            # from here on every solve changes the cost from a basis HiGHS holds or is given
+            model.set_option("simplex_strategy", PRIMAL_SIMPLEX)
+        model.set_cost(self.costs[o])
+        rows = self.bound_rows
+        model.set_col_bounds(slice(None), self.lb, self.ub)
+        model.set_row_bounds(rows, self.rl[rows], self.ru[rows])
+        return model
 
 
 @njit(cache=True)

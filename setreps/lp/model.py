@@ -97,6 +97,13 @@ class HighsModel:
             self._h = h
         return self._h
 
+    def set_option(self, key: str, value: OptionValue) -> None:
+        """A HiGHS option of this model's solves from now on (its instance's, and any retry's)."""
+        if self.options.get(key) != value:
+            self.options = {**self.options, key: value}
+            if self._h is not None:
+                self._h.setOptionValue(key, value)
+
     def load_into(self, h: highspy.Highs) -> None:
         """Pass the model as it is now (its dense copy) to the HiGHS instance ``h``."""
         pass_model(h, self._cost, self.lb, self.ub, self.rl, self.ru, *self.csc())
