@@ -13,6 +13,7 @@ from setreps.lp.model import DENSE_MAX_ROWS
 from setreps_backends import cz_reduction as czr
 from setreps_backends.constrained_zonotope import difference as cz_difference
 from setreps_backends.constrained_zonotope import value as cz_value
+from setreps_backends.constrained_zonotope import pinv as cz_pinv
 from setreps_backends.constrained_zonotope.hull_lp import KIND_COMPILED, KIND_STATUS, certificate
 
 
@@ -180,19 +181,24 @@ def test_duplicate_rows_are_still_dropped(rng):
 
 
 def test_pinv_cholesky_is_scipy_cho_solve(rng):
-    """The LAPACK route of ``_pinv_cholesky`` gives bitwise what scipy's cho_factor/cho_solve
-    give (the same potrf/potrs calls), and [G; A] Gamma0 = [I; 0]."""
-    M = rng.normal(size=(7, 25))
-    E = np.zeros((7, 3))
-    E[np.arange(3), np.arange(3)] = 1.0
-    X = cz_value._pinv_cholesky(M, E)
-    factor = scipy.linalg.cho_factor(M @ M.T, lower=True, check_finite=False)
-    Y = M.T @ scipy.linalg.cho_solve(factor, E, check_finite=False)
-    Y += M.T @ scipy.linalg.cho_solve(factor, E - M @ Y, check_finite=False)
-    assert X is not None
-    np.testing.assert_array_equal(X, Y)
-    np.testing.assert_allclose(M @ X, E, atol=1e-12)
-    assert cz_value._pinv_cholesky(np.vstack([M, M[:1]]), np.vstack([E, E[:1]])) is None  # singular Gram
+    """Above COMPILED_MAX_ROWS the LAPACK route of ``pinv_cholesky`` gives bitwise what scipy's
+    cho_factor/cho_solve give (the same potrf/potrs calls); below, the compiled route gives the
+    same to rounding; both satisfy [G; A] Gamma0 = [I; 0] and refuse a singular Gram matrix."""
+    for rows in (7, cz_pinv.COMPILED_MAX_ROWS + 5):
+        M = rng.normal(size=(rows, 3 * rows + 4))
+        E = np.zeros((rows, 3))
+        E[np.arange(3), np.arange(3)] = 1.0
+        X = cz_pinv.pinv_cholesky(M, E)
+        factor = scipy.linalg.cho_factor(M @ M.T, lower=True, check_finite=False)
+        Y = M.T @ scipy.linalg.cho_solve(factor, E, check_finite=False)
+        Y += M.T @ scipy.linalg.cho_solve(factor, E - M @ Y, check_finite=False)
+        assert X is not None
+        if rows > cz_pinv.COMPILED_MAX_ROWS:
+            np.testing.assert_array_equal(X, Y)
+        else:
+            np.testing.assert_allclose(X, Y, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(M @ X, E, atol=1e-12)
+        assert cz_pinv.pinv_cholesky(np.vstack([M, M[:1]]), np.vstack([E, E[:1]])) is None  # singular Gram
 
 
 def test_nothing_to_remove_only_when_the_exact_tests_change_nothing(rng):

@@ -55,7 +55,8 @@ from .gamma import optimized_gamma
 from .models import FactorLP, new_model, solve_model
 from .options import GAMMAS, SIZES, auto_budgets
 from .projection import project, sample
-from .value import ConstrainedZonotope, min_norm_solve
+from .pinv import min_norm_solve
+from .value import ConstrainedZonotope
 
 __all__ = ["ConstrainedZonotope", "ConstrainedZonotopeBackend", "CZStepSolver", "FactorLP", "GAMMAS", "SIZES",
            "VinodDifference", "auto_budgets", "min_norm_solve", "new_model", "optimized_gamma", "project",

@@ -8,7 +8,8 @@ import numpy as np
 from setreps.errors import SolverError
 from setreps.lp.highs import solve_lp
 
-from .value import ConstrainedZonotope, _residual_ok, min_norm_solve
+from .pinv import min_norm_solve, residual_ok
+from .value import ConstrainedZonotope
 
 #: ``optimized_gamma``: the total-shrink LP may exceed the optimal largest row sum by this.
 GAMMA_SLACK = 0.01
@@ -69,6 +70,6 @@ def optimized_gamma(cz: ConstrainedZonotope, gamma0: np.ndarray) -> np.ndarray:
     if correction is None:
         return gamma0
     gamma = gamma + correction
-    if not _residual_ok(M, gamma, E):
+    if not residual_ok(M, gamma, E):
         return gamma0
     return gamma if np.abs(gamma).sum(axis=1).max() <= np.abs(gamma0).sum(axis=1).max() else gamma0

@@ -14,17 +14,10 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError, SolverError
-from setreps.tolerances import RANK_TOL, needs_recentering
+from setreps.tolerances import needs_recentering
 
 from .models import FactorLP, new_model, solve_model
-
-#: The Cholesky route to [G; A]^+ is used when the Gram factor's diagonal spans less than
-#: 1/GRAM_TOL (condition of [G; A] below ~1e7) ...
-GRAM_TOL = 1e-7
-#: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this, relative to |[G; A]| |Gamma0|
-#: (the rounding floor of the product itself is ~ p ulps of it); else the QR route.
-PINV_RESIDUAL = 1e-12
-
+from .pinv import PINV_RESIDUAL, min_norm_solve, pinv_cholesky, pinv_qr
 
 class ConstrainedZonotope:
     """<c, G, A, b> = {c + G xi : A xi = b, ||xi||_inf <= 1} (Scott et al. 2016, Def. 1).
@@ -293,9 +286,9 @@ class ConstrainedZonotope:
             M = np.vstack([self.G, self.A])
             E = np.zeros((n + nc, n))
             E[np.arange(n), np.arange(n)] = 1.0
-            gamma0 = _pinv_cholesky(M, E)
+            gamma0 = pinv_cholesky(M, E)
             if gamma0 is None:
-                gamma0 = _pinv_qr(M, E)
+                gamma0 = pinv_qr(M, E)
         self._cache["gamma0"] = gamma0
         return gamma0
 
@@ -334,58 +327,3 @@ class ConstrainedZonotope:
         return LinearEncoding(Ex=np.vstack([np.eye(n), np.zeros((nc, n))]), El=np.vstack([-self.G, self.A]),
                               e=np.r_[self.c, self.b], Px=np.zeros((2 * p, n)),
                               Pl=np.vstack([np.eye(p), -np.eye(p)]), p0=np.zeros(2 * p), p1=np.ones(2 * p))
-
-
-def _residual_ok(M: np.ndarray, X: np.ndarray, E: np.ndarray) -> bool:
-    """M X = E up to PINV_RESIDUAL relative to |M| |X| (entrywise)."""
-    return bool(np.all(np.abs(M @ X - E) <= PINV_RESIDUAL * (1.0 + np.abs(M) @ np.abs(X))))
-
-
-#: LAPACK's Cholesky factorization and solve (double precision), called as
-#: ``scipy.linalg.cho_factor(..., lower=True)`` and ``cho_solve`` call them, without their
-#: per-call argument handling.
-_POTRF, _POTRS = scipy.linalg.get_lapack_funcs(("potrf", "potrs"), (np.zeros((1, 1)),))
-
-
-def _pinv_cholesky(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
-    """M^+ E for full-row-rank M by the normal equations (see ``lifted_pinv_rows``): the lower
-    Cholesky factor L of M M^T (None if it is not positive definite), then
-    M^T (L L^T)^{-1} E with one step of iterative refinement."""
-    L, info = _POTRF(M @ M.T, lower=1, overwrite_a=0, clean=0)
-    if info != 0:
-        return None
-    d = np.abs(np.diag(L))
-    if d.min() <= GRAM_TOL * d.max():
-        return None
-    X = M.T @ _cholesky_solve(L, E)
-    X += M.T @ _cholesky_solve(L, E - M @ X)
-    return X if _residual_ok(M, X, E) else None
-
-
-def _cholesky_solve(L: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(L L^T)^{-1} R for the lower Cholesky factor L (LAPACK potrs)."""
-    X, info = _POTRS(L, R, lower=1, overwrite_b=0)
-    if info != 0:
-        raise ValueError(f"illegal value in argument {-info} of LAPACK potrs")
-    return X
-
-
-def min_norm_solve(M: np.ndarray, R: np.ndarray) -> np.ndarray | None:
-    """The least-norm X with M X = R (M of full row rank): Cholesky route, QR fallback."""
-    X = _pinv_cholesky(M, R)
-    return _pinv_qr(M, R) if X is None else X
-
-
-def _pinv_qr(M: np.ndarray, E: np.ndarray) -> np.ndarray | None:
-    """M^+ E by the pivoted QR of M^T (M^+ = Q R^{-T} P^T), with one step of iterative
-    refinement; None if M is rank deficient (RANK_TOL)."""
-    Q, R, perm = scipy.linalg.qr(M.T, mode="economic", pivoting=True, check_finite=False)
-    diag = np.abs(np.diag(R))
-    if not diag.size or diag[-1] <= RANK_TOL * diag[0]:
-        return None
-
-    def apply(rhs: np.ndarray) -> np.ndarray:
-        return Q @ scipy.linalg.solve_triangular(R, rhs[perm], trans="T", check_finite=False)
-
-    X = apply(E)
-    return X + apply(E - M @ X)
