@@ -24,7 +24,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -65,6 +65,21 @@ def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
     return statistics.median(walls), statistics.median(cpus), out
+
+
+def _timed_side_by_side(fns: Sequence[Callable[[], Any]], repeats: int) -> list[tuple[float, float, Any]]:
+    """``_timed`` of each of ``fns``, run in turn (one call of each per round, ``repeats``
+    rounds), so that a drift of the host's speed falls on all of them alike."""
+    walls: list[list[float]] = [[] for _ in fns]
+    cpus: list[list[float]] = [[] for _ in fns]
+    outs: list[Any] = [None] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            w, c = time.perf_counter(), time.process_time()
+            outs[i] = fn()
+            walls[i].append(time.perf_counter() - w)
+            cpus[i].append(time.process_time() - c)
+    return [(statistics.median(w), statistics.median(c), out) for w, c, out in zip(walls, cpus, outs)]
 
 
 def bench_brs(study_name: str, backend: str, repeats: int, baseline: bool, label: str | None = None,

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from .backend import SetBackend
-from .bench import Measurement, _timed
+from .bench import Measurement, _timed_side_by_side
 from .boxes import Box
 from .errors import EmptyBackwardSetError, InputError, ShapeError
 from .geometry import gauge
@@ -61,6 +61,9 @@ ConstrainedZonotope = Any
 ZONOOPT_HINT = "pip install setreps[bench]"
 #: Backward steps replayed by the benchmark (issue 9).
 STEPS = 15
+#: Rounds of the chains' timing (each round runs the three chains once, in turn; medians):
+#: a chain takes milliseconds, and the host's speed drifts over seconds.
+CHAIN_ROUNDS = 25
 #: Random directions of the support-function comparison of two sets.
 DIRECTIONS = 200
 #: Sample points of each set whose gauge in the other is computed (exact LPs).
@@ -394,15 +397,17 @@ def bench_zonoopt(repeats: int, steps: int = STEPS, seed: int = 0) -> list[Measu
     3. "CZ point membership: setreps vs ZonoOpt [ms/point]" on the setreps chain's final set:
        HiGHS LP vs ADMM ``contains_point``, with the wrong answers counted.
 
-    Medians of ``max(repeats, 5)`` runs (a chain takes milliseconds). Raises InputError without
-    zonoopt."""
+    Medians of ``max(repeats, CHAIN_ROUNDS)`` rounds of the three chains, and of
+    ``max(repeats, 5)`` rounds of the two membership workloads, each round running the
+    workloads in turn (``bench._timed_side_by_side``). Raises InputError without zonoopt."""
     _zonoopt()
     rng = np.random.default_rng(seed)
     replay = replay_data(steps)
     be = replay.backend
     reps = max(int(repeats), 5)
-    wall, cpu, chain = _timed(lambda: setreps_chain(replay), reps)
-    base, _, z = _timed(lambda: zonoopt_chain(replay), reps)
+    (wall, cpu, chain), (base, _, z), (wall2, cpu2, alg) = _timed_side_by_side(
+        [lambda: setreps_chain(replay), lambda: zonoopt_chain(replay), lambda: setreps_algebra_chain(replay)],
+        max(reps, CHAIN_ROUNDS))
     ours, theirs = chain[-1], from_zonoopt(z)
     cmp = compare_sets(ours, theirs, be, rng)
     admm_max, admm_median, converged = admm_support_error(z, theirs, unit_directions(rng, ADMM_DIRECTIONS, ours.dim))
@@ -417,7 +422,6 @@ def bench_zonoopt(repeats: int, steps: int = STEPS, seed: int = 0) -> list[Measu
         f"(Vinod, the same inner difference); {sizes}; {cmp.text('setreps', 'ZonoOpt')}; ZonoOpt ADMM support "
         f"error vs exact LP: max {admm_max:.1%}, median {admm_median:.1%} (converged: {converged}); the Vinod "
         f"difference at k={k0} vs ZonoOpt's exact one (pontry_diff(exact=True)): {vinod.text('Vinod', 'exact')}")]
-    wall2, cpu2, alg = _timed(lambda: setreps_algebra_chain(replay), reps)
     same = same_arrays(alg, theirs)
     rows.append(Measurement(
         f"CZ {steps} backward steps, ZonoOpt's formulas (no LP): setreps vs ZonoOpt", wall2, cpu2, base,
@@ -425,8 +429,9 @@ def bench_zonoopt(repeats: int, steps: int = STEPS, seed: int = 0) -> list[Measu
         f"to {SAME_ARRAYS:g}: {same}"))
     points, delta = membership_points(ours, rng)
     zset = to_zonoopt(ours)
-    wall3, cpu3, inside_sr = _timed(lambda: np.array([be.contains(ours, x) for x in points]), reps)
-    base3, _, inside_zo = _timed(lambda: np.array([zset.contains_point(x) for x in points]), reps)
+    (wall3, cpu3, inside_sr), (base3, _, inside_zo) = _timed_side_by_side(
+        [lambda: np.array([be.contains(ours, x) for x in points]),
+         lambda: np.array([zset.contains_point(x) for x in points])], reps)
     mem = compare_membership(inside_sr, inside_zo, delta)
     per = 1e3 / len(points)
     rows.append(Measurement(
