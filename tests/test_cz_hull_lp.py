@@ -231,3 +231,46 @@ def test_nothing_to_remove_only_when_the_exact_tests_change_nothing(rng):
     assert czr._implied_bound_row(pivot) is not None
     zonotope = cz_value.ConstrainedZonotope(np.zeros(2), rng.normal(size=(2, 4)))
     assert check(zonotope)
+
+
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_a_flipped_start_is_dual_feasible_and_reaches_the_lp_value(rng, symmetric):
+    """``hull_lp._flipped``: the optimal basis of one objective, with the nonbasic variables
+    whose reduced costs have the wrong sign for the next objective moved to their other bound,
+    keeps its basic set, is dual feasible for that objective (the compiled dual simplex starts
+    from it without a phase 1) and ends at the LP's value (linprog)."""
+    from setreps.lp.dense_simplex import OPTIMAL, STATUS_BASIC, _dual_feasible, dual_simplex
+    from setreps.lp.model import DENSE_MAX_ITER, MODEL_TOL
+    from setreps_backends.constrained_zonotope.hull_lp import _flipped
+
+    for _ in range(10):
+        n, nc, q = 3, int(rng.integers(1, 8)), int(rng.integers(12, 30))
+        C, A_eq, b, _ = _hull_lp_case(rng, n, nc, q, centered=symmetric)
+        models = cz_difference._HullModels(C, A_eq, b, symmetric=symmetric)
+        lp, ub = models.lp, rng.uniform(0.5, 1.0, q)
+        r = 0.5 * np.abs(C) @ ub * rng.uniform(0.3, 0.9, n)
+        lp.lb[:], lp.ub[:] = -ub, ub
+        lp.rl[nc:], lp.ru[nc:] = -r, r
+        step = models.nsign
+        prev = dual_simplex((lp.costs[0], lp.K, lp.rl, lp.ru, lp.lb, lp.ub), lp.slack[0], DENSE_MAX_ITER,
+                            MODEL_TOL, lp.slack_inverse, 0)
+        assert prev.optimal
+        for o in range(step, lp.costs.shape[0], step):
+            data = (lp.costs[o], lp.K, lp.rl, lp.ru, lp.lb, lp.ub)
+            start = _flipped(*data, prev.status, prev.inverse)
+            assert np.array_equal(start == STATUS_BASIC, prev.status == STATUS_BASIC)
+            # reduced costs of the start: d = c - K^T y with B^T y = c_B, K = [A, -I]
+            nr = lp.K.shape[0]
+            K = np.hstack([lp.K, -np.eye(nr)])
+            cost = np.r_[lp.costs[o], np.zeros(nr)]
+            basic = np.flatnonzero(start == STATUS_BASIC)
+            d = cost - K.T @ np.linalg.solve(K[:, basic].T, cost[basic])
+            lo, hi = np.r_[lp.lb, lp.rl], np.r_[lp.ub, lp.ru]
+            assert _dual_feasible(start, lo, hi, d, 1e-9)
+            out = dual_simplex(data, start, DENSE_MAX_ITER, MODEL_TOL, prev.inverse, prev.age)
+            assert out.code == OPTIMAL
+            i, sign = divmod(o, step)
+            g = C[i] if sign == 0 else -C[i]
+            assert np.isclose(-out.x @ lp.costs[o] * models.cost_scale[i], _lp_max(g, C, A_eq, b, ub, r),
+                              rtol=1e-7, atol=1e-9)
+            prev = out

@@ -192,12 +192,47 @@ def _hopeless(widths: np.ndarray, offsets: np.ndarray, best: float) -> bool:
 
 
 @njit(cache=True)
+def _flipped(cost, K, rl, ru, lb, ub, status, inverse):
+    """``status`` (a basis of the LP, B^{-1} = ``inverse``, rows in the order of the basic
+    variables) made dual feasible for ``cost`` by moving each nonbasic variable whose reduced
+    cost has the wrong sign to its other bound. Every variable of the hull LPs is boxed (or
+    fixed) once ``_HullModels.radii`` has set the box rows, so the dual simplex then needs no
+    phase 1 (a bound that is infinite makes ``dual_simplex_kernel`` refuse the start, and
+    HiGHS answers)."""
+    nr, nv = K.shape
+    st = status.copy()
+    cB = np.zeros(nr)
+    k = 0
+    for j in range(nv + nr):
+        if st[j] == STATUS_BASIC:
+            cB[k] = cost[j] if j < nv else 0.0
+            k += 1
+    y = cB @ inverse
+    d_cols = cost - y @ K
+    for j in range(nv + nr):
+        if st[j] == STATUS_BASIC:
+            continue
+        d = d_cols[j] if j < nv else y[j - nv]
+        lo, hi = (lb[j], ub[j]) if j < nv else (rl[j - nv], ru[j - nv])
+        if lo == hi:
+            continue
+        if d < 0.0 and st[j] == STATUS_LOWER:
+            st[j] = STATUS_UPPER
+        elif d > 0.0 and st[j] == STATUS_UPPER:
+            st[j] = STATUS_LOWER
+    return st
+
+
+@njit(cache=True)
 def solve_objectives(K, rl, ru, lb, ub, costs, kinds, statuses, inverses, ages, slack, slack_inverse, big, dense,
                      rows_t, b, C, cost_scale, nsign, r, need_hull, cheap, skip, bound, offsets, best,
                      vals, bnds, done, lo, hi, reach, widths, o, first):
     """The hull LPs of ``_HullModels.radii`` from objective ``o`` on (coordinate i = o // nsign,
     sign +1 then -1): each objective's LP by ``dual_simplex_kernel`` from its last optimal basis
-    (with its B^{-1}), on its first solve from its slack basis (not ``big``), its value in
+    (with its B^{-1}), on its first solve from the optimal basis of the same sign on the
+    previous coordinate made dual feasible by bound flips (``_flipped``; about a third fewer
+    pivots than the slack basis on the 15-step chain of ``setreps.bench_zonoopt``), or else
+    from its slack basis (not ``big``), its value in
     ``vals`` and, where it stays below r_i (1 - ACTIVE_TOL), its ``certificate`` in ``bnds``;
     a coordinate's lo, hi, reach (and ``widths``, with ``skip``) once its objectives are done.
     Objectives marked ``done`` were solved by the caller (by HiGHS). Before a coordinate's LPs:
@@ -224,11 +259,15 @@ def solve_objectives(K, rl, ru, lb, ub, costs, kinds, statuses, inverses, ages, 
             if not dense or (kind == KIND_NONE and big):
                 return NEED_HIGHS, o, first
             inverse, age = np.zeros((0, 0)), 0
+            start = statuses[o]
             if kind == KIND_NONE:
-                inverse = slack_inverse
+                start, inverse = slack[o], slack_inverse
+                prev = o - nsign  # the same sign on the previous coordinate
+                if prev >= 0 and kinds[prev] == KIND_COMPILED:
+                    start, inverse, age = _flipped(costs[o], K, rl, ru, lb, ub, statuses[prev], inverses[prev]), \
+                        inverses[prev], ages[prev]
             elif kind == KIND_COMPILED:
                 inverse, age = inverses[o], ages[o]
-            start = statuses[o] if kind != KIND_NONE else slack[o]
             out = dual_simplex_kernel((costs[o], K, rl, ru, lb, ub), (start, inverse, age, np.zeros(0, np.int64)),
                                       DENSE_MAX_ITER, MODEL_TOL)
             if out[0] != OPTIMAL:
