@@ -297,7 +297,13 @@ def bench_planner(study_name: str, repeats: int) -> Measurement:
 
 
 def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.DataFrame:
-    """All workloads (``quick``: Dubins only, one repeat, fewer controller states)."""
+    """All workloads (``quick``: Dubins only, one repeat, fewer controller states), after one
+    small untimed run of each backend they use (``bench_scaling.warm_up``), so that Numba's
+    compilation on a fresh machine or after a change of a kernel is not what the first timed
+    call of each backend measures."""
+    from .bench_scaling import warm_up
+
+    warm_up(("zonotope",) if quick else ("zonotope", "constrained_zonotope", "hpolytope", "ellipsoid"))
     repeats = 1 if quick else 3
     steps = 2 if quick else 25
     rows: list[Measurement] = []
