@@ -625,6 +625,33 @@ def test_candidate_on_a_set_with_more_rows_than_the_dense_limit(rng):
     assert (hull.lp.kinds == KIND_COMPILED).any() and hull.lp._model is not None
 
 
+def test_the_next_steps_first_hull_lp_starts_from_the_basis_that_built_the_set(rng):
+    """Lambda_k's factors and rows extend Lambda_{k+1}'s: a candidate set whose next hull
+    models are too big for the compiled path's cold start keeps its factors' and rows'
+    statuses in the basis that built it, and the next step's first HiGHS LP starts from them
+    (one basic variable per row); that step's sets are still the exact candidate sets."""
+    from setreps.lp.dense_simplex import STATUS_BASIC
+    from setreps.lp.model import DENSE_MAX_ROWS
+    from setreps_backends.constrained_zonotope.difference import FACTOR_BASIS
+
+    be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
+    n, nc = 3, DENSE_MAX_ROWS
+    p = n + nc + 60
+    cz = ConstrainedZonotope(np.zeros(n), rng.normal(size=(n, p)) / np.sqrt(p), rng.normal(size=(nc, p)) / np.sqrt(p),
+                             np.zeros(nc))
+    w, M, t, Gu, box = next(_shrinking_candidates(be, cz, rng, (1.0,), fixed_box=True))
+    first, _ = be.candidate(be.difference(cz), w, M, t, Gu, box)
+    assert FACTOR_BASIS in first._cache
+    diff = be.difference(first)
+    for w, M, t, Gu, box in _shrinking_candidates(be, first, rng, (1.0, 0.9), fixed_box=True):
+        fast, _ = be.candidate(diff, w, M, t, Gu, box)
+        pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(n), Gu)
+        _points_inside_exact(be, fast, pre, box, rng)
+    lp = diff.ctx._hull.lp
+    assert lp.big and lp.seed is not None
+    assert np.count_nonzero(lp.seed == STATUS_BASIC) == lp.K.shape[0]
+
+
 def _counting(cls, built: list):
     """``cls`` with each construction recorded in ``built``."""
     class Counted(cls):

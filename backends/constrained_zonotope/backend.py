@@ -11,10 +11,11 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
+from setreps.lp.model import DENSE_MAX_ROWS
 from setreps.tolerances import CENTER_TOL
 
 from .controller import CZStepSolver
-from .difference import VinodDifference, _own_hull
+from .difference import FACTOR_BASIS, VinodDifference, _own_hull
 from .gamma import optimized_gamma
 from .options import OPTIONS, auto_budgets, parse_methods
 from .projection import project, sample
@@ -118,7 +119,12 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         remaining LPs give. They are skipped: the set is still the exact candidate set (the
         faces not decided are all kept) and its size is that upper bound, below m, so
         Algorithm 1 rejects it as it would have (the rejected set is never used). Not for
-        ``final``."""
+        ``final``.
+
+        Where the next step's hull models will be too big for the compiled path's cold start,
+        the set keeps the statuses of its factors and rows in the basis that built it
+        (``_HullModels.factor_basis``): Lambda_k's factors and rows extend Lambda_{k+1}'s, and
+        HiGHS starts the next step's first LP from them (``_HullModels.seed``)."""
         if not isinstance(difference, VinodDifference) or difference.ctx is None:
             return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
         scaled = difference.scaled(w_bar)
@@ -130,6 +136,7 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         Gz = _checked(input_generators, "zonotope generators", (n, None))
         pre = phi._mapped_plus(M, _checked(t, "affine map offset", (n,)), Gz)
         ctx = difference.ctx
+        solved: list = []  # (the shared models, r, reach) of the hull LPs, if they were used
 
         def hull(r: np.ndarray, need_hull: bool) -> tuple | None:
             shared = ctx.hull_models(M, Gz)
@@ -137,11 +144,20 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
                 return _own_hull(pre)(r, need_hull)
             models, scale = shared
             skip = (self._offsets(r.size), ctx.best_size) if ctx.best_size > -np.inf and not final else None
-            return models.radii(np.concatenate([d, scale]), r, need_hull, skip)
+            out = models.radii(np.concatenate([d, scale]), r, need_hull, skip)
+            if out is not None:
+                solved.append((models, r, out[2]))
+            return out
 
         rset = self._intersect(pre, box, hull)
         if rset is None:
             return None, None
+        if solved and rset.num_constraints + n > DENSE_MAX_ROWS and phi.num_constraints == ctx.base.num_constraints:
+            # the next step's first hull LP goes to HiGHS: its start, from the basis found here
+            models, r, reach = solved[-1]
+            basis = models.factor_basis(d > 0, np.flatnonzero(reach >= r))
+            if basis is not None:
+                rset._cache[FACTOR_BASIS] = basis
         if self.params["size"] == "hull_product":
             ctx.best_size = max(ctx.best_size, self.size(rset))
         return rset, phi

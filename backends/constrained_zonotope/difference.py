@@ -10,13 +10,17 @@ from typing import Callable
 import numpy as np
 
 from setreps.backend import StepDifference
+from setreps.lp.dense_simplex import STATUS_BASIC, STATUS_LOWER
 from setreps.lp.model import DENSE_MAX_ROWS
 from setreps.tolerances import DEAD_GENERATOR
 
-from .hull_lp import ACTIVE_TOL, NEED_HIGHS, HullLP, certificate, hull_arrays, solve_objectives
+from .hull_lp import ACTIVE_TOL, KIND_NONE, NEED_HIGHS, HullLP, certificate, hull_arrays, solve_objectives
 from .models import HIGHS_SMALL
 from .value import ConstrainedZonotope
 
+#: The cache entry of a candidate set that holds ``_HullModels.factor_basis`` (the start of the
+#: next step's first hull LP).
+FACTOR_BASIS = "factor_basis"
 #: Margin of the a-priori bounds of the hull LPs' values (``_HullModels.radii``): above the
 #: feasibility tolerances of the compiled path (1e-9) and of HiGHS (FEASIBILITY_TOL, 1e-7), in
 #: the rows |C y| <= r and in the bounds |y| <= ub.
@@ -54,6 +58,7 @@ class _StepContext:
             self._key = (np.array(M), np.array(Gz), np.einsum("ij,ij->j", Gz, Gz))
             base = self.base
             self._hull = _HullModels(np.hstack([M @ base.G, Gz]), base.A, base.b, symmetric=base.is_centered)
+            self._hull.seed(base._cache.get(FACTOR_BASIS))
             # Gz = Gz0: s = 1 (what ``_parallel_scale`` gives for equal arrays)
             return (self._hull, np.ones(Gz.shape[1])) if self._key[2].all() else None
         M0, Gz0, norms0 = self._key
@@ -72,7 +77,7 @@ class _HullModels:
     def __init__(self, C: np.ndarray, A_eq: np.ndarray, b: np.ndarray, symmetric: bool) -> None:
         n, q = C.shape
         self.C, self.b = np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(b, dtype=float)
-        self.n, self.q, self.nc = n, q, A_eq.shape[0]
+        self.n, self.q, self.nc, self.p = n, q, A_eq.shape[0], A_eq.shape[1]
         self.nsign = 1 if symmetric else 2
         # objectives scaled to unit max-norm (HiGHS's tolerances are absolute; thin sets)
         self.rows_t, self.cost_scale, arrays = hull_arrays(
@@ -83,6 +88,38 @@ class _HullModels:
         self.big = self.nc + n > DENSE_MAX_ROWS
         self.lp = HullLP(arrays, slice(self.nc, self.nc + n), big=self.big, where="constrained zonotope hull LP")
         self.symmetric = symmetric
+
+    def seed(self, basis: "tuple[np.ndarray, np.ndarray] | None") -> None:
+        """Start HiGHS's first LP (a ``big`` model's, which HiGHS solves cold otherwise) from
+        ``basis`` = (statuses of the set's factors, of its constraint rows), what
+        ``factor_basis`` made from the optimal basis that built the set: its factors and rows
+        as there, the input columns at the bounds their costs prefer, the box rows basic. Not
+        used unless it has one basic variable per row."""
+        if basis is None or not self.lp.big:
+            return
+        cols, rows = basis
+        if cols.size != self.p or rows.size != self.nc:
+            return
+        status = np.concatenate([cols, self.lp.slack[0, self.p:self.q], rows, np.full(self.n, STATUS_BASIC, np.int8)])
+        if np.count_nonzero(status == STATUS_BASIC) == self.nc + self.n:
+            self.lp.seed = status
+
+    def factor_basis(self, alive: np.ndarray, active: np.ndarray) -> "tuple[np.ndarray, np.ndarray] | None":
+        """The statuses, in objective 0's last optimal basis, of the variables that become the
+        factors and constraint rows of the candidate set built from it (``intersect_coordinates``
+        on the ``active`` coordinates of <c, [M G_alive, Gz], A_alive, b>): its ``alive``
+        factors, the input columns, and for each active coordinate its box row's status (the new
+        factor sigma = (C y)_i / r_i sits at the bound the row does); then the rows of A and the
+        new equality rows (nonbasic). None before objective 0 has a basis."""
+        lp = self.lp
+        if not lp.dense or lp.kinds[0] == KIND_NONE:
+            return None
+        st = lp.statuses[0]
+        p = alive.size
+        q, nc = self.q, self.nc
+        cols = np.concatenate([st[:p][alive], st[p:q], st[q + nc + active]])
+        rows = np.concatenate([st[q:q + nc], np.full(active.size, STATUS_LOWER, np.int8)])
+        return cols, rows
 
     def radii(self, ub: np.ndarray, r: np.ndarray, need_hull: bool = True,
               skip: tuple[np.ndarray, float] | None = None):

@@ -63,6 +63,8 @@ class HullLP:
         self.dense = nr <= nv and (big or nr <= DENSE_MAX_ROWS)
         self.inverses = np.empty((self.costs.shape[0], nr, nr) if self.dense else (self.costs.shape[0], 0, 0))
         self.where = where
+        #: a start for HiGHS's first LP of a ``big`` model (``_HullModels.seed``), else None
+        self.seed: np.ndarray | None = None
         self._model: HighsModel | None = None
         self._holds = -1  # the objective whose optimal basis HiGHS's instance holds (-1: none)
         self._bases: dict[int, Basis] = {}  # not ``dense``: each objective's last optimal basis (HiGHS's)
@@ -70,7 +72,8 @@ class HullLP:
     def start(self, o: int, first: int) -> Basis:
         """The basis HiGHS starts objective o from, as ``HighsModel.solve_warm`` would: its own
         last one; on its first solve the slack basis (not ``big``) or else the last one of the
-        objective ``first`` solved first in this call (None if none: HiGHS's cold start)."""
+        objective ``first`` solved first in this call, or if none the ``seed`` (None: HiGHS's
+        cold start)."""
         if not self.dense:
             own = self._bases.get(o)
             return own if own is not None or first < 0 else self._bases.get(first)
@@ -78,7 +81,7 @@ class HullLP:
             return self.statuses[o]
         if not self.big:
             return self.slack[o]
-        return self.statuses[first] if first >= 0 else None
+        return self.statuses[first] if first >= 0 else self.seed
 
     def solve_by_highs(self, o: int, start: Basis) -> tuple[float, np.ndarray] | None:
         """(objective value, row duals) of objective o's LP by HiGHS from ``start`` (``HighsModel.
