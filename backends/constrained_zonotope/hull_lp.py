@@ -72,7 +72,8 @@ class HullLP:
     def start(self, o: int, first: int) -> Basis:
         """The basis HiGHS starts objective o from, as ``HighsModel.solve_warm`` would: its own
         last one; on its first solve the slack basis (not ``big``) or else the last one of the
-        objective ``first`` solved first in this call, or if none the ``seed`` (None: HiGHS's
+        objective HiGHS solved last (the basis its instance holds, so none is passed), else of
+        the objective ``first`` solved first in this call, else the ``seed`` (None: HiGHS's
         cold start)."""
         if not self.dense:
             own = self._bases.get(o)
@@ -81,6 +82,8 @@ class HullLP:
             return self.statuses[o]
         if not self.big:
             return self.slack[o]
+        if self._holds >= 0:
+            return self.statuses[self._holds]
         return self.statuses[first] if first >= 0 else self.seed
 
     def solve_by_highs(self, o: int, start: Basis) -> tuple[float, np.ndarray] | None:
