@@ -35,7 +35,7 @@ from .boxes import Box
 from .deadline import Deadline
 from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
 from .problem import TrackingProblem
-from .memory import release_free_memory
+from .memory import long_lived_frozen, release_free_memory
 
 #: Candidates of Algorithm 1 per step whose error boxes are computed ahead, and per later block
 #: (at most: ``CandidateErrorBoxes`` adapts its block between MIN_BLOCK and this).
@@ -384,7 +384,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
         iterator = tqdm(iterator, total=N, desc=f"BRS [{backend.name}]", unit="step", leave=False)
     start = time.perf_counter()
     errors = CandidateErrorBoxes(problem, factors)
-    with Deadline(options.time_limit) as deadline:
+    with Deadline(options.time_limit) as deadline, long_lived_frozen():
         for k in iterator:
             t0 = time.perf_counter()
             try:

@@ -91,6 +91,24 @@ def test_freed_memory_is_returned_where_the_c_library_can():
     assert release_free_memory() is (platform.libc_ver()[0] == "glibc")
 
 
+def test_the_collector_is_kept_off_the_objects_that_outlive_a_recursion():
+    """``long_lived_frozen`` (the recursion's loop runs inside it): inside, the objects tracked
+    before it are frozen (the cyclic collector does not traverse them) and a cycle made inside
+    is still collected; after it nothing is frozen."""
+    import gc
+
+    from setreps.memory import long_lived_frozen
+
+    before = len(gc.get_objects())
+    with long_lived_frozen():
+        assert gc.get_freeze_count() >= before // 2
+        cycle: list = []
+        cycle.append(cycle)
+        del cycle
+        assert gc.collect() >= 1
+    assert gc.get_freeze_count() == 0
+
+
 def test_a_large_one_shot_lp_is_not_left_loaded():
     """After a one-shot LP above LARGE_LP_NONZEROS, the reused HiGHS instance holds no model
     (an unreduced CZ's exact inscribed-box LP would otherwise keep 40 MB); a small one stays."""
