@@ -315,18 +315,18 @@ def run_benchmarks(quick: bool = False, out: str | Path | None = None) -> pd.Dat
         rows.append(bench_rollouts(dub, load_study("dubins"), MANY_ROLLOUTS))
         for label, opts in (("dubins CZ BRS, no reduction", {"max_generators": "none", "max_constraints": "none"}),
                             ("dubins CZ BRS, inner reduction", {"max_generators": 200, "max_constraints": 60})):
-            m, cz = bench_brs("dubins", "constrained_zonotope", 1, baseline=False, label=label, **opts)
+            m, cz = bench_brs("dubins", "constrained_zonotope", repeats, baseline=False, label=label, **opts)
             rows.append(m)
         rows.append(bench_controller(cz, load_study("dubins"), steps))
         for backend in ("hpolytope", "ellipsoid"):
-            m, res = bench_brs("dubins", backend, 1, baseline=False)
+            m, res = bench_brs("dubins", backend, repeats, baseline=False)
             rows += [m, bench_controller(res, load_study("dubins"), steps)]
-        rows.append(bench_brs("quadrotor", "ellipsoid", 1, baseline=False)[0])  # W = 0
-        m, quad = bench_brs("quadrotor", "zonotope", 1, baseline=False)
+        rows.append(bench_brs("quadrotor", "ellipsoid", repeats, baseline=False)[0])  # W = 0
+        m, quad = bench_brs("quadrotor", "zonotope", repeats, baseline=False)
         rows += [m, bench_controller(quad, load_study("quadrotor"), steps), bench_tubes("quadrotor", repeats),
                  bench_planner("quadrotor", repeats), bench_main_job("quadrotor")]
         long = builtin_studies_dir() / "bench" / "quadrotor12_n1000.toml"  # n = 12, N = 1000
-        m, q12 = bench_brs(str(long), "zonotope", 1, baseline=False, label="quadrotor12 N=1000 zonotope BRS")
+        m, q12 = bench_brs(str(long), "zonotope", repeats, baseline=False, label="quadrotor12 N=1000 zonotope BRS")
         rows += [m, bench_controller(q12, load_study(long), steps)]
         from .bench_zonoopt import bench_zonoopt, zonoopt_available
 
