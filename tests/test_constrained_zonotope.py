@@ -501,11 +501,10 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
     """eq. (13) by the fused ``candidate`` (the step's warm-started hull models, built once and
     shared by the candidates) gives the same set and hull as the composition (difference,
     affine map, sum, then intersect_box with a model built for each candidate set), on
-    candidates shrinking as Algorithm 1's do. A
+    candidates shrinking as Algorithm 1's do; and no set of the step keeps per-step state. A
     candidate that Algorithm 1 would reject (size below the step's running maximum) may have
     its LPs skipped: then its size is an upper bound still below the maximum, and its set the
-    same set (the same hull). A candidate set keeps no LP state but the statuses that start the
-    next step's first LP."""
+    same set (the same hull)."""
     built = []
     monkeypatch.setattr(cz_difference, "_HullModels", _counting(cz_difference._HullModels, built))
     be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
@@ -537,9 +536,7 @@ def test_fused_candidate_matches_the_composition(rng, monkeypatch):
             assert np.isclose(be.size(fast), be.size(slow), rtol=1e-6)
             np.testing.assert_array_equal(phi.G, diff(w).G)  # Phi is the difference's set
             for out in (fast, phi):
-                assert set(out._cache) <= {"hull", "gamma0", "hull_estimate", cz_difference.FACTOR_BASIS}
-            # the start of the next step's first LP: statuses only (no model, no inverse)
-            assert all(a.dtype == np.int8 for a in fast._cache.get(cz_difference.FACTOR_BASIS, ()))
+                assert set(out._cache) <= {"hull", "gamma0", "hull_estimate"}
         # the composition built a model per candidate, the fused operator one for the step
         assert len(built) - shared_before == 3 + 1
         steps += 1
@@ -628,19 +625,17 @@ def test_candidate_on_a_set_with_more_rows_than_the_dense_limit(rng):
     assert (hull.lp.kinds == KIND_COMPILED).any() and hull.lp._model is not None
 
 
-@pytest.mark.parametrize("rows", ["small", "big"])
-def test_the_next_steps_first_hull_lp_starts_from_the_basis_that_built_the_set(rng, rows):
-    """Lambda_k's factors and rows extend Lambda_{k+1}'s: a candidate set keeps its factors'
-    and rows' statuses in the basis that built it, and the next step's first LP starts from
-    them (one basic variable per row): HiGHS's on models too big for the compiled path's
-    cold start, the compiled path's (made dual feasible) on the others; that step's sets are
-    still the exact candidate sets."""
+def test_the_next_steps_first_hull_lp_starts_from_the_basis_that_built_the_set(rng):
+    """Lambda_k's factors and rows extend Lambda_{k+1}'s: a candidate set whose next hull
+    models are too big for the compiled path's cold start keeps its factors' and rows'
+    statuses in the basis that built it, and the next step's first HiGHS LP starts from them
+    (one basic variable per row); that step's sets are still the exact candidate sets."""
     from setreps.lp.dense_simplex import STATUS_BASIC
     from setreps.lp.model import DENSE_MAX_ROWS
     from setreps_backends.constrained_zonotope.difference import FACTOR_BASIS
 
     be = ConstrainedZonotopeBackend(size_offsets=[0, 0, 3])
-    n, nc = 3, (DENSE_MAX_ROWS if rows == "big" else 12)
+    n, nc = 3, DENSE_MAX_ROWS
     p = n + nc + 60
     cz = ConstrainedZonotope(np.zeros(n), rng.normal(size=(n, p)) / np.sqrt(p), rng.normal(size=(nc, p)) / np.sqrt(p),
                              np.zeros(nc))
@@ -653,7 +648,7 @@ def test_the_next_steps_first_hull_lp_starts_from_the_basis_that_built_the_set(r
         pre = be.minkowski_sum(be.affine_map(diff(w), M, t), np.zeros(n), Gu)
         _points_inside_exact(be, fast, pre, box, rng)
     lp = diff.ctx._hull.lp
-    assert lp.big == (rows == "big") and lp.seed is not None
+    assert lp.big and lp.seed is not None
     assert np.count_nonzero(lp.seed == STATUS_BASIC) == lp.K.shape[0]
 
 

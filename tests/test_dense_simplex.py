@@ -227,23 +227,3 @@ def test_the_slack_basis_needs_finite_preferred_bounds():
     assert m.slack_basis() is not None
     m.set_cost(np.array([1.0, 1.0, -1.0]))  # column 1 would go to -inf
     assert m.slack_basis() is None
-
-
-def test_basis_inverse_is_the_inverse_of_the_basis_matrix(rng):
-    """``basis_inverse``: B^{-1} of the basic columns of [A, -I] in the order of the basic
-    variables (B B^{-1} = I); not ok for a status with the wrong number of basic variables."""
-    from setreps.lp.dense_simplex import STATUS_BASIC, STATUS_LOWER, basis_inverse
-
-    nr, nv = 6, 10
-    A = rng.normal(size=(nr, nv))
-    K = np.hstack([A, -np.eye(nr)])
-    for _ in range(10):
-        status = np.full(nv + nr, STATUS_LOWER, np.int8)
-        status[np.sort(rng.choice(nv + nr, nr, replace=False))] = STATUS_BASIC
-        ok, Binv = basis_inverse(A, status)
-        B = K[:, np.flatnonzero(status == STATUS_BASIC)]
-        assert ok == (abs(np.linalg.det(B)) > 1e-12)
-        if ok:
-            np.testing.assert_allclose(B @ Binv, np.eye(nr), atol=1e-9)
-    status[np.flatnonzero(status == STATUS_BASIC)[0]] = STATUS_LOWER
-    assert not basis_inverse(A, status)[0]

@@ -11,6 +11,7 @@ from setreps.arrays import finite_array
 from setreps.backend import LinearEncoding, SetBackend, StepDifference, StepSolver, Tag
 from setreps.boxes import Box
 from setreps.errors import ContractError, ShapeError
+from setreps.lp.model import DENSE_MAX_ROWS
 from setreps.tolerances import CENTER_TOL
 
 from .controller import CZStepSolver
@@ -120,9 +121,10 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         Algorithm 1 rejects it as it would have (the rejected set is never used). Not for
         ``final``.
 
-        The set keeps the statuses of its factors and rows in the basis that built it
+        Where the next step's hull models will be too big for the compiled path's cold start,
+        the set keeps the statuses of its factors and rows in the basis that built it
         (``_HullModels.factor_basis``): Lambda_k's factors and rows extend Lambda_{k+1}'s, and
-        the next step's first hull LP starts from them (``_HullModels.seed``)."""
+        HiGHS starts the next step's first LP from them (``_HullModels.seed``)."""
         if not isinstance(difference, VinodDifference) or difference.ctx is None:
             return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
         scaled = difference.scaled(w_bar)
@@ -150,8 +152,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         rset = self._intersect(pre, box, hull)
         if rset is None:
             return None, None
-        if solved and phi.num_constraints == ctx.base.num_constraints:
-            # the start of the next step's first hull LP, from the basis found here
+        if solved and rset.num_constraints + n > DENSE_MAX_ROWS and phi.num_constraints == ctx.base.num_constraints:
+            # the next step's first hull LP goes to HiGHS: its start, from the basis found here
             models, r, reach = solved[-1]
             basis = models.factor_basis(d > 0, np.flatnonzero(reach >= r))
             if basis is not None:

@@ -21,8 +21,6 @@ from .value import ConstrainedZonotope
 #: The cache entry of a candidate set that holds ``_HullModels.factor_basis`` (the start of the
 #: next step's first hull LP).
 FACTOR_BASIS = "factor_basis"
-#: ``solve_objectives``'s seed when there is none.
-NO_SEED = np.zeros(0, np.int8)
 #: Margin of the a-priori bounds of the hull LPs' values (``_HullModels.radii``): above the
 #: feasibility tolerances of the compiled path (1e-9) and of HiGHS (FEASIBILITY_TOL, 1e-7), in
 #: the rows |C y| <= r and in the bounds |y| <= ub.
@@ -92,13 +90,12 @@ class _HullModels:
         self.symmetric = symmetric
 
     def seed(self, basis: "tuple[np.ndarray, np.ndarray] | None") -> None:
-        """Start the first LP (HiGHS's of a ``big`` model, which it solves cold otherwise; the
-        compiled path's, made dual feasible, of the others) from
+        """Start HiGHS's first LP (a ``big`` model's, which HiGHS solves cold otherwise) from
         ``basis`` = (statuses of the set's factors, of its constraint rows), what
         ``factor_basis`` made from the optimal basis that built the set: its factors and rows
         as there, the input columns at the bounds their costs prefer, the box rows basic. Not
         used unless it has one basic variable per row."""
-        if basis is None or not self.lp.dense:
+        if basis is None or not self.lp.big:
             return
         cols, rows = basis
         if cols.size != self.p or rows.size != self.nc:
@@ -162,7 +159,7 @@ class _HullModels:
                 lp.K, lp.rl, lp.ru, lp.lb, lp.ub, lp.costs, lp.kinds, lp.statuses, lp.inverses, lp.ages, lp.slack,
                 lp.slack_inverse, lp.big, lp.dense, self.rows_t, self.b, self.C, self.cost_scale, self.nsign,
                 r, need_hull, cheap, skip is not None, bound, offsets, best, vals, bnds, done, lo, hi, reach,
-                widths, NO_SEED if lp.seed is None else lp.seed, o, first)
+                widths, o, first)
             if code != NEED_HIGHS:
                 return lo, hi, reach
             solved = lp.solve_by_highs(o, lp.start(o, first))

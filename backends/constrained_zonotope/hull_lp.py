@@ -17,8 +17,7 @@ import numpy as np
 from numba import njit
 
 from setreps.errors import SolverError
-from setreps.lp.dense_simplex import (OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, basis_inverse,
-                                      dual_simplex_kernel)
+from setreps.lp.dense_simplex import OPTIMAL, STATUS_BASIC, STATUS_LOWER, STATUS_UPPER, dual_simplex_kernel
 from setreps.lp.highs import PRIMAL_SIMPLEX
 from setreps.lp.model import DENSE_MAX_ITER, DENSE_MAX_ROWS, MODEL_TOL, HighsModel
 
@@ -64,8 +63,7 @@ class HullLP:
         self.dense = nr <= nv and (big or nr <= DENSE_MAX_ROWS)
         self.inverses = np.empty((self.costs.shape[0], nr, nr) if self.dense else (self.costs.shape[0], 0, 0))
         self.where = where
-        #: a start for the first LP (``_HullModels.seed``: HiGHS's of a ``big`` model, the
-        #: compiled path's made dual feasible otherwise), else None
+        #: a start for HiGHS's first LP of a ``big`` model (``_HullModels.seed``), else None
         self.seed: np.ndarray | None = None
         self._model: HighsModel | None = None
         self._holds = -1  # the objective whose optimal basis HiGHS's instance holds (-1: none)
@@ -234,14 +232,13 @@ def _flipped(cost, K, rl, ru, lb, ub, status, inverse):
 @njit(cache=True)
 def solve_objectives(K, rl, ru, lb, ub, costs, kinds, statuses, inverses, ages, slack, slack_inverse, big, dense,
                      rows_t, b, C, cost_scale, nsign, r, need_hull, cheap, skip, bound, offsets, best,
-                     vals, bnds, done, lo, hi, reach, widths, seed, o, first):
+                     vals, bnds, done, lo, hi, reach, widths, o, first):
     """The hull LPs of ``_HullModels.radii`` from objective ``o`` on (coordinate i = o // nsign,
     sign +1 then -1): each objective's LP by ``dual_simplex_kernel`` from its last optimal basis
     (with its B^{-1}), on its first solve from the optimal basis of the same sign on the
     previous coordinate made dual feasible by bound flips (``_flipped``; about a third fewer
-    pivots than the slack basis on the 15-step chain of ``setreps.bench_zonoopt``), for the
-    first coordinate from the ``seed`` (``_HullModels.seed``; none: an empty array) made dual
-    feasible so, or else from its slack basis (not ``big``), its value in
+    pivots than the slack basis on the 15-step chain of ``setreps.bench_zonoopt``), or else
+    from its slack basis (not ``big``), its value in
     ``vals`` and, where it stays below r_i (1 - ACTIVE_TOL), its ``certificate`` in ``bnds``;
     a coordinate's lo, hi, reach (and ``widths``, with ``skip``) once its objectives are done.
     Objectives marked ``done`` were solved by the caller (by HiGHS). Before a coordinate's LPs:
@@ -275,10 +272,6 @@ def solve_objectives(K, rl, ru, lb, ub, costs, kinds, statuses, inverses, ages, 
                 if prev >= 0 and kinds[prev] == KIND_COMPILED:
                     start, inverse, age = _flipped(costs[o], K, rl, ru, lb, ub, statuses[prev], inverses[prev]), \
                         inverses[prev], ages[prev]
-                elif seed.size:
-                    ok, seed_inverse = basis_inverse(K, seed)
-                    if ok:
-                        start, inverse = _flipped(costs[o], K, rl, ru, lb, ub, seed, seed_inverse), seed_inverse
             elif kind == KIND_COMPILED:
                 inverse, age = inverses[o], ages[o]
             out = dual_simplex_kernel((costs[o], K, rl, ru, lb, ub), (start, inverse, age, np.zeros(0, np.int64)),

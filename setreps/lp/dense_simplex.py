@@ -79,18 +79,6 @@ def _basis_matrix(A: np.ndarray, basic: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def basis_inverse(A: np.ndarray, status: np.ndarray) -> tuple[bool, np.ndarray]:
-    """(ok, B^{-1}) of the basis ``status`` of [A, -I], rows in the order of the basic
-    variables (as ``dual_simplex_kernel`` takes and returns it); not ok if the basis does not
-    have one basic variable per row or B is singular."""
-    nr = A.shape[0]
-    basic = np.flatnonzero(status == STATUS_BASIC)
-    if basic.size != nr:
-        return False, np.empty((nr, nr))
-    return _inverse(_basis_matrix(A, basic))
-
-
-@njit(cache=True)
 def _refresh(A, basic, st, lo, hi, cost, x, d, tol):
     """A fresh B^{-1}, the basic solution x and the reduced costs d of the basis, in place;
     the code is OPTIMAL if the basis is dual feasible (fixed variables may have any sign)."""
