@@ -58,13 +58,8 @@ class Measurement:
 
 
 def _timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
-    walls, cpus, out = [], [], None
-    for _ in range(repeats):
-        w, c = time.perf_counter(), time.process_time()
-        out = fn()
-        walls.append(time.perf_counter() - w)
-        cpus.append(time.process_time() - c)
-    return statistics.median(walls), statistics.median(cpus), out
+    """(median wall seconds, median CPU seconds, the last result) of ``repeats`` calls."""
+    return _timed_side_by_side([fn], repeats)[0]
 
 
 def _timed_side_by_side(fns: Sequence[Callable[[], Any]], repeats: int) -> list[tuple[float, float, Any]]:

@@ -11,15 +11,17 @@ from numba import njit
 
 from setreps.tolerances import RANK_TOL
 
+from ..cholesky_kernels import cholesky_into, cholesky_solve
+
 #: The Cholesky route to [G; A]^+ is used when the Gram factor's diagonal spans less than
 #: 1/GRAM_TOL (condition of [G; A] below ~1e7) ...
 GRAM_TOL = 1e-7
 #: ... and its result satisfies [G; A] Gamma0 = [I; 0] to this, relative to |[G; A]| |Gamma0|
 #: (the rounding floor of the product itself is ~ p ulps of it); else the QR route.
 PINV_RESIDUAL = 1e-12
-#: Up to this many rows the Cholesky route runs compiled in one call (``_pinv_cholesky_compiled``:
-#: a few microseconds, where LAPACK's calls through scipy cost tens); above, LAPACK's blocked
-#: routines are faster.
+#: Up to this many rows the Cholesky route runs compiled in one call (``_pinv_cholesky_compiled``,
+#: on ``cholesky_kernels``: a few microseconds, where LAPACK's calls through scipy cost tens);
+#: above, LAPACK's blocked routines are faster.
 COMPILED_MAX_ROWS = 40
 
 #: LAPACK's Cholesky factorization and solve (double precision), called as
@@ -61,37 +63,27 @@ def _cholesky_solve(L: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _triangular_solves(L: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(L L^T)^{-1} R for lower-triangular L: forward, then back substitution."""
-    m, k = R.shape
-    Y = R.copy()
-    for c in range(k):
-        for i in range(m):
-            s = Y[i, c]
-            for j in range(i):
-                s -= L[i, j] * Y[j, c]
-            Y[i, c] = s / L[i, i]
-        for i in range(m - 1, -1, -1):
-            s = Y[i, c]
-            for j in range(i + 1, m):
-                s -= L[j, i] * Y[j, c]
-            Y[i, c] = s / L[i, i]
+def _gram_solve(L: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(L L^T)^{-1} R, column by column (``cholesky_solve``)."""
+    Y = np.empty_like(R)
+    for c in range(R.shape[1]):
+        Y[:, c] = cholesky_solve(L, np.ascontiguousarray(R[:, c]))
     return Y
 
 
 @njit(cache=True)
 def _pinv_cholesky_compiled(M: np.ndarray, E: np.ndarray, gram_tol: float, residual_tol: float):
     """(ok, X): ``pinv_cholesky``'s steps and acceptance tests in one compiled call."""
-    try:
-        L = np.linalg.cholesky(M @ M.T)
-    except Exception:  # noqa: BLE001 (numba raises a bare LinAlgError: not positive definite)
+    gram = M @ M.T
+    L = np.zeros_like(gram)
+    if not cholesky_into(gram, L):
         return False, E
     d = np.abs(np.diag(L))
     if d.min() <= gram_tol * d.max():
         return False, E
     MT = np.ascontiguousarray(M.T)
-    X = MT @ _triangular_solves(L, E)
-    X += MT @ _triangular_solves(L, E - M @ X)
+    X = MT @ _gram_solve(L, E)
+    X += MT @ _gram_solve(L, E - M @ X)
     ok = np.all(np.abs(M @ X - E) <= residual_tol * (1.0 + np.abs(M) @ np.abs(X)))
     return ok, X
 
