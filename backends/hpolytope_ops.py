@@ -28,6 +28,7 @@ from setreps.geometry import exact_inscribed_radius, support_point
 from setreps.problem import TrackingProblem
 from setreps.recursion import StepRecord, one_step
 
+from .hpolytope import kernels
 from .hpolytope import (HPolytope, HPolytopeBackend, IncrementalVertices, PolytopeComputationError, VRep, certify,
                         hull_of_points, pull_factor, qhull_vertices, scaled_rows)
 
@@ -59,27 +60,14 @@ def _pairs_farthest_first(V: np.ndarray, c: np.ndarray, d: np.ndarray, seeds: np
     """Vertex indices in +- groups, farthest first (scaled coordinates) from the seeds and
     from the groups already taken (an even cover of the boundary), stopping at vertices
     closer than CAP_SPACING to a point already taken (they would only add slivers) or once
-    the groups hold more than ``budget`` vertices (a group never changes those before it)."""
+    the groups hold more than ``budget`` vertices (a group never changes those before it);
+    the loop is ``kernels.farthest_first``."""
     Z = (V - c) / d
     dist_m, mirror = cKDTree(Z).query(-Z)
     mind = cKDTree((seeds - c) / d).query(Z)[0]
-    taken = np.zeros(len(V), bool)
-    groups: list[list[int]] = []
-    while not taken.all():
-        j = int(np.argmax(np.where(taken, -np.inf, mind)))
-        if mind[j] < CAP_SPACING:
-            break
-        group = [j]
-        if dist_m[j] <= PAIR_TOL and mirror[j] != j and not taken[mirror[j]]:
-            group.append(int(mirror[j]))
-        taken[group] = True
-        groups.append(group)
-        budget -= len(group)
-        if budget < 0:
-            break
-        for q in group:
-            mind = np.minimum(mind, np.linalg.norm(Z - Z[q], axis=1))
-    return groups
+    order, ends = kernels.farthest_first(np.ascontiguousarray(Z), np.ascontiguousarray(mind, dtype=float),
+                                         mirror.astype(np.int64), dist_m <= PAIR_TOL, CAP_SPACING, budget)
+    return [order[a:b].tolist() for a, b in zip(np.r_[0, ends[:-1]], ends)]
 
 
 def vertex_cap(P: HPolytope, max_vertices: int) -> HPolytope:
@@ -181,9 +169,10 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
                          np.r_[hi, -lo, H[chosen] @ c + slack[chosen]], c, (hi - lo) / 2)
 
     rough = _RoughVertices(A_box, b_box, cut)
+    to_gauges = (Hd / slack[:, None]).T  # Z -> the gauges in P of the vertices c + Z d of Q0
     while True:
         Z = rough.vertices()
-        gauges = (((c + Z * d) - c) @ H.T) / slack  # the vertices c + Z d of Q0, about c
+        gauges = Z @ to_gauges
         j = np.unravel_index(np.argmax(gauges), gauges.shape)
         # sorted: the same rows in the same order whichever of a +- pair of vertices is first
         new = sorted({int(j[1]), int(mirror[j[1]])}.difference(chosen))
@@ -192,7 +181,8 @@ def facet_cap(P: HPolytope, max_facets: int) -> HPolytope:
         chosen += new
         rough.add(A_P[new], b_P[new])
     Q0 = cut()
-    g = float((((Q0.vertices - c) @ H.T) / slack).max())
+    # every row of P, a row the enumeration took as redundant too (P may hold such rows)
+    g = float((((Q0.vertices - c) @ P.H.T) / P.slack(c)).max())
     theta = 1.0 / max(g, 1.0)
     Q = Q0.with_offsets(Q0.H @ c + theta * Q0.slack(c), c, Q0.scale)
     vr = Q0.vrep

@@ -1,5 +1,5 @@
-"""The compiled kernels of the H-polytope vertex enumeration against the NumPy expressions
-they replace (bit for bit) and the defining properties of their results."""
+"""The compiled kernels of the H-polytope backend against the NumPy expressions they replace
+(bit for bit where the operations are the same) and the defining properties of their results."""
 
 from __future__ import annotations
 
@@ -66,3 +66,70 @@ def test_pull_inside_and_needs_refining_are_the_numpy_expressions_bit_for_bit(se
     s = np.abs(b[:, None] - AZ)
     want = np.where(s <= 1e-7, s, 0.0).max(axis=0) > 1e-12
     np.testing.assert_array_equal(kernels.needs_refining(AZ, b, 1e-7, 1e-12), want)
+
+
+def _farthest_reference(Z, mind, mirror, paired, spacing, budget):
+    """The vertex cap's greedy rule in NumPy (argmax, first of equal maxima; norms)."""
+    taken = np.zeros(len(Z), bool)
+    groups = []
+    while not taken.all():
+        j = int(np.argmax(np.where(taken, -np.inf, mind)))
+        if mind[j] < spacing:
+            break
+        group = [j]
+        if paired[j] and mirror[j] != j and not taken[mirror[j]]:
+            group.append(int(mirror[j]))
+        taken[group] = True
+        groups.append(group)
+        budget -= len(group)
+        if budget < 0:
+            break
+        for q in group:
+            mind = np.minimum(mind, np.linalg.norm(Z - Z[q], axis=1))
+    return groups
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_farthest_first_is_the_greedy_rule(seed):
+    """Symmetric point sets (every point with its mirror) and asymmetric ones, budgets from
+    none to all, a spacing that stops the loop early or never."""
+    rng = np.random.default_rng(seed)
+    n = 2 + seed % 3
+    Z = rng.normal(size=(50, n))
+    if seed % 2:
+        Z = np.vstack([Z, -Z])
+    dist_m, mirror = cKDTree(Z).query(-Z)
+    mind = cKDTree(0.3 * rng.normal(size=(2 ** n, n))).query(Z)[0]
+    paired = dist_m <= 1e-7
+    spacing = (0.0, 0.5)[seed % 4 >= 2]
+    budget = int(rng.integers(0, len(Z) + 5))
+    order, ends = kernels.farthest_first(Z, mind.copy(), mirror.astype(np.int64), paired, spacing, budget)
+    got = [order[a:b].tolist() for a, b in zip(np.r_[0, ends[:-1]], ends)]
+    assert got == _farthest_reference(Z, mind, mirror, paired, spacing, budget)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_pair_radius_is_the_smallest_fourier_motzkin_bound(seed):
+    """Against the vectorized bound over every pair of rows and generator, with antiparallel
+    row pairs (d = 0) among them, which both skip."""
+    rng = np.random.default_rng(seed)
+    n, m = 2 + seed % 2, 1 + seed % 3
+    R = rng.normal(size=(30, n))
+    R = np.vstack([R, -R[:5]])  # antiparallel pairs
+    r = rng.uniform(1.0, 2.0, size=len(R))
+    G = 0.3 * rng.normal(size=(n, m))
+    x = 0.1 * rng.normal(size=n)
+    i, j = np.triu_indices(len(R), 1)
+    got = kernels.pair_radius(R, r, G, x, i, j, 1e-12)
+    best = np.inf
+    for g in G.T:
+        b = R @ g
+        apart = b[i] * b[j] < 0
+        wi, wj = np.abs(b[j][apart]), np.abs(b[i][apart])
+        D = wi[:, None] * R[i[apart]] + wj[:, None] * R[j[apart]]
+        norm = np.abs(D).sum(axis=1)
+        ok = norm > 1e-12 * (wi * np.abs(R[i[apart]]).sum(axis=1) + wj * np.abs(R[j[apart]]).sum(axis=1))
+        h = (wi * r[i[apart]] + wj * r[j[apart]])[ok]
+        vals = (h + np.abs(D[ok] @ G).sum(axis=1) - D[ok] @ x) / norm[ok]
+        best = min(best, float(vals.min(initial=np.inf)))
+    assert got == pytest.approx(best, rel=1e-13, abs=0.0)

@@ -192,3 +192,63 @@ def test_tight_pairs_hold_every_pair_of_facets_that_share_an_edge(seed):
     shared = vr.incidence[facets].astype(int) @ vr.incidence[facets].T.astype(int)
     edges = [(int(facets[i]), int(facets[j])) for i, j in zip(*np.nonzero(np.triu(shared, 1) >= 2))]
     assert edges and all(e in listed for e in edges)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_support_bases_give_the_exact_support_or_nothing(seed):
+    """A basis kept from one offset vector gives, for perturbed offsets, either None or the
+    support an LP computes (weak duality with a primal-feasible vertex): small perturbations
+    keep the vertex, large ones move it (None, or the new vertex's support if it holds)."""
+    from scipy.optimize import linprog
+
+    from setreps_backends.hpolytope.step import SupportBases
+
+    rng = np.random.default_rng(500 + seed)
+    n = 3
+    R = rng.normal(size=(40, n))
+    R /= np.linalg.norm(R, axis=1)[:, None]
+    r0 = rng.uniform(0.5, 1.0, size=len(R))
+    d = rng.normal(size=n)
+
+    def support(r):
+        res = linprog(-d, A_ub=R, b_ub=r, bounds=[(None, None)] * n, method="highs")
+        assert res.status == 0
+        return -res.fun, res.x
+
+    bases = SupportBases()
+    assert bases.lookup(R, r0, d, 1.0) is None  # nothing kept yet
+    h0, v0 = support(r0)
+    bases.record(R, r0, d, v0, 1.0)
+    assert bases.lookup(R, r0, d, 1.0) == pytest.approx(h0, abs=1e-9)
+    hits = 0
+    for size in (1e-6, 1e-3, 0.1, 0.3):
+        r = r0 + size * rng.uniform(-1.0, 1.0, size=len(R))
+        got = bases.lookup(R, r, d, 1.0)
+        if got is not None:
+            hits += 1
+            assert got == pytest.approx(support(r)[0], abs=1e-9)
+    assert hits >= 1, "the smallest perturbation keeps the vertex"
+    assert bases.lookup(R[::-1].copy(), r0, d, 1.0) is None, "other rows: the kept bases are dropped"
+
+
+@pytest.mark.parametrize("all_pairs", [True, False])
+def test_candidate_size_over_a_step_is_the_size_of_the_composition(all_pairs, monkeypatch):
+    """Many candidates of one step (growing w_bar and input boxes) share the step's support
+    bases: each candidate_size is still the composition's size, with every row pair or with
+    qhull's tight pairs (ALL_PAIRS_MAX_ROWS = 0)."""
+    import setreps_backends.hpolytope.step as step
+
+    if not all_pairs:
+        monkeypatch.setattr(step, "ALL_PAIRS_MAX_ROWS", 0)
+    rng = np.random.default_rng(42)
+    be = HPolytopeBackend()
+    S, w, A_inv, t, G, box = _step(rng, 3)
+    difference = be.difference(S)
+    for scale in np.linspace(0.2, 1.0, 9):
+        rset, _ = _composition(be, S, scale * w, A_inv, t, scale * G, box)
+        got = be.candidate_size(difference, scale * w, A_inv, t, scale * G, box)
+        assert rset is not None and got is not None
+        size = be.size(rset)
+        assert size <= got * (1 + 1e-12)
+        assert got - size <= 2 * VERIFY_TOL * rset.hull_radius().max()
+    assert difference.supports.bases, "the step kept a vertex basis"

@@ -18,8 +18,9 @@ much each representation gives away. Operators (docs/operators.md#hpolytope):
   the image of Phi within T_x (inner), without the Minkowski sum (``step.outer_size``).
 - ``candidate_size`` (up to three dimensions): size~(R_k) of a candidate from the facet
   normals of the sum of the image A_k^{-1} Phi + t with the input zonotope (its rows, the
-  Fourier-Motzkin rows of its tight row pairs, g_k x g_l) and one qhull call on Phi
-  (``step.exact_size``), so that Algorithm 1 builds only the candidate it chooses.
+  Fourier-Motzkin rows of its row pairs, g_k x g_l with supports from a vertex basis the
+  step keeps, qhull on Phi where that basis fails) (``step.exact_size``), so that
+  Algorithm 1 builds only the candidate it chooses.
 - ``reduce``: redundancy removal (exact) and an optional INNER complexity cap (the convex
   hull of a subset of the vertices, ``setreps_backends.hpolytope_ops.cap_polytope``).
 - ``size`` (Algorithm 1): the exact inscribed max-norm ball about x~_k,
@@ -38,7 +39,8 @@ The package, one job per module:
 
 - ``value``: the set value ``HPolytope`` (translation, affine map, gauge, inscribed radius);
 - ``vertices``: ``VRep`` and the vertex enumeration (qhull / pycddlib conversions);
-- ``kernels``: the compiled loops of the enumeration (de-duplication, pull inside);
+- ``kernels``: the compiled loops (the enumeration's de-duplication and pull inside, the
+  row-pair bound of ``exact_size``, the vertex cap's farthest-first order);
 - ``hull``: H-representations from points and their certificate (``certify``);
 - ``operators``: the Kolmanovsky-Gilbert offsets, the Minkowski sum, the box intersection;
 - ``step``: what the candidates of one step of Algorithm 1 share (the difference, the best

@@ -191,7 +191,7 @@ class HPolytopeBackend(SetBackend[HPolytope]):
         if x is None:
             return None
         try:
-            return exact_size(phi, A_inv, t, input_generators, box, x)
+            return exact_size(phi, A_inv, t, input_generators, box, x, difference.supports)
         except PolytopeComputationError:
             return None
 

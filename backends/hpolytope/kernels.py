@@ -1,4 +1,4 @@
-"""Compiled kernels of the H-polytope vertex enumeration (``vertices.enumerate_vertices``).
+"""Compiled kernels of the H-polytope backend.
 
 Every candidate of Algorithm 1 enumerates the vertices of three polytopes (the image of the
 Kolmanovsky-Gilbert difference and the two partial Minkowski sums of eq. (13)); around each
@@ -6,7 +6,9 @@ qhull call, the de-duplication of its points and the pull of each vertex onto th
 dozen NumPy operations on (rows x vertices) arrays whose call overhead exceeded their
 arithmetic. These loops do it in one compiled call each (Numba, cached on disk), with the
 same floating-point operations in the same order as the element-wise NumPy code, so the
-vertices are the same bit for bit; the matrix products stay NumPy's.
+vertices are the same bit for bit; the matrix products stay NumPy's. Two loops of the step
+are here too: the row-pair bound of ``step.exact_size`` (``pair_radius``) and the
+farthest-first order of the vertex cap (``farthest_first``).
 """
 
 from __future__ import annotations
@@ -117,3 +119,95 @@ def shared_vertex_pairs(incidence: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
         count[u] += 1
     first, count = first[:u + 1], count[:u + 1]
     return first // F, first % F, count
+
+
+@njit(cache=True)
+def pair_radius(rows: np.ndarray, offsets: np.ndarray, generators: np.ndarray, x: np.ndarray,
+                i: np.ndarray, j: np.ndarray, zero_row: float) -> float:
+    """The smallest bound (h(d) + ||d G||_1 - d x) / ||d||_1 over the Fourier-Motzkin rows
+    d = |b_j| R_i + |b_i| R_j, h(d) = |b_j| r_i + |b_i| r_j, of the row pairs (i[p], j[p]) and
+    the generators g (columns of G) with b_i b_j < 0, b = R g (``step.exact_size``); +inf if
+    there is none. A pair with ||d||_1 <= zero_row (|b_j| ||R_i||_1 + |b_i| ||R_j||_1)
+    (antiparallel rows) is skipped."""
+    F, n = rows.shape
+    m = generators.shape[1]
+    b = np.zeros((F, m))
+    l1 = np.zeros(F)
+    for r in range(F):
+        for k in range(n):
+            l1[r] += abs(rows[r, k])
+            for q in range(m):
+                b[r, q] += rows[r, k] * generators[k, q]
+    d = np.empty(n)
+    best = np.inf
+    for p in range(len(i)):
+        a, c = i[p], j[p]
+        for q in range(m):
+            bi, bj = b[a, q], b[c, q]
+            if not bi * bj < 0.0:
+                continue
+            wi, wj = abs(bj), abs(bi)
+            norm = 0.0
+            dx = 0.0
+            for k in range(n):
+                d[k] = wi * rows[a, k] + wj * rows[c, k]
+                norm += abs(d[k])
+                dx += d[k] * x[k]
+            if not norm > zero_row * (wi * l1[a] + wj * l1[c]):
+                continue
+            s = wi * offsets[a] + wj * offsets[c] - dx
+            for q2 in range(m):
+                dg = 0.0
+                for k in range(n):
+                    dg += d[k] * generators[k, q2]
+                s += abs(dg)
+            if s / norm < best:
+                best = s / norm
+    return best
+
+
+@njit(cache=True)
+def farthest_first(Z: np.ndarray, mind: np.ndarray, mirror: np.ndarray, paired: np.ndarray, spacing: float,
+                   budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """The +- groups of the vertex cap (``hpolytope_ops._pairs_farthest_first``), farthest
+    first: repeatedly the point not taken farthest (Euclidean) from the points taken and the
+    seeds (``mind``, the distances to the seeds, updated in place), with its mirror if
+    ``paired`` and the mirror is not taken, until that distance is below ``spacing`` or the
+    groups hold more than ``budget`` points. Returns the points in order and the end of
+    each group in that order."""
+    m, n = Z.shape
+    taken = np.zeros(m, np.bool_)
+    order = np.empty(m, np.int64)
+    ends = np.empty(m, np.int64)
+    count = 0
+    groups = 0
+    while count < m:
+        j = -1
+        for i in range(m):
+            if not taken[i] and (j < 0 or mind[i] > mind[j]):
+                j = i
+        if mind[j] < spacing:
+            break
+        start = count
+        order[count] = j
+        count += 1
+        taken[j] = True
+        if paired[j] and mirror[j] != j and not taken[mirror[j]]:
+            order[count] = mirror[j]
+            count += 1
+            taken[mirror[j]] = True
+        ends[groups] = count
+        groups += 1
+        budget -= count - start
+        if budget < 0:
+            break
+        for p in range(start, count):
+            q = order[p]
+            for i in range(m):
+                s = 0.0
+                for k in range(n):
+                    s += (Z[i, k] - Z[q, k]) ** 2
+                dist = np.sqrt(s)
+                if dist < mind[i]:
+                    mind[i] = dist
+    return order[:count], ends[:groups]

@@ -6,6 +6,7 @@ EXACT_SIZE_MAX_DIM, the exact size without the sum (``exact_size``)."""
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -13,21 +14,86 @@ import numpy as np
 from setreps.backend import CallableDifference
 from setreps.boxes import Box
 
+from . import kernels
+from .tolerances import ZERO_ROW
 from .value import HPolytope
-from .vertices import qhull_vertices_and_pairs, scaled_rows
+from .vertices import qhull_vertices, qhull_vertices_and_pairs, scaled_rows
 
 
 class PolytopeStepDifference(CallableDifference[HPolytope]):
     """``HPolytopeBackend.difference``'s StepDifference: the difference and its batched
-    ``empty``, plus the state ``HPolytopeBackend.candidate`` keeps across the candidates of
-    the step: ``best``, the largest size of a candidate set it returned from the full
-    eq. (13) (-inf before the first)."""
+    ``empty``, plus the state ``HPolytopeBackend.candidate`` and ``candidate_size`` keep
+    across the candidates of the step: ``best``, the largest size of a candidate set it
+    returned from the full eq. (13) (-inf before the first), and ``supports``, the vertex
+    bases of the image's supports that ``exact_size`` found (``SupportBases``)."""
 
-    __slots__ = ("best",)
+    __slots__ = ("best", "supports")
 
     def __init__(self, call: Callable[..., HPolytope | None], empty: Callable[[np.ndarray], np.ndarray]) -> None:
         super().__init__(call, empty)
         self.best = -np.inf
+        self.supports = SupportBases()
+
+
+class SupportBases:
+    """The supports h_P(d) of the image P = {y : R y <= r} of one step's candidates (the rows R
+    are the step's, the offsets r the candidate's) in given directions, exact, by a vertex
+    basis kept from an earlier candidate where it still holds.
+
+    For rows B (n of them, R_B invertible) with multipliers mu = R_B^{-T} d >= 0, weak duality
+    gives h_P(d) <= mu r_B = d v, v = R_B^{-1} r_B, for every offset vector r; if v satisfies
+    every row, v is in P and h_P(d) = d v. The basis of a direction is taken from a vertex
+    enumeration of P (``record``: the rows tight at the vertex attaining h_P(d), reduced to n
+    by non-negative least squares where more are tight) and re-used by the later candidates
+    of the step (``lookup``) while both tests pass; where one fails the caller enumerates."""
+
+    __slots__ = ("rows", "bases")
+
+    #: v may violate a row of P by this (relative to the largest slack of the row about the
+    #: centre) and count as a vertex: the enumeration's own unpolished vertices are no closer.
+    FEASIBLE = 1e-10
+    #: A vertex's rows are the ones with a slack below this (relative, as FEASIBLE).
+    TIGHT = 1e-8
+
+    def __init__(self) -> None:
+        self.rows: np.ndarray | None = None
+        self.bases: dict[bytes, np.ndarray] = {}
+
+    @staticmethod
+    def _key(d: np.ndarray) -> bytes:
+        return np.round(d / np.linalg.norm(d), 8).tobytes()
+
+    def lookup(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, scale: float) -> float | None:
+        """h_P(d) from the kept basis of d's direction (None if there is none or it fails)."""
+        if self.rows is None or self.rows.shape != R.shape or not np.array_equal(self.rows, R):
+            self.rows, self.bases = R.copy(), {}
+            return None
+        B = self.bases.get(self._key(d))
+        if B is None:
+            return None
+        RB = R[B]
+        try:
+            mu = np.linalg.solve(RB.T, d)
+            v = np.linalg.solve(RB, r[B])
+        except np.linalg.LinAlgError:
+            return None
+        if mu.min() < -1e-12 * np.abs(mu).max() or (R @ v - r).max() > self.FEASIBLE * scale:
+            return None
+        return float(d @ v)
+
+    def record(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, vertex: np.ndarray, scale: float) -> None:
+        """Keep the basis of the vertex at which the enumeration found h_P(d)."""
+        from scipy.optimize import nnls
+
+        tight = np.flatnonzero(r - R @ vertex <= self.TIGHT * scale)
+        n = R.shape[1]
+        if len(tight) > n:
+            mu, residual = nnls(R[tight].T, d)
+            if residual > 1e-9 * np.linalg.norm(d):
+                return
+            tight = tight[mu > 0]
+        if len(tight) == n and np.linalg.matrix_rank(R[tight]) == n:
+            self.bases[self._key(d)] = tight
 
 
 def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray) -> float:
@@ -45,6 +111,9 @@ def outer_size(image: HPolytope, generators: np.ndarray, box: Box, x: np.ndarray
 #: ``exact_size`` lists the facet normals of a Minkowski sum with a zonotope up to this
 #: dimension (beyond it the faces of the sum are too many kinds to list).
 EXACT_SIZE_MAX_DIM = 3
+#: Up to this many rows ``exact_size`` pairs every two rows (F (F - 1) / 2 directions per
+#: generator, vectorized) instead of enumerating Phi for the pairs that meet.
+ALL_PAIRS_MAX_ROWS = 200
 
 
 def _box_distance(box: Box, x: np.ndarray) -> float:
@@ -58,45 +127,82 @@ def _radii(directions: np.ndarray, support: np.ndarray, generators: np.ndarray, 
 
 
 def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.ndarray, box: Box,
-               x: np.ndarray) -> float:
+               x: np.ndarray, supports: SupportBases | None = None) -> float:
     """The inscribed max-norm ball radius about x of R = (P + <0, G>) intersect box, with
     P = A_inv Phi + t (eq. (13)), without the sum, for dim <= EXACT_SIZE_MAX_DIM.
 
     x + rho [-1, 1]^n lies in S = P + <0, G> iff rho <= (h_S(d) - d x) / ||d||_1 for every
-    facet normal d of S, h_S(d) = h_P(d) + ||d G||_1; any finite set of directions that holds
-    the facet normals gives the radius as its minimum (every direction gives a valid bound).
-    A facet of S is F_P(d) + F_Z(d), faces whose dimensions add to n - 1, so d is (Fourier and
-    Motzkin's rows of a sum with a segment, docs/operators.md#hpolytope):
-    - a row n_i of P (its support is its offset h_i: a redundant row only adds a bound);
+    facet normal d of S, h_S(d) = h_P(d) + ||d G||_1. Every direction d gives a valid bound,
+    also with an upper bound of h_P(d) in place of h_P(d), so any finite set of directions
+    that holds the facet normals, each with an upper bound of its support that is exact on
+    the facet normals, gives the radius as its minimum. A facet of S is F_P(d) + F_Z(d),
+    faces whose dimensions add to n - 1, so d is (Fourier and Motzkin's rows of a sum with a
+    segment, docs/operators.md#hpolytope):
+    - a row n_i of P (its support is at most its offset h_i, equal on a facet);
     - for a face of P of dimension n - 2 (a vertex in 2-D, an edge in 3-D) and a segment g of
       Z: d is orthogonal to g and in the cone of two facets i, j of P that meet at that face,
-      d = |n_j g| n_i + |n_i g| n_j with (n_i g)(n_j g) < 0, and h_P(d) = |n_j g| h_i + |n_i g| h_j
-      (both rows are tight on the face). The pairs are the rows tight together at a vertex of
-      Phi by one qhull call (``qhull_vertices_and_pairs``): every pair of facets meeting at
-      an (n-2)-face is among them;
-    - in 3-D, for a vertex of P and a 2-face of Z: +-(g_k x g_l), h_P(d) from the vertices.
+      d = |n_j g| n_i + |n_i g| n_j with (n_i g)(n_j g) < 0, and h_P(d) <= |n_j g| h_i + |n_i g| h_j
+      (the sum of the two rows' supports), equal when both rows are tight on a common point.
+      Up to ALL_PAIRS_MAX_ROWS rows every pair of rows is taken (the pairs that meet among
+      them); above it the pairs tight together at a vertex of Phi from one qhull call
+      (``qhull_vertices_and_pairs``);
+    - in 3-D, for a vertex of P and a 2-face of Z: +-(g_k x g_l), h_P(d) exact from a vertex
+      basis the step's earlier candidates found (``supports``, ``SupportBases``) or else
+      from the vertices of Phi (qhull).
     The box adds its distances; 0 if x is outside R. qhull's vertices are unpolished: the
     value ranks candidates and is never a set."""
     n = phi.dim
     rows = np.linalg.solve(A_inv.T, phi.H.T).T  # the image's rows H A_k, offsets h + H A_k t
     offsets = phi.h + rows @ t
     radii = [_radii(rows, offsets, generators, x)]
-    if n > 1:  # qhull needs two dimensions; an interval has no (n - 2)-faces to pair
-        c, d, A, b = scaled_rows(phi)
-        Z, pairs = qhull_vertices_and_pairs(A, b)
-        i, j = pairs[:, 0], pairs[:, 1]
-        for g in generators.T:
-            bi, bj = rows[i] @ g, rows[j] @ g
-            apart = bi * bj < 0
-            wi, wj = np.abs(bj[apart])[:, None], np.abs(bi[apart])[:, None]
-            D = wi * rows[i[apart]] + wj * rows[j[apart]]
-            radii.append(_radii(D, wi[:, 0] * offsets[i[apart]] + wj[:, 0] * offsets[j[apart]], generators, x))
-        if n == 3:
-            G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
-            k, m = np.triu_indices(len(G), 1)
-            D = np.cross(G[k], G[m])
-            D = np.vstack([D, -D])[np.r_[np.abs(D).sum(axis=1), np.abs(D).sum(axis=1)] > 0]
-            V = (c + Z * d) @ A_inv.T + t
-            radii.append(_radii(D, (D @ V.T).max(axis=1, initial=-np.inf), generators, x))
+    if n == 1:  # an interval has no (n - 2)-faces to pair
+        return max(0.0, min(float(radii[0].min()), _box_distance(box, x)))
+    vertices: np.ndarray | None = None  # of the image, enumerated only where needed
+    if len(rows) <= ALL_PAIRS_MAX_ROWS:
+        i, j = _all_pairs(len(rows))
+    else:
+        vertices, pairs = _image_vertices_and_pairs(phi, A_inv, t)
+        i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    # antiparallel rows give d = 0: two such rows are never tight together (P is not flat)
+    radii.append(np.array([kernels.pair_radius(np.ascontiguousarray(rows), offsets, np.ascontiguousarray(generators),
+                                               np.ascontiguousarray(x, dtype=float), i, j, ZERO_ROW)]))
+    if n == 3:
+        G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
+        k, m = np.triu_indices(len(G), 1)
+        a, b = G[k], G[m]  # the cross products g_k x g_l, as np.cross forms them
+        D = np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                             a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
+        D = np.vstack([D, -D])[np.r_[np.abs(D).sum(axis=1), np.abs(D).sum(axis=1)] > 0]
+        scale = float((offsets - rows @ x).max())
+        bases = supports if supports is not None else SupportBases()
+        h = np.empty(len(D))
+        for q, d in enumerate(D):
+            value = bases.lookup(rows, offsets, d, scale)
+            if value is None:
+                if vertices is None:
+                    c, dz, A, bz = scaled_rows(phi)
+                    vertices = (c + qhull_vertices(A, bz) * dz) @ A_inv.T + t
+                top = int(np.argmax(vertices @ d))
+                value = float(vertices[top] @ d)
+                bases.record(rows, offsets, d, vertices[top], scale)
+            h[q] = value
+        radii.append(_radii(D, h, generators, x))
     rho = min(float(r.min(initial=np.inf)) for r in radii)
     return max(0.0, min(rho, _box_distance(box, x)))
+
+
+@lru_cache(maxsize=8)
+def _all_pairs(rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j), i < j, of ``rows`` rows (read-only: shared between calls)."""
+    i, j = np.triu_indices(rows, 1)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
+def _image_vertices_and_pairs(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices of A_inv Phi + t (qhull's, unpolished) and the pairs of rows tight
+    together at one of them (``qhull_vertices_and_pairs``)."""
+    c, d, A, b = scaled_rows(phi)
+    Z, pairs = qhull_vertices_and_pairs(A, b)
+    return (c + Z * d) @ A_inv.T + t, pairs
