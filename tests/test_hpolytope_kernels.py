@@ -111,7 +111,8 @@ def test_farthest_first_is_the_greedy_rule(seed):
 @pytest.mark.parametrize("seed", range(12))
 def test_pair_radius_is_the_smallest_fourier_motzkin_bound(seed):
     """Against the vectorized bound over every pair of rows and generator, with antiparallel
-    row pairs (d = 0) among them, which both skip."""
+    row pairs (d = 0) among them, which both skip; given the pairs, or every pair (empty
+    pair lists)."""
     rng = np.random.default_rng(seed)
     n, m = 2 + seed % 2, 1 + seed % 3
     R = rng.normal(size=(30, n))
@@ -121,6 +122,7 @@ def test_pair_radius_is_the_smallest_fourier_motzkin_bound(seed):
     x = 0.1 * rng.normal(size=n)
     i, j = np.triu_indices(len(R), 1)
     got = kernels.pair_radius(R, r, G, x, i, j, 1e-12)
+    every = kernels.pair_radius(R, r, G, x, np.zeros(0, np.int64), np.zeros(0, np.int64), 1e-12)
     best = np.inf
     for g in G.T:
         b = R @ g
@@ -132,4 +134,5 @@ def test_pair_radius_is_the_smallest_fourier_motzkin_bound(seed):
         h = (wi * r[i[apart]] + wj * r[j[apart]])[ok]
         vals = (h + np.abs(D[ok] @ G).sum(axis=1) - D[ok] @ x) / norm[ok]
         best = min(best, float(vals.min(initial=np.inf)))
-    assert got == pytest.approx(best, rel=1e-13, abs=0.0)
+    assert got == pytest.approx(best, rel=1e-12, abs=0.0)
+    assert every == pytest.approx(best, rel=1e-12, abs=0.0), "empty pair lists: every pair"

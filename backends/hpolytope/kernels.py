@@ -127,43 +127,59 @@ def pair_radius(rows: np.ndarray, offsets: np.ndarray, generators: np.ndarray, x
     """The smallest bound (h(d) + ||d G||_1 - d x) / ||d||_1 over the Fourier-Motzkin rows
     d = |b_j| R_i + |b_i| R_j, h(d) = |b_j| r_i + |b_i| r_j, of the row pairs (i[p], j[p]) and
     the generators g (columns of G) with b_i b_j < 0, b = R g (``step.exact_size``); +inf if
-    there is none. A pair with ||d||_1 <= zero_row (|b_j| ||R_i||_1 + |b_i| ||R_j||_1)
-    (antiparallel rows) is skipped."""
+    there is none. d G and d x are formed from R G and R x (linear in d). A pair with
+    ||d||_1 <= zero_row (|b_j| ||R_i||_1 + |b_i| ||R_j||_1) (antiparallel rows) is skipped.
+    i = j = empty arrays stand for every pair of rows."""
     F, n = rows.shape
     m = generators.shape[1]
-    b = np.zeros((F, m))
-    l1 = np.zeros(F)
-    for r in range(F):
-        for k in range(n):
-            l1[r] += abs(rows[r, k])
-            for q in range(m):
-                b[r, q] += rows[r, k] * generators[k, q]
-    d = np.empty(n)
+    b = rows @ generators
+    rx = rows @ x
+    l1 = np.abs(rows).sum(axis=1)
     best = np.inf
-    for p in range(len(i)):
-        a, c = i[p], j[p]
-        for q in range(m):
+    every = len(i) == 0
+    for q in range(m):
+        if every:
+            plus = np.flatnonzero(b[:, q] > 0.0)
+            minus = np.flatnonzero(b[:, q] < 0.0)
+            count = len(plus) * len(minus)
+        else:
+            count = len(i)
+        for p in range(count):
+            if every:
+                a, c = plus[p // len(minus)], minus[p % len(minus)]
+            else:
+                a, c = i[p], j[p]
             bi, bj = b[a, q], b[c, q]
             if not bi * bj < 0.0:
                 continue
             wi, wj = abs(bj), abs(bi)
             norm = 0.0
-            dx = 0.0
             for k in range(n):
-                d[k] = wi * rows[a, k] + wj * rows[c, k]
-                norm += abs(d[k])
-                dx += d[k] * x[k]
+                norm += abs(wi * rows[a, k] + wj * rows[c, k])
             if not norm > zero_row * (wi * l1[a] + wj * l1[c]):
                 continue
-            s = wi * offsets[a] + wj * offsets[c] - dx
+            s = wi * offsets[a] + wj * offsets[c] - (wi * rx[a] + wj * rx[c])
             for q2 in range(m):
-                dg = 0.0
-                for k in range(n):
-                    dg += d[k] * generators[k, q2]
-                s += abs(dg)
+                s += abs(wi * b[a, q2] + wj * b[c, q2])
             if s / norm < best:
                 best = s / norm
     return best
+
+
+@njit(cache=True)
+def basis_support(rows: np.ndarray, offsets: np.ndarray, basis: np.ndarray, d: np.ndarray,
+                  feasible: float) -> float:
+    """d v for the vertex v = R_B^{-1} r_B of the basis B if mu = R_B^{-T} d >= 0 (relative
+    -1e-12) and v satisfies every row within ``feasible``: then d v = h_P(d), P = {R y <= r}
+    (``step.SupportBases``); NaN otherwise."""
+    RB = np.ascontiguousarray(rows[basis])
+    mu = np.linalg.solve(RB.T.copy(), d)
+    if mu.min() < -1e-12 * np.abs(mu).max():
+        return np.nan
+    v = np.linalg.solve(RB, offsets[basis])
+    if (rows @ v - offsets).max() > feasible:
+        return np.nan
+    return float(d @ v)
 
 
 @njit(cache=True)

@@ -71,15 +71,11 @@ class SupportBases:
         B = self.bases.get(self._key(d))
         if B is None:
             return None
-        RB = R[B]
         try:
-            mu = np.linalg.solve(RB.T, d)
-            v = np.linalg.solve(RB, r[B])
+            value = kernels.basis_support(R, r, B, d, self.FEASIBLE * scale)
         except np.linalg.LinAlgError:
             return None
-        if mu.min() < -1e-12 * np.abs(mu).max() or (R @ v - r).max() > self.FEASIBLE * scale:
-            return None
-        return float(d @ v)
+        return None if np.isnan(value) else value
 
     def record(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, vertex: np.ndarray, scale: float) -> None:
         """Keep the basis of the vertex at which the enumeration found h_P(d)."""
@@ -159,16 +155,16 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
         return max(0.0, min(float(radii[0].min()), _box_distance(box, x)))
     vertices: np.ndarray | None = None  # of the image, enumerated only where needed
     if len(rows) <= ALL_PAIRS_MAX_ROWS:
-        i, j = _all_pairs(len(rows))
+        i = j = np.zeros(0, np.int64)  # every pair of rows
     else:
         vertices, pairs = _image_vertices_and_pairs(phi, A_inv, t)
         i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-    # antiparallel rows give d = 0: two such rows are never tight together (P is not flat)
-    radii.append(np.array([kernels.pair_radius(np.ascontiguousarray(rows), offsets, np.ascontiguousarray(generators),
+    rows = np.ascontiguousarray(rows)
+    radii.append(np.array([kernels.pair_radius(rows, offsets, np.ascontiguousarray(generators),
                                                np.ascontiguousarray(x, dtype=float), i, j, ZERO_ROW)]))
     if n == 3:
         G = generators[:, np.linalg.norm(generators, axis=0) > 0].T
-        k, m = np.triu_indices(len(G), 1)
+        k, m = _all_pairs(len(G))
         a, b = G[k], G[m]  # the cross products g_k x g_l, as np.cross forms them
         D = np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
                              a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
@@ -192,9 +188,9 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
 
 
 @lru_cache(maxsize=8)
-def _all_pairs(rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair (i, j), i < j, of ``rows`` rows (read-only: shared between calls)."""
-    i, j = np.triu_indices(rows, 1)
+def _all_pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j), i < j, of ``count`` items (read-only: shared between calls)."""
+    i, j = np.triu_indices(count, 1)
     i.setflags(write=False)
     j.setflags(write=False)
     return i, j
