@@ -216,6 +216,8 @@ def test_support_bases_give_the_exact_support_or_nothing(seed):
         return -res.fun, res.x
 
     bases = SupportBases()
+    H = R
+    R = bases.image_rows(H, np.eye(n))  # the image of rows H under the identity: H
     assert bases.lookup(R, r0, d, 1.0) is None  # nothing kept yet
     h0, v0 = support(r0)
     bases.record(R, r0, d, v0, 1.0)
@@ -228,7 +230,9 @@ def test_support_bases_give_the_exact_support_or_nothing(seed):
             hits += 1
             assert got == pytest.approx(support(r)[0], abs=1e-9)
     assert hits >= 1, "the smallest perturbation keeps the vertex"
-    assert bases.lookup(R[::-1].copy(), r0, d, 1.0) is None, "other rows: the kept bases are dropped"
+    assert bases.image_rows(H, np.eye(n)) is R, "the same rows: computed once"
+    other = bases.image_rows(R[::-1].copy(), np.eye(n))
+    assert bases.lookup(other, r0, d, 1.0) is None, "other rows: the kept bases are dropped"
 
 
 @pytest.mark.parametrize("all_pairs", [True, False])

@@ -11,6 +11,8 @@ from typing import Callable
 
 import numpy as np
 
+from scipy.optimize import nnls
+
 from setreps.backend import CallableDifference
 from setreps.boxes import Box
 
@@ -47,7 +49,7 @@ class SupportBases:
     by non-negative least squares where more are tight) and re-used by the later candidates
     of the step (``lookup``) while both tests pass; where one fails the caller enumerates."""
 
-    __slots__ = ("rows", "bases")
+    __slots__ = ("rows", "bases", "_H", "_A_inv")
 
     #: v may violate a row of P by this (relative to the largest slack of the row about the
     #: centre) and count as a vertex: the enumeration's own unpolished vertices are no closer.
@@ -58,16 +60,28 @@ class SupportBases:
     def __init__(self) -> None:
         self.rows: np.ndarray | None = None
         self.bases: dict[bytes, np.ndarray] = {}
+        self._H: np.ndarray | None = None
+        self._A_inv: np.ndarray | None = None
+
+    def image_rows(self, H: np.ndarray, A_inv: np.ndarray) -> np.ndarray:
+        """R = H A_k, the rows of the image A_k^{-1} Phi + t of Phi's rows H (C-contiguous):
+        computed once while the candidates share Phi's rows and A_k^{-1}; the kept bases are
+        dropped when the rows change."""
+        if H is self._H and self.rows is not None and self._A_inv is not None and np.array_equal(A_inv, self._A_inv):
+            return self.rows
+        R = np.ascontiguousarray(np.linalg.solve(A_inv.T, H.T).T)
+        if self.rows is None or self.rows.shape != R.shape or not np.array_equal(self.rows, R):
+            self.bases = {}
+        self.rows, self._H, self._A_inv = R, H, np.array(A_inv)
+        return R
 
     @staticmethod
     def _key(d: np.ndarray) -> bytes:
         return np.round(d / np.linalg.norm(d), 8).tobytes()
 
     def lookup(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, scale: float) -> float | None:
-        """h_P(d) from the kept basis of d's direction (None if there is none or it fails)."""
-        if self.rows is None or self.rows.shape != R.shape or not np.array_equal(self.rows, R):
-            self.rows, self.bases = R.copy(), {}
-            return None
+        """h_P(d) from the kept basis of d's direction (None if there is none or it fails);
+        R is ``image_rows``'s."""
         B = self.bases.get(self._key(d))
         if B is None:
             return None
@@ -79,8 +93,6 @@ class SupportBases:
 
     def record(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, vertex: np.ndarray, scale: float) -> None:
         """Keep the basis of the vertex at which the enumeration found h_P(d)."""
-        from scipy.optimize import nnls
-
         tight = np.flatnonzero(r - R @ vertex <= self.TIGHT * scale)
         n = R.shape[1]
         if len(tight) > n:
@@ -148,7 +160,8 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
     The box adds its distances; 0 if x is outside R. qhull's vertices are unpolished: the
     value ranks candidates and is never a set."""
     n = phi.dim
-    rows = np.linalg.solve(A_inv.T, phi.H.T).T  # the image's rows H A_k, offsets h + H A_k t
+    bases = supports if supports is not None else SupportBases()
+    rows = bases.image_rows(phi.H, A_inv)  # the image's rows H A_k, offsets h + H A_k t
     offsets = phi.h + rows @ t
     radii = [_radii(rows, offsets, generators, x)]
     if n == 1:  # an interval has no (n - 2)-faces to pair
@@ -157,9 +170,9 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
     if len(rows) <= ALL_PAIRS_MAX_ROWS:
         i = j = np.zeros(0, np.int64)  # every pair of rows
     else:
-        vertices, pairs = _image_vertices_and_pairs(phi, A_inv, t)
+        vertices, pairs = _image_vertices(phi, A_inv, t, pairs=True)
+        assert pairs is not None  # asked for
         i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-    rows = np.ascontiguousarray(rows)
     radii.append(np.array([kernels.pair_radius(rows, offsets, np.ascontiguousarray(generators),
                                                np.ascontiguousarray(x, dtype=float), i, j, ZERO_ROW)]))
     if n == 3:
@@ -170,14 +183,12 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
                              a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
         D = np.vstack([D, -D])[np.r_[np.abs(D).sum(axis=1), np.abs(D).sum(axis=1)] > 0]
         scale = float((offsets - rows @ x).max())
-        bases = supports if supports is not None else SupportBases()
         h = np.empty(len(D))
         for q, d in enumerate(D):
             value = bases.lookup(rows, offsets, d, scale)
             if value is None:
                 if vertices is None:
-                    c, dz, A, bz = scaled_rows(phi)
-                    vertices = (c + qhull_vertices(A, bz) * dz) @ A_inv.T + t
+                    vertices, _ = _image_vertices(phi, A_inv, t, pairs=False)
                 top = int(np.argmax(vertices @ d))
                 value = float(vertices[top] @ d)
                 bases.record(rows, offsets, d, vertices[top], scale)
@@ -196,9 +207,10 @@ def _all_pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
-def _image_vertices_and_pairs(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The vertices of A_inv Phi + t (qhull's, unpolished) and the pairs of rows tight
-    together at one of them (``qhull_vertices_and_pairs``)."""
+def _image_vertices(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray,
+                    pairs: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """The vertices of A_inv Phi + t (qhull's, unpolished) and, if ``pairs``, the pairs of rows
+    tight together at one of them (``qhull_vertices_and_pairs``; else None)."""
     c, d, A, b = scaled_rows(phi)
-    Z, pairs = qhull_vertices_and_pairs(A, b)
-    return (c + Z * d) @ A_inv.T + t, pairs
+    Z, tight = qhull_vertices_and_pairs(A, b) if pairs else (qhull_vertices(A, b), None)
+    return (c + Z * d) @ A_inv.T + t, tight
