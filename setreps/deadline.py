@@ -5,7 +5,9 @@ many minutes, so checking the clock between steps is not enough: in the main thr
 process, ``Deadline`` arms SIGALRM, whose handler raises ``TimeLimitError`` wherever the step
 is (only inside a step: ``guarded``). A broad ``except`` around a C library call may swallow
 that raise, so the alarm rings again every RETRY seconds or so until the error gets through.
-Elsewhere (another thread, no SIGALRM) the limit is checked between steps only.
+Elsewhere (another thread, no SIGALRM) the limit is checked between steps only. A single call
+into C cannot be interrupted at all: such calls that can run for minutes go to a child process
+(``setreps.interruptible.in_child``), whose parent waits in short polls the alarm gets through.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from setreps.arrays import finite_array
 from setreps.errors import SolverError
+from setreps.interruptible import in_child
 from setreps.lp import solve_lp
 
 from .tolerances import DUPLICATE_ROW, GAUGE_DIM, HULL_NEIGHBOURS, INCIDENCE_TOL, MATCH_TOL, THIN_REL, VERIFY_TOL
@@ -146,6 +147,22 @@ def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolyto
     raise PolytopeComputationError("facet enumeration failed: " + "; ".join(errors))
 
 
+#: From this dimension up, ``hull_of_points`` runs qhull in a child process
+#: (``setreps.interruptible``), where ``[backward] time_limit`` can stop it: one qhull call on
+#: the capped points of a 12-state set runs for more than 20 minutes.
+ISOLATED_DIM = 7
+
+
+def _convex_hull(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+    """qhull's convex hull of the rows of Z: (equations, neighbours, vertices), or qhull's
+    error message."""
+    try:
+        hull = ConvexHull(Z)
+    except (QhullError, ValueError) as exc:
+        return str(exc)
+    return hull.equations, hull.neighbors, hull.vertices
+
+
 def hull_of_points(points: np.ndarray, centre: np.ndarray) -> HPolytope:
     """conv(points) from qhull's convex hull, without a vertex enumeration.
 
@@ -153,26 +170,27 @@ def hull_of_points(points: np.ndarray, centre: np.ndarray) -> HPolytope:
     largest value over the points (so every point satisfies every row); vertices: qhull's
     hull vertices. The rows describe conv(points) exactly when the facet list closes up,
     which is checked: every ridge of the triangulation has a simplex on both sides (qhull's
-    neighbours are all present). Raises ``PolytopeComputationError`` otherwise."""
+    neighbours are all present). Raises ``PolytopeComputationError`` otherwise. From
+    ISOLATED_DIM dimensions up qhull runs in a child process (the same call, the same hull)."""
     points = finite_array(points, "points", (None, None))
     c = np.asarray(centre, float)
     d = np.abs(points - c).max(axis=0)
     if np.any(d <= THIN_REL * d.max()):
         raise PolytopeComputationError("hull_of_points: the points are not full-dimensional")
     Z = (points - c) / d
-    try:
-        hull = ConvexHull(Z)
-    except (QhullError, ValueError) as exc:
-        raise PolytopeComputationError(f"qhull convex hull failed: {exc}") from exc
-    if np.any(hull.neighbors < 0):
+    out = in_child(_convex_hull, Z) if Z.shape[1] >= ISOLATED_DIM else _convex_hull(Z)
+    if isinstance(out, str):
+        raise PolytopeComputationError(f"qhull convex hull failed: {out}")
+    equations, neighbors, vertices = out
+    if np.any(neighbors < 0):
         raise PolytopeComputationError("qhull convex hull: the facets do not close up")
-    eq = hull.equations[_unique_points(hull.equations, DUPLICATE_ROW)]
+    eq = equations[_unique_points(equations, DUPLICATE_ROW)]
     A = eq[:, :-1]
     b = np.max(Z @ A.T, axis=0)
     if b.min() <= 0:
         raise PolytopeComputationError("qhull convex hull: the centre is not interior")
     P = HPolytope(A / d, b + (A / d) @ c, c, d)
-    V = points[hull.vertices]
+    V = points[vertices]
     V = c + (V - c) * pull_factor(P, V)[:, None]
     slack = b[:, None] - A @ ((V - c) / d).T
     P._cache["vrep"] = VRep(V, slack <= INCIDENCE_TOL, np.ones(len(b), bool))
