@@ -218,21 +218,21 @@ def test_support_bases_give_the_exact_support_or_nothing(seed):
     bases = SupportBases()
     H = R
     R = bases.image_rows(H, np.eye(n))  # the image of rows H under the identity: H
-    assert bases.lookup(R, r0, d, 1.0) is None  # nothing kept yet
+    assert bases.lookup(r0, d, 1.0) is None  # nothing kept yet
     h0, v0 = support(r0)
-    bases.record(R, r0, d, v0, 1.0)
-    assert bases.lookup(R, r0, d, 1.0) == pytest.approx(h0, abs=1e-9)
+    bases.record(r0, d, v0, 1.0)
+    assert bases.lookup(r0, d, 1.0) == pytest.approx(h0, abs=1e-9)
     hits = 0
     for size in (1e-6, 1e-3, 0.1, 0.3):
         r = r0 + size * rng.uniform(-1.0, 1.0, size=len(R))
-        got = bases.lookup(R, r, d, 1.0)
+        got = bases.lookup(r, d, 1.0)
         if got is not None:
             hits += 1
             assert got == pytest.approx(support(r)[0], abs=1e-9)
     assert hits >= 1, "the smallest perturbation keeps the vertex"
     assert bases.image_rows(H, np.eye(n)) is R, "the same rows: computed once"
-    other = bases.image_rows(R[::-1].copy(), np.eye(n))
-    assert bases.lookup(other, r0, d, 1.0) is None, "other rows: the kept bases are dropped"
+    bases.image_rows(R[::-1].copy(), np.eye(n))  # other rows
+    assert bases.lookup(r0, d, 1.0) is None, "other rows: the kept bases are dropped"
 
 
 @pytest.mark.parametrize("all_pairs", [True, False])

@@ -79,11 +79,12 @@ class SupportBases:
     def _key(d: np.ndarray) -> bytes:
         return np.round(d / np.linalg.norm(d), 8).tobytes()
 
-    def lookup(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, scale: float) -> float | None:
-        """h_P(d) from the kept basis of d's direction (None if there is none or it fails);
-        R is ``image_rows``'s."""
+    def lookup(self, r: np.ndarray, d: np.ndarray, scale: float) -> float | None:
+        """h_P(d) from the kept basis of d's direction (None if there is none or it fails),
+        over the rows of the last ``image_rows``."""
         B = self.bases.get(self._key(d))
-        if B is None:
+        R = self.rows
+        if B is None or R is None:
             return None
         try:
             value = kernels.basis_support(R, r, B, d, self.FEASIBLE * scale)
@@ -91,8 +92,11 @@ class SupportBases:
             return None
         return None if np.isnan(value) else value
 
-    def record(self, R: np.ndarray, r: np.ndarray, d: np.ndarray, vertex: np.ndarray, scale: float) -> None:
-        """Keep the basis of the vertex at which the enumeration found h_P(d)."""
+    def record(self, r: np.ndarray, d: np.ndarray, vertex: np.ndarray, scale: float) -> None:
+        """Keep the basis of the vertex at which the enumeration found h_P(d) (the rows of the
+        last ``image_rows``)."""
+        R = self.rows
+        assert R is not None  # image_rows comes first
         tight = np.flatnonzero(r - R @ vertex <= self.TIGHT * scale)
         n = R.shape[1]
         if len(tight) > n:
@@ -185,13 +189,13 @@ def exact_size(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray, generators: np.
         scale = float((offsets - rows @ x).max())
         h = np.empty(len(D))
         for q, d in enumerate(D):
-            value = bases.lookup(rows, offsets, d, scale)
+            value = bases.lookup(offsets, d, scale)
             if value is None:
                 if vertices is None:
                     vertices, _ = _image_vertices(phi, A_inv, t, pairs=False)
                 top = int(np.argmax(vertices @ d))
                 value = float(vertices[top] @ d)
-                bases.record(rows, offsets, d, vertices[top], scale)
+                bases.record(offsets, d, vertices[top], scale)
             h[q] = value
         radii.append(_radii(D, h, generators, x))
     rho = min(float(r.min(initial=np.inf)) for r in radii)
