@@ -42,10 +42,11 @@ def can_fork() -> bool:
     return hasattr(os, "fork") and not mp.current_process().daemon
 
 
-def in_child(fn: Callable[..., T], *args: Any) -> T:
+def in_child(fn: Callable[..., T], *args: Any, error: type[ComputationError] = ComputationError) -> T:
     """``fn(*args)`` computed in a forked child (see the module docstring); the answer must
-    pickle. An exception in the child comes back as ``ComputationError`` naming it; a child
-    that dies without an answer (e.g. killed for memory) raises ``ComputationError`` too."""
+    pickle. An exception in the child comes back as ``error`` (a ``ComputationError`` class)
+    naming it; a child that dies without an answer (e.g. killed for memory) raises ``error``
+    too. What the parent raises while it waits (the alarm's ``TimeLimitError``) passes as it is."""
     if not can_fork():
         return fn(*args)
     ctx = mp.get_context("fork")
@@ -56,8 +57,8 @@ def in_child(fn: Callable[..., T], *args: Any) -> T:
     try:
         while not receive.poll(POLL):
             if not child.is_alive() and not receive.poll(0):
-                raise ComputationError(f"{fn.__name__} in a child process: it ended with code "
-                                       f"{child.exitcode} and no answer")
+                raise error(f"{fn.__name__} in a child process: it ended with code "
+                            f"{child.exitcode} and no answer")
         ok, value = receive.recv()
     finally:
         if child.is_alive():
@@ -65,5 +66,5 @@ def in_child(fn: Callable[..., T], *args: Any) -> T:
         child.join()
         receive.close()
     if not ok:
-        raise ComputationError(f"{fn.__name__} in a child process: {value}")
+        raise error(f"{fn.__name__} in a child process: {value}")
     return value

@@ -41,11 +41,37 @@ def test_a_time_limit_stops_a_call_in_the_child():
 def test_an_isolated_hull_is_the_direct_one(rng, monkeypatch):
     """``hull_of_points`` from ISOLATED_DIM dimensions up runs qhull in a child: the same rows
     and vertices as the direct call."""
-    from setreps_backends.hpolytope import hull
+    from setreps_backends.hpolytope import hull, vertices
 
     Z = rng.normal(size=(40, 7))
     isolated = hull.hull_of_points(Z, np.zeros(7))
-    monkeypatch.setattr(hull, "ISOLATED_DIM", 8)
+    monkeypatch.setattr(vertices, "ISOLATED_DIM", 8)
     direct = hull.hull_of_points(Z, np.zeros(7))
     assert np.array_equal(isolated.H, direct.H) and np.array_equal(isolated.h, direct.h)
     assert np.array_equal(isolated.vertices, direct.vertices)
+
+
+def test_an_isolated_enumeration_is_the_direct_one_and_fails_as_a_polytope_error(rng, monkeypatch):
+    """The vertex enumeration of a 7-D set runs each method in a child: the same vertices as the
+    direct calls; a method that fails in the child fails as ``PolytopeComputationError``, so
+    the next method of the list is tried (here the last one, which gives the vertices)."""
+    from setreps_backends.hpolytope import HPolytope, vertices
+
+    n = 7
+    H = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(6, n))])
+    P = HPolytope(H, np.r_[np.ones(2 * n), np.abs(rng.normal(size=6)) + 1.0])
+    child = vertices.enumerate_vertices(P, vertices.FAST)
+    monkeypatch.setattr(vertices, "ISOLATED_DIM", n + 1)
+    direct = vertices.enumerate_vertices(P, vertices.FAST)
+    assert np.array_equal(child.vertices, direct.vertices)
+    assert np.array_equal(child.incidence, direct.incidence)
+    monkeypatch.setattr(vertices, "ISOLATED_DIM", n)
+
+    def broken(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+        raise vertices.PolytopeComputationError("a broken enumeration")
+
+    with pytest.raises(vertices.PolytopeComputationError, match="broken in a child process.*a broken enumeration"):
+        vertices.isolated(broken, P.H, P.h)
+    both = vertices.enumerate_vertices(P, (broken, vertices.qhull_vertices))
+    assert np.array_equal(both.vertices, child.vertices)
+    assert not mp.active_children()

@@ -10,12 +10,11 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from setreps.arrays import finite_array
 from setreps.errors import SolverError
-from setreps.interruptible import in_child
 from setreps.lp import solve_lp
 
 from .tolerances import DUPLICATE_ROW, GAUGE_DIM, HULL_NEIGHBOURS, INCIDENCE_TOL, MATCH_TOL, THIN_REL, VERIFY_TOL
 from .value import HPolytope
-from .vertices import FACETS, PolytopeComputationError, VRep, _unique_points, scaled_rows
+from .vertices import FACETS, PolytopeComputationError, VRep, _qhull_failures, _unique_points, isolated, scaled_rows
 
 
 def certify(P: HPolytope, points: np.ndarray) -> HPolytope:
@@ -139,7 +138,7 @@ def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolyto
     errors = []
     for method in FACETS:
         try:
-            A, b = method((points - c) / d)
+            A, b = isolated(method, (points - c) / d)
             P = HPolytope(A / d, b + (A / d) @ c, c if centre is not None else None, d)
             return certify(P, points)
         except PolytopeComputationError as exc:
@@ -147,19 +146,10 @@ def from_points(points: np.ndarray, centre: np.ndarray | None = None) -> HPolyto
     raise PolytopeComputationError("facet enumeration failed: " + "; ".join(errors))
 
 
-#: From this dimension up, ``hull_of_points`` runs qhull in a child process
-#: (``setreps.interruptible``), where ``[backward] time_limit`` can stop it: one qhull call on
-#: the capped points of a 12-state set runs for more than 20 minutes.
-ISOLATED_DIM = 7
-
-
-def _convex_hull(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
-    """qhull's convex hull of the rows of Z: (equations, neighbours, vertices), or qhull's
-    error message."""
-    try:
+def _convex_hull(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """qhull's convex hull of the rows of Z: (equations, neighbours, vertices)."""
+    with _qhull_failures("qhull convex hull"):
         hull = ConvexHull(Z)
-    except (QhullError, ValueError) as exc:
-        return str(exc)
     return hull.equations, hull.neighbors, hull.vertices
 
 
@@ -171,17 +161,14 @@ def hull_of_points(points: np.ndarray, centre: np.ndarray) -> HPolytope:
     hull vertices. The rows describe conv(points) exactly when the facet list closes up,
     which is checked: every ridge of the triangulation has a simplex on both sides (qhull's
     neighbours are all present). Raises ``PolytopeComputationError`` otherwise. From
-    ISOLATED_DIM dimensions up qhull runs in a child process (the same call, the same hull)."""
+    ``vertices.ISOLATED_DIM`` dimensions up qhull runs in a child process (``isolated``)."""
     points = finite_array(points, "points", (None, None))
     c = np.asarray(centre, float)
     d = np.abs(points - c).max(axis=0)
     if np.any(d <= THIN_REL * d.max()):
         raise PolytopeComputationError("hull_of_points: the points are not full-dimensional")
     Z = (points - c) / d
-    out = in_child(_convex_hull, Z) if Z.shape[1] >= ISOLATED_DIM else _convex_hull(Z)
-    if isinstance(out, str):
-        raise PolytopeComputationError(f"qhull convex hull failed: {out}")
-    equations, neighbors, vertices = out
+    equations, neighbors, vertices = isolated(_convex_hull, Z)
     if np.any(neighbors < 0):
         raise PolytopeComputationError("qhull convex hull: the facets do not close up")
     eq = equations[_unique_points(equations, DUPLICATE_ROW)]

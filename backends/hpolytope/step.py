@@ -19,7 +19,7 @@ from setreps.boxes import Box
 from . import kernels
 from .tolerances import ZERO_ROW
 from .value import HPolytope
-from .vertices import qhull_vertices, qhull_vertices_and_pairs, scaled_rows
+from .vertices import isolated, qhull_vertices, qhull_vertices_and_pairs, scaled_rows
 
 
 class PolytopeStepDifference(CallableDifference[HPolytope]):
@@ -216,5 +216,5 @@ def _image_vertices(phi: HPolytope, A_inv: np.ndarray, t: np.ndarray,
     """The vertices of A_inv Phi + t (qhull's, unpolished) and, if ``pairs``, the pairs of rows
     tight together at one of them (``qhull_vertices_and_pairs``; else None)."""
     c, d, A, b = scaled_rows(phi)
-    Z, tight = qhull_vertices_and_pairs(A, b) if pairs else (qhull_vertices(A, b), None)
+    Z, tight = isolated(qhull_vertices_and_pairs, A, b) if pairs else (isolated(qhull_vertices, A, b), None)
     return (c + Z * d) @ A_inv.T + t, tight

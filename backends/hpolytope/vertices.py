@@ -7,7 +7,7 @@ from __future__ import annotations
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator, TypeVar
 
 import cdd
 import numpy as np
@@ -16,6 +16,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from setreps.errors import ComputationError
+from setreps.interruptible import in_child
 
 from . import kernels
 from .tolerances import INCIDENCE_TOL, REFINED, REFINE_TOL, ROW_MERGE, THIN_REL, VERTEX_MERGE, VERTEX_TOL, ZERO_ROW
@@ -26,6 +27,24 @@ if TYPE_CHECKING:
 
 class PolytopeComputationError(ComputationError):
     """A pycddlib conversion failed or did not pass its certificate (never turned into a set)."""
+
+
+T = TypeVar("T")
+
+#: From this dimension up, the qhull and pycddlib conversions of a whole set run in a child
+#: process (``setreps.interruptible``), where ``[backward] time_limit`` can stop them: one
+#: qhull call on the capped points of a 12-state set runs for more than 20 minutes.
+ISOLATED_DIM = 7
+
+
+def isolated(method: Callable[..., T], Z: np.ndarray, *args: Any) -> T:
+    """``method(Z, *args)``, in a child process if Z (points or rows in scaled coordinates)
+    has ISOLATED_DIM or more columns: the same call on the same input, so the same answer. A
+    failure in the child is a PolytopeComputationError naming it; the time limit's
+    ``TimeLimitError`` passes as it is."""
+    if Z.shape[1] < ISOLATED_DIM:
+        return method(Z, *args)
+    return in_child(method, Z, *args, error=PolytopeComputationError)
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,7 +272,7 @@ def enumerate_vertices(P: HPolytope, methods: tuple = FAST) -> VRep:
     found, errors = [], []
     for method in methods:
         try:
-            Z = method(A, b)
+            Z = isolated(method, A, b)
         except PolytopeComputationError as exc:
             errors.append(str(exc))
             continue
