@@ -423,3 +423,164 @@ def box_cut(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, F: np.ndarray, center
         if not np.sqrt(half) <= r[i] * (1.0 - shrink):
             inside = False
     return (INSIDE if inside else CUT), r
+
+
+@njit(cache=True)
+def _box_qp_faces(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, pivot_rel: float,
+                  kkt_tol: float) -> tuple[np.ndarray, bool]:
+    """argmin over lo <= u <= hi of u^T H u + 2 g^T u (H symmetric positive semidefinite, m
+    small), by the faces of the box, and whether its optimality conditions hold.
+
+    Some minimiser u* has the most coordinates at a bound among the minimisers; on the face F
+    whose relative interior holds it (the other coordinates free), H_FF is nonsingular (a null
+    direction of H_FF would lead from u* to a minimiser with one more bound reached), so u*
+    solves H_FF u_F = -(g_F + H_FB u_B). Every face (each coordinate free, at lo or at hi;
+    3^m of them, a coordinate with lo = hi only fixed) whose H_FF has Cholesky pivots above
+    ``pivot_rel`` times its largest diagonal entry is solved; the feasible solution of least
+    value is returned. Its KKT conditions are then checked (gradient r = H u + g: |r_i| small
+    where lo_i < u_i < hi_i, r_i >= -small at lo_i, r_i <= small at hi_i, small = ``kkt_tol``
+    times the gradient's scale); False means the caller must solve it another way."""
+    m = g.size
+    best = lo.copy()
+    best_val = np.inf
+    state = np.zeros(m, dtype=np.int64)  # 0: at lo, 1: at hi, 2: free
+    u = np.empty(m)
+    free = np.empty(m, dtype=np.int64)
+    H_buf, R_buf, rhs_buf = np.empty((m, m)), np.empty((m, m)), np.empty(m)  # a face's blocks: views
+    while True:
+        nf = 0
+        for i in range(m):
+            if state[i] == 2:
+                free[nf] = i
+                nf += 1
+            else:
+                u[i] = lo[i] if state[i] == 0 else hi[i]
+        ok = True
+        if nf > 0:
+            Hf, rhs = H_buf[:nf, :nf], rhs_buf[:nf]
+            big = 0.0
+            for a in range(nf):
+                ia = free[a]
+                s = -g[ia]
+                for j in range(m):
+                    if state[j] != 2:
+                        s -= H[ia, j] * u[j]
+                rhs[a] = s
+                for b in range(nf):
+                    Hf[a, b] = H[ia, free[b]]
+                big = max(big, Hf[a, a])
+            R = R_buf[:nf, :nf]  # cholesky_into writes every entry
+            ok = big > 0.0 and cholesky_into(Hf, R)
+            if ok:
+                for a in range(nf):
+                    if R[a, a] * R[a, a] < pivot_rel * big:
+                        ok = False
+            if ok:
+                x = cholesky_solve(R, rhs)
+                for a in range(nf):
+                    ia = free[a]
+                    if not (lo[ia] <= x[a] <= hi[ia]):
+                        ok = False
+                    u[ia] = x[a]
+        if ok:
+            val = 0.0
+            for i in range(m):
+                hu = 0.0
+                for j in range(m):
+                    hu += H[i, j] * u[j]
+                val += u[i] * hu + 2.0 * g[i] * u[i]
+            if val < best_val:
+                best_val = val
+                best[:] = u
+        # the next face: count in base 3 over the coordinates that are not fixed
+        i = 0
+        while i < m:
+            if hi[i] > lo[i] and state[i] < 2:
+                state[i] += 1
+                break
+            state[i] = 0
+            i += 1
+        if i == m:
+            break
+    scale = 0.0
+    r = np.empty(m)
+    for i in range(m):
+        s = g[i]
+        t = abs(g[i])
+        for j in range(m):
+            s += H[i, j] * best[j]
+            t += abs(H[i, j] * best[j])
+        r[i] = s
+        scale = max(scale, t)
+    small = kkt_tol * max(scale, 1e-300)
+    for i in range(m):
+        if hi[i] <= lo[i]:
+            continue
+        if best[i] <= lo[i]:
+            if r[i] < -small:
+                return best, False
+        elif best[i] >= hi[i]:
+            if r[i] > small:
+                return best, False
+        elif abs(r[i]) > small:
+            return best, False
+    return best, True
+
+
+@njit((_M, _V, _V, _V, _F, _F), cache=True)
+def box_qp_faces(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, pivot_rel: float,
+                 kkt_tol: float) -> tuple[np.ndarray, bool]:
+    """``_box_qp_faces`` (above), one compiled call."""
+    return _box_qp_faces(H, g, lo, hi, pivot_rel, kkt_tol)
+
+
+@njit(cache=True)
+def _residual2(K: np.ndarray, a: np.ndarray, u: np.ndarray) -> float:
+    """||a + K u||^2."""
+    total = 0.0
+    for i in range(a.size):
+        r = a[i]
+        for j in range(u.size):
+            r += K[i, j] * u[j]
+        total += r * r
+    return total
+
+
+@njit((_M, _V, _V, _V, _F, _F, _F, _F), cache=True)
+def faces_bisection(K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray, s2: float, t_tol: float,
+                    pivot_rel: float, kkt_tol: float) -> tuple[np.ndarray, int]:
+    """The bisection of ``EllipsoidStepSolver._min_norm`` (argmin ||v||_inf over [lo, hi] with
+    ||a + K v||^2 <= s2; lo <= 0 <= hi is not assumed) with every test by ``_box_qp_faces``, in one
+    compiled call: (v, 0) the feasible end of the final bracket, (v, 1) infeasible (the box's
+    minimum exceeds s2), (v, 2) a face solve failed its KKT check (the caller redoes it)."""
+    n, m = K.shape
+    H = np.zeros((m, m))
+    g = np.zeros(m)
+    for i in range(n):
+        for j in range(m):
+            g[j] += K[i, j] * a[i]
+            for k in range(m):
+                H[j, k] += K[i, j] * K[i, k]
+    v, ok = _box_qp_faces(H, g, lo, hi, pivot_rel, kkt_tol)
+    if not ok:
+        return v, 2
+    if _residual2(K, a, v) > s2:
+        return v, 1
+    t_lo = max(0.0, np.max(lo), np.max(-hi))
+    t_hi = max(np.max(-lo), np.max(hi), t_lo)
+    best = v
+    v, ok = _box_qp_faces(H, g, np.maximum(lo, -t_lo), np.minimum(hi, t_lo), pivot_rel, kkt_tol)
+    if not ok:
+        return v, 2
+    if _residual2(K, a, v) <= s2:
+        return v, 0
+    while t_hi - t_lo > t_tol * (1.0 + t_hi):
+        t = 0.5 * (t_lo + t_hi)
+        v, ok = _box_qp_faces(H, g, np.maximum(lo, -t), np.minimum(hi, t), pivot_rel, kkt_tol)
+        if not ok:
+            return v, 2
+        if _residual2(K, a, v) <= s2:
+            t_hi, best = t, v
+        else:
+            t_lo = t
+    return best, 0

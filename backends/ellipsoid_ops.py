@@ -47,8 +47,10 @@ from setreps.options import one_of
 from setreps.tracking_lp import OBJECTIVES
 
 from .ellipsoid_kernels import (
+    box_qp_faces,
     closed_forms,
     dual_bisection,
+    faces_bisection,
     family_newton,
     mvie_barrier,
     sum_factor,
@@ -73,6 +75,19 @@ DUAL_BISECTIONS = 40
 #: The controller's bisection on t = ||u - u_ref||_inf stops when the bracket is below this
 #: times (1 + t): u is then optimal to that relative accuracy (its feasibility is exact).
 T_TOL = 1e-10
+#: Up to this many inputs the controller's box least squares is solved on the faces of the box
+#: (3^m small systems in one compiled call, ``ellipsoid_kernels.box_qp_faces``: 15-70 us for
+#: m = 3-5, where scipy's BVLS takes 45-170 us, some 30 times per bisection). At m = 6 the
+#: faces cost what BVLS does. Above it, or if the faces' answer fails its optimality check, BVLS.
+FACE_MAX_INPUTS = 5
+#: ``box_qp_faces``: a face whose Cholesky pivot is below this times its largest diagonal entry
+#: is not solved (its minimiser is on a smaller face), and the KKT check's relative slack.
+FACE_PIVOT = 1e-12
+FACE_KKT = 1e-9
+#: scipy's BVLS stops after as many iterations as there are variables, and on about 0.1 % of
+#: the controller's random test problems of 3-9 inputs that ends it before the optimum (a
+#: ``SolverError``); with BVLS_ITERATIONS per input plus BVLS_ITERATIONS_EXTRA none did.
+BVLS_ITERATIONS, BVLS_ITERATIONS_EXTRA = 20, 100
 #: A returned control must put the next state at gauge <= s (1 + VERIFY_TOL) in the target
 #: (s = 1, or the scaling asked for); otherwise the solver raises ``SolverError``.
 VERIFY_TOL = 1e-9
@@ -568,13 +583,22 @@ def box_least_squares_2d(H: tuple[float, float, float], g: tuple[float, float], 
 
 
 def box_least_squares(K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
-    """min over lo <= u <= hi of ||a + K u||^2 for any m (bounded-variable least squares,
-    Stark and Parker 1995, an exact active-set method; fixed coordinates are eliminated)."""
+    """min over lo <= u <= hi of ||a + K u||^2 for any m: up to FACE_MAX_INPUTS inputs on the
+    faces of the box (``box_qp_faces`` on H = K^T K, g = K^T a, checked by its KKT conditions),
+    else (or if that check fails) by bounded-variable least squares (Stark and Parker 1995, an
+    exact active-set method; fixed coordinates are eliminated)."""
+    if lo.size <= FACE_MAX_INPUTS:
+        u, optimal = box_qp_faces(K.T @ K, K.T @ a, lo, hi, FACE_PIVOT, FACE_KKT)
+        if optimal:
+            u = np.clip(u, lo, hi)
+            res = a + K @ u
+            return u, float(res @ res)
     free = hi > lo
     u = lo.astype(float).copy()
     if free.any():
         rhs = -(a + K[:, ~free] @ lo[~free])
-        sol = lsq_linear(K[:, free], rhs, bounds=(lo[free], hi[free]), method="bvls")
+        sol = lsq_linear(K[:, free], rhs, bounds=(lo[free], hi[free]), method="bvls",
+                         max_iter=BVLS_ITERATIONS * int(free.sum()) + BVLS_ITERATIONS_EXTRA)
         if not sol.success:
             raise SolverError(f"controller box least squares: {sol.message}", status=str(sol.status))
         u[free] = np.clip(sol.x, lo[free], hi[free])
@@ -592,11 +616,12 @@ class EllipsoidStepSolver:
     setreps.tracking_lp: "inf" min ||u||_inf, "tracking" min ||u - u~||_inf (u_ref from
     ``setreps.controller_rows.reference_input``), "interior" min the gauge ||a + K u||. The
     gauge problem is a box-constrained least squares, solved exactly (closed form for m = 2,
-    BVLS otherwise). For the two max-norm objectives, with
-    u = u_ref + v, the smallest t for which the box [lo, hi] - u_ref intersected with
-    [-t, t]^m contains a feasible v is found by bisection, each test being that exact least
-    squares; the returned u is the feasible end of the final bracket (optimal to T_TOL).
-    Every returned u is re-checked: u in the box, gauge <= s (1 + VERIFY_TOL).
+    ``box_least_squares`` otherwise: the faces of the box up to five inputs, else BVLS). For
+    the two max-norm objectives, with u = u_ref + v, the smallest t for which the box
+    [lo, hi] - u_ref intersected with [-t, t]^m contains a feasible v is found by bisection,
+    each test being that exact least squares; the returned u is the feasible end of the final
+    bracket (optimal to T_TOL). Every returned u is re-checked: u in the box, gauge <= s
+    (1 + VERIFY_TOL).
     """
 
     def __init__(self, q: np.ndarray, Linv: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -615,7 +640,7 @@ class EllipsoidStepSolver:
     def _box_ls(self, K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                 quad) -> tuple[np.ndarray, float]:
         """min over [lo, hi] of ||a + K u||^2: the closed form for m = 2 (``quad`` = its
-        precomputed H, g, c), BVLS otherwise (``quad`` None)."""
+        precomputed H, g, c), ``box_least_squares`` otherwise (``quad`` None)."""
         if quad is None:
             return box_least_squares(K, a, lo, hi)
         H, g, c = quad
@@ -631,11 +656,18 @@ class EllipsoidStepSolver:
                 float(a @ a))
 
     def _min_norm(self, a: np.ndarray, K: np.ndarray, s: float) -> np.ndarray | None:
-        """argmin ||u - ref||_inf over u in [lo, hi] with ||a + K u|| <= s (None if empty)."""
+        """argmin ||u - ref||_inf over u in [lo, hi] with ||a + K u|| <= s (None if empty);
+        without the closed form of m = 2, up to FACE_MAX_INPUTS inputs, the whole bisection in
+        one compiled call (``faces_bisection``), unless one of its face solves fails its KKT
+        check."""
         a = a + K @ self.ref
         lo, hi = self.lo - self.ref, self.hi - self.ref
-        quad = self._quad(K, a)
         s2 = s * s
+        quad = self._quad(K, a)
+        if quad is None and self.m <= FACE_MAX_INPUTS:
+            v, status = faces_bisection(K, a, lo, hi, s2, T_TOL, FACE_PIVOT, FACE_KKT)
+            if status != 2:
+                return None if status == 1 else v + self.ref
         v, val = self._box_ls(K, a, lo, hi, quad)
         if val > s2:
             return None

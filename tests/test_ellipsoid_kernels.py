@@ -207,3 +207,112 @@ def test_box_radius_is_the_largest_box_inside():
         gauges = np.linalg.norm((x + rho * box_vertices(np.ones(n))) @ Linv.T, axis=1)
         assert gauges.max() <= 1.0 + 1e-12
         assert np.linalg.norm((x + rho * (1 + 1e-9) * box_vertices(np.ones(n))) @ Linv.T, axis=1).max() > 1.0
+
+
+def _bvls(K: np.ndarray, a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """min over the box of ||a + K u||^2 by scipy's BVLS (fixed coordinates eliminated)."""
+    from scipy.optimize import lsq_linear
+
+    free = hi > lo
+    u = lo.copy()
+    if free.any():
+        sol = lsq_linear(K[:, free], -(a + K[:, ~free] @ lo[~free]), bounds=(lo[free], hi[free]), method="bvls")
+        u[free] = np.clip(sol.x, lo[free], hi[free])
+    return float(np.sum((a + K @ u) ** 2))
+
+
+def test_box_least_squares_on_the_faces_is_the_minimum(monkeypatch):
+    """The controller's box least squares on the faces of the box (``box_qp_faces``, m <= 5)
+    against BVLS: inside the box, optimal by its KKT check, and of BVLS's value, on random
+    problems with columns of scales 1e-3 to 1e3, rank-deficient K and fixed coordinates. With
+    every face but the vertices refused (a pivot threshold of 1), the KKT check fails and BVLS
+    answers."""
+    rng = np.random.default_rng(4)
+    for trial in range(400):
+        m, n = int(rng.integers(1, ops.FACE_MAX_INPUTS + 1)), int(rng.integers(1, 13))
+        K = rng.normal(size=(n, m)) * 10.0 ** rng.uniform(-3, 3, size=m)
+        if trial % 5 == 0 and m > 1:
+            K[:, 0] = K[:, 1]
+        a = rng.normal(size=n) * 10.0 ** rng.uniform(-2, 2)
+        lo, hi = -rng.uniform(0, 2, size=m), rng.uniform(0, 2, size=m)
+        if trial % 7 == 0:
+            hi[0] = lo[0]
+        u, optimal = kern.box_qp_faces(K.T @ K, K.T @ a, lo, hi, ops.FACE_PIVOT, ops.FACE_KKT)
+        assert np.all(u >= lo) and np.all(u <= hi)
+        value = float(np.sum((a + K @ u) ** 2))
+        ref = _bvls(K, a, lo, hi)
+        scale = max(ref, 1e-12 * float(a @ a))
+        if optimal:
+            assert value <= ref + 1e-8 * scale
+        assert ops.box_least_squares(K, a, lo, hi)[1] <= ref + 1e-8 * scale
+    K = rng.normal(size=(5, 3))
+    a = -K @ np.array([0.1, -0.2, 0.3])  # the minimiser: inside the box, all three coordinates free
+    lo, hi = -np.ones(3), np.ones(3)
+    assert not kern.box_qp_faces(K.T @ K, K.T @ a, lo, hi, 1.0, ops.FACE_KKT)[1]
+    monkeypatch.setattr(ops, "FACE_PIVOT", 1.0)
+    u, value = ops.box_least_squares(K, a, lo, hi)
+    np.testing.assert_allclose(u, [0.1, -0.2, 0.3], atol=1e-9)
+    assert value <= 1e-18
+
+
+def test_faces_bisection_is_the_minimum_norm_input():
+    """``faces_bisection`` (the controller's bisection on t = ||v||_inf in one compiled call)
+    against an SOCP oracle (min t s.t. |v| <= t, v in the box, ||a + K v|| <= 1, CLARABEL): the
+    same verdict, a feasible v whose t is the optimum to the solvers' tolerance (problems whose
+    smallest gauge is within 1e-6 of 1 left out: there the tolerances decide); a KKT failure
+    (pivot threshold 1) hands the problem back (status 2)."""
+    import cvxpy as cp
+
+    rng = np.random.default_rng(5)
+    seen = {0: 0, 1: 0}
+    for trial in range(200):
+        m, n = int(rng.choice([1, 3, 4, 5])), int(rng.integers(5, 10))
+        K = rng.normal(size=(n, m))
+        a = rng.normal(size=n) * rng.uniform(0.2, 3.0)
+        lo, hi = -rng.uniform(0, 1.5, size=m), rng.uniform(0, 1.5, size=m)
+        if trial % 4 == 0:
+            lo = lo + 0.5  # the box need not hold 0
+        hi = np.maximum(hi, lo)
+        v, status = kern.faces_bisection(K, a, lo, hi, 1.0, ops.T_TOL, ops.FACE_PIVOT, ops.FACE_KKT)
+        assert status in (0, 1)
+        u = cp.Variable(m)
+        gauge = cp.Problem(cp.Minimize(cp.norm(a + K @ u)), [u >= lo, u <= hi])
+        gauge.solve(solver="CLARABEL")
+        if abs(gauge.value - 1.0) < 1e-6:
+            continue
+        assert (status == 1) == (gauge.value > 1.0)
+        seen[status] += 1
+        if status == 0:
+            assert np.all(v >= lo) and np.all(v <= hi) and float(np.sum((a + K @ v) ** 2)) <= 1.0
+            t = cp.Variable()
+            p = cp.Problem(cp.Minimize(t), [u >= lo, u <= hi, cp.abs(u) <= t, cp.norm(a + K @ u) <= 1])
+            p.solve(solver="CLARABEL")
+            assert abs(np.abs(v).max() - p.value) <= 1e-6 * (1 + p.value)
+    assert min(seen.values()) > 20
+    K = rng.normal(size=(6, 3))
+    assert kern.faces_bisection(K, -K @ np.array([0.1, -0.2, 0.3]), -np.ones(3), np.ones(3), 1.0,
+                                ops.T_TOL, 1.0, ops.FACE_KKT)[1] == 2
+
+
+def test_bvls_gets_the_iterations_it_needs():
+    """Above FACE_MAX_INPUTS inputs the box least squares is BVLS. Among these 6-9-input
+    problems are some on which scipy's BVLS with its default iteration limit (the number of
+    variables) stops before the optimum; ``box_least_squares`` gives it BVLS_ITERATIONS per
+    input and reaches the SOCP oracle's value on every problem."""
+    import cvxpy as cp
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(1)
+    stopped = 0
+    for _ in range(40):
+        m, n = int(rng.integers(6, 10)), int(rng.integers(6, 14))
+        K, a = rng.normal(size=(n, m)), rng.normal(size=n) * rng.uniform(0.2, 3.0)
+        t = rng.uniform(0.05, 1.0)
+        lo, hi = -t * np.ones(m), t * np.ones(m)
+        stopped += not lsq_linear(K, -a, bounds=(lo, hi), method="bvls").success
+        u, value = ops.box_least_squares(K, a, lo, hi)
+        v = cp.Variable(m)
+        oracle = cp.Problem(cp.Minimize(cp.sum_squares(a + K @ v)), [v >= lo, v <= hi])
+        oracle.solve(solver="CLARABEL")
+        assert np.all(u >= lo) and np.all(u <= hi) and value <= oracle.value + 1e-7 * (1 + oracle.value)
+    assert stopped >= 1 and ops.FACE_MAX_INPUTS < 6
