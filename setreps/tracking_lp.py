@@ -44,6 +44,7 @@ from .controller_rows import TargetFrame, inf_norm_rows, reference_input
 from .errors import SolverError
 from .lp.highs import FEASIBILITY_TOL, LPResult
 from .lp.model import DENSE_MAX_ROWS, HighsModel
+from .lp.residuals import equality_violation, inequality_violation
 from .next_state_lp import NextStateLP
 from .options import one_of
 
@@ -223,12 +224,12 @@ class LinearStepSolver:
     def _check(self, mdl: _Model, v: np.ndarray, rhs: np.ndarray, Ms: np.ndarray) -> None:
         u, s = v[self.iu], v[self.is_]
         zl = v[self.m:self.m + self.n + self.q]  # (z, lam)
-        viol = float(np.abs(zl[:self.n] - Ms @ u - rhs).max()) / (1.0 + float(np.abs(rhs).max()))
+        # every residual with the rounding of its evaluation bounded (setreps.lp.residuals)
+        viol = equality_violation(np.hstack([np.eye(self.n), -Ms]), np.r_[zl[:self.n], u], rhs,
+                                  1.0 + float(np.abs(rhs).max()))
         viol = max(viol, float(np.maximum(mdl.lb - v, v - mdl.ub).max()))  # v is finite: no NaN
-        if self.e.size:
-            viol = max(viol, float(np.abs(self.eq @ zl - self.e).max()))
-        if mdl.p0.size:
-            viol = max(viol, float(np.max(mdl.pr @ zl - mdl.p1 * s - mdl.p0)))
+        viol = max(viol, equality_violation(self.eq, zl, self.e))
+        viol = max(viol, inequality_violation(np.hstack([mdl.pr, -mdl.p1[:, None]]), np.r_[zl, s], mdl.p0))
         if viol > FEASIBILITY_TOL:
             raise SolverError(f"controller LP: solution violates its (scaled) constraints by {viol:.3g}",
                               status="residual")

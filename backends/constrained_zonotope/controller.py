@@ -12,6 +12,7 @@ from setreps.boxes import Box
 from setreps.controller_rows import TargetFrame, inf_norm_rows, normalize_rows, reference_input
 from setreps.errors import SolverError, StudyFileError
 from setreps.lp.highs import FEASIBILITY_TOL, TOLERANCES, options
+from setreps.lp.residuals import equality_violation
 from setreps.next_state_lp import NextStateLP
 
 from .models import new_model
@@ -79,9 +80,9 @@ class CZStepSolver:
     def _violation(self, v: np.ndarray, y: np.ndarray, M: np.ndarray) -> float:
         u, lam = v[self.iu], v[self.il]
         t = self.target
-        viol = float(np.max(np.abs(t.G @ lam - M @ u - (y - t.c)) / self.d))
-        if self.nc:
-            viol = max(viol, float(np.max(np.abs(t.A @ lam - t.b) / self.w)))
+        # G lam - M u + c - y with the rounding of its evaluation bounded (setreps.lp.residuals)
+        viol = equality_violation(np.hstack([t.G, -M, np.eye(self.n)]), np.r_[lam, u, t.c], y, self.d)
+        viol = max(viol, equality_violation(t.A, lam, t.b, self.w))
         viol = max(viol, float(np.max(np.abs(lam))) - self._s_max if self.q else 0.0,
                    float(np.max(self.input_box.lo - u)), float(np.max(u - self.input_box.hi)))
         return viol

@@ -33,6 +33,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .residuals import UNIT_ROUNDOFF
+
 #: Basis status of a variable (HiGHS's ``HighsBasisStatus``): at its lower bound, basic, at its
 #: upper bound, nonbasic and free at zero.
 STATUS_LOWER, STATUS_BASIC, STATUS_UPPER, STATUS_ZERO = 0, 1, 2, 3
@@ -410,15 +412,21 @@ def _dual_feasible(st: np.ndarray, lo: np.ndarray, hi: np.ndarray, d: np.ndarray
 
 @njit(cache=True)
 def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
-    """OPTIMAL with the point if v = x[:nv] satisfies its bounds and rows within tol (in
-    double precision, from v alone); RESIDUAL otherwise. ``y``: the row duals, passed on."""
+    """OPTIMAL with the point if v = x[:nv] satisfies its bounds and rows within tol, the
+    rows' activities counted with the rounding bound of their evaluation (gamma_(nv+1) |A| |v|
+    and the bound's own ulps, as ``setreps.lp.residuals.certain_residual``), from v alone;
+    RESIDUAL otherwise. ``y``: the row duals, passed on."""
     v = x[:nv].copy()
     viol = 0.0
     for j in range(nv):
         viol = max(viol, lb[j] - v[j], v[j] - ub[j])
     act = A @ v
+    ku = (nv + 2) * UNIT_ROUNDOFF
+    g = ku / (1.0 - ku) * (1.0 + 4.0 * ku)
+    size = np.abs(A) @ np.abs(v)
     for i in range(act.size):
-        viol = max(viol, rl[i] - act[i], act[i] - ru[i])
+        err = g * (size[i] + max(abs(rl[i]) if np.isfinite(rl[i]) else 0.0, abs(ru[i]) if np.isfinite(ru[i]) else 0.0))
+        viol = max(viol, rl[i] - act[i] + err, act[i] - ru[i] + err)
     return (OPTIMAL if viol <= tol else RESIDUAL), v, st, it, y
 
 
