@@ -84,8 +84,11 @@ RUN_CAP, QUICK_RUN_CAP, MEMORY_CAP_GB = 120.0, 60.0, 6.0
 CONTROLLER_STEPS, CONTROLLER_STATES = 20, 5
 
 #: Backend options beyond the study's [backward] ones: the CZ's inner reduction and the
-#: H-polytope's inner cap, as in studies/dubins.toml (the CZ's caps per state dimension).
+#: H-polytope's inner cap, as in studies/dubins.toml (the CZ's caps per state dimension), and
+#: the CZ's reconditioning: the family contracts, and without it the CZ's generators grow by
+#: A_k^{-1} to 1e10 times the set (docs/operators.md#cz-conditioning).
 CZ_GENERATORS_PER_N, CZ_CONSTRAINTS_PER_N = 20, 5
+CZ_RECONDITION = "project"
 HPOLYTOPE_CAP = {"max_facets": 100, "max_vertices": 200}
 
 SWEEP_N, SWEEP_HORIZON = "n", "N"
@@ -146,9 +149,9 @@ def chain_study(n: int, N: int) -> tuple["Study", "NominalTrajectory"]:
     # delta_sc: shrink the states (the Hessian of sin x_i involves them all), not the inputs
     backward = {**DEFAULTS["backward"], "epsilon": 0.2, "order": 30, "delta_sc": [0.7] * n + [1.0] * n}
     simulation = {**DEFAULTS["simulation"], "rollouts": CONTROLLER_STATES}
-    backends = {"constrained_zonotope": {"max_generators": CZ_GENERATORS_PER_N * n,
-                                         "max_constraints": CZ_CONSTRAINTS_PER_N * n},
-                "hpolytope": dict(HPOLYTOPE_CAP)}
+    cz = {"max_generators": CZ_GENERATORS_PER_N * n, "max_constraints": CZ_CONSTRAINTS_PER_N * n,
+          "recondition": CZ_RECONDITION}
+    backends: dict[str, dict[str, Any]] = {"constrained_zonotope": cz, "hpolytope": dict(HPOLYTOPE_CAP)}
     return Study(name=f"chain{n}_N{N}", title=f"coupled chain, n = {n}, N = {N}", system=system, spec=spec,
                  nominal={}, backward=backward, controller=dict(DEFAULTS["controller"]),
                  simulation=simulation, plot=dict(DEFAULTS["plot"]), backends=backends), traj
@@ -537,7 +540,8 @@ def scaling_markdown(table: "pd.DataFrame", exponents: "pd.DataFrame", config: S
         f"U = [-1, 1]^n, W = [-{DISTURBANCE:g}, {DISTURBANCE:g}]^n; alpha = 0.99, epsilon = 0.2, "
         "order 30, N_sc,max = 1000, delta_sc = 0.7 on the states. Backend options: constrained "
         f"zonotope with the inner reduction to {CZ_GENERATORS_PER_N} n generators and "
-        f"{CZ_CONSTRAINTS_PER_N} n constraints, H-polytope with the inner cap of "
+        f"{CZ_CONSTRAINTS_PER_N} n constraints and `recondition = \"{CZ_RECONDITION}\"` "
+        "([operators.md](../operators.md#cz-conditioning)), H-polytope with the inner cap of "
         f"{HPOLYTOPE_CAP['max_facets']} facets / {HPOLYTOPE_CAP['max_vertices']} vertices, the others "
         "as the toolkit defines them.\n\n"
         "Each run is a fresh process (a fork server), killed at "

@@ -110,7 +110,8 @@ def chain6_cz():
     from setreps.run import backward_options, make_backend
 
     study, problem = chain_problem(6, 200)
-    backend = make_backend(study, "constrained_zonotope")
+    # without reconditioning (docs/operators.md#cz-conditioning): the ill-conditioned regime
+    backend = make_backend(study, "constrained_zonotope", recondition="none")
     res = backward_recursion(problem, backend, backward_options(study, False))
     ctl = study.controller
     return TrackingController(res, ctl["relaxation"], ctl["objective"], ctl["input_set"])

@@ -53,6 +53,9 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
       (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
     - ``gamma``: "pinv" (the closed form [G; A]^+ [I; 0]) or "lp" (``optimized_gamma``: two LPs
       per step with 2 p n variables; for reduced sets).
+    - ``recondition``: "none" (the default) or "project": every reduced set's generators are
+      replaced by G (I - A^+ A), the same set (``conditioning.reconditioned``), so that a
+      recursion through expansive A_k^{-1} does not grow them beyond the set.
     """
 
     name = "constrained_zonotope"
@@ -202,9 +205,14 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         from ..cz_reduction import reduce_cz
 
         max_generators, max_constraints = self.budgets(s.dim)
-        return reduce_cz(s, self.methods, max_generators, max_constraints,
-                         remove_redundant=bool(self.params["remove_redundant"]),
-                         headroom=float(self.params["headroom"]))
+        out = reduce_cz(s, self.methods, max_generators, max_constraints,
+                        remove_redundant=bool(self.params["remove_redundant"]),
+                        headroom=float(self.params["headroom"]))
+        if self.params["recondition"] == "project":
+            from .conditioning import reconditioned
+
+            out = reconditioned(out)
+        return out
 
     def budgets(self, n: int) -> tuple[int | None, int | None]:
         """(max_generators, max_constraints) for sets in R^n: the options resolved ("auto":

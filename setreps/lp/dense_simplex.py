@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .residuals import UNIT_ROUNDOFF
+from ..accurate import UNIT_ROUNDOFF
 
 #: Basis status of a variable (HiGHS's ``HighsBasisStatus``): at its lower bound, basic, at its
 #: upper bound, nonbasic and free at zero.

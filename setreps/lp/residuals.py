@@ -21,53 +21,12 @@ residual of the floating-point point.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-#: The unit roundoff of double precision.
-UNIT_ROUNDOFF = float(np.finfo(float).eps) / 2.0
+from ..accurate import UNIT_ROUNDOFF, dot2_rows, gamma
+
 #: Rows whose double-precision bound exceeds this (relative to their scale) are evaluated
 #: again by Dot2.
 REFINE_ABOVE = 1e-12
-#: Veltkamp's splitting constant 2^27 + 1 for doubles.
-_SPLITTER = 134217729.0
-
-
-def gamma(k: int) -> float:
-    """gamma_k = k u / (1 - k u) (Higham eq. (3.8))."""
-    ku = k * UNIT_ROUNDOFF
-    return ku / (1.0 - ku)
-
-
-@njit(cache=True)
-def _two_sum(a: float, b: float) -> tuple[float, float]:
-    s = a + b
-    z = s - a
-    return s, (a - (s - z)) + (b - z)
-
-
-@njit(cache=True)
-def _two_product(a: float, b: float) -> tuple[float, float]:
-    p = a * b
-    c = _SPLITTER * a
-    ah = c - (c - a)
-    al = a - ah
-    c = _SPLITTER * b
-    bh = c - (c - b)
-    bl = b - bh
-    return p, al * bl - (((p - ah * bh) - al * bh) - ah * bl)
-
-
-@njit(cache=True)
-def _dot2_rows(A: np.ndarray, x: np.ndarray, b: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
-    """out[i] = Dot2 of (A[i], -1) and (x, b[i]) for i in rows."""
-    for i in rows:
-        s, p = _two_product(-1.0, b[i])
-        c = p
-        for j in range(x.size):
-            h, e = _two_product(A[i, j], x[j])
-            s, q = _two_sum(s, h)
-            c += q + e
-        out[i] = s + c
 
 
 def certain_residual(A: np.ndarray, x: np.ndarray, b: np.ndarray, scale: np.ndarray | float = 1.0
@@ -83,7 +42,7 @@ def certain_residual(A: np.ndarray, x: np.ndarray, b: np.ndarray, scale: np.ndar
     err = gamma(k) * (1.0 + 2.0 * gamma(k)) * size  # the bound's own arithmetic rounds too
     refine = np.flatnonzero(err > REFINE_ABOVE * np.asarray(scale, dtype=float))
     if refine.size:
-        _dot2_rows(A, x, b, refine, r)
+        dot2_rows(A, x, b, refine, r)
         err[refine] = UNIT_ROUNDOFF * np.abs(r[refine]) + gamma(k) ** 2 * size[refine]
         err[refine] *= 1.0 + 4.0 * UNIT_ROUNDOFF  # the rounding of the bound's own arithmetic
     return r, err
