@@ -368,6 +368,11 @@ class SetBackend(abc.ABC, Generic[S]):
         """A point of s about which it is symmetric (the nominal state in the recursion)."""
         return self.interval_hull(s).center
 
+    def conditioning_note(self, s: S, hull_radius: np.ndarray) -> str | None:
+        """A sentence for a failure report if s's representation has lost precision that its
+        operators rely on (given its interval-hull radius), else None (the default)."""
+        return None
+
     # -- the controller (eq. (15)) ------------------------------------------------------------
     def linear_encoding(self, s: S) -> LinearEncoding:
         """Linear constraints for the controller LP (polyhedral backends)."""

@@ -17,6 +17,11 @@ there is the term that outgrew it. If instead Lambda_{k+1} contains the box x~_{
 [[-rho, rho]] (its certified inscribed radius) with rho >= w_bar, the exact difference contains
 x~_{k+1} and is not empty: then the set was lost by the backend's inner operators (the
 method's approximation), not by the system, and the report says so (``backend_lost_it``).
+
+Two signs of lost precision are added where they hold: a hull radius above the tube's (every
+Lambda_{k+1} lies in T_x,k+1, so only rounding gives that; ``wider_than_tube``), and the
+backend's own ``conditioning_note`` (a constrained zonotope whose generators its constraints
+cancel to a set many orders of magnitude smaller; ``conditioning``).
 """
 
 from __future__ import annotations
@@ -27,6 +32,10 @@ import numpy as np
 
 from .backend import SetBackend
 from .problem import TrackingProblem
+
+#: A hull radius above (1 + HULL_OVER_TUBE) times the tube radius (the margin covers the LP
+#: bounds' slack) cannot come from a set inside its tube.
+HULL_OVER_TUBE = 1e-3
 
 
 def explain_empty_step(problem: TrackingProblem, backend: SetBackend, lambda_next: Any, k: int,
@@ -67,6 +76,9 @@ def explain_empty_step(problem: TrackingProblem, backend: SetBackend, lambda_nex
             f"the most scaled candidate tried still subtracts w_bar = {last[i]:.3g} there "
             f"({ratio_last[i]:.3g} of the hull radius; w = {w[i]:.3g}, e = {e_i:.3g}; with the "
             f"tubes e = {first[i] - w[i]:.3g}): ")
+    # a set inside its tube has h <= r: a hull wider than the tube is lost precision, not geometry
+    wide = [names[j] for j in np.flatnonzero(thinning > 1.0 + HULL_OVER_TUBE)]
+    note = backend.conditioning_note(lambda_next, np.maximum((hull.hi - hull.lo) / 2, 0.0))
     if operator:
         text += (f"but Lambda_{k + 1} contains the box x~_{k + 1} + [[-{rho:.3g}, {rho:.3g}]], wider than "
                  f"w_bar, so the exact difference is not empty: the backend's inner operators (its "
@@ -74,5 +86,11 @@ def explain_empty_step(problem: TrackingProblem, backend: SetBackend, lambda_nex
     else:
         text += (f"the {term} outgrew the set (inscribed radius of Lambda_{k + 1}: {rho:.3g}); thinnest "
                  f"coordinates: {', '.join(thinnest)}")
+    if wide:
+        text += (f"; Lambda_{k + 1}'s interval hull is wider than its tube T_x,{k + 1} in {', '.join(wide)}, "
+                 f"which no exact computation gives: its representation has lost precision")
+    if note:
+        text += f"; {note}"
     return {"step": k, "coordinates": coords, "limiting": names[i], "term": term, "thinnest": thinnest,
-            "inscribed_radius_next": rho, "backend_lost_it": operator, "text": text}
+            "inscribed_radius_next": rho, "backend_lost_it": operator, "wider_than_tube": wide,
+            "conditioning": note, "text": text}

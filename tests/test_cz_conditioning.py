@@ -90,3 +90,29 @@ def test_chain4_needs_it(chain4) -> None:
     for k in (150, 100, 50, 0):
         h = backend.interval_hull(res.sets[k])
         assert generator_excess(res.sets[k], (h.hi - h.lo) / 2) < 1e3
+
+
+def test_conditioning_note() -> None:
+    from setreps_backends.constrained_zonotope.backend import ConstrainedZonotopeBackend
+
+    oracle, inflated = _inflated(0)
+    radius = (oracle.interval_hull().hi - oracle.interval_hull().lo) / 2
+    note = ConstrainedZonotopeBackend().conditioning_note(inflated, radius)
+    assert note is not None and 'recondition = "project"' in note
+    assert ConstrainedZonotopeBackend().conditioning_note(reconditioned(inflated), radius) is None
+
+
+def test_chain4_default_says_why(chain4) -> None:
+    """Without reconditioning the chain at n = 4 empties, and the report names the cause: a
+    hull wider than the tube and the generators' excess, not the disturbance alone."""
+    from setreps.errors import EmptyBackwardSetError
+    from setreps.recursion import backward_recursion
+    from setreps.run import backward_options, make_backend
+
+    study, problem = chain4
+    backend = make_backend(study, "constrained_zonotope", recondition="none")
+    with pytest.raises(EmptyBackwardSetError) as info:
+        backward_recursion(problem, backend, backward_options(study, False))
+    diagnosis = info.value.diagnosis
+    assert diagnosis["conditioning"] is not None and "digits" in diagnosis["conditioning"]
+    assert "lost precision" in str(info.value)

@@ -214,6 +214,18 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
             out = reconditioned(out)
         return out
 
+    def conditioning_note(self, s: ConstrainedZonotope, hull_radius: np.ndarray) -> str | None:
+        """Set when G exceeds the set by more than NOTE_EXCESS (docs/operators.md#cz-conditioning)."""
+        from .conditioning import NOTE_EXCESS, generator_excess
+
+        excess = generator_excess(s, hull_radius)
+        if excess <= NOTE_EXCESS:
+            return None
+        which = ("they are kept so" if self.params["recondition"] == "project"
+                 else 'recondition = "project" keeps them of the set\'s size')
+        return (f"the CZ's generators are {excess:.2g} times its interval hull (its constraints cancel "
+                f"the rest), so its LPs have lost about {np.log10(excess):.0f} digits; {which}")
+
     def budgets(self, n: int) -> tuple[int | None, int | None]:
         """(max_generators, max_constraints) for sets in R^n: the options resolved ("auto":
         ``auto_budgets``; "none" or None: no reduction)."""

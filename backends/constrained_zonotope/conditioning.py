@@ -34,6 +34,9 @@ from .value import ConstrainedZonotope
 #: A reconditioning whose rounding would shrink the set by this fraction or more is not made
 #: (it would cost more than the margins of docs/floating_point.md).
 MAX_SHRINK = 1e-6
+#: A failure report notes the CZ's conditioning when its generators exceed the set by more
+#: than this (``generator_excess``): about half of double precision's digits are gone.
+NOTE_EXCESS = 1e8
 
 
 def generator_excess(s: ConstrainedZonotope, radius: np.ndarray) -> float:
