@@ -21,8 +21,9 @@ UNIT_ROUNDOFF = float(np.finfo(float).eps) / 2.0
 _SPLITTER = 134217729.0
 
 
+@njit(cache=True)
 def gamma(k: int) -> float:
-    """gamma_k = k u / (1 - k u) (Higham eq. (3.8))."""
+    """gamma_k = k u / (1 - k u) (Higham eq. (3.8)); compiled, so kernels use it too."""
     ku = k * UNIT_ROUNDOFF
     return ku / (1.0 - ku)
 
@@ -49,16 +50,21 @@ def two_product(a: float, b: float) -> tuple[float, float]:
 
 
 @njit(cache=True)
+def dot2(start: float, x: np.ndarray, y: np.ndarray) -> float:
+    """start + x^T y by Dot2 (its x.size + 1 terms)."""
+    s, c = start, 0.0
+    for t in range(x.size):
+        h, e = two_product(x[t], y[t])
+        s, q = two_sum(s, h)
+        c += q + e
+    return s + c
+
+
+@njit(cache=True)
 def dot2_rows(A: np.ndarray, x: np.ndarray, b: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
-    """out[i] = Dot2 of (A[i], -1) and (x, b[i]) for i in rows."""
+    """out[i] = A[i] x - b[i] by Dot2 for i in rows."""
     for i in rows:
-        s, p = two_product(-1.0, b[i])
-        c = p
-        for j in range(x.size):
-            h, e = two_product(A[i, j], x[j])
-            s, q = two_sum(s, h)
-            c += q + e
-        out[i] = s + c
+        out[i] = dot2(-b[i], A[i], x)
 
 
 @njit(cache=True)
@@ -67,11 +73,5 @@ def dot2_product_add(C: np.ndarray, V: np.ndarray, A: np.ndarray) -> np.ndarray:
     out = np.empty_like(C)
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
-            s = C[i, j]
-            c = 0.0
-            for t in range(V.shape[1]):
-                h, e = two_product(V[i, t], A[t, j])
-                s, q = two_sum(s, h)
-                c += q + e
-            out[i, j] = s + c
+            out[i, j] = dot2(C[i, j], V[i], A[:, j])
     return out

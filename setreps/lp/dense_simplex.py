@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ..accurate import UNIT_ROUNDOFF
+from ..accurate import gamma
 
 #: Basis status of a variable (HiGHS's ``HighsBasisStatus``): at its lower bound, basic, at its
 #: upper bound, nonbasic and free at zero.
@@ -421,8 +421,7 @@ def _certified(A, rl, ru, lb, ub, x, nv, st, it, tol, y):
     for j in range(nv):
         viol = max(viol, lb[j] - v[j], v[j] - ub[j])
     act = A @ v
-    ku = (nv + 2) * UNIT_ROUNDOFF
-    g = ku / (1.0 - ku) * (1.0 + 4.0 * ku)
+    g = gamma(nv + 1) * (1.0 + 2.0 * gamma(nv + 1))  # as certain_residual's, the bound's ulps too
     size = np.abs(A) @ np.abs(v)
     for i in range(act.size):
         err = g * (size[i] + max(abs(rl[i]) if np.isfinite(rl[i]) else 0.0, abs(ru[i]) if np.isfinite(ru[i]) else 0.0))
