@@ -290,11 +290,14 @@ def private_slacks(s: ConstrainedZonotope) -> np.ndarray:
     return out
 
 
-def merge_generators(s: ConstrainedZonotope, limit: int, method: str) -> ConstrainedZonotope:
+def merge_generators(s: ConstrainedZonotope, limit: int, method: str, *, spanning: bool = False) -> ConstrainedZonotope:
     """At most ``limit`` generators by the inner zonotope reduction ``method`` applied to the
     columns of [G; A] (merging [g_j; a_j] and [g_k; a_k] into their signed sum ties
     xi_j = +-xi_k: T with one +-1 per row). b is unchanged, so xi' = 0 stays feasible when
-    b = 0. Private slack factors are not merged (they keep ``eliminate_private`` applicable)."""
+    b = 0. Private slack factors are not merged (they keep ``eliminate_private`` applicable).
+    ``spanning``: the columns that a pivoted QR of the mergeable part of [G; A] picks as a basis
+    of its range are kept whatever their length (``spanning_columns``), so the result's [G; A]
+    has the row rank of the original's (the longest columns alone may not span it)."""
     n, p = s.dim, s.num_generators
     if p <= limit:
         return s
@@ -305,10 +308,26 @@ def merge_generators(s: ConstrainedZonotope, limit: int, method: str) -> Constra
     if keep < 1 or others.size <= keep:
         return s
     lifted = np.vstack([s.G[:, others], s.A[:, others]])
-    merged = REDUCTIONS[method](lifted, keep)
+    fixed = 0
+    if spanning:
+        basis = spanning_columns(lifted)
+        if basis.size >= keep:
+            return s
+        rest = np.setdiff1d(np.arange(lifted.shape[1]), basis)
+        lifted, fixed = lifted[:, np.concatenate([basis, rest])], basis.size
+    merged = REDUCTIONS[method](lifted, keep, fixed)
     G = np.hstack([merged[:n], s.G[:, slack]])
     A = np.hstack([merged[n:], s.A[:, slack]])
     return _make(s.c, G, A, s.b)
+
+
+def spanning_columns(M: np.ndarray) -> np.ndarray:
+    """Indices of columns of M that span its range: the pivots of a column-pivoted QR up to its
+    numerical rank (|R_ii| > RANK_TOL |R_00|)."""
+    _, R, piv = scipy.linalg.qr(M, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(R))
+    rank = int(np.count_nonzero(diag > RANK_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
+    return np.sort(piv[:rank])
 
 
 class _FactorBounds:
@@ -590,6 +609,9 @@ def reduce_cz(s: ConstrainedZonotope, methods: Sequence[str], max_generators: in
         elif max_generators is not None and out.num_generators > max_generators:
             limit = max(int(max_generators), n + out.num_constraints)
             merged = merge_generators(out, limit, method)
+            if merged.lifted_pinv_rows() is None:
+                # the longest columns did not span: keep a basis of [G; A]'s range among them
+                merged = merge_generators(out, limit, method, spanning=True)
             # keep the merge only if the next difference can use it ([G; A] of full row rank)
             out = merged if merged.lifted_pinv_rows() is not None else out
     return out

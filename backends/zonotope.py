@@ -146,36 +146,39 @@ def pseudo_inverse(G: np.ndarray) -> np.ndarray | None:
 # ---------------------------------------------------------------------------------------------
 
 
-def _split_longest(G: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray]:
-    order = np.argsort(-np.einsum("ij,ij->j", G, G), kind="stable")
+def _split_longest(G: np.ndarray, keep: int, fixed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(the first ``fixed`` columns and the keep - fixed longest of the others, the rest)."""
+    order = fixed + np.argsort(-np.einsum("ij,ij->j", G[:, fixed:], G[:, fixed:]), kind="stable")
+    order = np.concatenate([np.arange(fixed), order])
     return G[:, order[:keep]], G[:, order[keep:]]
 
 
-def reduce_sum(G: np.ndarray, limit: int) -> np.ndarray:
-    """CORA 'sum' (reduceUnderApprox, 2022): keep the limit-1 longest, add up the rest.
+def reduce_sum(G: np.ndarray, limit: int, fixed: int = 0) -> np.ndarray:
+    """CORA 'sum' (reduceUnderApprox, 2022): keep the limit-1 longest, add up the rest (the
+    first ``fixed`` columns are kept whatever their length).
 
     Inner: tying the dropped factors together, beta_j = beta, gives a subset."""
-    kept, rest = _split_longest(G, limit - 1)
+    kept, rest = _split_longest(G, limit - 1, fixed)
     return np.hstack([kept, rest.sum(axis=1, keepdims=True)])
 
 
-def reduce_signed_sum(G: np.ndarray, limit: int) -> np.ndarray:
+def reduce_signed_sum(G: np.ndarray, limit: int, fixed: int = 0) -> np.ndarray:
     """As 'sum', with the sign of each dropped generator chosen greedily (longest first) so
     that the sum grows: any choice of signs is a subset, this one avoids cancellation."""
-    kept, rest = _split_longest(G, limit - 1)
+    kept, rest = _split_longest(G, limit - 1, fixed)
     total = np.zeros(G.shape[0])
     for g in rest.T:
         total = total + g if np.dot(total, g) >= 0 else total - g
     return np.hstack([kept, total[:, None]])
 
 
-def reduce_merge(G: np.ndarray, limit: int) -> np.ndarray:
-    """Keep the ``limit`` longest; add each short generator, with the sign of their dot
-    product, to the kept generator it is most aligned with (largest |cosine|).
+def reduce_merge(G: np.ndarray, limit: int, fixed: int = 0) -> np.ndarray:
+    """Keep the ``limit`` longest (and the first ``fixed``); add each short generator, with the
+    sign of their dot product, to the kept generator it is most aligned with (largest |cosine|).
 
     Inner: each dropped factor is tied to one kept factor (xi_j = +-xi_i), a map with one
     +-1 per row."""
-    kept, rest = _split_longest(G, limit)
+    kept, rest = _split_longest(G, limit, fixed)
     if rest.shape[1] == 0:
         return kept
     norms_k = np.linalg.norm(kept, axis=0)
@@ -209,7 +212,8 @@ def _eq11_constants(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return arrays
 
 
-REDUCTIONS: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
+#: name -> reduction(G, limit, fixed=0): at most ``limit`` columns, the first ``fixed`` kept.
+REDUCTIONS: dict[str, Callable[..., np.ndarray]] = {
     "sum": reduce_sum,
     "signed_sum": reduce_signed_sum,
     "merge": reduce_merge,

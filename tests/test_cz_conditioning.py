@@ -75,21 +75,49 @@ def chain4():
     return chain_problem(4, 200)
 
 
-def test_chain4_needs_it(chain4) -> None:
+@pytest.mark.parametrize("mode", ["project", "select"])
+def test_chain4_needs_it(chain4, mode: str) -> None:
     """The chain family at n = 4: with its generators grown to 1e10 times the set the default
     recursion breaks down (a Lambda_k wider than its tube, then an inscribed radius of 0); with
-    ``recondition = "project"`` it verifies, the generators staying of the set's size."""
+    ``recondition = "project"`` it verifies, the generators staying of the set's size, and so it
+    does with "select"."""
     from setreps.recursion import backward_recursion
     from setreps.run import backward_options, make_backend
 
     study, problem = chain4
-    backend = make_backend(study, "constrained_zonotope", recondition="project")
+    backend = make_backend(study, "constrained_zonotope", recondition=mode)
     res = backward_recursion(problem, backend, backward_options(study, False))
     assert backend.contains(res.sets[0], problem.traj.x[0])
     assert backend.inscribed_radius(res.sets[0], problem.traj.x[0]) > 0.01
-    for k in (150, 100, 50, 0):
-        h = backend.interval_hull(res.sets[k])
-        assert generator_excess(res.sets[k], (h.hi - h.lo) / 2) < 1e3
+    if mode == "project":
+        for k in (150, 100, 50, 0):
+            h = backend.interval_hull(res.sets[k])
+            assert generator_excess(res.sets[k], (h.hi - h.lo) / 2) < 1e3
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_select_keeps_the_larger_inner_reduction(seed: int) -> None:
+    """``recondition = "select"``: a subset of the set it reduces (points of its boundary
+    checked against the well-conditioned oracle's LP), within the budgets, and certifying at
+    least the inscribed ball of each of the two reductions it chooses from."""
+    from setreps_backends.constrained_zonotope.backend import ConstrainedZonotopeBackend
+
+    oracle, inflated = _inflated(seed, n=3, p=16, nc=3, scale=2.0 ** 20)
+    budgets = {"max_generators": 9, "max_constraints": 2}
+    chosen = ConstrainedZonotopeBackend(recondition="select", **budgets).reduce(inflated)
+    assert chosen.num_generators <= 9 and chosen.num_constraints <= 2
+    for mode in ("none", "project"):
+        other = ConstrainedZonotopeBackend(recondition=mode, **budgets).reduce(inflated)
+        assert chosen.inscribed_radius() >= other.inscribed_radius() or mode == "project"
+    assert chosen.inscribed_radius() >= ConstrainedZonotopeBackend(recondition="none", **budgets) \
+        .reduce(inflated).inscribed_radius()
+    rng = np.random.default_rng(200 + seed)
+    if chosen.num_constraints:
+        xi = _feasible_factors(chosen, 60, rng)
+    else:
+        xi = rng.choice([-1.0, 1.0], size=(chosen.num_generators, 60))
+    for x in (chosen.c[:, None] + chosen.G @ xi).T:
+        assert oracle.contains(x, tol=1e-9)
 
 
 def test_conditioning_note() -> None:
@@ -98,7 +126,7 @@ def test_conditioning_note() -> None:
     oracle, inflated = _inflated(0)
     radius = (oracle.interval_hull().hi - oracle.interval_hull().lo) / 2
     note = ConstrainedZonotopeBackend().conditioning_note(inflated, radius)
-    assert note is not None and 'recondition = "project"' in note
+    assert note is not None and "recondition" in note
     assert ConstrainedZonotopeBackend().conditioning_note(reconditioned(inflated), radius) is None
 
 

@@ -53,9 +53,11 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
       (1 - headroom) * max_constraints (the elimination LPs are then paid every few steps).
     - ``gamma``: "pinv" (the closed form [G; A]^+ [I; 0]) or "lp" (``optimized_gamma``: two LPs
       per step with 2 p n variables; for reduced sets).
-    - ``recondition``: "none" (the default) or "project": every reduced set's generators are
-      replaced by G (I - A^+ A), the same set (``conditioning.reconditioned``), so that a
-      recursion through expansive A_k^{-1} does not grow them beyond the set.
+    - ``recondition``: "select" (the default: each step that reduces keeps whichever of the
+      two reductions below certifies the larger inscribed ball, ``reduce``), "none" (the sets
+      as the operators leave them) or "project" (every reduced set's generators are replaced
+      by G (I - A^+ A), the same set: ``conditioning.reconditioned``, so that a recursion
+      through expansive A_k^{-1} does not grow them beyond the set).
     """
 
     name = "constrained_zonotope"
@@ -202,17 +204,39 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         return out
 
     def reduce(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
+        """OrderReduction of Theorem 8 (``cz_reduction.reduce_cz``, inner), then by the option
+        ``recondition``: "project" reconditions the result (``conditioning.reconditioned``: the
+        same set, or a subset within its rounding); "select", when a budget is exceeded,
+        also reduces the reconditioned ``s`` and keeps, of the two reduced sets, the one with
+        the larger certified inscribed ball about its centre (``ConstrainedZonotope.
+        inscribed_radius``: the ball that the next step's difference can keep). Every result is
+        a subset of ``s``."""
+        from .conditioning import reconditioned
+
+        out = self._reduced(s)
+        mode = self.params["recondition"]
+        if mode == "project":
+            return reconditioned(out)
+        if mode == "select" and self._due(s):
+            other = reconditioned(self._reduced(reconditioned(s)))
+            if other.inscribed_radius() > out.inscribed_radius():
+                return other
+        return out
+
+    def _due(self, s: ConstrainedZonotope) -> bool:
+        """``s`` exceeds a reduction budget (an inner method of ``reduce_cz`` will act on it)."""
+        max_generators, max_constraints = self.budgets(s.dim)
+        return (max_generators is not None and s.num_generators > max_generators) or \
+            (max_constraints is not None and s.num_constraints > max_constraints)
+
+    def _reduced(self, s: ConstrainedZonotope) -> ConstrainedZonotope:
+        """``reduce_cz`` with this backend's methods, budgets and options."""
         from ..cz_reduction import reduce_cz
 
         max_generators, max_constraints = self.budgets(s.dim)
-        out = reduce_cz(s, self.methods, max_generators, max_constraints,
-                        remove_redundant=bool(self.params["remove_redundant"]),
-                        headroom=float(self.params["headroom"]))
-        if self.params["recondition"] == "project":
-            from .conditioning import reconditioned
-
-            out = reconditioned(out)
-        return out
+        return reduce_cz(s, self.methods, max_generators, max_constraints,
+                         remove_redundant=bool(self.params["remove_redundant"]),
+                         headroom=float(self.params["headroom"]))
 
     def conditioning_note(self, s: ConstrainedZonotope, hull_radius: np.ndarray) -> str | None:
         """Set when G exceeds the set by more than NOTE_EXCESS (docs/operators.md#cz-conditioning)."""
@@ -221,8 +245,8 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         excess = generator_excess(s, hull_radius)
         if excess <= NOTE_EXCESS:
             return None
-        which = ("they are kept so" if self.params["recondition"] == "project"
-                 else 'recondition = "project" keeps them of the set\'s size')
+        which = ('recondition = "none" lets them grow; "select" or "project" keeps them of the set\'s size'
+                 if self.params["recondition"] == "none" else "the recondition option did not keep them down")
         return (f"the CZ's generators are {excess:.2g} times its interval hull (its constraints cancel "
                 f"the rest), so its LPs have lost about {np.log10(excess):.0f} digits; {which}")
 

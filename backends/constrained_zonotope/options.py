@@ -16,8 +16,9 @@ from ..zonotope import REDUCTIONS
 SIZES = ("hull_product", "inscribed")
 GAMMAS = ("pinv", "lp")
 #: "project": every reduced set is reconditioned (``conditioning.reconditioned``); "none": kept as
-#: the operators leave it.
-RECONDITIONS = ("none", "project")
+#: the operators leave it; "select": of the two, per step, the one that certifies the larger
+#: inscribed ball (``ConstrainedZonotopeBackend.reduce``).
+RECONDITIONS = ("none", "project", "select")
 #: Inner methods: constraint elimination, and the zonotope reductions used on [G; A].
 METHODS = ("eliminate", "eliminate_private", *REDUCTIONS)
 #: "auto" reduction budgets: max(AUTO_GENERATORS, AUTO_GENERATORS_PER_DIM n) generators and
@@ -80,5 +81,5 @@ OPTIONS: dict[str, Option] = {
     "remove_redundant": Option(True, choices=(True, False)),
     "headroom": Option(0.25, number=float, low=0.0, high=1.0, high_open=True),
     "gamma": Option("pinv", choices=GAMMAS),
-    "recondition": Option("none", choices=RECONDITIONS),
+    "recondition": Option("select", choices=RECONDITIONS),
 }
