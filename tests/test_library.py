@@ -2,8 +2,8 @@
 reach-avoid spec and a stored trajopt nominal. Every study loads, its nominal satisfies eq. (2)
 with the margins it was planned with and passes the checks of a run (tubes of Theorem 4, the
 linearization of eq. (7)), and re-planning reproduces it; the slow tests run each study on
-zonotopes with 100 closed-loop rollouts (Section V: Lambda_0 contains x~_0, no rollout unsafe,
-off target or infeasible)."""
+zonotopes and on reduced constrained zonotopes with 100 closed-loop rollouts (Section V:
+Lambda_0 contains x~_0, no rollout unsafe, off target or infeasible)."""
 
 from __future__ import annotations
 
@@ -74,4 +74,18 @@ def test_study_verifies_on_zonotopes(name):
     s = run.summary
     assert s["lambda0_contains_x0"] is True
     assert s["rollouts"] == 100
+    assert (s["unsafe"], s["missed_target"], s["infeasible"]) == (0, 0, 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_study_verifies_on_reduced_constrained_zonotopes(name):
+    """The CZ backend with the library's inner reduction (200 generators, 60 constraints) and
+    its default ``recondition = "select"`` (docs/operators.md#cz-conditioning) verifies every
+    library study; without it the arm and the 12-state quadrotor empty."""
+    run = run_study(LIBRARY / f"{name}.toml", "constrained_zonotope", rollouts_count=100, figure=False,
+                    backend_options={"max_generators": 200, "max_constraints": 60})
+    s = run.summary
+    assert s["lambda0_contains_x0"] is True
+    assert s["inscribed_radius_lambda0"] > 0
     assert (s["unsafe"], s["missed_target"], s["infeasible"]) == (0, 0, 0)
