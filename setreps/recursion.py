@@ -33,7 +33,7 @@ import numpy as np
 from .backend import SetBackend, StepDifference, as_step_difference, check_contract
 from .boxes import Box
 from .deadline import Deadline
-from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, StudyFileError
+from .errors import ContractError, EmptyBackwardSetError, SetrepsError, ShapeError, SolverError, StudyFileError
 from .problem import TrackingProblem
 from .memory import long_lived_frozen, release_free_memory
 
@@ -93,6 +93,8 @@ class StepRecord:
     complexity_unreduced: dict[str, int]
     seconds: float
     final: bool = False  # Phi_k came from the backend's final (refined) difference
+    #: candidates (and a final refinement) Algorithm 1 rejected because their LPs failed
+    candidates_failed: int = 0
 
 
 class ControllerTargets(SequenceABC):
@@ -287,8 +289,16 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     ``backend.candidate`` on its eq. (13) data (``_candidate_data``), or of ``backend.candidate_size`` where the backend
     gives it: then only the chosen candidate is built, and m is the size of that set.
 
+    A candidate whose LPs fail (``SolverError``: HiGHS ends without an answer, e.g. "Unknown")
+    is rejected, as one Algorithm 1 cannot use, and scaling goes on: no set is made from a
+    failure, and the set chosen is still one of the candidates' exact sets of eq. (13), so
+    Theorem 8 holds; the failures are counted (``StepRecord.candidates_failed``). When no
+    candidate that did not fail gives a non-empty set, the first failure is raised (not
+    ``EmptyBackwardSetError``: a failed candidate might have been non-empty). A failed final refinement leaves
+    the chosen set unrefined (and is counted too).
+
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
-    whether R_k and Phi come from the final refinement).
+    whether R_k and Phi come from the final refinement, candidates whose LPs failed).
     """
     n = problem.system.n
     if errors is None:
@@ -301,6 +311,7 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     start = _leading_empty(errors, k, difference, count)
     if start:
         best, m, evaluated = (start - 1, None, None, None, None, None), 0.0, start
+    failures: list[SolverError] = []
     w_bar = errors.rows(k, start + 1)
     for i in range(start, count):
         if i >= len(w_bar):
@@ -308,13 +319,17 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
         wb = w_bar[i]
         radii = errors.radii(k, i, i + 1)[0]
         data = _candidate_data(problem, k, radii[:n], radii[n:])
-        s = backend.candidate_size(difference, wb, *data)
-        if s is None:
-            rset, phi = backend.candidate(difference, wb, *data)
-            s = backend.size(rset) if rset is not None else 0.0
-        else:
-            rset = phi = _UNBUILT
         evaluated += 1
+        try:
+            s = backend.candidate_size(difference, wb, *data)
+            if s is None:
+                rset, phi = backend.candidate(difference, wb, *data)
+                s = backend.size(rset) if rset is not None else 0.0
+            else:
+                rset = phi = _UNBUILT
+        except SolverError as exc:  # rejected: Algorithm 1 cannot use this candidate
+            failures.append(exc)
+            continue
         if s >= m:
             m = s
             best = (i, rset, phi, wb, radii, data)
@@ -324,6 +339,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     if rset is _UNBUILT:
         rset, phi = backend.candidate(difference, wb, *data)
         m = backend.size(rset) if rset is not None else 0.0
+    if (rset is None or m <= 0) and failures:  # the failed LPs may have hidden a non-empty one
+        raise failures[0]
     if rset is None or m <= 0:
         raise EmptyBackwardSetError(
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "
@@ -331,11 +348,15 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
             "and disturbance exceed what Lambda_{k+1} can absorb)", step=k, evaluated=evaluated)
     final = False
     if backend.refines_final:
-        refined, refined_phi = backend.candidate(difference, wb, *data, final=True)
+        try:
+            refined, refined_phi = backend.candidate(difference, wb, *data, final=True)
+        except SolverError as exc:  # the unrefined set stands
+            failures.append(exc)
+            refined = None
         if refined is not None:
             rset, phi, final = refined, refined_phi, True
     # a copy: a view would keep all error boxes of the step alive
-    return i, rset, phi, wb.copy(), radii, evaluated, m, final
+    return i, rset, phi, wb.copy(), radii, evaluated, m, final, len(failures)
 
 
 def _at_step(exc: SetrepsError, k: int, partial: BackwardResult, errors: CandidateErrorBoxes) -> SetrepsError:
@@ -389,7 +410,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
             t0 = time.perf_counter()
             try:
                 with deadline.guarded():
-                    i, rset, _, wb, radii, evaluated, size, final = optimized_boxes(
+                    i, rset, _, wb, radii, evaluated, size, final, failed = optimized_boxes(
                         backend, problem, k, sets[k + 1], factors, errors)
                     errors.release(k, evaluated)
                     reduced = backend.reduce(rset)
@@ -397,7 +418,7 @@ def backward_recursion(problem: TrackingProblem, backend: SetBackend,
                         k=k, candidate=i, candidates_evaluated=evaluated, rx=radii[:n], ru=radii[n:], w_bar=wb,
                         size=float(size),
                         complexity=backend.complexity(reduced), complexity_unreduced=backend.complexity(rset),
-                        seconds=time.perf_counter() - t0, final=final)
+                        seconds=time.perf_counter() - t0, final=final, candidates_failed=failed)
             except SetrepsError as exc:
                 deadline.cancel()
                 partial = BackwardResult(backend, problem, sets, ControllerTargets(backend, sets, steps), steps,

@@ -126,6 +126,7 @@ def steps_table(result: BackwardResult) -> pd.DataFrame:
                 row[f"{key}_unreduced"] = value
             row["candidate"] = rec.candidate
             row["candidates_evaluated"] = rec.candidates_evaluated
+            row["candidates_failed"] = rec.candidates_failed
             row["seconds"] = rec.seconds
         rx = rec.rx if rec else problem.tubes.x_radius[k]
         for i in range(n):
@@ -204,6 +205,7 @@ def run_study(study: Study | str | Path, backend: str | SetBackend | None = None
         t0 = time.perf_counter()
         result = backward_recursion(problem, be, backward_options(study, progress))
         summary["brs_seconds"] = time.perf_counter() - t0
+        summary["candidates_failed"] = sum(rec.candidates_failed for rec in result.steps)
         x0 = problem.traj.x[0]
         summary["lambda0_contains_x0"] = bool(be.contains(result.sets[0], x0))
         summary["size_lambda0"] = float(be.size(result.sets[0]))

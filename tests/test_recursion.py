@@ -8,7 +8,7 @@ import pytest
 from setreps_backends.zonotope import ZonotopeBackend
 from setreps.backend import Tag
 from setreps.controller import TrackingController
-from setreps.errors import ContractError, EmptyBackwardSetError, ShapeError, StudyFileError
+from setreps.errors import ContractError, EmptyBackwardSetError, ShapeError, SolverError, StudyFileError
 from setreps.geometry import gauge
 from setreps.recursion import BackwardOptions, backward_recursion, optimized_boxes
 from tests.oracles import box_vertices
@@ -68,8 +68,69 @@ def test_algorithm1_keeps_a_running_maximum(ext_problem):
     be = Scripted(epsilon=0.1)
     factors = OPTS.factors(5)
     lam = be.from_box(ext_problem.tubes.state_box(ext_problem.N))
-    i, *_rest, evaluated, size, _final = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
+    i, *_rest, evaluated, size, _final, _failed = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
     assert (i, evaluated, size) == (3, 5, 3.0)
+
+
+class _Flaky(ZonotopeBackend):
+    """Zonotopes whose candidate LPs "fail" (SolverError) on the candidates listed in
+    ``fail`` (by their index at a step: the call count since the step's difference)."""
+
+    tags = {**ZonotopeBackend.tags, "candidate": Tag.EXACT}  # the composition, as inherited
+
+    def __init__(self, fail, **options):
+        super().__init__(**options)
+        self.fail, self.calls = set(fail), 0
+
+    def difference(self, minuend):
+        self.calls = 0
+        return super().difference(minuend)
+
+    def candidate_size(self, *args):  # every candidate is built by ``candidate``
+        return None
+
+    def candidate(self, difference, w_bar, A_inv, t, input_generators, box, *, final=False):
+        i, self.calls = self.calls, self.calls + 1
+        if i in self.fail or (final and "final" in self.fail):
+            raise SolverError("candidate LP: HiGHS returned Unknown", status="Unknown")
+        return super().candidate(difference, w_bar, A_inv, t, input_generators, box, final=final)
+
+
+def test_a_candidate_whose_lp_fails_is_rejected(ext_problem):
+    """Algorithm 1 rejects a candidate whose LPs fail and goes on scaling: the step keeps one
+    of the other candidates' exact sets (the same set the backend makes for it), and the
+    steps record how many failed."""
+    factors = OPTS.factors(5)
+    flaky, plain = _Flaky({1}, epsilon=0.1, order=30), ZonotopeBackend(epsilon=0.1, order=30)
+    k = ext_problem.N - 1
+    lam = plain.from_box(ext_problem.tubes.state_box(ext_problem.N))
+    i, rset, _, wb, _, evaluated, _, _, failed = optimized_boxes(flaky, ext_problem, k, lam, factors)
+    assert failed == 1 and i != 1 and evaluated >= 3
+    from setreps.recursion import _candidate_data
+    radii = factors[i] * np.r_[ext_problem.tubes.x_radius[k], ext_problem.tubes.u_radius[k]]
+    want, _ = plain.candidate(plain.difference(lam), wb, *_candidate_data(ext_problem, k, radii[:3], radii[3:]))
+    np.testing.assert_allclose(rset.G, want.G, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rset.c, want.c, rtol=1e-12, atol=1e-15)
+    result = backward_recursion(ext_problem, _Flaky({1}, epsilon=0.1, order=30), OPTS)
+    assert result.backend.contains(result.sets[0], ext_problem.traj.x[0])
+    assert all(rec.candidates_failed == (1 if rec.candidates_evaluated >= 2 else 0) for rec in result.steps)
+
+
+def test_every_candidate_failing_raises_the_solver_error(ext_problem):
+    with pytest.raises(SolverError, match=f"k={ext_problem.N - 1}.*Unknown") as err:
+        backward_recursion(ext_problem, _Flaky(range(10_000), epsilon=0.1, order=30), OPTS)
+    assert err.value.step == ext_problem.N - 1
+
+
+def test_a_failed_final_refinement_leaves_the_set_unrefined(ext_problem):
+    """The zonotope's LP difference refines the chosen candidate (``refines_final``); when that
+    LP fails the step keeps the unrefined set of Lemma 6 and counts the failure."""
+    be = _Flaky({"final"}, epsilon=0.1, order=30, difference="lp")
+    assert be.refines_final
+    factors = OPTS.factors(5)
+    lam = be.from_box(ext_problem.tubes.state_box(ext_problem.N))
+    *_, final, failed = optimized_boxes(be, ext_problem, ext_problem.N - 1, lam, factors)
+    assert (final, failed) == (False, 1)
 
 
 def test_empty_step_is_a_typed_error_naming_k(ext_problem):
@@ -175,7 +236,7 @@ def test_controller_targets_are_the_sets_algorithm1_computed(ext_problem, differ
     result = backward_recursion(ext_problem, be, OPTS)
     factors = OPTS.factors(ext_problem.system.n + ext_problem.system.m)
     for k in (0, 17, result.N - 1):
-        _, _, phi, *_, final = optimized_boxes(be, ext_problem, k, result.sets[k + 1], factors)
+        _, _, phi, *_, final, _failed = optimized_boxes(be, ext_problem, k, result.sets[k + 1], factors)
         assert final == result.steps[k].final == be.refines_final
         target = result.phi[k]
         np.testing.assert_array_equal(target.c, phi.c)

@@ -119,7 +119,7 @@ def smoke_chain(backend: SetBackend | str, study: "str | Path | Study" = SMOKE_S
     lam = be.from_box(problem.tubes.state_box(N))
     for k in range(N - 1, max(N - 1 - steps, -1), -1):
         try:
-            i, _, _, w_bar, radii, _, _, final = optimized_boxes(be, problem, k, lam, factors, errors)
+            i, _, _, w_bar, radii, _, _, final, _failed = optimized_boxes(be, problem, k, lam, factors, errors)
         except EmptyBackwardSetError:
             radii = errors.radii(k, 0, 1)[0]
             ratios, _ = _stage_ratios(be, problem, k, lam, errors.rows(k, 1)[0], radii[:n], radii[n:], False)
