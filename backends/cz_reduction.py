@@ -202,21 +202,27 @@ def _nothing_to_remove(G: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float, 
     return nc < 2 or _rows_apart(N[:, :p], tol)
 
 
+def spanning_columns(M: np.ndarray) -> np.ndarray:
+    """Indices (sorted) of columns of M that span its range: the pivots of a column-pivoted QR
+    up to its numerical rank (|R_ii| > RANK_TOL |R_00|)."""
+    _, R, piv = scipy.linalg.qr(M, mode="economic", pivoting=True, check_finite=False)
+    diag = np.abs(np.diag(R))
+    rank = int(np.count_nonzero(diag > RANK_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
+    return np.sort(piv[:rank])
+
+
 def _drop_dependent(s: ConstrainedZonotope) -> ConstrainedZonotope | None:
     """Rows of [A, b] that are linear combinations of the others (to DEPENDENT_TOL); None if A
     has a dependent row whose right-hand side contradicts (the set is empty)."""
     nc = s.num_constraints
     if nc < 2:
         return s
-    Q, R, perm = scipy.linalg.qr(s.A.T, mode="economic", pivoting=True, check_finite=False)
-    diag = np.abs(np.diag(R))
-    rank = int(np.sum(diag > RANK_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
-    if rank == nc:
+    keep = spanning_columns(s.A.T)
+    if keep.size == nc:
         return s
-    keep = np.sort(perm[:rank])
     A_keep, b_keep = s.A[keep], s.b[keep]
     drop = []
-    for i in np.sort(perm[rank:]):
+    for i in np.setdiff1d(np.arange(nc), keep):
         y, *_ = np.linalg.lstsq(A_keep.T, s.A[i], rcond=None)
         scale = 1.0 + np.abs(s.A[i]).sum()
         resid = np.abs(A_keep.T @ y - s.A[i]).sum()
@@ -319,15 +325,6 @@ def merge_generators(s: ConstrainedZonotope, limit: int, method: str, *, spannin
     G = np.hstack([merged[:n], s.G[:, slack]])
     A = np.hstack([merged[n:], s.A[:, slack]])
     return _make(s.c, G, A, s.b)
-
-
-def spanning_columns(M: np.ndarray) -> np.ndarray:
-    """Indices of columns of M that span its range: the pivots of a column-pivoted QR up to its
-    numerical rank (|R_ii| > RANK_TOL |R_00|)."""
-    _, R, piv = scipy.linalg.qr(M, mode="economic", pivoting=True)
-    diag = np.abs(np.diag(R))
-    rank = int(np.count_nonzero(diag > RANK_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
-    return np.sort(piv[:rank])
 
 
 class _FactorBounds:

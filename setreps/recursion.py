@@ -294,8 +294,8 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     failure, and the set chosen is still one of the candidates' exact sets of eq. (13), so
     Theorem 8 holds; the failures are counted (``StepRecord.candidates_failed``). When no
     candidate that did not fail gives a non-empty set, the first failure is raised (not
-    ``EmptyBackwardSetError``: a failed candidate might have been non-empty). A failed final refinement leaves
-    the chosen set unrefined (and is counted too).
+    ``EmptyBackwardSetError``: a failed candidate might have been non-empty). A failed final
+    refinement leaves the chosen set unrefined (and is counted too).
 
     Returns (chosen index, R_k, Phi, w_bar, radii of the choice, candidates evaluated, size,
     whether R_k and Phi come from the final refinement, candidates whose LPs failed).
@@ -339,9 +339,9 @@ def optimized_boxes(backend: SetBackend, problem: TrackingProblem, k: int, lambd
     if rset is _UNBUILT:
         rset, phi = backend.candidate(difference, wb, *data)
         m = backend.size(rset) if rset is not None else 0.0
-    if (rset is None or m <= 0) and failures:  # the failed LPs may have hidden a non-empty one
-        raise failures[0]
     if rset is None or m <= 0:
+        if failures:  # the failed LPs may have hidden a non-empty candidate
+            raise failures[0]
         raise EmptyBackwardSetError(
             f"Theorem 8, step k={k}: no candidate box of Algorithm 1 gives a non-empty set "
             f"(backend {backend.name!r}, {evaluated} candidates tried; the linearization error "

@@ -218,13 +218,16 @@ class ConstrainedZonotopeBackend(SetBackend[ConstrainedZonotope]):
         if mode == "project":
             return reconditioned(out)
         if mode == "select" and self._due(s):
-            other = reconditioned(self._reduced(reconditioned(s)))
+            rs = reconditioned(s)
+            # s as it is (nothing to recondition): its reduction is ``out`` already
+            other = reconditioned(out if rs is s else self._reduced(rs))
             if other.inscribed_radius() > out.inscribed_radius():
                 return other
         return out
 
     def _due(self, s: ConstrainedZonotope) -> bool:
-        """``s`` exceeds a reduction budget (an inner method of ``reduce_cz`` will act on it)."""
+        """``s`` has more generators or constraints than the budgets allow (``budgets``), so an
+        inner method of ``reduce_cz`` acts on it unless redundancy removal alone suffices."""
         max_generators, max_constraints = self.budgets(s.dim)
         return (max_generators is not None and s.num_generators > max_generators) or \
             (max_constraints is not None and s.num_constraints > max_constraints)
